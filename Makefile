@@ -1,0 +1,44 @@
+# skelfuse developer and user entry points. `make run` and `make test` set everything up.
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+# Debian packages the project needs; installed by `make setup` when run as root.
+APT_PACKAGES :=
+
+export DEPTHAI_TELEMETRY := 0
+export ORT_DISABLE_TELEMETRY := 1
+export MPLBACKEND := Agg
+
+.PHONY: setup run test check bench clean
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml
+	@if [ -n "$(APT_PACKAGES)" ] && [ "$$(id -u)" = 0 ]; then \
+	  missing=$$(for p in $(APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
+	  if [ -n "$$missing" ]; then apt-get update -q && apt-get install -y -q $$missing; fi; \
+	fi
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q -e '.[dev]'
+	touch $(STAMP)
+
+run: setup
+	$(BIN)/skelfuse live --config config/skelfuse.toml
+
+test: setup
+	$(BIN)/pytest -q
+
+check: setup
+	$(BIN)/ruff check daemon tests tools
+	$(BIN)/ruff format --check daemon tests tools
+	$(BIN)/mypy
+
+bench: setup
+	$(BIN)/skelfuse bench accuracy --out bench-results
+	$(BIN)/skelfuse bench speed --out bench-results
+
+clean:
+	rm -rf $(VENV) bench-results build *.egg-info daemon/*.egg-info

@@ -1,0 +1,343 @@
+"""The accuracy benchmark: the paper's static and dynamic tasks and real-motion clips in
+the simulated cell, for each tracker mode (Tables 3, 4 and 5, Fig. 9).
+
+For every sample that counts, the wrist error (cm) of: each camera alone (its latest
+report held), the per-joint mean of the cameras, the best single camera chosen with
+hindsight (the one with the lowest mean), fused ``paper`` and fused ``improved``; and the
+mean error over all upper-body joints. Camera-alone and mean rows use the same lifting
+as the fused row they sit beside (``paper``: depth as read; ``improved``: the limb's
+centre). All methods are scored on the same samples.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from skelfuse.bench._report import Progress, table, write_json
+from skelfuse.fusion.fuser import CameraModel, Fuser
+from skelfuse.fusion.params import preset
+from skelfuse.sim import tasks
+from skelfuse.sim.cell import SimCell, SimRun, simulate
+from skelfuse.sim.tracker import TRACKERS
+from skelfuse.skeleton import Joint, derive_joints
+
+F64 = NDArray[np.float64]
+CHAIN = np.arange(9)  # pelvis .. right wrist: the joints the fused chain produces
+DEFAULT_MOCAP = Path(__file__).resolve().parents[3].parent / "shared" / "data" / "mocap" / "cmu"
+
+
+@dataclass(frozen=True, slots=True)
+class Job:
+    """One slice of the benchmark that runs in its own process."""
+
+    task: str
+    """``static``, ``dynamic`` or ``bvh``."""
+    label: str
+    positions: tuple[int, ...] = ()
+    touches: int = 0
+    cycles: tuple[int, int] = (0, 0)
+    path: str = ""
+    max_seconds: float = 0.0
+
+
+def plan(quick: bool, touches: int, cycles: tuple[int, int], mocap: Path | None) -> list[Job]:
+    """The jobs of a run; ``quick`` is a small smoke run for tests."""
+    if quick:
+        jobs = [
+            Job("static", "static", (4, 8), touches=1),
+            Job("dynamic", "dynamic", cycles=(1, 0)),
+        ]
+    else:
+        jobs = [
+            Job("static", "static 1-4", (1, 2, 3, 4), touches=touches),
+            Job("static", "static 5-8", (5, 6, 7, 8), touches=touches),
+            Job("dynamic", "dynamic", cycles=cycles),
+        ]
+    if mocap is not None and mocap.is_dir():
+        for p in sorted(mocap.glob("*.bvh"))[: 1 if quick else None]:
+            jobs.append(Job("bvh", f"bvh {p.stem}", path=str(p), max_seconds=4.0 if quick else 0.0))
+    return jobs
+
+
+def _motion(job: Job, seed: int) -> tasks.Motion:
+    if job.task == "static":
+        return tasks.static_task(job.touches, job.positions, seed=seed)
+    if job.task == "dynamic":
+        return tasks.dynamic_task(job.cycles[0], job.cycles[1], seed=seed)
+    m = tasks.bvh_task(Path(job.path), seed=seed)
+    if job.max_seconds > 0:
+        n = int(job.max_seconds * tasks.RATE_HZ)
+        m = tasks.Motion(
+            m.name, m.times[:n], m.body[:n], m.robot_joints[:n], m.target[:n],
+            m.test_wrist[:n], m.evaluate[:n], m.position[:n],
+        )  # fmt: skip
+    return m
+
+
+def _world(cam: CameraModel, joints: F64) -> F64:
+    return derive_joints(joints @ cam.to_world[:3, :3].T + cam.to_world[:3, 3])
+
+
+def evaluate(motion: tasks.Motion, runs: dict[str, SimRun], cams: list[CameraModel]) -> dict[str, Any]:
+    """Score every method of one tracker on one motion. ``runs`` maps lifting -> run."""
+    by_name = {c.name: c for c in cams}
+    staleness = preset("paper").staleness_s
+    methods: dict[str, list[float]] = {}
+    joints_err: dict[str, list[float]] = {}
+    position: list[int] = []
+    series: dict[str, list[float]] = {}
+    per_line: dict[str, dict[str, F64]] = {}
+    valid_lines: NDArray[np.bool_] | None = None
+    for lifting, run in runs.items():
+        fuser = Fuser(cams, preset("paper" if lifting == "paper" else "improved"))
+        last = {c.name: np.full((9, 3), np.nan) for c in cams}
+        last_t = {c.name: -np.inf for c in cams}
+        n = len(run.observations)
+        out: dict[str, F64] = {k: np.full((n, 9, 3), np.nan) for k in [*last, "mean", "fused"]}
+        for i, obs in enumerate(run.observations):
+            frame = fuser.push(obs)
+            w = _world(by_name[obs.camera], obs.joints)[:9]
+            seen = np.all(np.isfinite(w), axis=1)
+            last[obs.camera][seen] = w[seen]
+            last_t[obs.camera] = obs.t
+            for c in last:
+                out[c][i] = last[c]
+            fresh = [last[c] for c in last if obs.t - last_t[c] < staleness]
+            stack = np.array(fresh if fresh else list(last.values()))
+            with np.errstate(invalid="ignore"), np.testing.suppress_warnings() as sup:
+                sup.filter(RuntimeWarning)
+                out["mean"][i] = np.nanmean(stack, axis=0)
+            if frame.valid:
+                out["fused"][i] = frame.joints[:9]
+        per_line[lifting] = out
+        ok = np.isfinite(out["fused"][:, :, 0]).all(axis=1)
+        valid_lines = ok if valid_lines is None else valid_lines & ok
+    assert valid_lines is not None
+    first = next(iter(runs.values()))
+    samples = np.array(first.sample)
+    truth = np.array(first.truth)[:, :9]
+    use = valid_lines & motion.evaluate[samples]
+    if motion.test_wrist[samples].max(initial=-1) >= 0:
+        wrist = motion.test_wrist[samples]
+        target = motion.target[samples]
+        use &= wrist >= 0
+    else:  # real motion: both wrists against the truth
+        wrist = np.full(samples.size, -1)
+        target = np.full((samples.size, 3), np.nan)
+    for lifting, out in per_line.items():
+        for key, est in out.items():
+            name = f"{lifting}:{key}"
+            if np.any(wrist[use] >= 0):
+                idx = np.flatnonzero(use)
+                e = np.linalg.norm(est[idx, wrist[idx]] - target[idx], axis=1)
+            else:
+                e = np.linalg.norm(
+                    est[use][:, [Joint.LEFT_WRIST, Joint.RIGHT_WRIST]]
+                    - truth[use][:, [Joint.LEFT_WRIST, Joint.RIGHT_WRIST]],
+                    axis=2,
+                ).mean(axis=1)
+            methods[name] = e.tolist()
+            joints_err[name] = np.linalg.norm(est[use] - truth[use], axis=2).mean(axis=1).tolist()
+            if key in (*[c.name for c in cams], "fused"):
+                series[name] = e.tolist()
+    position = motion.position[samples][use].tolist() if np.any(wrist >= 0) else []
+    coverage = float(valid_lines[motion.evaluate[samples]].mean()) if motion.evaluate[samples].any() else 0.0
+    return {
+        "wrist": methods,
+        "joints": joints_err,
+        "position": position,
+        "series": series,
+        "fused_valid_fraction": coverage,
+    }
+
+
+def run_job(job: Job, seed: int, cameras: int) -> dict[str, Any]:
+    """Simulate one job for every tracker mode and score it (runs in a worker process)."""
+    from skelfuse.sim.cell import default_cameras
+
+    cell = SimCell(cameras=tuple(default_cameras(cameras)))
+    cams = [CameraModel(c.name, c.to_world) for c in cell.cameras]
+    motion = _motion(job, seed)
+    runs = simulate(motion, cell, seed=seed)
+    result: dict[str, Any] = {"job": job.label, "task": job.task, "seconds": motion.duration}
+    for tracker in TRACKERS:
+        pair = {lf: runs[(tracker, lf)] for lf in ("paper", "improved")}
+        result[tracker] = evaluate(motion, pair, cams)
+    return result
+
+
+def _merge(results: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]]:
+    """task -> tracker -> concatenated error lists."""
+    merged: dict[str, dict[str, dict[str, Any]]] = {}
+    for r in results:
+        task = r["task"] if r["task"] != "bvh" else "real motion"
+        for tracker in TRACKERS:
+            dst = merged.setdefault(task, {}).setdefault(
+                tracker, {"wrist": {}, "joints": {}, "position": [], "series": {}}
+            )
+            src = r[tracker]
+            for part in ("wrist", "joints", "series"):
+                for k, v in src[part].items():
+                    dst[part].setdefault(k, []).extend(v)
+            dst["position"].extend(src["position"])
+    return merged
+
+
+def _stats(values: list[float]) -> tuple[float, float]:
+    a = np.asarray(values) * 100.0
+    return (float(a.mean()), float(a.std())) if a.size else (float("nan"), float("nan"))
+
+
+def summarise(merged: dict[str, dict[str, dict[str, Any]]], cameras: list[str]) -> dict[str, Any]:
+    """Mean/std per method, best camera with hindsight, and the pass/fail of the claims."""
+    summary: dict[str, Any] = {}
+    for task, per_tracker in merged.items():
+        for tracker, data in per_tracker.items():
+            rows: dict[str, Any] = {}
+            for lifting in ("paper", "improved"):
+                cams = {c: _stats(data["wrist"][f"{lifting}:{c}"]) for c in cameras}
+                best = min(cams, key=lambda c: cams[c][0])
+                rows[lifting] = {
+                    "cameras": {c: list(v) for c, v in cams.items()},
+                    "best_camera": best,
+                    "best_single": list(cams[best]),
+                    "mean_baseline": list(_stats(data["wrist"][f"{lifting}:mean"])),
+                    "fused": list(_stats(data["wrist"][f"{lifting}:fused"])),
+                    "fused_all_joints": list(_stats(data["joints"][f"{lifting}:fused"])),
+                    "best_single_all_joints": list(_stats(data["joints"][f"{lifting}:{best}"])),
+                    "n": len(data["wrist"][f"{lifting}:fused"]),
+                }
+            imp = rows["improved"]["fused"]
+            baselines = [
+                rows[lf][k] for lf in ("paper", "improved") for k in ("best_single", "mean_baseline")
+            ]
+            rows["improved_beats_baselines"] = bool(
+                all(imp[0] < b[0] and imp[1] < b[1] for b in baselines)
+            )
+            rows["improved_no_worse_than_paper"] = bool(imp[0] <= rows["paper"]["fused"][0])
+            if data["position"]:
+                pos = np.array(data["position"])
+                per_pos = {}
+                for p in sorted(set(pos.tolist()) - {0}):
+                    sel = pos == p
+                    per_pos[str(p)] = {
+                        k: list(_stats(list(np.asarray(data["wrist"][k])[sel])))
+                        for k in [*(f"paper:{c}" for c in cameras), "paper:fused", "improved:fused"]
+                    }
+                rows["per_position"] = per_pos
+            summary.setdefault(task, {})[tracker] = rows
+    return summary
+
+
+def format_tables(summary: dict[str, Any], cameras: list[str]) -> str:
+    """Tables shaped like the paper's Tables 3-5 (mean / std of wrist error, cm)."""
+    out = []
+    for task, per_tracker in summary.items():
+        headers = ["tracker", *[f"{c} (paper)" for c in cameras], "fused paper",
+                   *[f"{c} (impr.)" for c in cameras], "mean-of-cams", "best single",
+                   "fused improved", "all joints paper/impr.", "beats"]  # fmt: skip
+        rows = []
+        for tracker, r in per_tracker.items():
+            p, i = r["paper"], r["improved"]
+
+            def f(v: list[float]) -> str:
+                return f"{v[0]:.1f} / {v[1]:.1f}"
+
+            rows.append([
+                tracker, *[f(p["cameras"][c]) for c in cameras], f(p["fused"]),
+                *[f(i["cameras"][c]) for c in cameras], f(i["mean_baseline"]),
+                f"{f(i['best_single'])} ({i['best_camera']})", f(i["fused"]),
+                f"{p['fused_all_joints'][0]:.1f} / {i['fused_all_joints'][0]:.1f}",
+                "yes" if r["improved_beats_baselines"] else "NO",
+            ])  # fmt: skip
+        out.append(f"\n{task}: wrist error, mean / std (cm)\n" + table(headers, rows))
+        first = next(iter(per_tracker.values()))
+        if "per_position" in first:
+            t = "mediapipe_3d" if "mediapipe_3d" in per_tracker else next(iter(per_tracker))
+            pp = per_tracker[t]["per_position"]
+            heads = ["position", *[f"{c}" for c in cameras], "fused paper", "fused improved"]
+            prow = []
+            for pos, d in pp.items():
+                prow.append([pos, *[f"{d[f'paper:{c}'][0]:.1f} / {d[f'paper:{c}'][1]:.1f}" for c in cameras],
+                             f"{d['paper:fused'][0]:.1f} / {d['paper:fused'][1]:.1f}",
+                             f"{d['improved:fused'][0]:.1f} / {d['improved:fused'][1]:.1f}"])  # fmt: skip
+            out.append(f"\n{task}, per position ({t}, cf. Table 4)\n" + table(heads, prow))
+    return "\n".join(out)
+
+
+def plot(merged: dict[str, dict[str, dict[str, Any]]], cameras: list[str], path: Path) -> None:
+    """Fig. 9: wrist error per sample of the static task, each camera against fused."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    task = "static" if "static" in merged else next(iter(merged))
+    trackers = list(merged[task])
+    fig, axes = plt.subplots(len(trackers), 1, figsize=(11, 3.0 * len(trackers)), squeeze=False)
+    for ax, tracker in zip(axes[:, 0], trackers, strict=True):
+        s = merged[task][tracker]["series"]
+        for c, style in zip(cameras, ["--", "-", ":", "-."] * 2, strict=False):
+            ax.plot(np.asarray(s[f"paper:{c}"]) * 100, style, lw=0.7, label=f"{c} camera")
+        ax.plot(np.asarray(s["paper:fused"]) * 100, lw=0.8, label="fused paper")
+        ax.plot(np.asarray(s["improved:fused"]) * 100, lw=0.9, label="fused improved")
+        ax.set_title(f"{task} task, {tracker}")
+        ax.set_ylabel("wrist error (cm)")
+        ax.set_ylim(0, 60)
+        ax.legend(loc="upper right", fontsize=7, ncol=3)
+    axes[-1, 0].set_xlabel("sample")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def run(
+    out_dir: Path,
+    quick: bool = False,
+    touches: int = 5,
+    cycles: tuple[int, int] = (3, 2),
+    mocap: Path | None = DEFAULT_MOCAP,
+    seed: int = 0,
+    cameras: int = 2,
+    workers: int | None = None,
+) -> dict[str, Any]:
+    """Run the benchmark, print the tables, write ``accuracy.json`` and ``accuracy.png``."""
+    jobs = plan(quick, touches, cycles, mocap)
+    if mocap is not None and not mocap.is_dir():
+        print(f"note: no mocap folder at {mocap}; real-motion clips skipped")
+    progress = Progress("accuracy", len(jobs))
+    n_workers = workers or min(len(jobs), os.cpu_count() or 1)
+    results = []
+    if n_workers <= 1:
+        for job in jobs:
+            results.append(run_job(job, seed, cameras))
+            progress.step(job.label)
+    else:
+        with ProcessPoolExecutor(n_workers) as pool:
+            futures = {pool.submit(run_job, job, seed, cameras): job for job in jobs}
+            for fut in futures:
+                results.append(fut.result())
+                progress.step(futures[fut].label)
+    from skelfuse.sim.cell import default_cameras
+
+    names = [c.name for c in default_cameras(cameras)]
+    merged = _merge(results)
+    summary = summarise(merged, names)
+    print(format_tables(summary, names))
+    data = {
+        "settings": {"quick": quick, "touches_per_wrist": touches, "cycles": list(cycles),
+                     "seed": seed, "cameras": names, "jobs": [j.label for j in jobs]},
+        "summary": summary,
+    }  # fmt: skip
+    write_json(out_dir / "accuracy.json", data)
+    plot(merged, names, out_dir / "accuracy.png")
+    print(f"\nwrote {out_dir / 'accuracy.json'} and {out_dir / 'accuracy.png'}")
+    return data

@@ -1,0 +1,161 @@
+"""The ``skelfuse`` command: one subcommand per user task, each calling one function.
+
+Exit codes: 0 success, 1 an unexpected internal error, 2 bad input (config, recording,
+arguments), 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from skelfuse import __version__
+from skelfuse.errors import FatalError
+
+EXIT_OK, EXIT_INTERNAL, EXIT_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+def _cmd_fuse(a: argparse.Namespace) -> int:
+    from skelfuse.config import load_config
+    from skelfuse.offline import fuse_file
+
+    cfg = load_config(a.config)
+    stats = fuse_file(cfg, a.input, a.out, a.mode)
+    print(
+        f"fused {stats.lines} observations ({stats.valid} valid) in {stats.seconds:.2f} s: "
+        f"{stats.frames_per_second:.0f} frames/s",
+        file=sys.stderr,
+    )
+    return EXIT_OK
+
+
+def _cmd_check_config(a: argparse.Namespace) -> int:
+    from skelfuse.config import load_config
+
+    cfg = load_config(a.file)
+    print(f"{a.file}: valid; cell {cfg.name!r}, cameras {', '.join(c.name for c in cfg.cameras)}")
+    return EXIT_OK
+
+
+def _cmd_sim(a: argparse.Namespace) -> int:
+    from skelfuse.simrecord import record
+
+    record(a.out, a.task, a.tracker, a.lifting, a.touches, a.seed, a.cameras, a.truth, a.config)
+    return EXIT_OK
+
+
+def _cmd_calibrate(a: argparse.Namespace) -> int:
+    from skelfuse.calibrate import calibrate_recording
+
+    calibrate_recording(a.config, a.input, a.out, a.method, a.reference, a.robot_points)
+    return EXIT_OK
+
+
+def _cmd_bench(a: argparse.Namespace) -> int:
+    if a.which == "accuracy":
+        from skelfuse.bench import accuracy
+
+        mocap = None if a.no_mocap else (a.mocap or accuracy.DEFAULT_MOCAP)
+        data = accuracy.run(
+            a.out, quick=a.quick, touches=a.touches, cycles=(a.cycles_131, a.cycles_14631),
+            mocap=mocap, seed=a.seed, cameras=a.cameras,
+        )  # fmt: skip
+        ok = all(
+            r["improved_no_worse_than_paper"]
+            for per in data["summary"].values()
+            for r in per.values()
+        )
+        return EXIT_OK if ok or a.quick else EXIT_INTERNAL
+    from skelfuse.bench import speed
+
+    speed.run(a.out, quick=a.quick)
+    return EXIT_OK
+
+
+def _cmd_live(a: argparse.Namespace) -> int:
+    from skelfuse.live import play
+
+    play(a.config, a.seconds, a.speed)
+    return EXIT_OK
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="skelfuse",
+        description="Fuse several depth cameras' views of a person into one skeleton.",
+    )
+    p.add_argument("--version", action="version", version=f"skelfuse {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    f = sub.add_parser("fuse", help="fuse a recording of observations offline")
+    f.add_argument("--config", type=Path, required=True, help="cell config (TOML)")
+    f.add_argument("--in", dest="input", type=Path, required=True, help="observations (JSONL)")
+    f.add_argument("--out", type=Path, help="fused frames (JSONL); default standard output")
+    f.add_argument("--mode", choices=["paper", "improved"], help="default: the config's mode")
+    f.set_defaults(func=_cmd_fuse)
+
+    c = sub.add_parser("check-config", help="validate a cell config and list every problem")
+    c.add_argument("file", type=Path)
+    c.set_defaults(func=_cmd_check_config)
+
+    s = sub.add_parser("sim", help="record observations and ground truth from the simulated cell")
+    s.add_argument("--out", type=Path, required=True, help="observations (JSONL)")
+    s.add_argument("--truth", type=Path, help="ground truth per observation (JSONL)")
+    s.add_argument("--task", default="static", help="static, dynamic or a BVH file")
+    s.add_argument("--tracker", default="mediapipe_2d",
+                   choices=["mediapipe_2d", "mediapipe_3d", "openpose"])  # fmt: skip
+    s.add_argument("--lifting", default="improved", choices=["paper", "improved"])
+    s.add_argument("--touches", type=int, default=2, help="static task: touches per wrist")
+    s.add_argument("--cameras", type=int, default=2, help="number of cameras (1-8)")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--config", type=Path, help="also write the matching cell config here")
+    s.set_defaults(func=_cmd_sim)
+
+    k = sub.add_parser("calibrate", help="estimate camera extrinsics from a recording")
+    k.add_argument("--config", type=Path, required=True, help="cell config to start from")
+    k.add_argument("--in", dest="input", type=Path, required=True, help="observations (JSONL)")
+    k.add_argument("--out", type=Path, required=True, help="where to write the updated config")
+    k.add_argument("--method", choices=["least-squares", "three-point"], default="least-squares")
+    k.add_argument("--reference", help="camera whose to_world is trusted (default: the first)")
+    k.add_argument("--robot-points", type=Path,
+                   help="JSON with 'world' and 'camera' (3 points each) for the reference camera")  # fmt: skip
+    k.set_defaults(func=_cmd_calibrate)
+
+    b = sub.add_parser("bench", help="benchmarks: accuracy (simulated tasks) or speed")
+    b.add_argument("which", choices=["accuracy", "speed"])
+    b.add_argument("--out", type=Path, default=Path("bench-results"), help="folder for JSON/PNG")
+    b.add_argument("--quick", action="store_true", help="a small smoke run")
+    b.add_argument("--touches", type=int, default=5, help="static task: touches per wrist per position")
+    b.add_argument("--cycles-131", type=int, default=3, help="dynamic task: 1-3-1 cycles per wrist")
+    b.add_argument("--cycles-14631", type=int, default=2, help="dynamic: 1-4-6-3-1 cycles per wrist")
+    b.add_argument("--mocap", type=Path, help="folder of BVH clips (default ../shared/data/mocap/cmu)")
+    b.add_argument("--no-mocap", action="store_true", help="skip the real-motion clips")
+    b.add_argument("--cameras", type=int, default=2)
+    b.add_argument("--seed", type=int, default=0)
+    b.set_defaults(func=_cmd_bench)
+
+    lv = sub.add_parser("live", help="play the simulated cell through the fusion in real time")
+    lv.add_argument("--config", type=Path, default=Path("config/skelfuse.toml"))
+    lv.add_argument("--seconds", type=float, default=0.0, help="stop after this long (0 = run on)")
+    lv.add_argument("--speed", type=float, default=1.0, help="playback speed (1 = real time)")
+    lv.set_defaults(func=_cmd_live)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    os.environ.setdefault("DEPTHAI_TELEMETRY", "0")
+    os.environ.setdefault("ORT_DISABLE_TELEMETRY", "1")
+    args = build_parser().parse_args(argv)
+    try:
+        code: int = args.func(args)
+        return code
+    except FatalError as e:
+        print(f"skelfuse: error: {e}", file=sys.stderr)
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        return EXIT_INTERRUPTED
+    except BrokenPipeError:
+        return EXIT_OK

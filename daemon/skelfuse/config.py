@@ -1,0 +1,273 @@
+"""The cell config: a strict TOML loader into frozen dataclasses.
+
+Every mistake is collected before anything is raised, each with its dotted key, what was
+expected and what was found; unknown keys are rejected with the nearest valid name.
+Relative paths resolve from the config file's folder.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import tomllib
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from skelfuse.errors import ConfigError
+from skelfuse.fusion.fuser import CameraModel
+from skelfuse.fusion.lengths import LengthCaptureParams
+from skelfuse.fusion.params import MODES, FusionParams, preset
+from skelfuse.geometry import transforms
+from skelfuse.lifting import Intrinsics
+
+F64 = NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class CameraConfig:
+    """One ``[[cameras]]`` table."""
+
+    name: str
+    """Unique name, used in observations and outputs."""
+    to_world: F64
+    """``(4, 4)`` camera frame -> world frame, metres, world z up."""
+    source: str = "sim"
+    """Where frames come from (``sim``, ``oak``, ``replay``, ``zenoh``)."""
+    intrinsics: Intrinsics | None = None
+    """Pinhole intrinsics; None = read from the device (or the simulator's default)."""
+
+    def model(self) -> CameraModel:
+        return CameraModel(self.name, self.to_world)
+
+
+@dataclass(frozen=True, slots=True)
+class CellConfig:
+    """A whole cell."""
+
+    name: str
+    """``[cell] name``: the cell's name in topics and logs."""
+    cameras: tuple[CameraConfig, ...]
+    fusion: FusionParams
+    """``[fusion]``: ``mode`` picks the preset; every other key overrides one field."""
+    path: Path | None = None
+    """The file this was read from (None when built in code)."""
+    sim: dict[str, Any] = field(default_factory=dict)
+    """``[sim]``: options of the simulated cell (tasks, seed)."""
+
+    def camera_models(self) -> list[CameraModel]:
+        return [c.model() for c in self.cameras]
+
+
+_TOP_KEYS = {"cell", "cameras", "fusion", "sim"}
+_CELL_KEYS = {"name"}
+_CAMERA_KEYS = {"name", "to_world", "source", "intrinsics", "serial", "replay", "rate_hz"}
+_SOURCES = ("sim", "oak", "replay", "zenoh")
+_INTRINSICS_KEYS = {"width", "height", "fx", "fy", "cx", "cy"}
+_FUSION_FIELDS = {f.name for f in fields(FusionParams)} - {"lengths"}
+_LENGTH_FIELDS = {f.name for f in fields(LengthCaptureParams)}
+_SIM_KEYS = {"seed", "trackers", "task", "touches_per_wrist", "speed"}
+
+
+class _Problems:
+    def __init__(self) -> None:
+        self.items: list[str] = []
+
+    def add(self, key: str, expected: str, got: Any) -> None:
+        self.items.append(f"{key}: expected {expected}, got {got!r}")
+
+    def unknown(self, prefix: str, table: dict[str, Any], known: set[str]) -> None:
+        for k in table:
+            if k not in known:
+                near = difflib.get_close_matches(k, sorted(known), n=1)
+                hint = f" (did you mean {near[0]!r}?)" if near else ""
+                self.items.append(f"{prefix}{k}: unknown key{hint}")
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _matrix(value: Any, key: str, problems: _Problems) -> F64 | None:
+    ok = (
+        isinstance(value, list)
+        and len(value) == 4
+        and all(isinstance(r, list) and len(r) == 4 and all(_is_number(x) for x in r) for r in value)
+    )
+    if not ok:
+        problems.add(key, "a 4x4 row-major nested list of numbers", value)
+        return None
+    T = np.array(value, dtype=np.float64)
+    if not transforms.is_rigid(T, tol=1e-4):
+        problems.add(key, "a rigid transform (orthonormal rotation, det +1, last row 0 0 0 1)", value)
+        return None
+    # Re-orthonormalise what passed the 1e-4 check so that downstream maths is exact.
+    U, _, Vt = np.linalg.svd(T[:3, :3])
+    T[:3, :3] = U @ Vt
+    return T
+
+
+def _camera(i: int, table: Any, problems: _Problems) -> CameraConfig | None:
+    key = f"cameras[{i}]"
+    if not isinstance(table, dict):
+        problems.add(key, "a table", table)
+        return None
+    problems.unknown(f"{key}.", table, _CAMERA_KEYS)
+    name = table.get("name")
+    if not isinstance(name, str) or not name:
+        problems.add(f"{key}.name", "a non-empty string", name)
+    if "to_world" not in table:
+        problems.add(f"{key}.to_world", "a 4x4 camera-to-world transform", None)
+        T = None
+    else:
+        T = _matrix(table["to_world"], f"{key}.to_world", problems)
+    source = table.get("source", "sim")
+    if source not in _SOURCES:
+        problems.add(f"{key}.source", f"one of {', '.join(_SOURCES)}", source)
+    intr = None
+    if "intrinsics" in table:
+        raw = table["intrinsics"]
+        if not isinstance(raw, dict):
+            problems.add(f"{key}.intrinsics", "a table with width, height, fx, fy, cx, cy", raw)
+        else:
+            problems.unknown(f"{key}.intrinsics.", raw, _INTRINSICS_KEYS)
+            vals = {}
+            for k in sorted(_INTRINSICS_KEYS):
+                v = raw.get(k)
+                if not _is_number(v) or v <= 0:
+                    problems.add(f"{key}.intrinsics.{k}", "a positive number", v)
+                else:
+                    vals[k] = v
+            if len(vals) == len(_INTRINSICS_KEYS):
+                intr = Intrinsics(
+                    int(vals["width"]), int(vals["height"]),
+                    float(vals["fx"]), float(vals["fy"]), float(vals["cx"]), float(vals["cy"]),
+                )  # fmt: skip
+    if not isinstance(name, str) or not name or T is None or source not in _SOURCES:
+        return None
+    return CameraConfig(name, T, str(source), intr)
+
+
+def _fusion(raw: Any, problems: _Problems) -> FusionParams:
+    if not isinstance(raw, dict):
+        problems.add("fusion", "a table", raw)
+        return preset("improved")
+    problems.unknown("fusion.", raw, _FUSION_FIELDS | {"lengths"})
+    mode = raw.get("mode", "improved")
+    if mode not in MODES:
+        problems.add("fusion.mode", f"one of {', '.join(MODES)}", mode)
+        mode = "improved"
+    base = preset(mode)
+    overrides: dict[str, Any] = {}
+    for f in fields(FusionParams):
+        if f.name in ("mode", "lengths") or f.name not in raw:
+            continue
+        v = raw[f.name]
+        default = getattr(base, f.name)
+        if isinstance(default, bool):
+            if not isinstance(v, bool):
+                problems.add(f"fusion.{f.name}", "true or false", v)
+                continue
+        elif isinstance(default, int | float):
+            if not _is_number(v) or v < 0:
+                problems.add(f"fusion.{f.name}", "a non-negative number", v)
+                continue
+            v = type(default)(v)
+        elif isinstance(default, str) and f.name == "axis_gate":
+            if v not in ("vector_part", "axis_tip"):
+                problems.add("fusion.axis_gate", "'vector_part' or 'axis_tip'", v)
+                continue
+        overrides[f.name] = v
+    for name in ("tick_hz", "staleness_s"):
+        if name in overrides and overrides[name] <= 0:
+            problems.add(f"fusion.{name}", "a positive number", overrides[name])
+            del overrides[name]
+    lengths = base.lengths
+    if "lengths" in raw:
+        lt = raw["lengths"]
+        if not isinstance(lt, dict):
+            problems.add("fusion.lengths", "a table", lt)
+        else:
+            problems.unknown("fusion.lengths.", lt, _LENGTH_FIELDS | {"preset"})
+            if lt.get("preset") == "paper":
+                lengths = LengthCaptureParams.paper()
+            elif "preset" in lt:
+                problems.add("fusion.lengths.preset", "'paper' or absent", lt["preset"])
+            lo: dict[str, Any] = {}
+            for k in ("window",):
+                if k in lt:
+                    if not isinstance(lt[k], int) or isinstance(lt[k], bool) or lt[k] < 2:
+                        problems.add(f"fusion.lengths.{k}", "an integer >= 2", lt[k])
+                    else:
+                        lo[k] = lt[k]
+            for k in ("max_ratio_std_sum", "max_ratio"):
+                if k in lt:
+                    if not _is_number(lt[k]) or lt[k] <= 0:
+                        problems.add(f"fusion.lengths.{k}", "a positive number", lt[k])
+                    else:
+                        lo[k] = float(lt[k])
+            if "ratio_check" in lt:
+                if lt["ratio_check"] not in ("mean", "every"):
+                    problems.add("fusion.lengths.ratio_check", "'mean' or 'every'", lt["ratio_check"])
+                else:
+                    lo["ratio_check"] = lt["ratio_check"]
+            if "robust" in lt:
+                if not isinstance(lt["robust"], bool):
+                    problems.add("fusion.lengths.robust", "true or false", lt["robust"])
+                else:
+                    lo["robust"] = lt["robust"]
+            lengths = replace(lengths, **lo)
+    return replace(base, lengths=lengths, **overrides)
+
+
+def parse_config(data: dict[str, Any], source: str, path: Path | None = None) -> CellConfig:
+    """Validate a parsed TOML document; raises :class:`ConfigError` listing every problem."""
+    problems = _Problems()
+    problems.unknown("", data, _TOP_KEYS)
+    cell = data.get("cell", {})
+    name = "cell"
+    if not isinstance(cell, dict):
+        problems.add("cell", "a table", cell)
+    else:
+        problems.unknown("cell.", cell, _CELL_KEYS)
+        name = cell.get("name", "cell")
+        if not isinstance(name, str) or not name or "/" in name or "*" in name:
+            problems.add("cell.name", "a non-empty string without '/' or '*'", name)
+    raw_cams = data.get("cameras")
+    cams: list[CameraConfig] = []
+    if not isinstance(raw_cams, list) or not raw_cams:
+        problems.add("cameras", "at least one [[cameras]] table", raw_cams)
+    else:
+        for i, t in enumerate(raw_cams):
+            c = _camera(i, t, problems)
+            if c is not None:
+                cams.append(c)
+        names = [c.name for c in cams]
+        for n in sorted({n for n in names if names.count(n) > 1}):
+            problems.add("cameras", "unique camera names", n)
+    fusion = _fusion(data.get("fusion", {}), problems)
+    sim = data.get("sim", {})
+    if not isinstance(sim, dict):
+        problems.add("sim", "a table", sim)
+        sim = {}
+    else:
+        problems.unknown("sim.", sim, _SIM_KEYS)
+    if problems.items:
+        raise ConfigError(source, problems.items)
+    return CellConfig(str(name), tuple(cams), fusion, path, dict(sim))
+
+
+def load_config(path: Path) -> CellConfig:
+    """Read and validate a cell config file."""
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise ConfigError(str(path), [f"cannot read the file: {e.strerror}"]) from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(str(path), [f"not valid TOML: {e}"]) from None
+    return parse_config(data, str(path), path)

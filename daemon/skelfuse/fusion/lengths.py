@@ -1,0 +1,103 @@
+"""Nominal link-length capture per camera (Sec. 2.3).
+
+Each frame's link lengths are divided by the spine length. Once ``window`` frames are in,
+the lengths are captured when the sum over links of the ratios' standard deviation over
+the window is under ``max_ratio_std_sum`` and the ratios are under ``max_ratio``; the
+nominal lengths are then the mean lengths over the window.
+
+The paper's thresholds (``LengthCaptureParams.paper()``) do not converge under
+realistic depth noise: about 1 cm at 1.2 m gives each link length a spread of 1.5-2 cm,
+each ratio a std of about 0.05 and their sum over seven ratios about 0.35, three times
+the paper's 0.1; and a single occluded or mis-placed joint (the wall behind the person
+read as the wrist) throws the plain std far off for the whole window. The defaults
+therefore use robust statistics (the spread is 1.4826 x the median absolute deviation,
+the centre is the median, nominal lengths are the median over the window) and a sum
+threshold of 0.5; ``docs/fusion.md`` gives the measured convergence times. The ratio
+check applies to the window's centre ratio by default (``ratio_check = "mean"``): a
+single noisy upper-arm ratio (nominal 0.85) crosses 1 now and then; ``"every"`` is the
+literal per-frame form.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from skelfuse.skeleton import Link
+
+F64 = NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class LengthCaptureParams:
+    """Thresholds of the length capture."""
+
+    window: int = 20
+    """Frames in the window (paper: 20)."""
+    max_ratio_std_sum: float = 0.5
+    """Sum over links of the spread of length / spine length over the window (paper: 0.1)."""
+    max_ratio: float = 1.0
+    """Ratios must be under this (paper: 1, the spine being the longest link)."""
+    ratio_check: str = "mean"
+    """``"mean"``: the window's centre ratio of each link; ``"every"``: every frame's ratio."""
+    robust: bool = True
+    """Median and 1.4826 x MAD instead of mean and std (paper: mean and std)."""
+
+    @staticmethod
+    def paper() -> LengthCaptureParams:
+        """The thresholds as published (Sec. 2.3)."""
+        return LengthCaptureParams(max_ratio_std_sum=0.1, ratio_check="every", robust=False)
+
+
+class LengthCapture:
+    """Collects one camera's link lengths until they are stable; then holds the nominal ones."""
+
+    def __init__(self, params: LengthCaptureParams) -> None:
+        self.params = params
+        self._window: deque[F64] = deque(maxlen=params.window)
+        self.nominal: F64 | None = None
+        """``(L,)`` metres once captured, else None."""
+        self.last_std_sum = float("inf")
+        """The last window's sum of ratio standard deviations (for progress display)."""
+
+    def reset(self) -> None:
+        """Forget everything: a new person may be in view."""
+        self._window.clear()
+        self.nominal = None
+        self.last_std_sum = float("inf")
+
+    @property
+    def frames(self) -> int:
+        """Complete frames collected in the current window."""
+        return len(self._window)
+
+    def push(self, lengths: F64) -> bool:
+        """Add one frame's ``(L,)`` lengths (frames with a missing link are not counted).
+
+        Returns True when the lengths have been captured (now or before).
+        """
+        if self.nominal is not None:
+            return True
+        if not np.all(np.isfinite(lengths)) or lengths[Link.SPINE] <= 0.0:
+            return False
+        self._window.append(lengths)
+        p = self.params
+        if len(self._window) < p.window:
+            return False
+        win = np.array(self._window)
+        ratios = win / win[:, Link.SPINE : Link.SPINE + 1]
+        others = ratios[:, np.arange(win.shape[1]) != Link.SPINE]
+        if p.robust:
+            centre = np.median(others, axis=0)
+            spread = 1.4826 * np.median(np.abs(others - centre), axis=0)
+        else:
+            centre, spread = others.mean(axis=0), others.std(axis=0)
+        self.last_std_sum = float(spread.sum())
+        checked = centre if p.ratio_check == "mean" else others
+        if self.last_std_sum < p.max_ratio_std_sum and bool(np.all(checked < p.max_ratio)):
+            self.nominal = np.median(win, axis=0) if p.robust else win.mean(axis=0)
+            return True
+        return False

@@ -1,0 +1,84 @@
+"""Every threshold of the fusion, with the paper's values as defaults, and the two modes."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Literal
+
+from skelfuse.fusion.filters import decay_rate_from_step
+from skelfuse.fusion.lengths import LengthCaptureParams
+
+Mode = Literal["paper", "improved"]
+MODES: tuple[Mode, ...] = ("paper", "improved")
+DEFAULT_MODE: Mode = "improved"
+
+
+@dataclass(frozen=True, slots=True)
+class FusionParams:
+    """Parameters of :class:`skelfuse.fusion.fuser.Fuser`; units in the field names."""
+
+    mode: Mode = "paper"
+    """Which preset these came from (informational)."""
+    tick_hz: float = 30.0
+    """Fixed fusion tick on which the filters run (the paper's cameras ran at 30 Hz)."""
+    staleness_s: float = 0.100
+    """A camera is used only if its newest frame is younger than this (Fig. 6)."""
+    length_gate: float = 0.5
+    """A link is a candidate only if |l_fused - l_camera| < length_gate * l_fused (Fig. 6)."""
+    max_angle_rate_rad_s: float = 20.0
+    """Gate on the rate of theta (Eq. 15) between a camera's successive frames."""
+    max_axis_rate_per_s: float = 10.0
+    """Gate on the axis quantity's rate between a camera's successive frames (1/s)."""
+    axis_gate: Literal["vector_part", "axis_tip"] = "vector_part"
+    """``axis_tip``: the paper's tip speed of the unit axis m (ill-defined for a link near
+    its reference axis, where noise makes it explode); ``vector_part``: the rate of the
+    quaternion's vector part sin(theta/2) m, which is m's tip speed scaled by sin(theta/2)
+    and stays well-defined (it goes to 0) where m does not."""
+    butterworth_order: int = 2
+    butterworth_cutoff_ratio: float = 0.25
+    """Cutoff as a fraction of the tick rate (Sec. 2.5)."""
+    alpha: float = 0.5
+    beta: float = 0.1
+    gamma: float = 0.001
+    decay_rate_per_s: float = decay_rate_from_step(0.3, 30.0)
+    """Decay of velocity and acceleration per second: the paper's delta = 0.3 per 30 Hz step."""
+    lengths: LengthCaptureParams = field(default_factory=LengthCaptureParams)
+    lost_timeout_s: float = 2.0
+    """Person unseen this long: forget the link lengths, capture again (may be someone else)."""
+    # --- improved mode ---------------------------------------------------------------
+    root_from_all_joints: bool = False
+    """Place the chain from every well-seen joint of every fresh camera (robust mean) instead
+    of the pelvis of the camera with the smallest depth step (the paper's future work)."""
+    outlier_gate_m: float = 0.0
+    """Reject a camera's joint farther than this from the predicted skeleton when another
+    camera agrees with the prediction (an occluder in front, a joint placed beside it);
+    0 turns it off."""
+    blend_angle_rad: float = 0.0
+    """Average the candidates within this angle of the closest one instead of picking one;
+    0 picks as in Fig. 6."""
+    use_confidence: bool = False
+    """Weight candidates and root estimates by the tracker's per-joint confidence."""
+    root_filter: bool = False
+    """Smooth the root position with the same alpha-beta-gamma filter as the links."""
+
+
+PAPER = FusionParams()
+IMPROVED = replace(
+    PAPER,
+    mode="improved",
+    length_gate=0.2,
+    root_from_all_joints=True,
+    outlier_gate_m=0.25,
+    blend_angle_rad=0.35,
+    use_confidence=True,
+    root_filter=True,
+)
+
+
+def preset(mode: Mode) -> FusionParams:
+    """The parameters of a mode."""
+    if mode == "paper":
+        return PAPER
+    if mode == "improved":
+        return IMPROVED
+    raise ValueError(f"unknown fusion mode {mode!r}; expected one of {', '.join(MODES)}")

@@ -1,0 +1,1 @@
+"""Quaternions, rigid transforms and camera calibration: pure numpy, no I/O."""

@@ -1,0 +1,187 @@
+"""What one camera saw in one frame, and one fused frame: the values and their JSON lines.
+
+The line formats are documented in ``docs/formats.md``. Parsing is strict: every problem
+raises :class:`~skelfuse.errors.InputError` naming the source, the line and the field.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from typing import IO, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from skelfuse.errors import InputError
+from skelfuse.skeleton import JOINT_BY_KEY, N_JOINTS, Joint, Link
+
+F64 = NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class Observation:
+    """One camera frame after tracking and lifting."""
+
+    t: float
+    """Capture time, seconds on the cell's shared clock (Unix time in daemon recordings)."""
+    camera: str
+    """Name of the camera in the cell config."""
+    joints: F64
+    """``(J, 3)`` float64, metres, camera frame (x right, y down, z forward); NaN = not seen."""
+    depth_step: float | None = None
+    """Sec. 2.6 score: largest depth step (m) along the hip and hip-shoulder lines; None = unknown."""
+    confidence: F64 | None = None
+    """``(J,)`` tracker confidence 0..1 per joint, NaN where not given; None = not given."""
+
+
+@dataclass(frozen=True, slots=True)
+class FusedFrame:
+    """The fused skeleton after one observation was consumed."""
+
+    t: float
+    """Time of the observation just consumed (s)."""
+    valid: bool
+    """False until link lengths are captured and whenever no skeleton can be vouched for."""
+    joints: F64
+    """``(J, 3)`` float64, metres, world frame; NaN for joints not produced."""
+    q: F64
+    """``(L, 4)`` link quaternions (w, x, y, z) rotating each link's reference axis onto it."""
+    lengths: F64
+    """``(L,)`` fused link lengths, metres (NaN until captured)."""
+    sources: tuple[str, ...]
+    """Per link: the camera whose quaternion was used, or ``extrapolated``."""
+    root_source: str
+    """The camera whose pelvis placed the chain, ``joints`` (all cameras), or ``extrapolated``."""
+
+
+def _number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def parse_observation(
+    text: str, source: str, line: int, cameras: Sequence[str] | None = None
+) -> Observation:
+    """Parse one observation line; ``cameras`` (if given) are the names the config knows."""
+    try:
+        obj = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise InputError(source, f"not JSON ({e.msg} at column {e.colno})", line) from None
+    if not isinstance(obj, dict):
+        raise InputError(source, f"expected a JSON object, got {type(obj).__name__}", line)
+
+    def bad(field: str, expected: str, got: Any) -> InputError:
+        return InputError(source, f"field {field!r}: expected {expected}, got {got!r}", line)
+
+    t = obj.get("t")
+    if not _number(t) or not math.isfinite(t):
+        raise bad("t", "a finite number of seconds", t)
+    cam = obj.get("camera")
+    if not isinstance(cam, str):
+        raise bad("camera", "a camera name (string)", cam)
+    if cameras is not None and cam not in cameras:
+        raise bad("camera", f"one of the config's cameras ({', '.join(cameras)})", cam)
+    raw = obj.get("joints")
+    if not isinstance(raw, dict):
+        raise bad("joints", "an object from joint name to [x, y, z] or null", raw)
+    joints = np.full((N_JOINTS, 3), np.nan)
+    for name, value in raw.items():
+        joint = JOINT_BY_KEY.get(name)
+        if joint is None:
+            raise bad(f"joints.{name}", f"a joint name ({', '.join(JOINT_BY_KEY)})", name)
+        if value is None:
+            continue
+        if (
+            not isinstance(value, list)
+            or len(value) != 3
+            or not all(_number(x) and math.isfinite(x) for x in value)
+        ):
+            raise bad(f"joints.{name}", "[x, y, z] of finite numbers (metres) or null", value)
+        joints[joint] = value
+    depth_step = obj.get("depth_step")
+    if depth_step is not None and (
+        not _number(depth_step) or not math.isfinite(depth_step) or depth_step < 0
+    ):
+        raise bad("depth_step", "a non-negative finite number of metres or absent", depth_step)
+    conf_raw = obj.get("confidence")
+    confidence = None
+    if conf_raw is not None:
+        if not isinstance(conf_raw, dict):
+            raise bad("confidence", "an object from joint name to 0..1", conf_raw)
+        confidence = np.full(N_JOINTS, np.nan)
+        for name, value in conf_raw.items():
+            joint = JOINT_BY_KEY.get(name)
+            if joint is None:
+                raise bad(f"confidence.{name}", "a joint name", name)
+            if not _number(value) or not 0.0 <= value <= 1.0:
+                raise bad(f"confidence.{name}", "a number in [0, 1]", value)
+            confidence[joint] = value
+    return Observation(
+        t=float(t),
+        camera=cam,
+        joints=joints,
+        depth_step=None if depth_step is None else float(depth_step),
+        confidence=confidence,
+    )
+
+
+def _vec(p: F64) -> list[float] | None:
+    return None if not np.all(np.isfinite(p)) else [round(float(x), 6) for x in p]
+
+
+def observation_to_json(obs: Observation) -> str:
+    """One observation as a JSON line (no newline)."""
+    obj: dict[str, Any] = {
+        "t": round(obs.t, 6),
+        "camera": obs.camera,
+        "joints": {j.key: _vec(obs.joints[j]) for j in Joint},
+    }
+    if obs.depth_step is not None:
+        obj["depth_step"] = round(obs.depth_step, 6)
+    if obs.confidence is not None:
+        obj["confidence"] = {
+            j.key: round(float(obs.confidence[j]), 4)
+            for j in Joint
+            if np.isfinite(obs.confidence[j])
+        }
+    return json.dumps(obj, separators=(",", ":"))
+
+
+def fused_to_dict(frame: FusedFrame) -> dict[str, Any]:
+    """A fused frame as the JSON object of ``docs/formats.md``."""
+    joints: dict[str, list[float]] = {}
+    links: dict[str, Any] = {}
+    if frame.valid:
+        for j in Joint:
+            v = _vec(frame.joints[j])
+            if v is not None:
+                joints[j.key] = v
+        for link in Link:
+            links[link.key] = {
+                "q": [round(float(x), 7) for x in frame.q[link]],
+                "length": round(float(frame.lengths[link]), 6),
+                "source": frame.sources[link],
+            }
+    return {"t": round(frame.t, 6), "valid": frame.valid, "joints": joints, "links": links}
+
+
+def read_observations(
+    stream: IO[str], source: str, cameras: Sequence[str] | None = None
+) -> Iterator[Observation]:
+    """Observations of a JSON-lines stream in file order; a camera's time must not go back."""
+    last_t: dict[str, float] = {}
+    for n, text in enumerate(stream, start=1):
+        if not text.strip():
+            raise InputError(source, "empty line: expected one JSON object per line", n)
+        obs = parse_observation(text, source, n, cameras)
+        prev = last_t.get(obs.camera)
+        if prev is not None and obs.t < prev:
+            raise InputError(
+                source,
+                f"field 't': camera {obs.camera!r} went back in time ({obs.t} after {prev})",
+                n,
+            )
+        last_t[obs.camera] = obs.t
+        yield obs
