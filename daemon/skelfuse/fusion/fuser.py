@@ -54,6 +54,7 @@ class _Track:
         self.t = -math.inf
         self.joints: F64 = np.full((N_JOINTS, 3), np.nan)
         self.q: F64 = np.full((N_LINKS, 4), np.nan)
+        self.theta: F64 = np.full(N_LINKS, np.nan)
         self.lengths: F64 = np.full(N_LINKS, np.nan)
         self.rates_ok: BOOL = np.zeros(N_LINKS, dtype=bool)
         self.depth_step = math.inf
@@ -119,6 +120,8 @@ class Fuser:
             raise ValueError(f"unknown camera {obs.camera!r}; known: {', '.join(self._tracks)}")
         if obs.t < tr.t:
             raise ValueError(f"camera {obs.camera!r} went back in time: {obs.t} after {tr.t}")
+        if self.lengths is not None and obs.t - self._last_seen > self.params.lost_timeout_s:
+            self.reset()  # the person was gone too long: whoever comes next is measured anew
         self._update_track(tr, obs)
         self._advance(obs.t)
         return FusedFrame(
@@ -135,17 +138,16 @@ class Fuser:
         p = self.params
         world = derive_joints(obs.joints @ tr.R.T + tr.p)
         q, lengths = kinematics.inverse(world)
+        theta = quaternion.angle_from_reference(q)
         finite = np.isfinite(lengths)
         dt = obs.t - tr.t
         if 0.0 < dt <= 4.0 * p.staleness_s:
             # Gates from this camera's own successive frames (Sec. 2.4).
-            theta_rate = np.abs(
-                quaternion.angle_from_reference(q) - quaternion.angle_from_reference(tr.q)
-            )
+            theta_rate = np.abs(theta - tr.theta)
             if p.axis_gate == "vector_part":
-                axis_step = np.linalg.norm(q[:, 1:] - tr.q[:, 1:], axis=-1)
+                axis_step = quaternion.norm(q[:, 1:] - tr.q[:, 1:])
             else:
-                axis_step = np.linalg.norm(quaternion.axis(q) - quaternion.axis(tr.q), axis=-1)
+                axis_step = quaternion.norm(quaternion.axis(q) - quaternion.axis(tr.q))
             with np.errstate(invalid="ignore"):
                 ok = (theta_rate < p.max_angle_rate_rad_s * dt) & (
                     axis_step < p.max_axis_rate_per_s * dt
@@ -154,7 +156,7 @@ class Fuser:
         else:
             tr.rates_ok = finite
         tr.t = obs.t
-        tr.joints, tr.q, tr.lengths = world, q, lengths
+        tr.joints, tr.q, tr.lengths, tr.theta = world, q, lengths, theta
         tr.depth_step = math.inf if obs.depth_step is None else obs.depth_step
         if obs.confidence is not None and p.use_confidence:
             tr.confidence = np.where(np.isfinite(obs.confidence), obs.confidence, 1.0)
@@ -205,7 +207,7 @@ class Fuser:
                 return
             prev = np.where(ok[order[first[0]], :, None], q[order[first[0]]], q[order].mean(0))
             prev = np.nan_to_num(prev, nan=0.0)
-            prev[:, 0] = np.where(np.linalg.norm(prev, axis=-1) < 1e-9, 1.0, prev[:, 0])
+            prev[:, 0] = np.where(quaternion.norm(prev) < 1e-9, 1.0, prev[:, 0])
             prev = quaternion.normalize(prev)
         # Fig. 6: candidate closest to the previous fused quaternion, q ~ -q.
         d_plus = np.abs(q - prev).sum(axis=-1)
@@ -245,7 +247,7 @@ class Fuser:
         if gate <= 0.0 or not self._valid or len(fresh) < 2:
             return seen
         pred = self._joints
-        d = np.stack([np.linalg.norm(tr.joints - pred, axis=1) for tr in fresh])
+        d = quaternion.norm(np.stack([tr.joints for tr in fresh]) - pred)
         # Hips are not predicted: they follow the pelvis they are derived from.
         d[:, Joint.LEFT_HIP] = d[:, Joint.PELVIS]
         d[:, Joint.RIGHT_HIP] = d[:, Joint.PELVIS]
@@ -277,19 +279,15 @@ class Fuser:
         tr_root = fresh[by_step[0]] if by_step else None
         root: F64 | None = None
         if p.root_from_all_joints:
-            est = []
-            wts = []
-            for i, tr in enumerate(fresh):
-                sel = _CHAIN_JOINTS[joint_ok[i, _CHAIN_JOINTS]]
-                est.append(tr.joints[sel] - offsets[sel])
-                wts.append(tr.confidence[sel])
-            e = np.concatenate(est)
-            if e.shape[0] > 0:
-                w = np.concatenate(wts)
+            ok = joint_ok[:, _CHAIN_JOINTS]
+            if ok.any():
+                stack = np.stack([tr.joints[_CHAIN_JOINTS] for tr in fresh])
+                e = (stack - offsets[_CHAIN_JOINTS])[ok]  # each seen joint's vote for the pelvis
+                w = np.stack([tr.confidence[_CHAIN_JOINTS] for tr in fresh])[ok]
                 med = np.median(e, axis=0)
-                near = np.linalg.norm(e - med, axis=1) < 0.10
+                near = quaternion.norm(e - med) < 0.10
                 if near.any():
-                    root = (w[near, None] * e[near]).sum(0) / max(w[near].sum(), 1e-9)
+                    root = (w[near, None] * e[near]).sum(0) / max(float(w[near].sum()), 1e-9)
                     self._root_source = ROOT_FROM_JOINTS
         elif tr_root is not None:
             root = tr_root.joints[Joint.PELVIS].copy()  # smallest maximum depth step

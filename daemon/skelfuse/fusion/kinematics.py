@@ -32,16 +32,48 @@ def inverse(joints: F64) -> tuple[F64, F64]:
     its direction (Eqs. 10-15 with the sign fixed). A link with a NaN end is NaN.
     """
     v = link_vectors(joints)
-    lengths: F64 = np.linalg.norm(v, axis=-1)
-    finite = np.isfinite(lengths)
-    q = quaternion.from_two_vectors(LINK_REFERENCE_AXIS, np.where(finite[..., None], v, 1.0))
-    q = np.where(finite[..., None], q, np.nan)
+    lengths: F64 = quaternion.norm(v)
+    # Every reference axis is +z or -z (s = +-1), so q = (|v| + s v_z, -s v_y, s v_x, 0)
+    # normalised: the half-angle form of from_two_vectors with r = (0, 0, s).
+    s = _REF_SIGN
+    q = np.empty(v.shape[:-1] + (4,))
+    q[..., 0] = lengths + s * v[..., 2]
+    q[..., 1] = -s * v[..., 1]
+    q[..., 2] = s * v[..., 0]
+    q[..., 3] = 0.0
+    qn = quaternion.norm(q)
+    bad = ~(qn > 1e-9 * np.maximum(lengths, 1e-12))  # opposite the reference, zero, or NaN
+    q /= np.where(bad, 1.0, qn)[..., None]
+    if np.any(bad & np.isfinite(lengths)):
+        q[bad] = quaternion.from_two_vectors(np.broadcast_to(LINK_REFERENCE_AXIS, v.shape)[bad], v[bad])
+    q[~np.isfinite(lengths)] = np.nan
     return q, lengths
+
+
+_REF_SIGN: F64 = LINK_REFERENCE_AXIS[:, 2].copy()
+assert np.all(np.abs(LINK_REFERENCE_AXIS[:, :2]) == 0.0) and np.all(np.abs(_REF_SIGN) == 1.0)
 
 
 def directions(q: F64) -> F64:
     """Unit link directions v_i = q_i r_i q_i^-1 (Eq. 20), ``(..., L, 3)``."""
     return quaternion.rotate(q, np.broadcast_to(LINK_REFERENCE_AXIS, q.shape[:-1] + (3,)))
+
+
+def _path_matrix() -> F64:
+    """``(J, L)``: 1 where link l lies on the chain from the pelvis to joint j, NaN rows for
+    joints off the chain, so that offsets = A @ (l_i v_i) walks Eq. 19 in one product."""
+    A = np.zeros((N_JOINTS, N_LINKS))
+    on_chain = np.zeros(N_JOINTS, dtype=bool)
+    on_chain[Joint.PELVIS] = True
+    for link in CHAIN_ORDER:
+        A[LINK_DISTAL[link]] = A[LINK_PROXIMAL[link]]
+        A[LINK_DISTAL[link], link] = 1.0
+        on_chain[LINK_DISTAL[link]] = True
+    A[~on_chain] = np.nan
+    return A
+
+
+_PATH = _path_matrix()
 
 
 def offsets_from_pelvis(q: F64, lengths: F64) -> F64:
@@ -51,10 +83,7 @@ def offsets_from_pelvis(q: F64, lengths: F64) -> F64:
     joints not on the chain (the hips) are NaN.
     """
     v = directions(q) * lengths[:, None]
-    out = np.full((N_JOINTS, 3), np.nan)
-    out[Joint.PELVIS] = 0.0
-    for link in CHAIN_ORDER:
-        out[LINK_DISTAL[link]] = out[LINK_PROXIMAL[link]] + v[link]
+    out: F64 = _PATH @ v
     return out
 
 

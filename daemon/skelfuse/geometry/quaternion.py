@@ -15,10 +15,23 @@ F64 = NDArray[np.float64]
 _EPS = 1e-12
 
 
+def cross(a: F64, b: F64) -> F64:
+    """Cross product of ``(..., 3)`` vectors (np.cross is several times slower on small arrays)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
+def norm(v: F64) -> F64:
+    """Euclidean norm over the last axis."""
+    out: F64 = np.sqrt(np.einsum("...i,...i->...", v, v))
+    return out
+
+
 def multiply(a: F64, b: F64) -> F64:
     """Hamilton product ``a * b`` of ``(..., 4)`` quaternions."""
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
     return np.stack(
         [
             aw * bw - ax * bx - ay * by - az * bz,
@@ -37,10 +50,12 @@ def conjugate(q: F64) -> F64:
 
 def normalize(q: F64) -> F64:
     """Scale ``(..., 4)`` quaternions to unit norm (the identity where the norm is 0)."""
-    n = np.linalg.norm(q, axis=-1, keepdims=True)
-    identity = np.zeros_like(q)
-    identity[..., 0] = 1.0
-    return np.where(n > _EPS, q / np.maximum(n, _EPS), identity)
+    n = norm(q)[..., None]
+    out: F64 = q / np.maximum(n, _EPS)
+    small = n[..., 0] <= _EPS
+    if np.any(small):
+        out[small] = [1.0, 0.0, 0.0, 0.0]
+    return out
 
 
 def rotate(q: F64, v: F64) -> F64:
@@ -48,8 +63,9 @@ def rotate(q: F64, v: F64) -> F64:
     w = q[..., :1]
     u = q[..., 1:]
     # q v q* = v + 2 w (u x v) + 2 u x (u x v), the expanded form of Eq. 20.
-    uv = np.cross(u, v)
-    return v + 2.0 * (w * uv + np.cross(u, uv))
+    uv = cross(u, v)
+    out: F64 = v + 2.0 * (w * uv + cross(u, uv))
+    return out
 
 
 def from_two_vectors(reference: F64, v: F64) -> F64:
@@ -61,17 +77,18 @@ def from_two_vectors(reference: F64, v: F64) -> F64:
     fixed one is taken so the result is deterministic. ``reference`` ``(..., 3)`` and ``v``
     ``(..., 3)`` broadcast; v needs no normalising (a zero v gives the identity).
     """
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    n = norm(v)[..., None]
     d = v / np.maximum(n, _EPS)
-    cross = np.cross(reference, d)
-    dot = np.sum(reference * d, axis=-1, keepdims=True)
+    ref = np.broadcast_to(reference, d.shape)
+    rxd = cross(ref, d)
+    dot = np.einsum("...i,...i->...", ref, d)[..., None]
     # Half-angle form: q = (1 + r.d, r x d) / norm, stable except at r.d = -1.
-    q = np.concatenate([1.0 + dot, cross], axis=-1)
+    q = np.concatenate([1.0 + dot, rxd], axis=-1)
     opposite = (1.0 + dot[..., 0]) < 1e-9
     if np.any(opposite):
-        ref = np.broadcast_to(reference, d.shape)[opposite]
-        helper = np.where(np.abs(ref[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
-        axis = np.cross(ref, helper)
+        r_opp = ref[opposite]
+        helper = np.where(np.abs(r_opp[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+        axis = cross(r_opp, helper)
         axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
         q[opposite] = np.concatenate([np.zeros((axis.shape[0], 1)), axis], axis=-1)
     zero = n[..., 0] < _EPS
@@ -82,20 +99,23 @@ def from_two_vectors(reference: F64, v: F64) -> F64:
 
 def angle_from_reference(q: F64) -> F64:
     """theta of Eq. 15: the rotation angle of unit quaternions, in [0, pi]."""
-    return 2.0 * np.arctan2(np.linalg.norm(q[..., 1:], axis=-1), np.abs(q[..., 0]))
+    out: F64 = 2.0 * np.arctan2(norm(q[..., 1:]), np.abs(q[..., 0]))
+    return out
 
 
 def axis(q: F64) -> F64:
     """The unit rotation axis m of Eq. 12 (zero where the rotation is the identity)."""
     s = q[..., 1:] * np.sign(np.where(q[..., :1] < 0, -1.0, 1.0))
-    n = np.linalg.norm(s, axis=-1, keepdims=True)
-    return np.where(n > 1e-9, s / np.maximum(n, 1e-9), 0.0)
+    n = norm(s)[..., None]
+    out: F64 = np.where(n > 1e-9, s / np.maximum(n, 1e-9), 0.0)
+    return out
 
 
 def align_sign(q: F64, reference: F64) -> F64:
     """Flip each quaternion to the hemisphere of ``reference`` (q and -q are one rotation)."""
     s = np.sum(q * reference, axis=-1, keepdims=True)
-    return np.where(s < 0.0, -q, q)
+    out: F64 = np.where(s < 0.0, -q, q)
+    return out
 
 
 def angle_between(a: F64, b: F64) -> F64:
@@ -106,7 +126,7 @@ def angle_between(a: F64, b: F64) -> F64:
 
 def to_matrix(q: F64) -> F64:
     """``(..., 4)`` unit quaternions -> ``(..., 3, 3)`` rotation matrices."""
-    w, x, y, z = np.moveaxis(q, -1, 0)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     return np.stack(
         [
             np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),

@@ -1,0 +1,113 @@
+"""The ``skelfuse`` command as a real process: fuse, check-config, sim, calibrate, live."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from skelfuse.calibrate import transform_error
+from skelfuse.config import load_config
+from skelfuse.sim.cell import default_cameras
+
+ROOT = Path(__file__).resolve().parents[2]
+CONFIG = ROOT / "config" / "skelfuse.toml"
+
+
+def skelfuse(*args: str, timeout: float = 300.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "skelfuse", *args], capture_output=True, text=True, timeout=timeout
+    )
+
+
+def test_help_lists_the_subcommands():
+    r = skelfuse("--help")
+    assert r.returncode == 0
+    for cmd in ("fuse", "calibrate", "bench", "live", "sim", "check-config"):
+        assert cmd in r.stdout
+
+
+def test_sim_then_fuse_gives_one_line_per_observation(tmp_path):
+    obs, truth = tmp_path / "obs.jsonl", tmp_path / "truth.jsonl"
+    r = skelfuse("sim", "--task", "dynamic", "--out", str(obs), "--truth", str(truth))
+    assert r.returncode == 0, r.stderr
+    out = tmp_path / "fused.jsonl"
+    r = skelfuse("fuse", "--config", str(CONFIG), "--in", str(obs), "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    assert "frames/s" in r.stderr
+    n_in = len(obs.read_text().splitlines())
+    fused = [json.loads(x) for x in out.read_text().splitlines()]
+    assert len(fused) == n_in
+    assert not fused[0]["valid"] and fused[0]["joints"] == {}
+    valid = [f for f in fused if f["valid"]]
+    assert len(valid) > 0.8 * n_in
+    link = valid[-1]["links"]["left_forearm"]
+    assert set(link) == {"q", "length", "source"} and abs(np.linalg.norm(link["q"]) - 1) < 1e-6
+    truths = [json.loads(x) for x in truth.read_text().splitlines()]
+    err = [
+        np.linalg.norm(np.array(f["joints"]["left_wrist"]) - t["joints"]["left_wrist"])
+        for f, t in zip(fused, truths, strict=True)
+        if f["valid"]
+    ]
+    assert np.median(err) < 0.10
+    # the same recording fused twice gives the same bytes
+    out2 = tmp_path / "fused2.jsonl"
+    skelfuse("fuse", "--config", str(CONFIG), "--in", str(obs), "--out", str(out2))
+    assert out.read_bytes() == out2.read_bytes()
+
+
+def test_bad_recording_exits_2_naming_file_line_and_field(tmp_path):
+    obs = tmp_path / "obs.jsonl"
+    obs.write_text('{"t": 1.0, "camera": "left", "joints": {}}\n{"t": 1.1, "camera": "centre", "joints": {}}\n')
+    r = skelfuse("fuse", "--config", str(CONFIG), "--in", str(obs), "--out", str(tmp_path / "o.jsonl"))
+    assert r.returncode == 2
+    assert f"{obs}:2: field 'camera'" in r.stderr
+    assert not (tmp_path / "o.jsonl").exists()  # no half-written output
+
+
+def test_check_config_reports_problems_and_exit_code(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[cell]\nname = "x"\n[[cameras]]\nname = "a"\nto_wrold = 1\n')
+    r = skelfuse("check-config", str(bad))
+    assert r.returncode == 2
+    assert "cameras[0].to_wrold: unknown key (did you mean 'to_world'?)" in r.stderr
+    assert "cameras[0].to_world: expected a 4x4" in r.stderr
+    r = skelfuse("check-config", str(CONFIG))
+    assert r.returncode == 0 and "valid" in r.stdout
+
+
+def test_calibrate_recovers_the_extrinsics_from_a_noisy_recording(tmp_path):
+    obs = tmp_path / "obs.jsonl"
+    r = skelfuse("sim", "--task", "static", "--touches", "1", "--out", str(obs))
+    assert r.returncode == 0, r.stderr
+    # start from a config whose right camera is off by 20 cm and some degrees
+    text = CONFIG.read_text()
+    right_row = "[0.926092360, 0.099838974, -0.363847661, 0.550000000]"
+    assert text.count(right_row) == 1
+    text = text.replace(right_row, "[0.926092360, 0.099838974, -0.363847661, 0.750000000]")
+    start = tmp_path / "start.toml"
+    start.write_text(text)
+    truth = {c.name: c.to_world for c in default_cameras(2)}
+    errs = {}
+    for method in ("least-squares", "three-point"):
+        out = tmp_path / f"{method}.toml"
+        r = skelfuse("calibrate", "--config", str(start), "--in", str(obs), "--out", str(out),
+                     "--method", method)  # fmt: skip
+        assert r.returncode == 0, r.stderr
+        assert "residual RMS" in r.stderr and "matched frames" in r.stderr
+        cal = load_config(out)
+        errs[method] = transform_error(cal.cameras[1].to_world, truth["right"])
+        assert "# The built-in simulated work cell" in out.read_text()  # comments kept
+    rot, trans = errs["least-squares"]
+    assert rot < 1.0 and trans < 0.02, errs
+    assert errs["three-point"][0] > rot  # the paper's method, reported beside it
+
+
+def test_live_prints_a_status_line():
+    r = skelfuse("live", "--config", str(CONFIG), "--seconds", "6", "--speed", "3", timeout=200)
+    assert r.returncode == 0, r.stderr
+    lines = [x for x in r.stdout.splitlines() if "obs/s" in x]
+    assert lines and any("valid" in x and "wrist err" in x for x in lines)

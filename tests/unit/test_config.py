@@ -1,0 +1,71 @@
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from skelfuse.config import load_config, parse_config
+from skelfuse.errors import ConfigError
+from skelfuse.sim.cell import default_cameras
+
+ROOT = Path(__file__).resolve().parents[2]
+EYE = [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]
+
+
+def test_builtin_cell_matches_the_simulator():
+    cfg = load_config(ROOT / "config" / "skelfuse.toml")
+    sim = default_cameras(2)
+    assert [c.name for c in cfg.cameras] == [c.name for c in sim]
+    for c, s in zip(cfg.cameras, sim, strict=True):
+        np.testing.assert_allclose(c.to_world, s.to_world, atol=1e-8)
+    assert cfg.fusion.mode == "improved"
+
+
+def test_minimal_offline_config_is_valid():
+    cfg = parse_config({"cameras": [{"name": "a", "to_world": EYE}]}, "mem")
+    assert cfg.cameras[0].source == "sim" and cfg.fusion.staleness_s == 0.1
+
+
+def test_every_problem_is_reported_at_once_with_dotted_keys():
+    data = {
+        "cell": {"nmae": "x"},
+        "cameras": [
+            {"name": "a", "to_world": [[1, 0], [0, 1]]},
+            {"name": "a", "to_world": EYE, "sorce": "oak"},
+            {"to_world": [[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]},
+        ],
+        "fusion": {"mode": "fast", "staleness_s": "long", "lengths": {"window": 1}},
+    }
+    with pytest.raises(ConfigError) as e:
+        parse_config(data, "cell.toml")
+    msg = str(e.value)
+    for expected in [
+        "cell.nmae: unknown key (did you mean 'name'?)",
+        "cameras[0].to_world: expected a 4x4",
+        "cameras[1].sorce: unknown key (did you mean 'source'?)",
+        "cameras[2].name: expected a non-empty string",
+        "cameras[2].to_world: expected a rigid transform",
+        "fusion.mode: expected one of paper, improved, got 'fast'",
+        "fusion.staleness_s: expected a non-negative number, got 'long'",
+        "fusion.lengths.window: expected an integer >= 2",
+    ]:
+        assert expected in msg, expected
+    assert msg.startswith("cell.toml: ")
+
+
+def test_fusion_overrides_and_paper_lengths():
+    cfg = parse_config(
+        {"cameras": [{"name": "a", "to_world": EYE}],
+         "fusion": {"mode": "paper", "staleness_s": 0.15, "lengths": {"preset": "paper"}}},
+        "mem",
+    )  # fmt: skip
+    assert cfg.fusion.mode == "paper" and cfg.fusion.staleness_s == 0.15
+    assert cfg.fusion.lengths.max_ratio_std_sum == 0.1 and not cfg.fusion.lengths.robust
+
+
+def test_unreadable_and_invalid_toml(tmp_path):
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_config(tmp_path / "missing.toml")
+    p = tmp_path / "bad.toml"
+    p.write_text("[cell\nname=")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_config(p)

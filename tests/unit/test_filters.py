@@ -1,0 +1,52 @@
+import numpy as np
+import pytest
+from scipy import signal
+
+from skelfuse.fusion.filters import (
+    AlphaBetaGammaFilter,
+    StreamingButterworth,
+    decay_per_tick,
+    decay_rate_from_step,
+)
+
+
+def test_streaming_butterworth_matches_scipy_lfilter():
+    rng = np.random.default_rng(0)
+    x = np.cumsum(rng.normal(size=(300, 5)), axis=0)
+    f = StreamingButterworth(5, order=2, cutoff_ratio=0.25)
+    out = np.array([f.step(row) for row in x])
+    b, a = signal.butter(2, 0.5)
+    zi = signal.lfilter_zi(b, a)
+    for c in range(5):
+        expected, _ = signal.lfilter(b, a, x[:, c], zi=zi * x[0, c])
+        np.testing.assert_allclose(out[:, c], expected, atol=1e-10)
+
+
+def test_butterworth_rejects_bad_cutoff():
+    with pytest.raises(ValueError, match="cutoff_ratio"):
+        StreamingButterworth(1, cutoff_ratio=0.6)
+
+
+def test_abg_tracks_a_ramp_and_decays_when_extrapolating():
+    dt = 1 / 30
+    f = AlphaBetaGammaFilter(1, dt)
+    for k in range(300):
+        f.step(np.array([0.5 * k * dt]))
+    assert abs(f.x[0] - 0.5 * 299 * dt) < 0.02
+    # The decay also acts while measuring (Eq. 17 as intended), so the velocity estimate
+    # settles below the true 0.5 m/s and a steady lag makes up for it.
+    assert 0.1 < f.v[0] < 0.5
+    v0 = f.v[0]
+    for _ in range(30):  # one second without measurements
+        f.step(np.array([np.nan]), np.array([False]))
+    assert abs(f.v[0]) < 0.001 * abs(v0) + 1e-9
+    assert np.isfinite(f.x[0])
+
+
+def test_decay_is_per_second_whatever_the_tick():
+    rate = decay_rate_from_step(0.3, 30.0)
+    assert abs(decay_per_tick(rate, 1 / 30) - 0.3) < 1e-12
+    # one second at 60 Hz keeps the same fraction as one second at 30 Hz
+    keep30 = (1 - decay_per_tick(rate, 1 / 30)) ** 30
+    keep60 = (1 - decay_per_tick(rate, 1 / 60)) ** 60
+    assert abs(keep30 - keep60) < 1e-12

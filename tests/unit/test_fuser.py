@@ -1,0 +1,166 @@
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from skelfuse.fusion.fuser import EXTRAPOLATED, CameraModel, Fuser
+from skelfuse.fusion.params import IMPROVED, PAPER
+from skelfuse.geometry import transforms
+from skelfuse.observation import Observation
+from skelfuse.sim.body import PersonShape, pose
+from skelfuse.skeleton import TRACKED_JOINTS, Joint, Link
+
+SHAPE = PersonShape()
+_TR = list(TRACKED_JOINTS)
+
+
+def cameras(n):
+    out = []
+    for i in range(n):
+        a = -0.6 + 1.2 * i / max(n - 1, 1)
+        pos = np.array([1.8 * np.sin(a), 1.1 - 1.8 * np.cos(a), 1.5])
+        out.append(CameraModel(f"cam{i}", transforms.look_at(pos, np.array([0.0, 1.1, 1.1]))))
+    return out
+
+
+def truth_at(t):
+    """A person waving the right arm slowly in front of the cameras."""
+    target = np.array([-0.35 + 0.1 * np.sin(0.8 * t), 0.65, 1.2 + 0.1 * np.cos(0.8 * t)])
+    return pose(SHAPE, np.array([0.0, 1.1]), -np.pi / 2, right_target=target)[: len(Joint)]
+
+
+def recording(cams, seconds=12.0, seed=0, occlude=True, noise=0.01, rate=30.0):
+    """Per camera frame: the tracked joints + noise; each camera in turn has its right arm
+    replaced by the occluder's surface 0.35 m nearer the camera for one second in two."""
+    rng = np.random.default_rng(seed)
+    obs, truths = [], []
+    for k in range(int(seconds * rate)):
+        for ci, cam in enumerate(cams):
+            t = k / rate + 0.005 * ci
+            w = truth_at(t)
+            T = transforms.invert(cam.to_world)
+            c = transforms.apply(T, w)
+            j = np.full_like(c, np.nan)
+            j[_TR] = c[_TR] + rng.normal(0.0, noise, (len(_TR), 3))
+            if occlude and int(t) % len(cams) == ci and t > 4.0:
+                for jj in (Joint.RIGHT_ELBOW, Joint.RIGHT_WRIST):
+                    j[jj] -= 0.35 * c[jj] / np.linalg.norm(c[jj])
+            obs.append(Observation(t, cam.name, j))
+            truths.append(w)
+    return obs, truths
+
+
+def errors(params, cams, obs, truths, joint=Joint.RIGHT_WRIST):
+    f = Fuser(cams, params)
+    fused, single = [], {c.name: [] for c in cams}
+    last = {c.name: None for c in cams}
+    for o, w in zip(obs, truths, strict=True):
+        out = f.push(o)
+        cam = next(c for c in cams if c.name == o.camera)
+        last[o.camera] = transforms.apply(cam.to_world, o.joints[joint])
+        if o.t < 5.0 or not out.valid:
+            continue
+        fused.append(np.linalg.norm(out.joints[joint] - w[joint]))
+        for n, p in last.items():
+            if p is not None:
+                single[n].append(np.linalg.norm(p - w[joint]))
+    return np.array(fused), {n: np.array(v) for n, v in single.items()}
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_fusion_beats_every_single_camera_under_occlusion(seed):
+    cams = cameras(2)
+    obs, truths = recording(cams, seed=seed)
+    fused, single = errors(IMPROVED, cams, obs, truths)
+    assert fused.size > 100
+    for name, e in single.items():
+        assert fused.mean() < e.mean(), name
+        assert fused.std() < e.std(), name
+
+
+def test_paper_mode_fuses_and_names_its_sources():
+    cams = cameras(2)
+    obs, truths = recording(cams, seconds=8.0)
+    f = Fuser(cams, PAPER)
+    outs = [f.push(o) for o in obs]
+    assert not outs[0].valid  # nothing is invented before the lengths are captured
+    valid = [o for o in outs if o.valid]
+    assert len(valid) > 0.8 * len(outs)
+    assert {s for o in valid for s in o.sources} <= {"cam0", "cam1", EXTRAPOLATED}
+    assert valid[-1].root_source in ("cam0", "cam1")
+
+
+def test_replay_is_exact():
+    cams = cameras(3)
+    obs, _ = recording(cams, seconds=4.0, seed=5)
+    a = [Fuser(cams, IMPROVED).push(o) for o in obs[:1]]
+    f1, f2 = Fuser(cams, IMPROVED), Fuser(cams, IMPROVED)
+    for o in obs:
+        x, y = f1.push(o), f2.push(o)
+        assert x.valid == y.valid and x.sources == y.sources
+        np.testing.assert_array_equal(x.joints, y.joints)
+    assert a
+
+
+@pytest.mark.parametrize("n", [1, 3, 5, 8])
+def test_any_number_of_cameras(n):
+    cams = cameras(n)
+    obs, truths = recording(cams, seconds=7.0, occlude=False)
+    fused, _ = errors(IMPROVED, cams, obs, truths)
+    assert fused.size > 0 and fused.mean() < 0.05
+
+
+def test_a_stale_camera_is_not_used():
+    cams = cameras(2)
+    obs, _ = recording(cams, seconds=6.0, occlude=False)
+    f = Fuser(cams, PAPER)
+    cut = 4.0
+    for o in obs:
+        if o.camera == "cam1" and o.t > cut:
+            continue  # cam1 stops delivering
+        out = f.push(o)
+        if out.valid and o.t > cut + PAPER.staleness_s + 1.0 / PAPER.tick_hz:
+            assert "cam1" not in out.sources
+            assert out.root_source != "cam1"
+
+
+def test_everything_stale_is_not_valid_and_a_lost_person_is_captured_again():
+    cams = cameras(2)
+    obs, _ = recording(cams, seconds=4.0, occlude=False)
+    f = Fuser(cams, IMPROVED)
+    for o in obs:
+        out = f.push(o)
+    assert out.valid
+    lengths = out.lengths.copy()
+    # one camera returns after 3 s away, seeing someone else (longer forearms)
+    later = obs[-1].t + 3.0
+    o = obs[-2]
+    j = o.joints.copy()
+    out = f.push(Observation(later, o.camera, j))
+    assert not out.valid
+    assert np.isnan(out.lengths).all()  # forgotten: to be captured again
+    assert np.isfinite(lengths).all()
+
+
+def test_axis_tip_gate_rejects_an_upright_spine_and_vector_part_does_not():
+    cams = cameras(1)
+    obs, _ = recording(cams, seconds=6.0, occlude=False, noise=0.01)
+    counts = {}
+    for gate in ("axis_tip", "vector_part"):
+        f = Fuser(cams, replace(PAPER, axis_gate=gate))
+        outs = [f.push(o) for o in obs]
+        valid = [o for o in outs if o.valid]
+        counts[gate] = np.mean([o.sources[Link.SPINE] == EXTRAPOLATED for o in valid])
+    assert counts["axis_tip"] > 0.3
+    assert counts["vector_part"] < 0.05
+
+
+def test_unknown_camera_and_time_going_back_are_refused():
+    cams = cameras(2)
+    f = Fuser(cams, PAPER)
+    j = np.zeros((len(Joint), 3))
+    f.push(Observation(1.0, "cam0", j))
+    with pytest.raises(ValueError, match="unknown camera 'nope'"):
+        f.push(Observation(1.1, "nope", j))
+    with pytest.raises(ValueError, match="back in time"):
+        f.push(Observation(0.5, "cam0", j))

@@ -1,0 +1,62 @@
+import io
+import json
+
+import numpy as np
+import pytest
+
+from skelfuse.errors import InputError
+from skelfuse.observation import Observation, observation_to_json, parse_observation, read_observations
+from skelfuse.skeleton import Joint, N_JOINTS
+
+
+def line(**kw):
+    obj = {"t": 1.5, "camera": "left", "joints": {"left_wrist": [0.1, 0.2, 1.3], "left_elbow": None}}
+    obj.update(kw)
+    return json.dumps(obj)
+
+
+def test_round_trip():
+    j = np.full((N_JOINTS, 3), np.nan)
+    j[Joint.RIGHT_HIP] = [0.1, -0.2, 2.0]
+    conf = np.full(N_JOINTS, np.nan)
+    conf[Joint.RIGHT_HIP] = 0.9
+    o = Observation(12.25, "right", j, 0.04, conf)
+    back = parse_observation(observation_to_json(o), "x", 1, ["right"])
+    np.testing.assert_array_equal(back.joints, j)
+    assert back.depth_step == 0.04 and back.confidence[Joint.RIGHT_HIP] == 0.9
+
+
+@pytest.mark.parametrize(
+    ("text", "field"),
+    [
+        ("{not json", "not JSON"),
+        (line(t="soon"), "field 't'"),
+        (line(t=float("nan")), "field 't'"),
+        (line(camera="middle"), "field 'camera'"),
+        (line(joints={"left_wrist": [0, 1]}), "joints.left_wrist"),
+        (line(joints={"left_wrist": [0, 1, float("inf")]}), "joints.left_wrist"),
+        (line(joints={"nose": [0, 1, 2]}), "joints.nose"),
+        (line(depth_step=-1), "depth_step"),
+        (line(confidence={"left_wrist": 2}), "confidence.left_wrist"),
+        ("[1, 2]", "expected a JSON object"),
+    ],
+)
+def test_bad_lines_name_the_file_line_and_field(text, field):
+    with pytest.raises(InputError) as e:
+        parse_observation(text, "rec.jsonl", 7, ["left", "right"])
+    assert "rec.jsonl:7" in str(e.value) and field in str(e.value)
+
+
+def test_time_going_backwards_is_refused_with_its_line():
+    text = line(t=2.0) + "\n" + line(camera="right", t=1.0) + "\n" + line(t=1.9) + "\n"
+    it = read_observations(io.StringIO(text), "rec.jsonl", ["left", "right"])
+    assert next(it).t == 2.0 and next(it).camera == "right"
+    with pytest.raises(InputError, match=r"rec.jsonl:3: field 't': camera 'left' went back"):
+        next(it)
+
+
+def test_extra_fields_are_ignored_and_empty_lines_are_errors():
+    obs = list(read_observations(io.StringIO(line(extra=1) + "\n"), "r", ["left"]))
+    assert obs[0].t == 1.5
+    with pytest.raises(InputError, match="r:2: empty line"):
+        list(read_observations(io.StringIO(line() + "\n\n"), "r", ["left"]))

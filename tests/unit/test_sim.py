@@ -1,0 +1,138 @@
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from skelfuse.errors import InputError
+from skelfuse.geometry.transforms import look_at
+from skelfuse.lifting import Intrinsics
+from skelfuse.sim import bvh, robot, tasks
+from skelfuse.sim.body import PersonShape, pose, two_bone_ik
+from skelfuse.sim.cell import SimCell, simulate
+from skelfuse.sim.raycast import DepthNoise, RayCastDepth, ray_capsules
+from skelfuse.skeleton import Joint
+
+K = Intrinsics(640, 480, 460.0, 460.0, 319.5, 239.5)
+
+
+def test_robot_kinematics_reproduce_table2():
+    for pos, joints in robot.TABLE2_JOINTS.items():
+        tip = robot.tool_tip(np.array(joints), np.zeros(3)) * 100
+        printed = np.array(robot.TABLE2_POSITIONS_CM[pos])
+        if pos in (4, 6):
+            printed[0] = -printed[0]  # the printed x of positions 4 and 6 has the wrong sign
+        assert np.linalg.norm(tip - printed) < 0.6, pos
+
+
+def test_ray_capsule_distance_matches_a_sphere_and_a_cylinder():
+    o = np.zeros(3)
+    dz = np.sqrt(1 - 0.09)
+    d = np.array([[0.0, 0.0, 1.0], [0.3, 0.0, dz], [1.0, 0.0, 0.0]])
+    a = np.array([[0.0, 0.0, 2.0], [-1.0, 0.0, 3.0]])  # a sphere; a horizontal bar at z = 3
+    b = np.array([[0.0, 0.0, 2.0], [1.0, 0.0, 3.0]])
+    r = np.array([0.5, 0.2])
+    t = ray_capsules(o, d, a, b, r)
+    assert abs(t[0] - 1.5) < 1e-12
+    # ray 2 passes 0.6 m from the sphere's centre and meets the bar's side: dz t = 3 - 0.2
+    assert abs(t[1] - 2.8 / dz) < 1e-9
+    assert np.isinf(t[2])
+
+
+def test_depth_noise_is_shared_by_pixel_and_seeded():
+    to_world = look_at(np.array([0.0, -2.0, 1.0]), np.array([0.0, 0.0, 1.0]))
+    caps = (np.array([[0.0, 0.0, 0.5]]), np.array([[0.0, 0.0, 1.5]]), np.array([0.3]))
+    planes = (np.array([[0.0, 0.0, 1.0]]), np.array([0.0]))
+    v1 = RayCastDepth(K, to_world, caps, planes, DepthNoise(), key=7)
+    v2 = RayCastDepth(K, to_world, caps, planes, DepthNoise(), key=7)
+    u = np.array([320, 321, 322, 320])
+    vv = np.array([240, 240, 240, 240])
+    a = v1.sample(u, vv)
+    np.testing.assert_array_equal(a, v2.sample(u[::-1], vv)[::-1])
+    assert a[0] == a[3] and v1.rays_cast == 3  # cached, not cast twice
+    ok = a > 0
+    assert np.all(np.abs(a[ok] - 1.7) < 0.1)  # the capsule's near surface, 1.7 m away
+    v3 = RayCastDepth(K, to_world, caps, planes, DepthNoise(), key=8)
+    assert not np.array_equal(a, v3.sample(u, vv))
+
+
+def test_two_bone_ik_reaches_the_target():
+    s = np.array([0.0, 0.0, 1.4])
+    t = np.array([0.2, -0.4, 1.2])
+    e, w = two_bone_ik(s, t, 0.325, 0.255, np.array([0.0, 0.0, -1.0]))
+    np.testing.assert_allclose(w, t, atol=1e-9)
+    assert abs(np.linalg.norm(e - s) - 0.325) < 1e-9 and abs(np.linalg.norm(w - e) - 0.255) < 1e-9
+
+
+def test_static_task_touches_every_target_with_both_wrists():
+    m = tasks.static_task(touches_per_wrist=2, positions=(2, 7))
+    held = m.evaluate
+    assert set(m.position[held].tolist()) == {2, 7}
+    assert set(m.test_wrist[held].tolist()) == {Joint.LEFT_WRIST, Joint.RIGHT_WRIST}
+    idx = np.flatnonzero(held)
+    w = m.body[idx, m.test_wrist[idx]]
+    assert np.linalg.norm(w - m.target[idx], axis=1).max() < 0.02
+
+
+def test_simulation_is_deterministic_and_reports_occlusion():
+    m = tasks.static_task(touches_per_wrist=1, positions=(3,))
+    cell = SimCell()
+    a = simulate(m, cell, ["mediapipe_2d"], ["paper"], seed=3)[("mediapipe_2d", "paper")]
+    b = simulate(m, cell, ["mediapipe_2d"], ["paper"], seed=3)[("mediapipe_2d", "paper")]
+    assert len(a.observations) == len(b.observations) > 100
+    for x, y in zip(a.observations[:200], b.observations[:200], strict=True):
+        np.testing.assert_array_equal(x.joints, y.joints)
+    times = {o.camera: [] for o in a.observations}
+    for o in a.observations:
+        times[o.camera].append(o.t)
+    assert all(np.all(np.diff(t) > 0) for t in times.values())
+    left = [o for o, s in zip(a.observations, a.sample, strict=True) if o.camera == "left" and m.evaluate[s]]
+    # Position 3 hides the wrist from the left camera: the tracker drops it or misplaces it.
+    errs = []
+    for o, s in zip(a.observations, a.sample, strict=True):
+        if o.camera == "left" and m.evaluate[s]:
+            wj = m.test_wrist[s]
+            cam = cell.cameras[0].to_world
+            p = o.joints[wj] @ cam[:3, :3].T + cam[:3, 3]
+            errs.append(np.linalg.norm(p - m.target[s]) if np.all(np.isfinite(p)) else np.inf)
+    assert len(left) > 10 and np.mean(np.array(errs) > 0.1) > 0.3
+
+
+def test_bvh_parser_on_a_tiny_file():
+    text = """HIERARCHY
+ROOT Hips
+{
+  OFFSET 0 0 0
+  CHANNELS 6 Xposition Yposition Zposition Zrotation Yrotation Xrotation
+  JOINT Arm
+  {
+    OFFSET 1 0 0
+    CHANNELS 3 Zrotation Yrotation Xrotation
+    End Site
+    {
+      OFFSET 1 0 0
+    }
+  }
+}
+MOTION
+Frames: 2
+Frame Time: 0.5
+0 0 0 0 0 0 0 0 0
+1 2 3 90 0 0 0 0 0
+"""
+    clip = bvh.parse(text, "tiny.bvh")
+    np.testing.assert_allclose(clip.positions[0, 1], [1, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(clip.positions[1, 1], [1, 3, 3], atol=1e-12)  # 90 deg about z
+    with pytest.raises(InputError, match="tiny.bvh"):
+        bvh.parse(text.replace("Frames: 2", "Frames: 5"), "tiny.bvh")
+
+
+def test_real_cmu_clip_has_plausible_body(mocap_dir: Path):
+    clip = bvh.load(mocap_dir / "02_01.bvh")
+    P = bvh.body_points(clip)
+    assert P.shape == (343, 18, 3)
+    upper_arm = np.linalg.norm(P[:, Joint.LEFT_ELBOW] - P[:, Joint.LEFT_SHOULDER], axis=1)
+    assert np.ptp(upper_arm) < 1e-6 and 0.2 < upper_arm[0] < 0.4  # bones keep their length
+    assert 1.0 < P[:, Joint.SHOULDER_MID, 2].mean() < 1.6  # shoulders at human height, z up
+    m = tasks.bvh_task(mocap_dir / "02_01.bvh")
+    speed = np.linalg.norm(np.diff(m.body[:, Joint.PELVIS, :2], axis=0), axis=1) * tasks.RATE_HZ
+    assert 0.8 < np.median(speed) < 1.6  # a walk

@@ -1,0 +1,48 @@
+import numpy as np
+import pytest
+
+from skelfuse.fusion import kinematics
+from skelfuse.sim.body import PersonShape, pose
+from skelfuse.skeleton import (
+    BLAZEPOSE_INDEX,
+    COCO_INDEX,
+    SPINE_FRACTION,
+    Joint,
+    Link,
+    derive_joints,
+    from_blazepose,
+    from_coco,
+)
+
+
+def test_blazepose_adapter_picks_the_right_landmarks_and_derives():
+    lm = np.arange(33 * 3, dtype=float).reshape(33, 3)
+    j = from_blazepose(lm)
+    np.testing.assert_array_equal(j[Joint.LEFT_WRIST], lm[15])
+    np.testing.assert_array_equal(j[Joint.RIGHT_HIP], lm[24])
+    np.testing.assert_allclose(j[Joint.PELVIS], (lm[23] + lm[24]) / 2)
+    np.testing.assert_allclose(j[Joint.SHOULDER_MID], (lm[11] + lm[12]) / 2)
+    np.testing.assert_allclose(
+        j[Joint.SPINE], j[Joint.PELVIS] + SPINE_FRACTION * (j[Joint.SHOULDER_MID] - j[Joint.PELVIS])
+    )
+    assert set(BLAZEPOSE_INDEX.values()) == {11, 12, 13, 14, 15, 16, 23, 24}
+
+
+def test_coco_adapter_and_missing_joints():
+    kp = np.arange(17 * 2, dtype=float).reshape(17, 2)
+    kp[11] = np.nan  # left hip not seen
+    j = from_coco(kp)
+    np.testing.assert_array_equal(j[Joint.LEFT_ELBOW], kp[7])
+    assert np.isnan(j[Joint.PELVIS]).all() and np.isnan(j[Joint.SPINE]).all()
+    assert np.isfinite(j[Joint.SHOULDER_MID]).all()
+    assert set(COCO_INDEX.values()) == set(range(5, 13))
+    with pytest.raises(ValueError, match=r"\(17, D\)"):
+        from_coco(np.zeros((33, 2)))
+
+
+def test_spine_is_the_longest_link_of_an_adult():
+    shape = PersonShape()
+    P = pose(shape, np.array([0.0, 1.0]), -np.pi / 2)
+    _, lengths = kinematics.inverse(derive_joints(P[: len(Joint)]))
+    others = np.delete(lengths, Link.SPINE)
+    assert lengths[Link.SPINE] > others.max()
