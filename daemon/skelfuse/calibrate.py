@@ -34,7 +34,7 @@ def matched_frames(
     fa = [o for o in obs if o.camera == a]
     fb = [o for o in obs if o.camera == b]
     tb = np.array([o.t for o in fb])
-    pairs = []
+    pairs: list[tuple[F64, F64]] = []
     if tb.size == 0:
         return pairs
     for o in fa:
@@ -53,9 +53,14 @@ def _robot_points(path: Path) -> tuple[F64, F64]:
         world = np.array(data["world"], dtype=np.float64)
         camera = np.array(data["camera"], dtype=np.float64)
     except (KeyError, TypeError, ValueError):
-        raise InputError(str(path), "expected {'world': [[x,y,z]x3], 'camera': [[x,y,z]x3]}") from None
+        raise InputError(
+            str(path), "expected {'world': [[x,y,z]x3], 'camera': [[x,y,z]x3]}"
+        ) from None
     if world.shape != (3, 3) or camera.shape != (3, 3):
-        raise InputError(str(path), f"'world' and 'camera' must be 3 points each, got {world.shape}, {camera.shape}")
+        raise InputError(
+            str(path),
+            f"'world' and 'camera' must be 3 points each, got {world.shape}, {camera.shape}",
+        )
     return world, camera
 
 
@@ -91,7 +96,10 @@ def calibrate_recording(
         pairs = matched_frames(obs, ref, name)
         print(f"[calibrate] {k}/{len(others)} {name}: {len(pairs)} matched frames", file=sys.stderr)
         if not pairs:
-            raise InputError(str(recording), f"no frames of {ref!r} and {name!r} within {MATCH_WINDOW_S * 1000:.0f} ms")
+            raise InputError(
+                str(recording),
+                f"no frames of {ref!r} and {name!r} within {MATCH_WINDOW_S * 1000:.0f} ms",
+            )
         A = np.array([p[0] for p in pairs])
         B = np.array([p[1] for p in pairs])
         if method == "three-point":
@@ -128,7 +136,9 @@ def _report(name: str, to: str, res: calibration.Calibration) -> None:
 def transform_error(estimated: F64, truth: F64) -> tuple[float, float]:
     """(rotation error in degrees, translation error in metres) between two transforms."""
     d = transforms.invert(truth) @ estimated
-    return transforms.rotation_angle_deg(d[:3, :3]), float(np.linalg.norm(estimated[:3, 3] - truth[:3, 3]))
+    return transforms.rotation_angle_deg(d[:3, :3]), float(
+        np.linalg.norm(estimated[:3, 3] - truth[:3, 3])
+    )
 
 
 def summary(results: dict[str, calibration.Calibration]) -> dict[str, Any]:

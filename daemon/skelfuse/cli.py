@@ -120,18 +120,27 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--out", type=Path, required=True, help="where to write the updated config")
     k.add_argument("--method", choices=["least-squares", "three-point"], default="least-squares")
     k.add_argument("--reference", help="camera whose to_world is trusted (default: the first)")
-    k.add_argument("--robot-points", type=Path,
-                   help="JSON with 'world' and 'camera' (3 points each) for the reference camera")  # fmt: skip
+    k.add_argument(
+        "--robot-points",
+        type=Path,
+        help="JSON with 'world' and 'camera' (3 robot points each) for the reference camera",
+    )
     k.set_defaults(func=_cmd_calibrate)
 
     b = sub.add_parser("bench", help="benchmarks: accuracy (simulated tasks) or speed")
     b.add_argument("which", choices=["accuracy", "speed"])
     b.add_argument("--out", type=Path, default=Path("bench-results"), help="folder for JSON/PNG")
     b.add_argument("--quick", action="store_true", help="a small smoke run")
-    b.add_argument("--touches", type=int, default=5, help="static task: touches per wrist per position")
+    b.add_argument(
+        "--touches", type=int, default=5, help="static task: touches per wrist per position"
+    )
     b.add_argument("--cycles-131", type=int, default=3, help="dynamic task: 1-3-1 cycles per wrist")
-    b.add_argument("--cycles-14631", type=int, default=2, help="dynamic: 1-4-6-3-1 cycles per wrist")
-    b.add_argument("--mocap", type=Path, help="folder of BVH clips (default ../shared/data/mocap/cmu)")
+    b.add_argument(
+        "--cycles-14631", type=int, default=2, help="dynamic: 1-4-6-3-1 cycles per wrist"
+    )
+    b.add_argument(
+        "--mocap", type=Path, help="folder of BVH clips (default ../shared/data/mocap/cmu)"
+    )
     b.add_argument("--no-mocap", action="store_true", help="skip the real-motion clips")
     b.add_argument("--cameras", type=int, default=2)
     b.add_argument("--seed", type=int, default=0)

@@ -12,7 +12,7 @@ import math
 import tomllib
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeGuard
 
 import numpy as np
 from numpy.typing import NDArray
@@ -87,7 +87,7 @@ class _Problems:
                 self.items.append(f"{prefix}{k}: unknown key{hint}")
 
 
-def _is_number(v: Any) -> bool:
+def _is_number(v: Any) -> TypeGuard[int | float]:
     return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
 
@@ -95,14 +95,18 @@ def _matrix(value: Any, key: str, problems: _Problems) -> F64 | None:
     ok = (
         isinstance(value, list)
         and len(value) == 4
-        and all(isinstance(r, list) and len(r) == 4 and all(_is_number(x) for x in r) for r in value)
+        and all(
+            isinstance(r, list) and len(r) == 4 and all(_is_number(x) for x in r) for r in value
+        )
     )
     if not ok:
         problems.add(key, "a 4x4 row-major nested list of numbers", value)
         return None
     T = np.array(value, dtype=np.float64)
     if not transforms.is_rigid(T, tol=1e-4):
-        problems.add(key, "a rigid transform (orthonormal rotation, det +1, last row 0 0 0 1)", value)
+        problems.add(
+            key, "a rigid transform (orthonormal rotation, det +1, last row 0 0 0 1)", value
+        )
         return None
     # Re-orthonormalise what passed the 1e-4 check so that downstream maths is exact.
     U, _, Vt = np.linalg.svd(T[:3, :3])
@@ -134,7 +138,7 @@ def _camera(i: int, table: Any, problems: _Problems) -> CameraConfig | None:
             problems.add(f"{key}.intrinsics", "a table with width, height, fx, fy, cx, cy", raw)
         else:
             problems.unknown(f"{key}.intrinsics.", raw, _INTRINSICS_KEYS)
-            vals = {}
+            vals: dict[str, float] = {}
             for k in sorted(_INTRINSICS_KEYS):
                 v = raw.get(k)
                 if not _is_number(v) or v <= 0:
@@ -176,10 +180,9 @@ def _fusion(raw: Any, problems: _Problems) -> FusionParams:
                 problems.add(f"fusion.{f.name}", "a non-negative number", v)
                 continue
             v = type(default)(v)
-        elif isinstance(default, str) and f.name == "axis_gate":
-            if v not in ("vector_part", "axis_tip"):
-                problems.add("fusion.axis_gate", "'vector_part' or 'axis_tip'", v)
-                continue
+        elif f.name == "axis_gate" and v not in ("vector_part", "axis_tip"):
+            problems.add("fusion.axis_gate", "'vector_part' or 'axis_tip'", v)
+            continue
         overrides[f.name] = v
     for name in ("tick_hz", "staleness_s"):
         if name in overrides and overrides[name] <= 0:
@@ -211,7 +214,9 @@ def _fusion(raw: Any, problems: _Problems) -> FusionParams:
                         lo[k] = float(lt[k])
             if "ratio_check" in lt:
                 if lt["ratio_check"] not in ("mean", "every"):
-                    problems.add("fusion.lengths.ratio_check", "'mean' or 'every'", lt["ratio_check"])
+                    problems.add(
+                        "fusion.lengths.ratio_check", "'mean' or 'every'", lt["ratio_check"]
+                    )
                 else:
                     lo["ratio_check"] = lt["ratio_check"]
             if "robust" in lt:

@@ -4,10 +4,10 @@ through the fusion core in real time, with a live status line."""
 from __future__ import annotations
 
 import queue
-from dataclasses import replace
 import sys
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -111,13 +111,17 @@ def _shift(run: SimRun, offset: float) -> SimRun:
     return out
 
 
-def _status(fuser: Fuser, frame: FusedFrame, truth: NDArray[np.float64], t: float, rate: float) -> str:
+def _status(
+    fuser: Fuser, frame: FusedFrame, truth: NDArray[np.float64], t: float, rate: float
+) -> str:
     """One status line: rate, validity, wrist error against truth, cameras in use per link."""
     if frame.valid:
         wrists = [Joint.LEFT_WRIST, Joint.RIGHT_WRIST]
         err = np.linalg.norm(frame.joints[wrists] - truth[wrists], axis=1)
         used = " ".join(f"{lk.key}={frame.sources[lk]}" for lk in Link)
-        status = f"valid  wrist err L {100 * err[0]:5.1f} cm R {100 * err[1]:5.1f} cm  links: {used}"
+        status = (
+            f"valid  wrist err L {100 * err[0]:5.1f} cm R {100 * err[1]:5.1f} cm  links: {used}"
+        )
     else:
         prog = fuser.capture_progress()
         status = "NOT VALID (capturing link lengths: " + ", ".join(

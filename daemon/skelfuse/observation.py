@@ -10,7 +10,7 @@ import json
 import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
-from typing import IO, Any
+from typing import IO, Any, TypeGuard
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,7 +32,7 @@ class Observation:
     joints: F64
     """``(J, 3)`` float64, metres, camera frame (x right, y down, z forward); NaN = not seen."""
     depth_step: float | None = None
-    """Sec. 2.6 score: largest depth step (m) along the hip and hip-shoulder lines; None = unknown."""
+    """Sec. 2.6: largest depth step (m) along the hip and hip-shoulder lines; None = unknown."""
     confidence: F64 | None = None
     """``(J,)`` tracker confidence 0..1 per joint, NaN where not given; None = not given."""
 
@@ -57,7 +57,7 @@ class FusedFrame:
     """The camera whose pelvis placed the chain, ``joints`` (all cameras), or ``extrapolated``."""
 
 
-def _number(v: Any) -> bool:
+def _number(v: Any) -> TypeGuard[int | float]:
     return isinstance(v, int | float) and not isinstance(v, bool)
 
 

@@ -16,13 +16,15 @@ def test_accuracy_quick_writes_tables_json_and_plot(tmp_path: Path):
     )  # fmt: skip
     assert r.returncode == 0, r.stderr
     assert "[accuracy] 2/2" in r.stderr  # progress
-    assert "static: wrist error" in r.stdout and "dynamic: wrist error" in r.stdout
+    assert "static: wrist error" in r.stdout
+    assert "dynamic: wrist error" in r.stdout
     data = json.loads((tmp_path / "accuracy.json").read_text())
     row = data["summary"]["dynamic"]["mediapipe_2d"]
     assert row["improved"]["n"] > 100
     assert row["improved"]["fused"][0] < row["improved"]["mean_baseline"][0]
     png = (tmp_path / "accuracy.png").read_bytes()
-    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    assert len(png) > 10_000
 
 
 def test_speed_quick_writes_json(tmp_path: Path):

@@ -41,11 +41,13 @@ def test_sim_then_fuse_gives_one_line_per_observation(tmp_path):
     n_in = len(obs.read_text().splitlines())
     fused = [json.loads(x) for x in out.read_text().splitlines()]
     assert len(fused) == n_in
-    assert not fused[0]["valid"] and fused[0]["joints"] == {}
+    assert not fused[0]["valid"]
+    assert fused[0]["joints"] == {}
     valid = [f for f in fused if f["valid"]]
     assert len(valid) > 0.8 * n_in
     link = valid[-1]["links"]["left_forearm"]
-    assert set(link) == {"q", "length", "source"} and abs(np.linalg.norm(link["q"]) - 1) < 1e-6
+    assert set(link) == {"q", "length", "source"}
+    assert abs(np.linalg.norm(link["q"]) - 1) < 1e-6
     truths = [json.loads(x) for x in truth.read_text().splitlines()]
     err = [
         np.linalg.norm(np.array(f["joints"]["left_wrist"]) - t["joints"]["left_wrist"])
@@ -61,8 +63,12 @@ def test_sim_then_fuse_gives_one_line_per_observation(tmp_path):
 
 def test_bad_recording_exits_2_naming_file_line_and_field(tmp_path):
     obs = tmp_path / "obs.jsonl"
-    obs.write_text('{"t": 1.0, "camera": "left", "joints": {}}\n{"t": 1.1, "camera": "centre", "joints": {}}\n')
-    r = skelfuse("fuse", "--config", str(CONFIG), "--in", str(obs), "--out", str(tmp_path / "o.jsonl"))
+    obs.write_text(
+        '{"t": 1.0, "camera": "left", "joints": {}}\n{"t": 1.1, "camera": "centre", "joints": {}}\n'
+    )
+    r = skelfuse(
+        "fuse", "--config", str(CONFIG), "--in", str(obs), "--out", str(tmp_path / "o.jsonl")
+    )
     assert r.returncode == 2
     assert f"{obs}:2: field 'camera'" in r.stderr
     assert not (tmp_path / "o.jsonl").exists()  # no half-written output
@@ -76,7 +82,8 @@ def test_check_config_reports_problems_and_exit_code(tmp_path):
     assert "cameras[0].to_wrold: unknown key (did you mean 'to_world'?)" in r.stderr
     assert "cameras[0].to_world: expected a 4x4" in r.stderr
     r = skelfuse("check-config", str(CONFIG))
-    assert r.returncode == 0 and "valid" in r.stdout
+    assert r.returncode == 0
+    assert "valid" in r.stdout
 
 
 def test_calibrate_recovers_the_extrinsics_from_a_noisy_recording(tmp_path):
@@ -97,12 +104,14 @@ def test_calibrate_recovers_the_extrinsics_from_a_noisy_recording(tmp_path):
         r = skelfuse("calibrate", "--config", str(start), "--in", str(obs), "--out", str(out),
                      "--method", method)  # fmt: skip
         assert r.returncode == 0, r.stderr
-        assert "residual RMS" in r.stderr and "matched frames" in r.stderr
+        assert "residual RMS" in r.stderr
+        assert "matched frames" in r.stderr
         cal = load_config(out)
         errs[method] = transform_error(cal.cameras[1].to_world, truth["right"])
         assert "# The built-in simulated work cell" in out.read_text()  # comments kept
     rot, trans = errs["least-squares"]
-    assert rot < 1.0 and trans < 0.02, errs
+    assert rot < 1.0, errs
+    assert trans < 0.02, errs
     assert errs["three-point"][0] > rot  # the paper's method, reported beside it
 
 
@@ -110,4 +119,5 @@ def test_live_prints_a_status_line():
     r = skelfuse("live", "--config", str(CONFIG), "--seconds", "6", "--speed", "3", timeout=200)
     assert r.returncode == 0, r.stderr
     lines = [x for x in r.stdout.splitlines() if "obs/s" in x]
-    assert lines and any("valid" in x and "wrist err" in x for x in lines)
+    assert lines
+    assert any("valid" in x and "wrist err" in x for x in lines)

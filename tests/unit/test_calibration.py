@@ -17,7 +17,8 @@ def test_three_point_recovers_a_known_transform():
     pts_a = transforms.apply(T, pts_b)
     res = calibration.three_point_camera_to_camera(pts_a, pts_b)
     np.testing.assert_allclose(res.transform, T, atol=1e-9)
-    assert res.residual_rms_m < 1e-9 and res.method == "three-point"
+    assert res.residual_rms_m < 1e-9
+    assert res.method == "three-point"
 
 
 def test_robot_three_point_camera_to_world():
@@ -45,7 +46,9 @@ def test_robust_fit_ignores_outliers_and_beats_three_point_under_noise():
     assert transforms.rotation_angle_deg(d[:3, :3]) < 0.2
     assert np.linalg.norm(res.transform[:3, 3] - T[:3, 3]) < 0.005
     assert res.n_inliers < 2000 - 0.8 * bad.sum()
-    tp = calibration.three_point_camera_to_camera(dst[:1998].reshape(-1, 3, 3), src[:1998].reshape(-1, 3, 3))
+    tp = calibration.three_point_camera_to_camera(
+        dst[:1998].reshape(-1, 3, 3), src[:1998].reshape(-1, 3, 3)
+    )
     d3 = transforms.invert(T) @ tp.transform
     assert transforms.rotation_angle_deg(d3[:3, :3]) > transforms.rotation_angle_deg(d[:3, :3])
 

@@ -22,7 +22,8 @@ def test_builtin_cell_matches_the_simulator():
 
 def test_minimal_offline_config_is_valid():
     cfg = parse_config({"cameras": [{"name": "a", "to_world": EYE}]}, "mem")
-    assert cfg.cameras[0].source == "sim" and cfg.fusion.staleness_s == 0.1
+    assert cfg.cameras[0].source == "sim"
+    assert cfg.fusion.staleness_s == 0.1
 
 
 def test_every_problem_is_reported_at_once_with_dotted_keys():
@@ -58,8 +59,10 @@ def test_fusion_overrides_and_paper_lengths():
          "fusion": {"mode": "paper", "staleness_s": 0.15, "lengths": {"preset": "paper"}}},
         "mem",
     )  # fmt: skip
-    assert cfg.fusion.mode == "paper" and cfg.fusion.staleness_s == 0.15
-    assert cfg.fusion.lengths.max_ratio_std_sum == 0.1 and not cfg.fusion.lengths.robust
+    assert cfg.fusion.mode == "paper"
+    assert cfg.fusion.staleness_s == 0.15
+    assert cfg.fusion.lengths.max_ratio_std_sum == 0.1
+    assert not cfg.fusion.lengths.robust
 
 
 def test_unreadable_and_invalid_toml(tmp_path):

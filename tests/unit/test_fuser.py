@@ -80,7 +80,7 @@ def test_fusion_beats_every_single_camera_under_occlusion(seed):
 
 def test_paper_mode_fuses_and_names_its_sources():
     cams = cameras(2)
-    obs, truths = recording(cams, seconds=8.0)
+    obs, _truths = recording(cams, seconds=8.0)
     f = Fuser(cams, PAPER)
     outs = [f.push(o) for o in obs]
     assert not outs[0].valid  # nothing is invented before the lengths are captured
@@ -97,7 +97,8 @@ def test_replay_is_exact():
     f1, f2 = Fuser(cams, IMPROVED), Fuser(cams, IMPROVED)
     for o in obs:
         x, y = f1.push(o), f2.push(o)
-        assert x.valid == y.valid and x.sources == y.sources
+        assert x.valid == y.valid
+        assert x.sources == y.sources
         np.testing.assert_array_equal(x.joints, y.joints)
     assert a
 
@@ -107,7 +108,8 @@ def test_any_number_of_cameras(n):
     cams = cameras(n)
     obs, truths = recording(cams, seconds=7.0, occlude=False)
     fused, _ = errors(IMPROVED, cams, obs, truths)
-    assert fused.size > 0 and fused.mean() < 0.05
+    assert fused.size > 0
+    assert fused.mean() < 0.05
 
 
 def test_a_stale_camera_is_not_used():

@@ -28,7 +28,8 @@ def test_defaults_converge_within_a_few_seconds_under_depth_noise():
     for seed in range(10):
         rng = np.random.default_rng(seed)
         n, nominal = frames_to_capture(LengthCaptureParams(), noisy_frames(rng, 90, outliers=0.02))
-        assert n is not None and n <= 60, f"seed {seed}: not captured in 2 s at 30 Hz"
+        assert n is not None, f"seed {seed}: not captured"
+        assert n <= 60, f"seed {seed}: not captured in 2 s at 30 Hz"
         assert np.abs(nominal - TRUE).max() < 0.03
 
 
@@ -56,7 +57,8 @@ def test_incomplete_frames_do_not_count_and_reset_forgets():
         cap.push(TRUE)
     assert cap.nominal is not None
     cap.reset()
-    assert cap.nominal is None and cap.frames == 0
+    assert cap.nominal is None
+    assert cap.frames == 0
 
 
 def test_ratio_check_rejects_an_arm_longer_than_the_spine():

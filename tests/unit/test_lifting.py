@@ -2,7 +2,7 @@ import numpy as np
 
 from skelfuse import lifting
 from skelfuse.lifting import ArrayDepth, Intrinsics, LiftingParams
-from skelfuse.skeleton import Joint, N_JOINTS
+from skelfuse.skeleton import N_JOINTS, Joint
 
 K = Intrinsics(640, 480, 460.0, 460.0, 319.5, 239.5)
 
@@ -53,7 +53,8 @@ def test_depth_step_score_sees_an_occluder_on_the_torso():
     assert clean == 0.0
     img[250:320, 330:345] = 1100  # a robot link 0.9 m in front of the hip line
     step = lifting.depth_step_score(px, ArrayDepth(img), K, params)
-    assert step is not None and abs(step - 0.9) < 1e-9
+    assert step is not None
+    assert abs(step - 0.9) < 1e-9
     px[Joint.LEFT_HIP] = np.nan
     assert lifting.depth_step_score(px, ArrayDepth(img), K, params) is None
 
@@ -62,7 +63,11 @@ def test_model_landmarks_are_placed_by_the_hip_depth():
     img = np.full((480, 640), 1800, dtype=np.uint16)
     lm = np.zeros((N_JOINTS, 3))
     lm[Joint.LEFT_WRIST] = [0.2, -0.3, -0.1]
-    out = lifting.place_model_landmarks(lm, np.array([319.5, 239.5]), ArrayDepth(img), K, LiftingParams())
+    out = lifting.place_model_landmarks(
+        lm, np.array([319.5, 239.5]), ArrayDepth(img), K, LiftingParams()
+    )
     np.testing.assert_allclose(out[Joint.LEFT_WRIST], [0.2, -0.3, 1.7], atol=1e-9)
-    back = lifting.place_model_landmarks(lm, np.array([319.5, 239.5]), ArrayDepth(img), K, LiftingParams(), 0.1)
+    back = lifting.place_model_landmarks(
+        lm, np.array([319.5, 239.5]), ArrayDepth(img), K, LiftingParams(), 0.1
+    )
     np.testing.assert_allclose(back[Joint.LEFT_WRIST, 2], 1.8, atol=1e-9)

@@ -5,12 +5,21 @@ import numpy as np
 import pytest
 
 from skelfuse.errors import InputError
-from skelfuse.observation import Observation, observation_to_json, parse_observation, read_observations
-from skelfuse.skeleton import Joint, N_JOINTS
+from skelfuse.observation import (
+    Observation,
+    observation_to_json,
+    parse_observation,
+    read_observations,
+)
+from skelfuse.skeleton import N_JOINTS, Joint
 
 
 def line(**kw):
-    obj = {"t": 1.5, "camera": "left", "joints": {"left_wrist": [0.1, 0.2, 1.3], "left_elbow": None}}
+    obj = {
+        "t": 1.5,
+        "camera": "left",
+        "joints": {"left_wrist": [0.1, 0.2, 1.3], "left_elbow": None},
+    }
     obj.update(kw)
     return json.dumps(obj)
 
@@ -23,7 +32,8 @@ def test_round_trip():
     o = Observation(12.25, "right", j, 0.04, conf)
     back = parse_observation(observation_to_json(o), "x", 1, ["right"])
     np.testing.assert_array_equal(back.joints, j)
-    assert back.depth_step == 0.04 and back.confidence[Joint.RIGHT_HIP] == 0.9
+    assert back.depth_step == 0.04
+    assert back.confidence[Joint.RIGHT_HIP] == 0.9
 
 
 @pytest.mark.parametrize(
@@ -44,13 +54,15 @@ def test_round_trip():
 def test_bad_lines_name_the_file_line_and_field(text, field):
     with pytest.raises(InputError) as e:
         parse_observation(text, "rec.jsonl", 7, ["left", "right"])
-    assert "rec.jsonl:7" in str(e.value) and field in str(e.value)
+    assert "rec.jsonl:7" in str(e.value)
+    assert field in str(e.value)
 
 
 def test_time_going_backwards_is_refused_with_its_line():
     text = line(t=2.0) + "\n" + line(camera="right", t=1.0) + "\n" + line(t=1.9) + "\n"
     it = read_observations(io.StringIO(text), "rec.jsonl", ["left", "right"])
-    assert next(it).t == 2.0 and next(it).camera == "right"
+    assert next(it).t == 2.0
+    assert next(it).camera == "right"
     with pytest.raises(InputError, match=r"rec.jsonl:3: field 't': camera 'left' went back"):
         next(it)
 

@@ -7,7 +7,7 @@ from skelfuse.errors import InputError
 from skelfuse.geometry.transforms import look_at
 from skelfuse.lifting import Intrinsics
 from skelfuse.sim import bvh, robot, tasks
-from skelfuse.sim.body import PersonShape, pose, two_bone_ik
+from skelfuse.sim.body import two_bone_ik
 from skelfuse.sim.cell import SimCell, simulate
 from skelfuse.sim.raycast import DepthNoise, RayCastDepth, ray_capsules
 from skelfuse.skeleton import Joint
@@ -48,7 +48,8 @@ def test_depth_noise_is_shared_by_pixel_and_seeded():
     vv = np.array([240, 240, 240, 240])
     a = v1.sample(u, vv)
     np.testing.assert_array_equal(a, v2.sample(u[::-1], vv)[::-1])
-    assert a[0] == a[3] and v1.rays_cast == 3  # cached, not cast twice
+    assert a[0] == a[3]
+    assert v1.rays_cast == 3
     ok = a > 0
     assert np.all(np.abs(a[ok] - 1.7) < 0.1)  # the capsule's near surface, 1.7 m away
     v3 = RayCastDepth(K, to_world, caps, planes, DepthNoise(), key=8)
@@ -60,7 +61,8 @@ def test_two_bone_ik_reaches_the_target():
     t = np.array([0.2, -0.4, 1.2])
     e, w = two_bone_ik(s, t, 0.325, 0.255, np.array([0.0, 0.0, -1.0]))
     np.testing.assert_allclose(w, t, atol=1e-9)
-    assert abs(np.linalg.norm(e - s) - 0.325) < 1e-9 and abs(np.linalg.norm(w - e) - 0.255) < 1e-9
+    assert abs(np.linalg.norm(e - s) - 0.325) < 1e-9
+    assert abs(np.linalg.norm(w - e) - 0.255) < 1e-9
 
 
 def test_static_task_touches_every_target_with_both_wrists():
@@ -85,7 +87,11 @@ def test_simulation_is_deterministic_and_reports_occlusion():
     for o in a.observations:
         times[o.camera].append(o.t)
     assert all(np.all(np.diff(t) > 0) for t in times.values())
-    left = [o for o, s in zip(a.observations, a.sample, strict=True) if o.camera == "left" and m.evaluate[s]]
+    left = [
+        o
+        for o, s in zip(a.observations, a.sample, strict=True)
+        if o.camera == "left" and m.evaluate[s]
+    ]
     # Position 3 hides the wrist from the left camera: the tracker drops it or misplaces it.
     errs = []
     for o, s in zip(a.observations, a.sample, strict=True):
@@ -94,7 +100,8 @@ def test_simulation_is_deterministic_and_reports_occlusion():
             cam = cell.cameras[0].to_world
             p = o.joints[wj] @ cam[:3, :3].T + cam[:3, 3]
             errs.append(np.linalg.norm(p - m.target[s]) if np.all(np.isfinite(p)) else np.inf)
-    assert len(left) > 10 and np.mean(np.array(errs) > 0.1) > 0.3
+    assert len(left) > 10
+    assert np.mean(np.array(errs) > 0.1) > 0.3
 
 
 def test_bvh_parser_on_a_tiny_file():
@@ -122,7 +129,7 @@ Frame Time: 0.5
     clip = bvh.parse(text, "tiny.bvh")
     np.testing.assert_allclose(clip.positions[0, 1], [1, 0, 0], atol=1e-12)
     np.testing.assert_allclose(clip.positions[1, 1], [1, 3, 3], atol=1e-12)  # 90 deg about z
-    with pytest.raises(InputError, match="tiny.bvh"):
+    with pytest.raises(InputError, match=r"tiny\.bvh"):
         bvh.parse(text.replace("Frames: 2", "Frames: 5"), "tiny.bvh")
 
 
@@ -131,7 +138,8 @@ def test_real_cmu_clip_has_plausible_body(mocap_dir: Path):
     P = bvh.body_points(clip)
     assert P.shape == (343, 18, 3)
     upper_arm = np.linalg.norm(P[:, Joint.LEFT_ELBOW] - P[:, Joint.LEFT_SHOULDER], axis=1)
-    assert np.ptp(upper_arm) < 1e-6 and 0.2 < upper_arm[0] < 0.4  # bones keep their length
+    assert np.ptp(upper_arm) < 1e-6
+    assert 0.2 < upper_arm[0] < 0.4
     assert 1.0 < P[:, Joint.SHOULDER_MID, 2].mean() < 1.6  # shoulders at human height, z up
     m = tasks.bvh_task(mocap_dir / "02_01.bvh")
     speed = np.linalg.norm(np.diff(m.body[:, Joint.PELVIS, :2], axis=0), axis=1) * tasks.RATE_HZ

@@ -33,7 +33,8 @@ def test_coco_adapter_and_missing_joints():
     kp[11] = np.nan  # left hip not seen
     j = from_coco(kp)
     np.testing.assert_array_equal(j[Joint.LEFT_ELBOW], kp[7])
-    assert np.isnan(j[Joint.PELVIS]).all() and np.isnan(j[Joint.SPINE]).all()
+    assert np.isnan(j[Joint.PELVIS]).all()
+    assert np.isnan(j[Joint.SPINE]).all()
     assert np.isfinite(j[Joint.SHOULDER_MID]).all()
     assert set(COCO_INDEX.values()) == set(range(5, 13))
     with pytest.raises(ValueError, match=r"\(17, D\)"):

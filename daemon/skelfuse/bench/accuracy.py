@@ -85,7 +85,9 @@ def _world(cam: CameraModel, joints: F64) -> F64:
     return derive_joints(joints @ cam.to_world[:3, :3].T + cam.to_world[:3, 3])
 
 
-def evaluate(motion: tasks.Motion, runs: dict[str, SimRun], cams: list[CameraModel]) -> dict[str, Any]:
+def evaluate(
+    motion: tasks.Motion, runs: dict[str, SimRun], cams: list[CameraModel]
+) -> dict[str, Any]:
     """Score every method of one tracker on one motion. ``runs`` maps lifting -> run."""
     by_name = {c.name: c for c in cams}
     staleness = preset("paper").staleness_s
@@ -117,7 +119,7 @@ def evaluate(motion: tasks.Motion, runs: dict[str, SimRun], cams: list[CameraMod
             if frame.valid:
                 out["fused"][i] = frame.joints[:9]
         per_line[lifting] = out
-        ok = np.isfinite(out["fused"][:, :, 0]).all(axis=1)
+        ok: NDArray[np.bool_] = np.asarray(np.isfinite(out["fused"][:, :, 0]).all(axis=1))
         valid_lines = ok if valid_lines is None else valid_lines & ok
     assert valid_lines is not None
     first = next(iter(runs.values()))
@@ -148,7 +150,11 @@ def evaluate(motion: tasks.Motion, runs: dict[str, SimRun], cams: list[CameraMod
             if key in (*[c.name for c in cams], "fused"):
                 series[name] = e.tolist()
     position = motion.position[samples][use].tolist() if np.any(wrist >= 0) else []
-    coverage = float(valid_lines[motion.evaluate[samples]].mean()) if motion.evaluate[samples].any() else 0.0
+    coverage = (
+        float(valid_lines[motion.evaluate[samples]].mean())
+        if motion.evaluate[samples].any()
+        else 0.0
+    )
     return {
         "wrist": methods,
         "joints": joints_err,
@@ -216,7 +222,9 @@ def summarise(merged: dict[str, dict[str, dict[str, Any]]], cameras: list[str]) 
                 }
             imp = rows["improved"]["fused"]
             baselines = [
-                rows[lf][k] for lf in ("paper", "improved") for k in ("best_single", "mean_baseline")
+                rows[lf][k]
+                for lf in ("paper", "improved")
+                for k in ("best_single", "mean_baseline")
             ]
             rows["improved_beats_baselines"] = bool(
                 all(imp[0] < b[0] and imp[1] < b[1] for b in baselines)
@@ -265,9 +273,8 @@ def format_tables(summary: dict[str, Any], cameras: list[str]) -> str:
             heads = ["position", *[f"{c}" for c in cameras], "fused paper", "fused improved"]
             prow = []
             for pos, d in pp.items():
-                prow.append([pos, *[f"{d[f'paper:{c}'][0]:.1f} / {d[f'paper:{c}'][1]:.1f}" for c in cameras],
-                             f"{d['paper:fused'][0]:.1f} / {d['paper:fused'][1]:.1f}",
-                             f"{d['improved:fused'][0]:.1f} / {d['improved:fused'][1]:.1f}"])  # fmt: skip
+                cells = [f"paper:{c}" for c in cameras] + ["paper:fused", "improved:fused"]
+                prow.append([pos, *[f"{d[k][0]:.1f} / {d[k][1]:.1f}" for k in cells]])
             out.append(f"\n{task}, per position ({t}, cf. Table 4)\n" + table(heads, prow))
     return "\n".join(out)
 

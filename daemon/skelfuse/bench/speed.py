@@ -34,7 +34,9 @@ def _observations(cameras: int, seconds: float) -> tuple[list[CameraModel], list
     return [CameraModel(c.name, c.to_world) for c in cell.cameras], run.observations
 
 
-def time_push(cams: list[CameraModel], obs: list[Observation], mode: str, repeats: int) -> dict[str, float]:
+def time_push(
+    cams: list[CameraModel], obs: list[Observation], mode: str, repeats: int
+) -> dict[str, float]:
     """Per-observation fusion time (one fused frame each), microseconds."""
     samples = []
     for _ in range(repeats):
@@ -62,7 +64,9 @@ def run(out_dir: Path, quick: bool = False) -> dict[str, Any]:
         results[f"push_8cam_{mode}"] = time_push(cams8, obs8, mode, 1)
     progress.step("8 cameras")
     text = "".join(observation_to_json(o) + "\n" for o in obs2)
-    cfg = CellConfig("bench", tuple(CameraConfig(c.name, c.to_world) for c in cams2), preset("improved"))
+    cfg = CellConfig(
+        "bench", tuple(CameraConfig(c.name, c.to_world) for c in cams2), preset("improved")
+    )
     rates = []
     for mode in MODES:
         for _ in range(1 if quick else 3):
@@ -78,8 +82,12 @@ def run(out_dir: Path, quick: bool = False) -> dict[str, Any]:
     rows = [[k, f"{v['median_us']:.0f}", f"{v['p99_us']:.0f}", v["frames"]]
             for k, v in results.items() if "median_us" in v]  # fmt: skip
     print(table(["fused frame", "median (us)", "p99 (us)", "frames"], rows))
-    print(table(["skelfuse fuse", "frames/s (median)"],
-                [[k, f"{v['frames_per_s_median']:.0f}"] for k, v in results.items() if "frames_per_s_median" in v]))  # fmt: skip
+    fuse_rows = [
+        [k, f"{v['frames_per_s_median']:.0f}"]
+        for k, v in results.items()
+        if "frames_per_s_median" in v
+    ]
+    print(table(["skelfuse fuse", "frames/s (median)"], fuse_rows))
     write_json(out_dir / "speed.json", results)
     print(f"\nwrote {out_dir / 'speed.json'}")
     return results

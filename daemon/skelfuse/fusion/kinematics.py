@@ -36,7 +36,7 @@ def inverse(joints: F64) -> tuple[F64, F64]:
     # Every reference axis is +z or -z (s = +-1), so q = (|v| + s v_z, -s v_y, s v_x, 0)
     # normalised: the half-angle form of from_two_vectors with r = (0, 0, s).
     s = _REF_SIGN
-    q = np.empty(v.shape[:-1] + (4,))
+    q = np.empty((*v.shape[:-1], 4))
     q[..., 0] = lengths + s * v[..., 2]
     q[..., 1] = -s * v[..., 1]
     q[..., 2] = s * v[..., 0]
@@ -45,18 +45,21 @@ def inverse(joints: F64) -> tuple[F64, F64]:
     bad = ~(qn > 1e-9 * np.maximum(lengths, 1e-12))  # opposite the reference, zero, or NaN
     q /= np.where(bad, 1.0, qn)[..., None]
     if np.any(bad & np.isfinite(lengths)):
-        q[bad] = quaternion.from_two_vectors(np.broadcast_to(LINK_REFERENCE_AXIS, v.shape)[bad], v[bad])
+        q[bad] = quaternion.from_two_vectors(
+            np.broadcast_to(LINK_REFERENCE_AXIS, v.shape)[bad], v[bad]
+        )
     q[~np.isfinite(lengths)] = np.nan
     return q, lengths
 
 
 _REF_SIGN: F64 = LINK_REFERENCE_AXIS[:, 2].copy()
-assert np.all(np.abs(LINK_REFERENCE_AXIS[:, :2]) == 0.0) and np.all(np.abs(_REF_SIGN) == 1.0)
+assert np.all(np.abs(LINK_REFERENCE_AXIS[:, :2]) == 0.0)
+assert np.all(np.abs(_REF_SIGN) == 1.0)
 
 
 def directions(q: F64) -> F64:
     """Unit link directions v_i = q_i r_i q_i^-1 (Eq. 20), ``(..., L, 3)``."""
-    return quaternion.rotate(q, np.broadcast_to(LINK_REFERENCE_AXIS, q.shape[:-1] + (3,)))
+    return quaternion.rotate(q, np.broadcast_to(LINK_REFERENCE_AXIS, (*q.shape[:-1], 3)))
 
 
 def _path_matrix() -> F64:
@@ -92,4 +95,4 @@ def forward(pelvis: F64, q: F64, lengths: F64) -> F64:
     return offsets_from_pelvis(q, lengths) + pelvis
 
 
-assert N_LINKS == len(CHAIN_ORDER)
+assert len(CHAIN_ORDER) == N_LINKS

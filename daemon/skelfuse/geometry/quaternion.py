@@ -45,7 +45,8 @@ def multiply(a: F64, b: F64) -> F64:
 
 def conjugate(q: F64) -> F64:
     """The inverse of a unit quaternion."""
-    return q * np.array([1.0, -1.0, -1.0, -1.0])
+    out: F64 = q * np.array([1.0, -1.0, -1.0, -1.0])
+    return out
 
 
 def normalize(q: F64) -> F64:
@@ -121,7 +122,8 @@ def align_sign(q: F64, reference: F64) -> F64:
 def angle_between(a: F64, b: F64) -> F64:
     """The angle of the rotation taking ``a`` to ``b``, in [0, pi] radians."""
     d = np.abs(np.sum(a * b, axis=-1))
-    return 2.0 * np.arccos(np.clip(d, 0.0, 1.0))
+    out: F64 = 2.0 * np.arccos(np.clip(d, 0.0, 1.0))
+    return out
 
 
 def to_matrix(q: F64) -> F64:

@@ -35,7 +35,7 @@ def frame_from_three_points(p1: F64, p2: F64, p3: F64) -> F64:
     """
     x = p2 - p1
     z = np.cross(x, p3 - p1)
-    nx, nz = np.linalg.norm(x), np.linalg.norm(z)
+    nx, nz = float(np.linalg.norm(x)), float(np.linalg.norm(z))
     if nx < 1e-9 or nz < 1e-9 * max(nx, 1.0):
         raise ValueError("the three points are collinear or coincide: no frame can be built")
     x = x / nx

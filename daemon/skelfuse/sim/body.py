@@ -140,9 +140,10 @@ def capsules(points: F64, shape: PersonShape) -> list[tuple[F64, F64, float]]:
     pelvis, mid = P[Joint.PELVIS], P[Joint.SHOULDER_MID]
     across = P[Joint.LEFT_SHOULDER] - P[Joint.RIGHT_SHOULDER]
     across = across / max(float(np.linalg.norm(across)), 1e-9)
-    caps: list[tuple[F64, F64, float]] = []
-    for s in (1.0, -1.0):
-        caps.append((pelvis + s * 0.06 * across, mid + s * 0.07 * across, shape.torso_radius))
+    caps: list[tuple[F64, F64, float]] = [
+        (pelvis + s * 0.06 * across, mid + s * 0.07 * across, shape.torso_radius)
+        for s in (1.0, -1.0)
+    ]
     caps.append((mid, P[Extra.HEAD], shape.neck_radius))
     caps.append((P[Extra.HEAD], P[Extra.HEAD], shape.head_radius))
     for sh, el, wr, hand in (

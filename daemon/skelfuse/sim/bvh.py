@@ -48,13 +48,15 @@ class BvhClip:
         for i, j in enumerate(self.joints):
             if j.name == name:
                 return i
-        raise ValueError(f"joint {name!r} not in clip; has {', '.join(j.name for j in self.joints)}")
+        raise ValueError(
+            f"joint {name!r} not in clip; has {', '.join(j.name for j in self.joints)}"
+        )
 
 
 def _rotation(axis: str, deg: F64) -> F64:
     a = np.radians(deg)
     c, s = np.cos(a), np.sin(a)
-    R = np.zeros(a.shape + (3, 3))
+    R = np.zeros((*a.shape, 3, 3))
     i = "XYZ".index(axis)
     j, k = (i + 1) % 3, (i + 2) % 3
     R[..., i, i] = 1.0
@@ -134,7 +136,9 @@ def parse(text: str, source: str) -> BvhClip:
         n_frames = int(lines[i].split(":")[1])
         frame_time = float(lines[i + 1].split(":")[1])
     except (IndexError, ValueError):
-        raise InputError(source, "expected 'Frames: N' and 'Frame Time: T' after MOTION", i + 1) from None
+        raise InputError(
+            source, "expected 'Frames: N' and 'Frame Time: T' after MOTION", i + 1
+        ) from None
     data_lines = [ln for ln in lines[i + 2 :] if ln.strip()]
     if len(data_lines) < n_frames:
         raise InputError(source, f"MOTION announces {n_frames} frames, file has {len(data_lines)}")

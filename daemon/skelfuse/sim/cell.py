@@ -98,7 +98,9 @@ class SimRun:
         self.arrival = [self.arrival[i] for i in order]
 
 
-def scene(cell: SimCell, body: F64, robot_joints: F64) -> tuple[tuple[F64, F64, F64], tuple[F64, F64]]:
+def scene(
+    cell: SimCell, body: F64, robot_joints: F64
+) -> tuple[tuple[F64, F64, F64], tuple[F64, F64]]:
     """Capsule arrays and background planes of the scene at one instant."""
     caps = capsules(body, cell.shape) + robot.capsules(robot_joints, ROBOT_BASE)
     a = np.array([c[0] for c in caps])
@@ -124,7 +126,7 @@ def simulate(
     models: list[TrackerModel] = [TRACKERS[t] for t in trackers]
     runs = {(m.name, lf): SimRun(m.name, lf) for m in models for lf in liftings}
     radius = joint_radius(cell.shape)
-    frames = []
+    frames: list[tuple[float, int, int]] = []
     for ci, cam in enumerate(cell.cameras):
         n = int((motion.duration - cam.phase_s) * cam.rate_hz)
         frames.extend((cam.phase_s + k / cam.rate_hz, ci, k) for k in range(n))
@@ -139,7 +141,12 @@ def simulate(
         body, rj, sample = motion.at(t)
         caps, planes = scene(cell, body, rj)
         view = RayCastDepth(
-            cam.intrinsics, cam.to_world, caps, planes, cell.noise, (seed * 1_000_003 + ci) * 10_000_019 + k
+            cam.intrinsics,
+            cam.to_world,
+            caps,
+            planes,
+            cell.noise,
+            (seed * 1_000_003 + ci) * 10_000_019 + k,
         )
         truth = body[:N_JOINTS].copy()
         for mi, model in enumerate(models):

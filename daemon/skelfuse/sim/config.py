@@ -29,9 +29,7 @@ def render(cameras: Sequence[SimCamera], header: str = HEADER) -> str:
     """A cell config (TOML) for simulated cameras."""
     out = [header]
     for cam in cameras:
-        rows = ",\n".join(
-            "  [" + ", ".join(f"{x:.9f}" for x in row) + "]" for row in cam.to_world
-        )
+        rows = ",\n".join("  [" + ", ".join(f"{x:.9f}" for x in row) + "]" for row in cam.to_world)
         i = cam.intrinsics
         out.append(
             f'\n[[cameras]]\nname = "{cam.name}"\nsource = "sim"\n'
@@ -40,5 +38,3 @@ def render(cameras: Sequence[SimCamera], header: str = HEADER) -> str:
             f"cx = {i.cx}, cy = {i.cy} }}\n"
         )
     return "".join(out)
-
-

@@ -75,7 +75,9 @@ def _splitmix(x: U64) -> U64:
 
 def hashed_uniforms(key: int, index: I64, count: int) -> F64:
     """``(N, count)`` uniforms in (0, 1), a pure function of ``key`` and each index."""
-    base = _splitmix(np.uint64(key & 0xFFFFFFFFFFFFFFFF) + index.astype(np.uint64) * np.uint64(7919))
+    base = _splitmix(
+        np.uint64(key & 0xFFFFFFFFFFFFFFFF) + index.astype(np.uint64) * np.uint64(7919)
+    )
     cols = [_splitmix(base + np.uint64(i + 1)) for i in range(count)]
     u = np.stack(cols, axis=1) >> np.uint64(11)
     out: F64 = (u.astype(np.float64) + 0.5) / float(1 << 53)

@@ -6,6 +6,7 @@ it at their own frame times.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -79,7 +80,9 @@ def stance(target: F64, side: float, crossing: bool, shape: PersonShape) -> tupl
     dx = abs(lateral - shape.half_shoulder * side)  # target's offset from the test shoulder
     forward = np.sqrt(max(reach * reach - dx * dx - dz * dz, 0.05**2))
     fwd = np.array([np.cos(FACING_ROBOT), np.sin(FACING_ROBOT), 0.0])
-    pelvis = target[:2] - lateral * left[:2] - forward * fwd[:2] - np.sin(lean) * shape.torso * fwd[:2]
+    pelvis = (
+        target[:2] - lateral * left[:2] - forward * fwd[:2] - np.sin(lean) * shape.torso * fwd[:2]
+    )
     return pelvis, lean
 
 
@@ -149,8 +152,15 @@ def static_task(
         rj = np.array(robot.TABLE2_JOINTS[pos])
         n = _samples(1.5)
         for k in range(n):  # the robot moves to the next position, the person rests
-            s = _smooth(np.array((k + 1) / n))
-            b.add(_rest_body(shape, xy, lean, b.sway()), prev_rj + s * (rj - prev_rj), None, -1, False, 0)
+            sr = _smooth(np.array((k + 1) / n))
+            b.add(
+                _rest_body(shape, xy, lean, b.sway()),
+                prev_rj + sr * (rj - prev_rj),
+                None,
+                -1,
+                False,
+                0,
+            )
         prev_rj = rj
         target = robot.tool_tip(rj, ROBOT_BASE)
         for wrist, side in ((Joint.LEFT_WRIST, 1.0), (Joint.RIGHT_WRIST, -1.0)):
@@ -161,7 +171,9 @@ def static_task(
                 n = _samples(0.8)
                 for k in range(n):  # step to the stance
                     s = float(_smooth(np.array((k + 1) / n)))
-                    body = _rest_body(shape, xy + s * (new_xy - xy), lean + s * (new_lean - lean), b.sway())
+                    body = _rest_body(
+                        shape, xy + s * (new_xy - xy), lean + s * (new_lean - lean), b.sway()
+                    )
                     b.add(body, rj, None, -1, False, pos)
                 xy, lean = new_xy, new_lean
                 rest = _rest_body(shape, xy, lean, b.sway())
@@ -197,7 +209,7 @@ def dynamic_task(
     route = [1] + [3, 1] * cycles_131 + [4, 6, 3, 1] * cycles_14631
     for wrist, side in ((Joint.LEFT_WRIST, 1.0), (Joint.RIGHT_WRIST, -1.0)):
         arm_key = "left_target" if side > 0 else "right_target"
-        for a, c in zip(route[:-1], route[1:], strict=True):
+        for a, c in itertools.pairwise(route):
             qa, qc = np.array(robot.TABLE2_JOINTS[a]), np.array(robot.TABLE2_JOINTS[c])
             n = _samples(segment_s)
             for k in range(n):
@@ -233,7 +245,10 @@ def bvh_task(path: Path, robot_route: tuple[int, ...] = (1, 3), seed: int = 0) -
     rjs = []
     for i in range(n):
         seg, k = divmod(i, _samples(2.5))
-        qa, qc = np.array(robot.TABLE2_JOINTS[route[seg]]), np.array(robot.TABLE2_JOINTS[route[seg + 1]])
+        qa, qc = (
+            np.array(robot.TABLE2_JOINTS[route[seg]]),
+            np.array(robot.TABLE2_JOINTS[route[seg + 1]]),
+        )
         rjs.append(qa + float(_smooth(np.array(k / _samples(2.5)))) * (qc - qa))
     return Motion(
         f"bvh:{path.stem}",
