@@ -141,6 +141,11 @@ def test_real_cmu_clip_has_plausible_body(mocap_dir: Path):
     assert np.ptp(upper_arm) < 1e-6
     assert 0.2 < upper_arm[0] < 0.4
     assert 1.0 < P[:, Joint.SHOULDER_MID, 2].mean() < 1.6  # shoulders at human height, z up
+    walk = np.linalg.norm(np.diff(P[:, Joint.PELVIS, :2], axis=0), axis=1) / clip.frame_time_s
+    assert 0.8 < np.median(walk) < 1.6  # the clip is a walk at about 1.2 m/s
     m = tasks.bvh_task(mocap_dir / "02_01.bvh")
-    speed = np.linalg.norm(np.diff(m.body[:, Joint.PELVIS, :2], axis=0), axis=1) * tasks.RATE_HZ
-    assert 0.8 < np.median(speed) < 1.6  # a walk
+    assert m.duration >= 10.0  # played forwards and back until long enough
+    # its travel is taken out: a walk on the spot in front of the robot
+    assert np.ptp(m.body[:, Joint.PELVIS, :2], axis=0).max() < 0.3
+    wrist = np.linalg.norm(np.diff(m.body[:, Joint.LEFT_WRIST], axis=0), axis=1) * tasks.RATE_HZ
+    assert np.median(wrist) > 0.2  # the arms still swing

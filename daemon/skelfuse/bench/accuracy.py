@@ -267,7 +267,7 @@ def format_tables(summary: dict[str, Any], cameras: list[str]) -> str:
             ])  # fmt: skip
         out.append(f"\n{task}: wrist error, mean / std (cm)\n" + table(headers, rows))
         first = next(iter(per_tracker.values()))
-        if "per_position" in first:
+        if first.get("per_position"):
             t = "mediapipe_3d" if "mediapipe_3d" in per_tracker else next(iter(per_tracker))
             pp = per_tracker[t]["per_position"]
             heads = ["position", *[f"{c}" for c in cameras], "fused paper", "fused improved"]

@@ -139,3 +139,74 @@ class AlphaBetaGammaFilter:
             pred, zz, self.dt, self.alpha, self.beta, self.gamma, self.delta
         )
         return self.x
+
+
+def smoothing_factor(cutoff_hz: F64 | float, dt: float) -> F64:
+    """Exponential smoothing factor of a first-order low-pass at ``cutoff_hz`` for step dt."""
+    tau = 1.0 / (2.0 * math.pi * np.asarray(cutoff_hz, dtype=np.float64))
+    out: F64 = 1.0 / (1.0 + tau / dt)
+    return out
+
+
+class AdaptiveSmoother:
+    """A speed-adaptive low-pass (the "one euro" filter of Casiez et al., CHI 2012), per channel.
+
+    The cutoff rises with the estimated speed of each group of channels (one link's
+    quaternion, or one position): ``cutoff = min_cutoff + speed_coeff * max(0, speed -
+    speed_floor)``, the floor being the speed that measurement noise alone shows. Still, it
+    smooths hard (jitter gone); moving, it follows with little lag, which a fixed cutoff
+    cannot do both. Channels without a measurement are extrapolated with the estimated
+    velocity, which decays at ``decay_rate_per_s`` as in the paper's filter.
+    """
+
+    def __init__(
+        self,
+        channels: int,
+        group: int,
+        dt: float,
+        min_cutoff_hz: float,
+        speed_coeff: float,
+        derivative_cutoff_hz: float = 1.0,
+        decay_rate_per_s: float = decay_rate_from_step(0.3, 30.0),
+        speed_floor: float = 0.0,
+    ) -> None:
+        if channels % group:
+            raise ValueError(f"channels ({channels}) must be a multiple of group ({group})")
+        self.group, self.dt = group, dt
+        self.min_cutoff, self.speed_coeff, self.speed_floor = (
+            min_cutoff_hz,
+            speed_coeff,
+            speed_floor,
+        )
+        self.a_d = float(smoothing_factor(derivative_cutoff_hz, dt))
+        self.delta = decay_per_tick(decay_rate_per_s, dt)
+        self.x: F64 = np.zeros(channels)
+        self.v: F64 = np.zeros(channels)
+        self.started = False
+
+    def reset(self, x0: F64) -> None:
+        self.x = x0.astype(np.float64, copy=True)
+        self.v = np.zeros_like(self.x)
+        self.started = True
+
+    def predicted(self) -> F64:
+        """Where the state goes next step without a measurement."""
+        out: F64 = self.x + self.v * self.dt
+        return out
+
+    def step(self, z: F64, measured: MASK | None = None) -> F64:
+        if not self.started:
+            self.reset(z)
+            return self.x
+        m = np.ones(self.x.shape, dtype=bool) if measured is None else measured
+        raw_v = np.where(m, (np.where(m, z, self.x) - self.x) / self.dt, self.v)
+        self.v = self.v + self.a_d * (raw_v - self.v)
+        speed = np.linalg.norm(self.v.reshape(-1, self.group), axis=1)
+        # The speed that measurement noise alone shows (speed_floor) does not open the filter.
+        fast = np.maximum(speed - self.speed_floor, 0.0)
+        a = np.repeat(
+            smoothing_factor(self.min_cutoff + self.speed_coeff * fast, self.dt), self.group
+        )
+        self.x = np.where(m, self.x + a * (np.where(m, z, 0.0) - self.x), self.x + self.v * self.dt)
+        self.v = np.where(m, self.v, (1.0 - self.delta) * self.v)
+        return self.x

@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from skelfuse.fusion import kinematics
-from skelfuse.fusion.filters import AlphaBetaGammaFilter, StreamingButterworth
+from skelfuse.fusion.filters import AdaptiveSmoother, AlphaBetaGammaFilter, StreamingButterworth
 from skelfuse.fusion.lengths import LengthCapture
 from skelfuse.fusion.params import FusionParams
 from skelfuse.geometry import quaternion
@@ -87,17 +87,33 @@ class Fuser:
         self._butter = StreamingButterworth(
             4 * N_LINKS, p.butterworth_order, p.butterworth_cutoff_ratio
         )
-        self._abg = AlphaBetaGammaFilter(
-            4 * N_LINKS, self.dt, p.alpha, p.beta, p.gamma, p.decay_rate_per_s
-        )
-        self._root_abg = AlphaBetaGammaFilter(
-            3, self.dt, p.alpha, p.beta, p.gamma, p.decay_rate_per_s
-        )
+        self._abg: AlphaBetaGammaFilter | AdaptiveSmoother
+        self._root_abg: AlphaBetaGammaFilter | AdaptiveSmoother
+        if p.smoother == "adaptive" and not p.adaptive_root_only:
+            self._abg = AdaptiveSmoother(
+                4 * N_LINKS, 4, self.dt, p.adaptive_min_cutoff_hz, p.adaptive_speed_coeff,
+                decay_rate_per_s=p.decay_rate_per_s, speed_floor=p.adaptive_speed_floor,
+            )  # fmt: skip
+        else:
+            self._abg = AlphaBetaGammaFilter(
+                4 * N_LINKS, self.dt, p.alpha, p.beta, p.gamma, p.decay_rate_per_s
+            )
+        if p.smoother == "adaptive" and not p.adaptive_links_only:
+            self._root_abg = AdaptiveSmoother(
+                3, 3, self.dt, p.adaptive_min_cutoff_hz, p.adaptive_root_speed_coeff,
+                decay_rate_per_s=p.decay_rate_per_s, speed_floor=p.adaptive_root_speed_floor,
+            )  # fmt: skip
+        else:
+            self._root_abg = AlphaBetaGammaFilter(
+                3, self.dt, p.alpha, p.beta, p.gamma, p.decay_rate_per_s
+            )
         self._q: F64 | None = None
         self._root: F64 | None = None
         self._joints: F64 = np.full((N_JOINTS, 3), np.nan)
         self._sources: tuple[str, ...] = (EXTRAPOLATED,) * N_LINKS
         self._root_source = EXTRAPOLATED
+        self._root_measured_t = -math.inf
+        self._root_measured: F64 = np.zeros(3)
         self._valid = False
         self._last_seen = -math.inf
         if not hasattr(self, "_next_tick"):
@@ -163,7 +179,11 @@ class Fuser:
         tr.seen = bool(finite.any())
         if tr.seen:
             self._last_seen = max(self._last_seen, obs.t)
-        if tr.capture.nominal is None and tr.capture.push(lengths):
+        capture_lengths = lengths
+        if p.use_confidence and p.min_confidence > 0.0:
+            sure = tr.confidence >= p.min_confidence
+            capture_lengths = np.where(sure[LINK_PROXIMAL] & sure[LINK_DISTAL], lengths, np.nan)
+        if tr.capture.nominal is None and tr.capture.push(capture_lengths):
             captured = [t.capture.nominal for t in self._order if t.capture.nominal is not None]
             self.lengths = np.mean(captured, axis=0)  # fused lengths: mean over cameras
 
@@ -221,7 +241,9 @@ class Fuser:
             z = self._blend(q_aligned, ok, z, fresh)
         pred = self._abg.predicted().reshape(N_LINKS, 4) if self._abg.started else prev
         z = np.where(measured[:, None], z, pred)
-        zf = self._butter.step(z.reshape(-1))  # Sec. 2.5: Butterworth, then alpha-beta-gamma
+        zf = z.reshape(-1)
+        if p.smoother == "butterworth_abg" or p.adaptive_prefilter:
+            zf = self._butter.step(zf)  # Sec. 2.5: Butterworth, then alpha-beta-gamma
         x = self._abg.step(zf, np.repeat(measured, 4))
         q_fused = quaternion.normalize(x.reshape(N_LINKS, 4))
         self._q = q_fused
@@ -229,7 +251,7 @@ class Fuser:
             fresh[b].name if m else EXTRAPOLATED for b, m in zip(best, measured, strict=True)
         )
         offsets = kinematics.offsets_from_pelvis(q_fused, lf)
-        root, tr_root = self._place_root(fresh, joint_ok, offsets)
+        root, tr_root = self._place_root(t, fresh, joint_ok, offsets)
         if root is None:
             self._valid = False
             return
@@ -243,7 +265,13 @@ class Fuser:
     def _joint_gate(self, fresh: list[_Track]) -> BOOL:
         """``(C, J)``: joints usable per fresh camera (improved: outliers to the prediction)."""
         seen = np.stack([np.isfinite(tr.joints).all(axis=1) for tr in fresh])
-        gate = self.params.outlier_gate_m
+        p = self.params
+        if p.use_confidence and p.min_confidence > 0.0 and len(fresh) > 1:
+            sure = seen & (np.stack([tr.confidence for tr in fresh]) >= p.min_confidence)
+            # A doubtful joint is left out where another camera sees it surely.
+            others_sure = sure.sum(axis=0, keepdims=True) - sure > 0
+            seen = seen & (sure | ~others_sure)
+        gate = p.outlier_gate_m
         if gate <= 0.0 or not self._valid or len(fresh) < 2:
             return seen
         pred = self._joints
@@ -270,10 +298,12 @@ class Fuser:
         return out
 
     def _place_root(
-        self, fresh: list[_Track], joint_ok: BOOL, offsets: F64
+        self, t: float, fresh: list[_Track], joint_ok: BOOL, offsets: F64
     ) -> tuple[F64 | None, _Track | None]:
         """The pelvis position: Sec. 2.6, or (improved) from all well-seen joints."""
         p = self.params
+        if p.root_jump_gate_m > 0.0 and self._root_abg.started:
+            joint_ok = self._root_jump_gate(t, fresh, joint_ok, offsets)
         usable = [i for i, tr in enumerate(fresh) if joint_ok[i, Joint.PELVIS]]
         by_step = sorted(usable, key=lambda i: fresh[i].depth_step)
         tr_root = fresh[by_step[0]] if by_step else None
@@ -283,12 +313,23 @@ class Fuser:
             if ok.any():
                 stack = np.stack([tr.joints[_CHAIN_JOINTS] for tr in fresh])
                 e = (stack - offsets[_CHAIN_JOINTS])[ok]  # each seen joint's vote for the pelvis
-                w = np.stack([tr.confidence[_CHAIN_JOINTS] for tr in fresh])[ok]
-                med = np.median(e, axis=0)
-                near = quaternion.norm(e - med) < 0.10
-                if near.any():
-                    root = (w[near, None] * e[near]).sum(0) / max(float(w[near].sum()), 1e-9)
+                w = np.stack([tr.confidence[_CHAIN_JOINTS] for tr in fresh])
+                if p.root_step_scale_m > 0.0:
+                    steps = np.array([tr.depth_step for tr in fresh])
+                    steps = np.where(np.isfinite(steps), steps, p.root_step_scale_m)
+                    w = w / (1.0 + (steps / p.root_step_scale_m) ** 2)[:, None]
+                w = w[ok]
+                # Robust mean of the votes: start at the weighted median, then a few
+                # reweighted means with Cauchy weights of scale root_vote_radius_m.
+                root = _weighted_median(e, w)
+                if w.sum() > 0.0:
+                    for _ in range(3):
+                        d = quaternion.norm(e - root) / p.root_vote_radius_m
+                        ww = w / (1.0 + d * d)
+                        root = (ww[:, None] * e).sum(0) / max(float(ww.sum()), 1e-12)
                     self._root_source = ROOT_FROM_JOINTS
+                else:
+                    root = None
         elif tr_root is not None:
             root = tr_root.joints[Joint.PELVIS].copy()  # smallest maximum depth step
             self._root_source = tr_root.name
@@ -301,5 +342,39 @@ class Fuser:
         if p.root_filter:
             measured = self._root_source != EXTRAPOLATED
             root = self._root_abg.step(root, np.full(3, measured)).copy()
+        if self._root_source != EXTRAPOLATED:
+            self._root_measured_t = t
+            self._root_measured = root
         self._root = root
         return root, tr_root
+
+    def _root_jump_gate(self, t: float, fresh: list[_Track], joint_ok: BOOL, offsets: F64) -> BOOL:
+        """Drop cameras whose pelvis votes jump away from the predicted root (a shifted
+        model-3D skeleton, an occluder read as the hips); after ``root_gate_timeout_s``
+        without a root measurement every camera counts again."""
+        p = self.params
+        since = t - self._root_measured_t
+        if since > p.root_gate_timeout_s:
+            return joint_ok
+        pred = self._root_measured
+        gate = p.root_jump_gate_m + p.root_max_speed_m_s * since
+        out = joint_ok.copy()
+        for i, tr in enumerate(fresh):
+            sel = _CHAIN_JOINTS[joint_ok[i, _CHAIN_JOINTS]]
+            if sel.size == 0:
+                continue
+            vote = np.median(tr.joints[sel] - offsets[sel], axis=0)
+            if float(quaternion.norm(vote - pred)) > gate:
+                out[i] = False
+        return out
+
+
+def _weighted_median(values: F64, weights: F64) -> F64:
+    """Per-column weighted median of ``(N, D)`` values with ``(N,)`` non-negative weights."""
+    order = np.argsort(values, axis=0)
+    v = np.take_along_axis(values, order, axis=0)
+    cw = np.cumsum(weights[order], axis=0)
+    half = 0.5 * cw[-1]
+    idx = np.argmax(cw >= half, axis=0)
+    out: F64 = v[idx, np.arange(values.shape[1])]
+    return out

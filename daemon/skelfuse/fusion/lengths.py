@@ -37,7 +37,7 @@ class LengthCaptureParams:
 
     window: int = 20
     """Frames in the window (paper: 20)."""
-    max_ratio_std_sum: float = 0.5
+    max_ratio_std_sum: float = 0.9
     """Sum over links of the spread of length / spine length over the window (paper: 0.1)."""
     max_ratio: float = 1.0
     """Ratios must be under this (paper: 1, the spine being the longest link)."""
@@ -45,11 +45,16 @@ class LengthCaptureParams:
     """``"mean"``: the window's centre ratio of each link; ``"every"``: every frame's ratio."""
     robust: bool = True
     """Median and 1.4826 x MAD instead of mean and std (paper: mean and std)."""
+    per_link: bool = True
+    """Each link fills its own window from the frames where it was measured (paper: only
+    frames with every link measured count)."""
 
     @staticmethod
     def paper() -> LengthCaptureParams:
         """The thresholds as published (Sec. 2.3)."""
-        return LengthCaptureParams(max_ratio_std_sum=0.1, ratio_check="every", robust=False)
+        return LengthCaptureParams(
+            max_ratio_std_sum=0.1, ratio_check="every", robust=False, per_link=False
+        )
 
 
 class LengthCapture:
@@ -58,31 +63,38 @@ class LengthCapture:
     def __init__(self, params: LengthCaptureParams) -> None:
         self.params = params
         self._window: deque[F64] = deque(maxlen=params.window)
+        self._per_link: list[deque[float]] = [deque(maxlen=params.window) for _ in Link]
         self.nominal: F64 | None = None
         """``(L,)`` metres once captured, else None."""
         self.last_std_sum = float("inf")
-        """The last window's sum of ratio standard deviations (for progress display)."""
+        """The last window's sum of ratio spreads (for progress display)."""
 
     def reset(self) -> None:
         """Forget everything: a new person may be in view."""
         self._window.clear()
+        for d in self._per_link:
+            d.clear()
         self.nominal = None
         self.last_std_sum = float("inf")
 
     @property
     def frames(self) -> int:
-        """Complete frames collected in the current window."""
+        """Samples collected so far (per link: those of the link with the fewest)."""
+        if self.params.per_link:
+            return min(len(d) for d in self._per_link)
         return len(self._window)
 
     def push(self, lengths: F64) -> bool:
-        """Add one frame's ``(L,)`` lengths (frames with a missing link are not counted).
+        """Add one frame's ``(L,)`` lengths (NaN where a link was not measured).
 
         Returns True when the lengths have been captured (now or before).
         """
         if self.nominal is not None:
             return True
+        if self.params.per_link:
+            return self._push_per_link(lengths)
         if not np.all(np.isfinite(lengths)) or lengths[Link.SPINE] <= 0.0:
-            return False
+            return False  # the paper's form counts complete frames only
         self._window.append(lengths)
         p = self.params
         if len(self._window) < p.window:
@@ -99,5 +111,33 @@ class LengthCapture:
         checked = centre if p.ratio_check == "mean" else others
         if self.last_std_sum < p.max_ratio_std_sum and bool(np.all(checked < p.max_ratio)):
             self.nominal = np.median(win, axis=0) if p.robust else win.mean(axis=0)
+            return True
+        return False
+
+    def _push_per_link(self, lengths: F64) -> bool:
+        """Each link fills its own window, so a partly hidden person is still measured; the
+        ratios are taken against the window's spine length."""
+        for link, value in zip(Link, lengths, strict=True):
+            if np.isfinite(value) and value > 0.0:
+                self._per_link[link].append(float(value))
+        p = self.params
+        if min(len(d) for d in self._per_link) < p.window:
+            return False
+        win = [np.array(d) for d in self._per_link]
+        if p.robust:
+            centre = np.array([np.median(w) for w in win])
+            spread = np.array(
+                [1.4826 * np.median(np.abs(w - c)) for w, c in zip(win, centre, strict=True)]
+            )
+        else:
+            centre = np.array([w.mean() for w in win])
+            spread = np.array([w.std() for w in win])
+        spine = centre[Link.SPINE]
+        others = np.arange(len(win)) != Link.SPINE
+        self.last_std_sum = float((spread[others] / spine).sum())
+        if self.last_std_sum < p.max_ratio_std_sum and bool(
+            np.all(centre[others] / spine < p.max_ratio)
+        ):
+            self.nominal = centre
             return True
         return False

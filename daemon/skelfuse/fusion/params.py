@@ -34,6 +34,24 @@ class FusionParams:
     its reference axis, where noise makes it explode); ``vector_part``: the rate of the
     quaternion's vector part sin(theta/2) m, which is m's tip speed scaled by sin(theta/2)
     and stays well-defined (it goes to 0) where m does not."""
+    smoother: Literal["butterworth_abg", "adaptive"] = "butterworth_abg"
+    """``butterworth_abg``: Sec. 2.5 (fixed cutoff, then alpha-beta-gamma); ``adaptive``: a
+    speed-adaptive low-pass (less lag when moving, as much smoothing when still)."""
+    adaptive_min_cutoff_hz: float = 1.0
+    adaptive_speed_coeff: float = 5.0
+    """Cutoff gain per unit of quaternion speed (1/s) for links."""
+    adaptive_root_speed_coeff: float = 4.0
+    """Cutoff gain per m/s of root speed."""
+    adaptive_speed_floor: float = 0.0
+    """Quaternion speed (1/s) that noise alone shows; only speed above it opens the filter."""
+    adaptive_root_speed_floor: float = 0.0
+    """Root speed (m/s) that noise alone shows."""
+    adaptive_prefilter: bool = False
+    """With ``adaptive``: keep the Butterworth stage in front (it blunts single-frame spikes)."""
+    adaptive_links_only: bool = False
+    """With ``adaptive``: the root keeps the alpha-beta-gamma filter, only the links adapt."""
+    adaptive_root_only: bool = False
+    """With ``adaptive``: links keep the alpha-beta-gamma filter, only the root adapts."""
     butterworth_order: int = 2
     butterworth_cutoff_ratio: float = 0.25
     """Cutoff as a fraction of the tick rate (Sec. 2.5)."""
@@ -58,8 +76,23 @@ class FusionParams:
     0 picks as in Fig. 6."""
     use_confidence: bool = False
     """Weight candidates and root estimates by the tracker's per-joint confidence."""
+    min_confidence: float = 0.5
+    """With ``use_confidence``: a joint under this confidence does not count towards the
+    length capture, and is left out where another camera sees it with more."""
     root_filter: bool = False
     """Smooth the root position with the same alpha-beta-gamma filter as the links."""
+    root_vote_radius_m: float = 0.10
+    """Root votes farther than this from their weighted median are left out of the mean."""
+    root_jump_gate_m: float = 0.0
+    """Leave out a camera whose pelvis vote is farther than this from the predicted root
+    (the root cannot jump); 0 turns it off."""
+    root_max_speed_m_s: float = 2.0
+    """The gate grows by this speed times the time since the last root measurement."""
+    root_gate_timeout_s: float = 0.5
+    """After this long without a root measurement every camera counts again."""
+    root_step_scale_m: float = 0.0
+    """Weight each camera's root votes by 1 / (1 + (depth_step / scale)^2): a camera with an
+    occluder on its hip lines (Sec. 2.6) counts less; 0 turns it off."""
 
 
 PAPER = FusionParams()
@@ -72,6 +105,11 @@ IMPROVED = replace(
     blend_angle_rad=0.35,
     use_confidence=True,
     root_filter=True,
+    root_step_scale_m=0.1,
+    root_jump_gate_m=0.10,
+    smoother="adaptive",
+    adaptive_speed_coeff=10.0,
+    adaptive_links_only=True,
 )
 
 

@@ -222,24 +222,38 @@ def dynamic_task(
     return b.motion()
 
 
-def bvh_task(path: Path, robot_route: tuple[int, ...] = (1, 3), seed: int = 0) -> Motion:
-    """Real human motion from a BVH clip, walked through the cell while the robot cycles.
+def bvh_task(
+    path: Path, robot_route: tuple[int, ...] = (1, 3), seed: int = 0, min_seconds: float = 10.0
+) -> Motion:
+    """Real human motion from a BVH clip, performed in front of the robot while it cycles.
 
-    The clip's path is turned to run along x in front of the robot and centred at the
-    person's place (y = 1.1 m). Every sample is evaluated (all joints against truth).
+    The clip's travel (the straight-line trend of the pelvis over the clip) is taken out,
+    so a walk becomes a walk on the spot at the person's place (y = 1.1 m) and stays in
+    the cameras' view; everything else (limbs, sway, turns) is the recorded motion. The
+    clip is turned so that the person faces the robot on average. Clips
+    shorter than ``min_seconds`` play forwards then backwards until long enough (long
+    enough for the link lengths to be captured). Every sample is evaluated.
     """
     clip = bvh.load(path)
     points = bvh.body_points(clip)
     step = max(1, round(1.0 / (clip.frame_time_s * RATE_HZ)))
     points = points[::step]
+    n0 = points.shape[0]
     xy = points[:, Joint.PELVIS, :2]
-    centred = xy - xy.mean(axis=0)
-    _, _, vt = np.linalg.svd(centred, full_matrices=False)
-    heading = np.arctan2(vt[0, 1], vt[0, 0])
-    c, s = np.cos(-heading), np.sin(-heading)
+    frame_index = np.arange(n0, dtype=np.float64)
+    A = np.column_stack([np.ones(n0), frame_index])
+    coef, *_ = np.linalg.lstsq(A, xy, rcond=None)
+    trend = A @ coef
+    left = (points[:, Joint.LEFT_HIP] - points[:, Joint.RIGHT_HIP]).mean(axis=0)
+    facing = np.cross(left, [0.0, 0.0, 1.0])  # left = z x facing
+    turn = FACING_ROBOT - float(np.arctan2(facing[1], facing[0]))
+    c, s = np.cos(turn), np.sin(turn)
     R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    centre = np.array([xy.mean(axis=0)[0], xy.mean(axis=0)[1], 0.0])
-    body = (points - centre) @ R.T + np.array([0.0, 1.1, 0.0])
+    shift = np.zeros((n0, 1, 3))
+    shift[:, 0, :2] = trend
+    body = (points - shift) @ R.T + np.array([0.0, 1.1, 0.0])
+    while body.shape[0] < min_seconds * RATE_HZ:
+        body = np.concatenate([body, body[::-1][1:]], axis=0)
     n = body.shape[0]
     route = list(robot_route) * (n // _samples(2.5) + 2)
     rjs = []

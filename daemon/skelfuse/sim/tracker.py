@@ -42,6 +42,9 @@ class TrackerModel:
     """Chance a reported hidden joint is put just beside the occluder (else on it)."""
     swap: float = 0.0
     """Chance per frame that left and right are exchanged."""
+    frame_loss: float = 0.0
+    """Chance per frame that no person is detected at all (top-down trackers such as
+    MediaPipe report every landmark of a detected person, hidden ones included)."""
     model3d: bool = False
     """Also report the model's metric hip-centred landmarks (MediaPipe 3D)."""
     landmark_sigma_m: float = 0.0
@@ -49,9 +52,9 @@ class TrackerModel:
 
 
 TRACKERS: dict[str, TrackerModel] = {
-    "mediapipe_2d": TrackerModel("mediapipe_2d", 1, 0.035, 2.5, 0.01, 0.3, 0.6),
+    "mediapipe_2d": TrackerModel("mediapipe_2d", 1, 0.035, 2.5, 0.0, 0.0, 0.6, frame_loss=0.02),
     "mediapipe_3d": TrackerModel(
-        "mediapipe_3d", 1, 0.035, 2.5, 0.01, 0.3, 0.6,
+        "mediapipe_3d", 1, 0.035, 2.5, 0.0, 0.0, 0.6, frame_loss=0.02,
         model3d=True, landmark_sigma_m=0.025, occluded_landmark_sigma_m=0.07,
     ),
     "openpose": TrackerModel("openpose", 2, 0.070, 3.5, 0.03, 0.2, 0.7, swap=0.02),
@@ -110,6 +113,8 @@ def observe(
         px[i] = _beside_occluder(px_true[i], view, rng)
     conf = np.where(occluded, rng.uniform(0.2, 0.5, n), rng.uniform(0.75, 0.98, n))
     keep = inside & ~drop
+    if model.frame_loss > 0.0 and rng.random() < model.frame_loss:
+        keep[:] = False
     pixels = np.full((N_JOINTS, 2), np.nan)
     confidence = np.full(N_JOINTS, np.nan)
     pixels[_TRACKED[keep]] = px[keep]
