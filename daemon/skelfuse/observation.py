@@ -57,6 +57,10 @@ class FusedFrame:
     """The camera whose pelvis placed the chain, ``joints`` (all cameras), or ``extrapolated``."""
 
 
+_JOINT_KEYS = tuple(j.key for j in Joint)
+_LINK_KEYS = tuple(link.key for link in Link)
+
+
 def _number(v: Any) -> TypeGuard[int | float]:
     return isinstance(v, int | float) and not isinstance(v, bool)
 
@@ -154,16 +158,13 @@ def fused_to_dict(frame: FusedFrame) -> dict[str, Any]:
     joints: dict[str, list[float]] = {}
     links: dict[str, Any] = {}
     if frame.valid:
-        for j in Joint:
-            v = _vec(frame.joints[j])
-            if v is not None:
-                joints[j.key] = v
-        for link in Link:
-            links[link.key] = {
-                "q": [round(float(x), 7) for x in frame.q[link]],
-                "length": round(float(frame.lengths[link]), 6),
-                "source": frame.sources[link],
-            }
+        seen: list[bool] = np.isfinite(frame.joints).all(axis=1).tolist()
+        rows = np.round(frame.joints, 6).tolist()
+        joints = {k: row for k, ok, row in zip(_JOINT_KEYS, seen, rows, strict=True) if ok}
+        qs = np.round(frame.q, 7).tolist()
+        lengths = np.round(frame.lengths, 6).tolist()
+        for key, q, length, src in zip(_LINK_KEYS, qs, lengths, frame.sources, strict=True):
+            links[key] = {"q": q, "length": length, "source": src}
     return {"t": round(frame.t, 6), "valid": frame.valid, "joints": joints, "links": links}
 
 

@@ -128,20 +128,20 @@ def empty_joints(dim: int = 3) -> NDArray[np.float64]:
     return np.full((N_JOINTS, dim), np.nan)
 
 
-def derive_joints(joints: NDArray[np.float64]) -> NDArray[np.float64]:
+def derive_joints(joints: NDArray[np.float64], copy: bool = True) -> NDArray[np.float64]:
     """Fill pelvis, shoulder midpoint and spine from hips and shoulders where missing.
 
-    ``joints`` is ``(J, D)``; returns a new array. A derived joint stays NaN when one of
-    its sources is NaN. Given pelvis/shoulder-midpoint/spine values are kept.
+    ``joints`` is ``(J, D)``; returns a new array (or fills ``joints`` itself when
+    ``copy`` is False). A derived joint stays NaN when one of its sources is NaN. Given
+    pelvis/shoulder-midpoint/spine values are kept.
     """
-    out = joints.copy()
-    hips = 0.5 * (joints[Joint.LEFT_HIP] + joints[Joint.RIGHT_HIP])
-    shoulders = 0.5 * (joints[Joint.LEFT_SHOULDER] + joints[Joint.RIGHT_SHOULDER])
-    if np.isnan(out[Joint.PELVIS]).any():
-        out[Joint.PELVIS] = hips
-    if np.isnan(out[Joint.SHOULDER_MID]).any():
-        out[Joint.SHOULDER_MID] = shoulders
-    if np.isnan(out[Joint.SPINE]).any():
+    out = joints.copy() if copy else joints
+    missing: list[bool] = np.isnan(joints[:3]).any(axis=-1).tolist()  # pelvis, spine, mid
+    if missing[Joint.PELVIS]:
+        out[Joint.PELVIS] = 0.5 * (joints[Joint.LEFT_HIP] + joints[Joint.RIGHT_HIP])
+    if missing[Joint.SHOULDER_MID]:
+        out[Joint.SHOULDER_MID] = 0.5 * (joints[Joint.LEFT_SHOULDER] + joints[Joint.RIGHT_SHOULDER])
+    if missing[Joint.SPINE]:
         pelvis, mid = out[Joint.PELVIS], out[Joint.SHOULDER_MID]
         out[Joint.SPINE] = pelvis + SPINE_FRACTION * (mid - pelvis)
     return out

@@ -3,6 +3,7 @@ import pytest
 from scipy import signal
 
 from skelfuse.fusion.filters import (
+    AdaptiveSmoother,
     AlphaBetaGammaFilter,
     StreamingButterworth,
     decay_per_tick,
@@ -50,3 +51,28 @@ def test_decay_is_per_second_whatever_the_tick():
     keep30 = (1 - decay_per_tick(rate, 1 / 30)) ** 30
     keep60 = (1 - decay_per_tick(rate, 1 / 60)) ** 60
     assert abs(keep30 - keep60) < 1e-12
+
+
+def test_adaptive_smoother_lags_less_when_moving_and_smooths_when_still():
+    dt = 1 / 30
+    rng = np.random.default_rng(0)
+    t = np.arange(300) * dt
+    truth = np.where(t < 5, 0.0, 2.0 * (t - 5))  # still, then a fast ramp
+    z = truth + rng.normal(0, 0.02, t.size)
+    adaptive = AdaptiveSmoother(1, 1, dt, min_cutoff_hz=1.0, speed_coeff=10.0)
+    abg = AlphaBetaGammaFilter(1, dt)
+    out_a = np.array([adaptive.step(np.array([v]))[0] for v in z])
+    out_b = np.array([abg.step(np.array([v]))[0] for v in z])
+    still = (t > 1) & (t < 5)
+    moving = t > 7
+    assert np.std(out_a[still] - truth[still]) < 0.6 * 0.02  # jitter cut at rest
+    lag_a = np.mean(np.abs(out_a[moving] - truth[moving]))
+    lag_b = np.mean(np.abs(out_b[moving] - truth[moving]))
+    assert lag_a < 0.5 * lag_b
+    # without measurements it extrapolates with a decaying velocity
+    x0 = adaptive.x[0]
+    for _ in range(60):
+        adaptive.step(np.array([np.nan]), np.array([False]))
+    assert np.isfinite(adaptive.x[0])
+    assert adaptive.x[0] > x0
+    assert abs(adaptive.v[0]) < 1e-3

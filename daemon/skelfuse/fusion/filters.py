@@ -199,14 +199,13 @@ class AdaptiveSmoother:
             self.reset(z)
             return self.x
         m = np.ones(self.x.shape, dtype=bool) if measured is None else measured
-        raw_v = np.where(m, (np.where(m, z, self.x) - self.x) / self.dt, self.v)
-        self.v = self.v + self.a_d * (raw_v - self.v)
-        speed = np.linalg.norm(self.v.reshape(-1, self.group), axis=1)
+        residual = np.where(m, z - self.x, 0.0)  # z is ignored where not measured
+        self.v += self.a_d * np.where(m, residual / self.dt - self.v, 0.0)
+        v = self.v.reshape(-1, self.group)
+        speed = np.sqrt(np.einsum("gi,gi->g", v, v))
         # The speed that measurement noise alone shows (speed_floor) does not open the filter.
-        fast = np.maximum(speed - self.speed_floor, 0.0)
-        a = np.repeat(
-            smoothing_factor(self.min_cutoff + self.speed_coeff * fast, self.dt), self.group
-        )
-        self.x = np.where(m, self.x + a * (np.where(m, z, 0.0) - self.x), self.x + self.v * self.dt)
+        cutoff = self.min_cutoff + self.speed_coeff * np.maximum(speed - self.speed_floor, 0.0)
+        a = np.repeat(smoothing_factor(cutoff, self.dt), self.group)
+        self.x = self.x + np.where(m, a * residual, self.v * self.dt)
         self.v = np.where(m, self.v, (1.0 - self.delta) * self.v)
         return self.x

@@ -32,23 +32,20 @@ def inverse(joints: F64) -> tuple[F64, F64]:
     its direction (Eqs. 10-15 with the sign fixed). A link with a NaN end is NaN.
     """
     v = link_vectors(joints)
-    lengths: F64 = quaternion.norm(v)
+    vx, vy, vz = v[..., 0], v[..., 1], v[..., 2]
+    lengths: F64 = np.sqrt(vx * vx + vy * vy + vz * vz)
     # Every reference axis is +z or -z (s = +-1), so q = (|v| + s v_z, -s v_y, s v_x, 0)
     # normalised: the half-angle form of from_two_vectors with r = (0, 0, s).
     s = _REF_SIGN
-    q = np.empty((*v.shape[:-1], 4))
-    q[..., 0] = lengths + s * v[..., 2]
-    q[..., 1] = -s * v[..., 1]
-    q[..., 2] = s * v[..., 0]
-    q[..., 3] = 0.0
-    qn = quaternion.norm(q)
-    bad = ~(qn > 1e-9 * np.maximum(lengths, 1e-12))  # opposite the reference, zero, or NaN
-    q /= np.where(bad, 1.0, qn)[..., None]
-    if np.any(bad & np.isfinite(lengths)):
-        q[bad] = quaternion.from_two_vectors(
-            np.broadcast_to(LINK_REFERENCE_AXIS, v.shape)[bad], v[bad]
+    w = lengths + s * vz
+    qn = np.sqrt(w * w + vx * vx + vy * vy)
+    opposite = qn <= 1e-9 * lengths  # NaN compares False: a missing link stays NaN
+    q = np.stack([w, -s * vy, s * vx, np.zeros_like(w)], axis=-1)
+    q /= np.where(opposite, 1.0, qn)[..., None]
+    if np.any(opposite):
+        q[opposite] = quaternion.from_two_vectors(
+            np.broadcast_to(LINK_REFERENCE_AXIS, v.shape)[opposite], v[opposite]
         )
-    q[~np.isfinite(lengths)] = np.nan
     return q, lengths
 
 
@@ -58,8 +55,17 @@ assert np.all(np.abs(_REF_SIGN) == 1.0)
 
 
 def directions(q: F64) -> F64:
-    """Unit link directions v_i = q_i r_i q_i^-1 (Eq. 20), ``(..., L, 3)``."""
-    return quaternion.rotate(q, np.broadcast_to(LINK_REFERENCE_AXIS, (*q.shape[:-1], 3)))
+    """Unit link directions v_i = q_i r_i q_i^-1 (Eq. 20), ``(..., L, 3)``.
+
+    With r = (0, 0, s) this is s times the third column of q's rotation matrix.
+    """
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    out = np.empty((*q.shape[:-1], 3))
+    out[..., 0] = 2.0 * (x * z + w * y)
+    out[..., 1] = 2.0 * (y * z - w * x)
+    out[..., 2] = 1.0 - 2.0 * (x * x + y * y)
+    out *= _REF_SIGN[:, None]
+    return out
 
 
 def _path_matrix() -> F64:
