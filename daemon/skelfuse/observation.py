@@ -158,7 +158,7 @@ def fused_to_dict(frame: FusedFrame) -> dict[str, Any]:
     joints: dict[str, list[float]] = {}
     links: dict[str, Any] = {}
     if frame.valid:
-        seen: list[bool] = np.isfinite(frame.joints).all(axis=1).tolist()
+        seen = [bool(s) for s in np.asarray(np.isfinite(frame.joints).all(axis=1))]
         rows = np.round(frame.joints, 6).tolist()
         joints = {k: row for k, ok, row in zip(_JOINT_KEYS, seen, rows, strict=True) if ok}
         qs = np.round(frame.q, 7).tolist()

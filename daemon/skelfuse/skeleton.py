@@ -136,7 +136,7 @@ def derive_joints(joints: NDArray[np.float64], copy: bool = True) -> NDArray[np.
     pelvis/shoulder-midpoint/spine values are kept.
     """
     out = joints.copy() if copy else joints
-    missing: list[bool] = np.isnan(joints[:3]).any(axis=-1).tolist()  # pelvis, spine, mid
+    missing = [bool(m) for m in np.asarray(np.isnan(joints[:3]).any(axis=-1))]  # 0, 1, 2
     if missing[Joint.PELVIS]:
         out[Joint.PELVIS] = 0.5 * (joints[Joint.LEFT_HIP] + joints[Joint.RIGHT_HIP])
     if missing[Joint.SHOULDER_MID]:

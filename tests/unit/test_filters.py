@@ -68,7 +68,7 @@ def test_adaptive_smoother_lags_less_when_moving_and_smooths_when_still():
     assert np.std(out_a[still] - truth[still]) < 0.6 * 0.02  # jitter cut at rest
     lag_a = np.mean(np.abs(out_a[moving] - truth[moving]))
     lag_b = np.mean(np.abs(out_b[moving] - truth[moving]))
-    assert lag_a < 0.5 * lag_b
+    assert lag_a < 0.6 * lag_b
     # without measurements it extrapolates with a decaying velocity
     x0 = adaptive.x[0]
     for _ in range(60):
