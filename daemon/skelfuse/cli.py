@@ -61,7 +61,7 @@ def _cmd_bench(a: argparse.Namespace) -> int:
         mocap = None if a.no_mocap else (a.mocap or accuracy.DEFAULT_MOCAP)
         data = accuracy.run(
             a.out, quick=a.quick, touches=a.touches, cycles=(a.cycles_131, a.cycles_14631),
-            mocap=mocap, seed=a.seed, cameras=a.cameras,
+            mocap=mocap, seed=a.seed, cameras=a.cameras, ablation=a.ablation,
         )  # fmt: skip
         ok = all(
             r["improved_no_worse_than_paper"]
@@ -143,6 +143,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     b.add_argument("--no-mocap", action="store_true", help="skip the real-motion clips")
     b.add_argument("--cameras", type=int, default=2)
+    b.add_argument(
+        "--ablation",
+        action="store_true",
+        help="accuracy: also score improved with each of its parts taken out",
+    )
     b.add_argument("--seed", type=int, default=0)
     b.set_defaults(func=_cmd_bench)
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import os
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 
 from skelfuse.bench._report import Progress, table, write_json
 from skelfuse.fusion.fuser import CameraModel, Fuser
-from skelfuse.fusion.params import preset
+from skelfuse.fusion.params import FusionParams, preset
 from skelfuse.sim import tasks
 from skelfuse.sim.cell import SimCell, SimRun, simulate
 from skelfuse.sim.tracker import TRACKERS
@@ -85,8 +85,42 @@ def _world(cam: CameraModel, joints: F64) -> F64:
     return derive_joints(joints @ cam.to_world[:3, :3].T + cam.to_world[:3, 3])
 
 
+def ablations() -> dict[str, tuple[FusionParams, str]]:
+    """``improved`` with one of its parts taken out at a time: (fusion params, lifting)."""
+    imp = preset("improved")
+    return {
+        "improved (all parts)": (imp, "improved"),
+        "- centre correction in lifting": (imp, "paper"),
+        "- root from all joints": (replace(imp, root_from_all_joints=False), "improved"),
+        "- outlier gate": (replace(imp, outlier_gate_m=0.0), "improved"),
+        "- blending": (replace(imp, blend_angle_rad=0.0), "improved"),
+        "- confidence": (replace(imp, use_confidence=False), "improved"),
+        "- root jump gate": (replace(imp, root_jump_gate_m=0.0), "improved"),
+        "- depth-step weights": (replace(imp, root_step_scale_m=0.0), "improved"),
+        "- adaptive smoothing": (replace(imp, smoother="butterworth_abg"), "improved"),
+        "- length gate 20 % (paper 50 %)": (replace(imp, length_gate=0.5), "improved"),
+        "- per-link length capture": (
+            replace(imp, lengths=replace(imp.lengths, per_link=False)),
+            "improved",
+        ),
+    }
+
+
+def _fused_joints(runs: SimRun, cams: list[CameraModel], params: FusionParams) -> F64:
+    fuser = Fuser(cams, params)
+    out = np.full((len(runs.observations), 9, 3), np.nan)
+    for i, obs in enumerate(runs.observations):
+        frame = fuser.push(obs)
+        if frame.valid:
+            out[i] = frame.joints[:9]
+    return out
+
+
 def evaluate(
-    motion: tasks.Motion, runs: dict[str, SimRun], cams: list[CameraModel]
+    motion: tasks.Motion,
+    runs: dict[str, SimRun],
+    cams: list[CameraModel],
+    ablation: bool = False,
 ) -> dict[str, Any]:
     """Score every method of one tracker on one motion. ``runs`` maps lifting -> run."""
     by_name = {c.name: c for c in cams}
@@ -133,22 +167,29 @@ def evaluate(
     else:  # real motion: both wrists against the truth
         wrist = np.full(samples.size, -1)
         target = np.full((samples.size, 3), np.nan)
-    for lifting, out in per_line.items():
-        for key, est in out.items():
-            name = f"{lifting}:{key}"
-            if np.any(wrist[use] >= 0):
-                idx = np.flatnonzero(use)
-                e = np.linalg.norm(est[idx, wrist[idx]] - target[idx], axis=1)
-            else:
-                e = np.linalg.norm(
-                    est[use][:, [Joint.LEFT_WRIST, Joint.RIGHT_WRIST]]
-                    - truth[use][:, [Joint.LEFT_WRIST, Joint.RIGHT_WRIST]],
-                    axis=2,
-                ).mean(axis=1)
-            methods[name] = e.tolist()
-            joints_err[name] = np.linalg.norm(est[use] - truth[use], axis=2).mean(axis=1).tolist()
-            if key in (*[c.name for c in cams], "fused"):
-                series[name] = e.tolist()
+    estimates = [
+        (f"{lifting}:{key}", est) for lifting, out in per_line.items() for key, est in out.items()
+    ]
+    if ablation:
+        for label, (params, lifting) in ablations().items():
+            estimates.append((f"ablation:{label}", _fused_joints(runs[lifting], cams, params)))
+    for name, est in estimates:
+        key = name.split(":", 1)[1]
+        if np.any(wrist[use] >= 0):
+            idx = np.flatnonzero(use)
+            e = np.linalg.norm(est[idx, wrist[idx]] - target[idx], axis=1)
+        else:
+            e = np.linalg.norm(
+                est[use][:, [Joint.LEFT_WRIST, Joint.RIGHT_WRIST]]
+                - truth[use][:, [Joint.LEFT_WRIST, Joint.RIGHT_WRIST]],
+                axis=2,
+            ).mean(axis=1)
+        e = e[np.isfinite(e)]  # an ablation variant may not be valid everywhere
+        methods[name] = e.tolist()
+        je = np.linalg.norm(est[use] - truth[use], axis=2).mean(axis=1)
+        joints_err[name] = je[np.isfinite(je)].tolist()
+        if key in (*[c.name for c in cams], "fused"):
+            series[name] = e.tolist()
     position = motion.position[samples][use].tolist() if np.any(wrist >= 0) else []
     coverage = (
         float(valid_lines[motion.evaluate[samples]].mean())
@@ -164,7 +205,7 @@ def evaluate(
     }
 
 
-def run_job(job: Job, seed: int, cameras: int) -> dict[str, Any]:
+def run_job(job: Job, seed: int, cameras: int, ablation: bool = False) -> dict[str, Any]:
     """Simulate one job for every tracker mode and score it (runs in a worker process)."""
     from skelfuse.sim.cell import default_cameras
 
@@ -175,7 +216,7 @@ def run_job(job: Job, seed: int, cameras: int) -> dict[str, Any]:
     result: dict[str, Any] = {"job": job.label, "task": job.task, "seconds": motion.duration}
     for tracker in TRACKERS:
         pair = {lf: runs[(tracker, lf)] for lf in ("paper", "improved")}
-        result[tracker] = evaluate(motion, pair, cams)
+        result[tracker] = evaluate(motion, pair, cams, ablation)
     return result
 
 
@@ -241,6 +282,13 @@ def summarise(merged: dict[str, dict[str, dict[str, Any]]], cameras: list[str]) 
                     }
                 rows["per_position"] = per_pos
             summary.setdefault(task, {})[tracker] = rows
+            abl = {
+                k.split(":", 1)[1]: {"wrist": list(_stats(v)), "n": len(v)}
+                for k, v in data["wrist"].items()
+                if k.startswith("ablation:")
+            }
+            if abl:
+                summary.setdefault("ablation", {}).setdefault(task, {})[tracker] = abl
     return summary
 
 
@@ -248,6 +296,9 @@ def format_tables(summary: dict[str, Any], cameras: list[str]) -> str:
     """Tables shaped like the paper's Tables 3-5 (mean / std of wrist error, cm)."""
     out = []
     for task, per_tracker in summary.items():
+        if task == "ablation":
+            out.append(format_ablation(per_tracker))
+            continue
         headers = ["tracker", *[f"{c} (paper)" for c in cameras], "fused paper",
                    *[f"{c} (impr.)" for c in cameras], "mean-of-cams", "best single",
                    "fused improved", "all joints paper/impr.", "beats"]  # fmt: skip
@@ -277,6 +328,25 @@ def format_tables(summary: dict[str, Any], cameras: list[str]) -> str:
                 prow.append([pos, *[f"{d[k][0]:.1f} / {d[k][1]:.1f}" for k in cells]])
             out.append(f"\n{task}, per position ({t}, cf. Table 4)\n" + table(heads, prow))
     return "\n".join(out)
+
+
+def format_ablation(ablation: dict[str, dict[str, dict[str, Any]]]) -> str:
+    """What each part of ``improved`` does: wrist error with that part taken out."""
+    cols = [(task, tracker) for task, per in ablation.items() for tracker in per]
+    labels = list(next(iter(next(iter(ablation.values())).values())))
+    headers = ["variant", *[f"{task[:7]} {tracker}" for task, tracker in cols]]
+    rows = []
+    for label in labels:
+        row = [label]
+        for task, tracker in cols:
+            r = ablation[task][tracker][label]
+            row.append(
+                "never valid" if r["n"] == 0 else f"{r['wrist'][0]:.1f} / {r['wrist'][1]:.1f}"
+            )
+        rows.append(row)
+    return "\nablation: wrist error, mean / std (cm), improved with one part out\n" + table(
+        headers, rows
+    )
 
 
 def plot(merged: dict[str, dict[str, dict[str, Any]]], cameras: list[str], path: Path) -> None:
@@ -315,6 +385,7 @@ def run(
     seed: int = 0,
     cameras: int = 2,
     workers: int | None = None,
+    ablation: bool = False,
 ) -> dict[str, Any]:
     """Run the benchmark, print the tables, write ``accuracy.json`` and ``accuracy.png``."""
     jobs = plan(quick, touches, cycles, mocap)
@@ -325,11 +396,11 @@ def run(
     results = []
     if n_workers <= 1:
         for job in jobs:
-            results.append(run_job(job, seed, cameras))
+            results.append(run_job(job, seed, cameras, ablation))
             progress.step(job.label)
     else:
         with ProcessPoolExecutor(n_workers) as pool:
-            futures = {pool.submit(run_job, job, seed, cameras): job for job in jobs}
+            futures = {pool.submit(run_job, job, seed, cameras, ablation): job for job in jobs}
             for fut in futures:
                 results.append(fut.result())
                 progress.step(futures[fut].label)
