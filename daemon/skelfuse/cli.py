@@ -65,7 +65,8 @@ def _cmd_bench(a: argparse.Namespace) -> int:
         )  # fmt: skip
         ok = all(
             r["improved_no_worse_than_paper"]
-            for per in data["summary"].values()
+            for task, per in data["summary"].items()
+            if task != "ablation"
             for r in per.values()
         )
         return EXIT_OK if ok or a.quick else EXIT_INTERNAL

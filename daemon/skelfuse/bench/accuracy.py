@@ -93,7 +93,6 @@ def ablations() -> dict[str, tuple[FusionParams, str]]:
         "- centre correction in lifting": (imp, "paper"),
         "- root from all joints": (replace(imp, root_from_all_joints=False), "improved"),
         "- outlier gate": (replace(imp, outlier_gate_m=0.0), "improved"),
-        "- blending": (replace(imp, blend_angle_rad=0.0), "improved"),
         "- confidence": (replace(imp, use_confidence=False), "improved"),
         "- root jump gate": (replace(imp, root_jump_gate_m=0.0), "improved"),
         "- depth-step weights": (replace(imp, root_step_scale_m=0.0), "improved"),
@@ -103,6 +102,7 @@ def ablations() -> dict[str, tuple[FusionParams, str]]:
             replace(imp, lengths=replace(imp.lengths, per_link=False)),
             "improved",
         ),
+        "+ blending (tried, left off)": (replace(imp, blend_angle_rad=0.35), "improved"),
     }
 
 

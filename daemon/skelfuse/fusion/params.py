@@ -102,7 +102,6 @@ IMPROVED = replace(
     length_gate=0.2,
     root_from_all_joints=True,
     outlier_gate_m=0.25,
-    blend_angle_rad=0.35,
     use_confidence=True,
     root_filter=True,
     root_step_scale_m=0.1,
@@ -111,6 +110,8 @@ IMPROVED = replace(
     adaptive_speed_coeff=10.0,
     adaptive_links_only=True,
 )
+"""The improved mode: what helped on the benchmark (``docs/fusion.md``, ablation table).
+Blending the candidates was tried and left off: it did not help."""
 
 
 def preset(mode: Mode) -> FusionParams:
