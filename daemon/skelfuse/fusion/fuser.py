@@ -329,8 +329,10 @@ class Fuser:
         steps = self._cam_step[fresh]
         hips_from: int | None = None
         if pelvis_ok.any():
-            # Sec. 2.6: the camera with the smallest maximum depth step on its torso lines.
-            hips_from = int(fresh[np.flatnonzero(pelvis_ok)[np.argmin(steps[pelvis_ok])]])
+            # Sec. 2.6: the camera with the smallest maximum depth step on its torso lines
+            # (unknown scores are inf; np.argmin keeps the first of equals).
+            cand = np.flatnonzero(pelvis_ok)
+            hips_from = int(fresh[cand[np.argmin(steps[cand])]])
         root: F64 | None = None
         if p.root_from_all_joints:
             votes = self._cam_joints[fresh][:, _CHAIN_JOINTS] - offsets[_CHAIN_JOINTS]  # (C, K, 3)

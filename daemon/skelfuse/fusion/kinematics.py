@@ -40,8 +40,11 @@ def inverse(joints: F64) -> tuple[F64, F64]:
     w = lengths + s * vz
     qn = np.sqrt(w * w + vx * vx + vy * vy)
     opposite = qn <= 1e-9 * lengths  # NaN compares False: a missing link stays NaN
-    q = np.stack([w, -s * vy, s * vx, np.zeros_like(w)], axis=-1)
-    q /= np.where(opposite, 1.0, qn)[..., None]
+    inv = 1.0 / np.where(opposite, 1.0, qn)
+    q = np.zeros((*w.shape, 4))
+    q[..., 0] = w * inv
+    q[..., 1] = -s * vy * inv
+    q[..., 2] = s * vx * inv
     if np.any(opposite):
         q[opposite] = quaternion.from_two_vectors(
             np.broadcast_to(LINK_REFERENCE_AXIS, v.shape)[opposite], v[opposite]
