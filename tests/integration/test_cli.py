@@ -121,3 +121,31 @@ def test_live_prints_a_status_line():
     lines = [x for x in r.stdout.splitlines() if "obs/s" in x]
     assert lines
     assert any("valid" in x and "wrist err" in x for x in lines)
+
+
+def test_calibrate_reference_camera_from_three_robot_points(tmp_path):
+    from skelfuse.geometry import transforms
+    from skelfuse.sim import robot
+    from skelfuse.sim.tasks import ROBOT_BASE
+
+    left = default_cameras(2)[0].to_world
+    world = robot.link_points(np.array(robot.TABLE2_JOINTS[7]), ROBOT_BASE)[[1, 2, 4]]
+    cam = transforms.apply(transforms.invert(left), world)
+    points = tmp_path / "robot.json"
+    points.write_text(json.dumps({"world": world.tolist(), "camera": cam.tolist()}))
+    obs = tmp_path / "obs.jsonl"
+    assert skelfuse("sim", "--task", "dynamic", "--out", str(obs)).returncode == 0
+    out = tmp_path / "out.toml"
+    r = skelfuse("calibrate", "--config", str(CONFIG), "--in", str(obs), "--out", str(out),
+                 "--robot-points", str(points))  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert "left -> world (robot-three-point)" in r.stderr
+    rot, trans = transform_error(load_config(out).cameras[0].to_world, left)
+    assert rot < 1e-6
+    assert trans < 1e-6
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"world": [[0, 0, 0]], "camera": []}')
+    r = skelfuse("calibrate", "--config", str(CONFIG), "--in", str(obs), "--out", str(out),
+                 "--robot-points", str(bad))  # fmt: skip
+    assert r.returncode == 2
+    assert "3 points each" in r.stderr
