@@ -17,7 +17,7 @@ from skelfuse.config import load_config
 from skelfuse.fusion.fuser import Fuser
 from skelfuse.observation import FusedFrame
 from skelfuse.sim.cell import SimCamera, SimCell, SimRun, simulate
-from skelfuse.sim.tasks import RATE_HZ, Motion, dynamic_task
+from skelfuse.sim.tasks import RATE_HZ, dynamic_task
 from skelfuse.skeleton import Joint, Link
 
 CHUNK_S = 4.0
@@ -48,7 +48,7 @@ def play(config_path: Path, seconds: float, speed: float) -> None:
             motion = dynamic_task(1, 1, seed=cycle)
             step = int(CHUNK_S * RATE_HZ)
             for i in range(0, motion.times.size - step, step):
-                part = _slice(motion, i, i + step)
+                part = motion.window(i, i + step)
                 run = simulate(part, cell, [tracker], ["improved"], seed=cycle * 1000 + i)
                 shifted = _shift(run[(tracker, "improved")], clock)
                 clock += CHUNK_S
@@ -94,12 +94,6 @@ def play(config_path: Path, seconds: float, speed: float) -> None:
         stop.set()
         if tty:
             print()
-
-
-def _slice(m: Motion, a: int, b: int) -> Motion:
-    """Samples a..b of a motion, its clock starting at 0."""
-    return Motion(m.name, m.times[a:b] - m.times[a], m.body[a:b], m.robot_joints[a:b],
-                  m.target[a:b], m.test_wrist[a:b], m.evaluate[a:b], m.position[a:b])  # fmt: skip
 
 
 def _shift(run: SimRun, offset: float) -> SimRun:

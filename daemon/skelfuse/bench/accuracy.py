@@ -73,11 +73,7 @@ def _motion(job: Job, seed: int) -> tasks.Motion:
         return tasks.dynamic_task(job.cycles[0], job.cycles[1], seed=seed)
     m = tasks.bvh_task(Path(job.path), seed=seed)
     if job.max_seconds > 0:
-        n = int(job.max_seconds * tasks.RATE_HZ)
-        m = tasks.Motion(
-            m.name, m.times[:n], m.body[:n], m.robot_joints[:n], m.target[:n],
-            m.test_wrist[:n], m.evaluate[:n], m.position[:n],
-        )  # fmt: skip
+        m = m.window(0, int(job.max_seconds * tasks.RATE_HZ))
     return m
 
 

@@ -26,10 +26,7 @@ from skelfuse.sim.cell import SimCell, default_cameras, simulate
 def _observations(cameras: int, seconds: float) -> tuple[list[CameraModel], list[Observation]]:
     cell = SimCell(cameras=tuple(default_cameras(cameras)))
     motion = tasks.dynamic_task(1, 1)
-    n = int(seconds * tasks.RATE_HZ)
-    motion = tasks.Motion(motion.name, motion.times[:n], motion.body[:n], motion.robot_joints[:n],
-                          motion.target[:n], motion.test_wrist[:n], motion.evaluate[:n],
-                          motion.position[:n])  # fmt: skip
+    motion = motion.window(0, int(seconds * tasks.RATE_HZ))
     run = simulate(motion, cell, ["mediapipe_2d"], ["improved"])[("mediapipe_2d", "improved")]
     return [CameraModel(c.name, c.to_world) for c in cell.cameras], run.observations
 

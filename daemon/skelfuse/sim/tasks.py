@@ -49,6 +49,14 @@ class Motion:
     def duration(self) -> float:
         return float(self.times[-1])
 
+    def window(self, start: int, stop: int) -> Motion:
+        """Samples ``start:stop`` as a motion of its own, its clock starting at 0."""
+        s = slice(start, stop)
+        return Motion(
+            self.name, self.times[s] - self.times[start], self.body[s], self.robot_joints[s],
+            self.target[s], self.test_wrist[s], self.evaluate[s], self.position[s],
+        )  # fmt: skip
+
     def at(self, t: float) -> tuple[F64, F64, int]:
         """Body points and robot joints at ``t`` (linear interpolation) and the sample index."""
         x = t * RATE_HZ
