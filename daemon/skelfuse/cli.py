@@ -76,6 +76,12 @@ def _cmd_bench(a: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_plc_monitor(a: argparse.Namespace) -> int:
+    from skelfuse.plcmonitor import monitor
+
+    return monitor(a.port, a.baudrate, a.connection_id, a.watchdog_ms, a.max_age_ms, a.count)
+
+
 def _cmd_live(a: argparse.Namespace) -> int:
     from skelfuse.live import play
 
@@ -151,6 +157,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     b.add_argument("--seed", type=int, default=0)
     b.set_defaults(func=_cmd_bench)
+
+    m = sub.add_parser("plc-monitor", help="receive and check safety telegrams as a PLC would")
+    m.add_argument("port", help="serial port path or pyserial URL (e.g. /dev/ttyUSB0)")
+    m.add_argument("--baudrate", type=int, default=115200)
+    m.add_argument("--connection-id", type=int, help="expected connection id (default: any)")
+    m.add_argument("--watchdog-ms", type=int, help="exit 3 when no good telegram comes this long")
+    m.add_argument("--max-age-ms", type=int, default=200, help="data older than this is a fault")
+    m.add_argument("--count", type=int, help="stop after this many good telegrams")
+    m.set_defaults(func=_cmd_plc_monitor)
 
     lv = sub.add_parser("live", help="play the simulated cell through the fusion in real time")
     lv.add_argument("--config", type=Path, default=Path("config/skelfuse.toml"))

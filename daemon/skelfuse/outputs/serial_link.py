@@ -1,0 +1,176 @@
+"""The serial line to the PLC: latest telegram only, paced to the baud rate, reconnecting.
+
+Never queued: a telegram offered while the line is still busy replaces the one waiting,
+so the PLC always gets the newest state and never a backlog. A pseudo-terminal ignores
+the baud rate, so the line time (10 bits per byte, 8N1) is kept here: 32 bytes take
+2.78 ms at 115200 baud. A port that is missing, unplugged or failing is reopened with
+back-off in this thread; the caller never blocks and fusion never stops for it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import threading
+import time
+import tty
+from collections.abc import Callable
+from typing import Protocol
+
+import serial
+
+log = logging.getLogger("skelfuse.serial")
+
+PTY = "pty"
+"""Port name that makes a pseudo-terminal pair; a reader opens :attr:`SerialLink.reader_path`."""
+
+
+class _Port(Protocol):
+    def write(self, data: bytes) -> int | None: ...
+    def close(self) -> None: ...
+
+
+class _PtyPort:
+    """The master side of a pseudo-terminal pair, non-blocking."""
+
+    def __init__(self) -> None:
+        self.master, self._slave = os.openpty()
+        tty.setraw(self._slave)
+        os.set_blocking(self.master, False)
+        self.reader_path = os.ttyname(self._slave)
+
+    def write(self, data: bytes) -> int:
+        try:
+            return os.write(self.master, data)
+        except BlockingIOError:
+            return 0  # nobody reads and the buffer is full: this telegram is dropped
+
+    def close(self) -> None:
+        for fd in (self.master, self._slave):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+
+def line_time_s(n_bytes: int, baudrate: int) -> float:
+    """Seconds ``n_bytes`` occupy the line at ``baudrate`` with 8N1 framing (10 bits a byte)."""
+    return n_bytes * 10.0 / baudrate
+
+
+class SerialLink:
+    """Writes the newest offered telegram whenever the line is free; reconnects by itself."""
+
+    def __init__(
+        self,
+        port: str,
+        baudrate: int = 115200,
+        clock: Callable[[], float] = time.monotonic,
+        retry_initial_s: float = 0.25,
+        retry_max_s: float = 5.0,
+    ) -> None:
+        if baudrate <= 0:
+            raise ValueError(f"Not a valid baudrate: {baudrate!r}")
+        self.port_name = port
+        self.baudrate = baudrate
+        self._clock = clock
+        self._retry_initial, self._retry_max = retry_initial_s, retry_max_s
+        self._cond = threading.Condition()
+        self._waiting: bytes | None = None
+        self._stop = False
+        self._port: _Port | None = None
+        self.reader_path: str | None = None
+        """For ``port = "pty"``: the path a reader opens."""
+        self.state = "closed"
+        """``open``, ``retrying (reason)`` or ``closed``."""
+        self.sent = 0
+        self.replaced = 0
+        self.write_errors = 0
+        self._thread = threading.Thread(target=self._run, name="serial", daemon=True)
+        if port == PTY:
+            self._open()  # the path is known at once, so it can be printed before start
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def offer(self, telegram: bytes) -> None:
+        """Hand over the newest telegram; a waiting, unsent one is replaced (never queued)."""
+        with self._cond:
+            if self._waiting is not None:
+                self.replaced += 1
+            self._waiting = telegram
+            self._cond.notify()
+
+    def stop(self, last: bytes | None = None, timeout_s: float = 1.0) -> None:
+        """Send ``last`` (if given) as the final telegram, then close the port."""
+        with self._cond:
+            if last is not None:
+                self._waiting = last
+            self._stop = True
+            self._cond.notify()
+        if self._thread.is_alive():
+            self._thread.join(timeout_s)
+        if self._port is not None:
+            if last is not None:
+                # Let the last telegram leave the line (and a reader take it) before closing.
+                time.sleep(line_time_s(len(last), self.baudrate) + 0.05)
+            self._port.close()
+            self._port = None
+        self._set_state("closed")
+
+    # --- the writer thread -------------------------------------------------------------
+    def _set_state(self, state: str) -> None:
+        if state != self.state:  # logged once per change, not once per retry
+            level = logging.WARNING if state.startswith("retrying") else logging.INFO
+            log.log(level, "serial %s: %s", self.port_name, state)
+            self.state = state
+
+    def _open(self) -> bool:
+        try:
+            if self.port_name == PTY:
+                pty = _PtyPort()
+                self.reader_path = pty.reader_path
+                self._port = pty
+            else:
+                self._port = serial.serial_for_url(
+                    self.port_name, baudrate=self.baudrate, write_timeout=0.5
+                )
+        except (serial.SerialException, OSError, ValueError) as e:
+            self._set_state(f"retrying ({e})")
+            return False
+        self._set_state("open")
+        return True
+
+    def _run(self) -> None:
+        backoff = self._retry_initial
+        free_at = 0.0
+        while True:
+            with self._cond:
+                while self._waiting is None and not self._stop:
+                    self._cond.wait()
+                stopping = self._stop
+            if self._port is None:
+                if not self._open():
+                    if stopping:
+                        return
+                    with self._cond:
+                        self._cond.wait(backoff)  # an offer or stop() wakes it early
+                    backoff = min(2.0 * backoff, self._retry_max)
+                    continue
+                backoff = self._retry_initial
+            delay = free_at - self._clock()
+            if delay > 0:  # the previous telegram is still on the line
+                time.sleep(delay)
+            with self._cond:
+                data, self._waiting = self._waiting, None
+            if data is not None and self._port is not None:
+                try:
+                    self._port.write(data)
+                    self.sent += 1
+                    free_at = self._clock() + line_time_s(len(data), self.baudrate)
+                except (serial.SerialException, OSError) as e:
+                    self.write_errors += 1
+                    self._port.close()
+                    self._port = None
+                    self._set_state(f"retrying ({e})")
+            if stopping:
+                return

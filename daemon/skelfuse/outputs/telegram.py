@@ -1,0 +1,224 @@
+"""The serial safety telegram, version 1: 32 bytes, little-endian, CRC-32 protected.
+
+Pure: values in, bytes out and back, no I/O and no clock. The layout is documented for
+PLC programmers in ``docs/plc-telegram.md``. :class:`TelegramChecker` is the receiver's
+side (what a PLC must check), used by ``skelfuse plc-monitor`` and the tests.
+"""
+
+from __future__ import annotations
+
+import binascii
+import struct
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from enum import IntEnum, IntFlag
+
+MAGIC = b"SF"
+VERSION = 1
+LENGTH = 32
+NO_VALUE_U16 = 0xFFFF
+"""u16 fields that have no value (no data, no separation, not configured) read 65535."""
+MAX_ZONES = 8
+
+_LAYOUT = struct.Struct("<2sBBHHIHBBHHHBBBBH")
+"""Bytes 0-27: magic, version, length, connection_id, sequence, timestamp_ms, data_age_ms,
+state, status, zone_states, min_separation_mm, required_separation_mm, cameras_ok,
+cameras_configured, zone_set, reserved, config_digest. Then the CRC-32 (u32) of them."""
+_CRC = struct.Struct("<I")
+assert _LAYOUT.size + _CRC.size == LENGTH
+
+
+class SafetyState(IntEnum):
+    """What the PLC acts on. UNKNOWN means STOP to the PLC."""
+
+    CLEAR = 0
+    WARN = 1
+    STOP = 2
+    UNKNOWN = 3
+
+
+class StatusBit(IntFlag):
+    """Byte 15."""
+
+    PERSON = 1 << 0
+    """A person is present."""
+    DEGRADED = 1 << 1
+    """A configured camera is missing or stale."""
+    CALIBRATED = 1 << 2
+    """Every camera has extrinsics."""
+    FAIL_SAFE = 1 << 3
+    """No valid data: the state is forced to UNKNOWN."""
+    LATCHED = 1 << 4
+    """A restart interlock holds a STOP until reset."""
+    EXTRAPOLATING = 1 << 5
+    """Some link is filled by the filter's prediction."""
+
+
+class TelegramError(ValueError):
+    """A telegram that fails a check; ``fault`` names the check (a key of the fault counts)."""
+
+    def __init__(self, fault: str, message: str) -> None:
+        super().__init__(f"{fault}: {message}")
+        self.fault = fault
+
+
+@dataclass(frozen=True, slots=True)
+class Telegram:
+    """One telegram's fields (see the table in ``docs/plc-telegram.md``)."""
+
+    connection_id: int
+    sequence: int
+    timestamp_ms: int
+    """The sender's monotonic clock in ms, modulo 2^32."""
+    data_age_ms: int
+    """Age of the oldest camera frame behind the result; 65535 = no data."""
+    state: SafetyState
+    status: StatusBit
+    zone_states: int
+    """2 bits per zone slot 0-7 (slot i in bits 2i, 2i+1); empty slots read UNKNOWN (3)."""
+    min_separation_mm: int = NO_VALUE_U16
+    required_separation_mm: int = NO_VALUE_U16
+    cameras_ok: int = 0
+    cameras_configured: int = 0
+    zone_set: int = 0
+    config_digest: int = 0
+
+    def pack(self) -> bytes:
+        """The 32 bytes on the wire; raises ValueError naming a field out of range."""
+        for name, value, bits in (
+            ("connection_id", self.connection_id, 16), ("sequence", self.sequence, 16),
+            ("timestamp_ms", self.timestamp_ms, 32), ("data_age_ms", self.data_age_ms, 16),
+            ("zone_states", self.zone_states, 16),
+            ("min_separation_mm", self.min_separation_mm, 16),
+            ("required_separation_mm", self.required_separation_mm, 16),
+            ("cameras_ok", self.cameras_ok, 8), ("cameras_configured", self.cameras_configured, 8),
+            ("zone_set", self.zone_set, 8), ("config_digest", self.config_digest, 16),
+        ):  # fmt: skip
+            if not 0 <= value < (1 << bits):
+                raise ValueError(
+                    f"telegram field {name}: expected 0..{(1 << bits) - 1}, got {value}"
+                )
+        if self.status & ~0x3F:
+            raise ValueError(
+                f"telegram field status: bits 6-7 must be 0, got {int(self.status):#x}"
+            )
+        body = _LAYOUT.pack(
+            MAGIC, VERSION, LENGTH, self.connection_id, self.sequence, self.timestamp_ms,
+            self.data_age_ms, int(self.state), int(self.status), self.zone_states,
+            self.min_separation_mm, self.required_separation_mm, self.cameras_ok,
+            self.cameras_configured, self.zone_set, 0, self.config_digest,
+        )  # fmt: skip
+        return body + _CRC.pack(binascii.crc32(body))
+
+    @staticmethod
+    def unpack(data: bytes, connection_id: int | None = None) -> Telegram:
+        """Decode and check one telegram (magic, version, length, CRC, connection id, fields)."""
+        if len(data) != LENGTH:
+            raise TelegramError("length", f"expected {LENGTH} bytes, got {len(data)}")
+        (magic, version, length, conn, seq, ts, age, state, status, zones, min_sep, req_sep,
+         cams_ok, cams, zone_set, reserved, digest) = _LAYOUT.unpack_from(data)  # fmt: skip
+        if magic != MAGIC:
+            raise TelegramError("magic", f"expected {MAGIC!r}, got {magic!r}")
+        if version != VERSION:
+            raise TelegramError("version", f"expected {VERSION}, got {version}")
+        if length != LENGTH:
+            raise TelegramError("length", f"length field: expected {LENGTH}, got {length}")
+        (crc,) = _CRC.unpack_from(data, _LAYOUT.size)
+        if crc != binascii.crc32(data[: _LAYOUT.size]):
+            raise TelegramError("crc", f"CRC-32 {crc:#010x} does not match the bytes 0-27")
+        if connection_id is not None and conn != connection_id:
+            raise TelegramError("connection_id", f"expected {connection_id}, got {conn}")
+        if state > SafetyState.UNKNOWN:
+            raise TelegramError("state", f"expected 0..3, got {state}")
+        if status & 0xC0 or reserved:
+            raise TelegramError("reserved", "reserved bits or byte are not 0")
+        return Telegram(
+            conn, seq, ts, age, SafetyState(state), StatusBit(status), zones, min_sep, req_sep,
+            cams_ok, cams, zone_set, digest,
+        )  # fmt: skip
+
+    def zone(self, slot: int) -> SafetyState:
+        """The state of zone slot 0-7."""
+        return SafetyState((self.zone_states >> (2 * slot)) & 0b11)
+
+
+def pack_zone_states(states: Sequence[SafetyState]) -> int:
+    """Up to 8 zone states (config order) -> the u16 field; slots with no zone read UNKNOWN."""
+    if len(states) > MAX_ZONES:
+        raise ValueError(f"at most {MAX_ZONES} zones per set, got {len(states)}")
+    value = 0
+    for slot in range(MAX_ZONES):
+        s = states[slot] if slot < len(states) else SafetyState.UNKNOWN
+        value |= int(s) << (2 * slot)
+    return value
+
+
+@dataclass(slots=True)
+class TelegramChecker:
+    """The receiver's checks over a byte stream, with an injected clock (seconds).
+
+    Finds telegrams in the stream (resynchronising on the magic after garbage), checks each
+    (magic, version, length, CRC, connection id), that the sequence advances by one
+    (wrapping at 65535), that the data age is under ``max_data_age_ms``, and that no more
+    than ``watchdog_ms`` pass between good telegrams. Any failure is a fault: the PLC
+    must treat it as STOP.
+    """
+
+    connection_id: int | None = None
+    max_data_age_ms: int = 200
+    watchdog_ms: int = 150
+    faults: Counter[str] = field(default_factory=Counter)
+    good: int = 0
+    last: Telegram | None = None
+    last_good_at: float | None = None
+    _buffer: bytearray = field(default_factory=bytearray)
+
+    def feed(self, data: bytes, now: float) -> list[Telegram]:
+        """Consume received bytes; returns the telegrams that passed every check."""
+        self._buffer.extend(data)
+        out: list[Telegram] = []
+        while True:
+            start = self._buffer.find(MAGIC)
+            if start < 0:
+                keep = 1 if self._buffer.endswith(MAGIC[:1]) else 0
+                if len(self._buffer) > keep:
+                    self.faults["garbage"] += 1
+                del self._buffer[: len(self._buffer) - keep]
+                break
+            if start > 0:
+                self.faults["garbage"] += 1
+                del self._buffer[:start]
+            if len(self._buffer) < LENGTH:
+                break
+            frame = bytes(self._buffer[:LENGTH])
+            try:
+                t = Telegram.unpack(frame, self.connection_id)
+            except TelegramError as e:
+                self.faults[e.fault] += 1
+                del self._buffer[:1]  # resynchronise on the next magic
+                continue
+            del self._buffer[:LENGTH]
+            if self._accept(t, now):
+                out.append(t)
+        return out
+
+    def _accept(self, t: Telegram, now: float) -> bool:
+        ok = True
+        if self.last is not None and t.sequence != (self.last.sequence + 1) & 0xFFFF:
+            self.faults["sequence"] += 1
+            ok = False
+        if t.data_age_ms != NO_VALUE_U16 and t.data_age_ms > self.max_data_age_ms:
+            self.faults["data_age"] += 1
+            ok = False
+        self.last = t
+        if ok:
+            self.good += 1
+            self.last_good_at = now
+        return ok
+
+    def watchdog_expired(self, now: float) -> bool:
+        """True when no good telegram came for longer than ``watchdog_ms``."""
+        if self.last_good_at is None:
+            return False
+        return (now - self.last_good_at) * 1000.0 > self.watchdog_ms
