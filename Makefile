@@ -26,7 +26,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: setup
-	$(BIN)/skelfuse live --config config/skelfuse.toml
+	$(BIN)/skelfuse run --config config/skelfuse.toml
 
 test: setup
 	$(BIN)/pytest -q

@@ -3,6 +3,9 @@
 A joint's path through the package, one stage per folder or module:
 
 - ``sources``/``sim``   camera frames come in (the simulated cell lives in ``sim/``)
+- ``safety``            whether the result can be vouched for (UNKNOWN on any doubt)
+- ``outputs``           the PLC telegram and its serial line
+- ``service``           the daemon loop that owns the state
 - ``lifting``           pixel + depth + intrinsics -> 3D joints in the camera frame
 - ``skeleton``          the joints and links (Table 1) and adapters from tracker layouts
 - ``geometry``          quaternions, rigid transforms, calibration

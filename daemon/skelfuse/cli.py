@@ -82,11 +82,18 @@ def _cmd_plc_monitor(a: argparse.Namespace) -> int:
     return monitor(a.port, a.baudrate, a.connection_id, a.watchdog_ms, a.max_age_ms, a.count)
 
 
-def _cmd_live(a: argparse.Namespace) -> int:
-    from skelfuse.live import play
+def _cmd_run(a: argparse.Namespace) -> int:
+    from skelfuse.config import load_config
+    from skelfuse.service import run_daemon
 
-    play(a.config, a.seconds, a.speed)
-    return EXIT_OK
+    stall: dict[str, float] = {}
+    for item in a.sim_stall or []:
+        name, _, seconds = item.partition(":")
+        try:
+            stall[name] = float(seconds)
+        except ValueError:
+            raise FatalError(f"--sim-stall: expected CAMERA:SECONDS, got {item!r}") from None
+    return run_daemon(load_config(a.config), a.record, a.speed, stall)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -96,6 +103,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--version", action="version", version=f"skelfuse {__version__}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    r = sub.add_parser("run", help="the daemon: cameras -> fusion -> telegram, until SIGTERM")
+    r.add_argument("--config", type=Path, required=True, help="cell config (TOML)")
+    r.add_argument("--record", type=Path, help="write every observation used, in fusion order")
+    r.add_argument("--speed", type=float, default=1.0, help="sim source: playback speed")
+    r.add_argument(
+        "--sim-stall",
+        action="append",
+        metavar="CAMERA:SECONDS",
+        help="sim source: this camera stops delivering after SECONDS (fault drills)",
+    )
+    r.set_defaults(func=_cmd_run)
 
     f = sub.add_parser("fuse", help="fuse a recording of observations offline")
     f.add_argument("--config", type=Path, required=True, help="cell config (TOML)")
@@ -167,11 +186,6 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--count", type=int, help="stop after this many good telegrams")
     m.set_defaults(func=_cmd_plc_monitor)
 
-    lv = sub.add_parser("live", help="play the simulated cell through the fusion in real time")
-    lv.add_argument("--config", type=Path, default=Path("config/skelfuse.toml"))
-    lv.add_argument("--seconds", type=float, default=0.0, help="stop after this long (0 = run on)")
-    lv.add_argument("--speed", type=float, default=1.0, help="playback speed (1 = real time)")
-    lv.set_defaults(func=_cmd_live)
     return p
 
 

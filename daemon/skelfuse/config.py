@@ -45,6 +45,29 @@ class CameraConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class SerialConfig:
+    """``[serial]``: the line that carries the safety telegram to the PLC."""
+
+    port: str = "pty"
+    """A device path (``/dev/serial/by-id/...``), a pyserial URL, or ``pty``: a
+    pseudo-terminal pair whose reader path is printed at start."""
+    baudrate: int = 115200
+    connection_id: int = 1
+    """Telegram bytes 4-5: the PLC checks it, so a cable to the wrong cell shows."""
+
+
+@dataclass(frozen=True, slots=True)
+class DaemonConfig:
+    """``[daemon]``: timing of the long-running process."""
+
+    heartbeat_ms: int = 50
+    """A telegram at least this often, computed afresh when no new data came."""
+    status_interval_s: float = 1.0
+    start_timeout_s: float = 10.0
+    """READY=1 after this long even when not every part is up (then as degraded)."""
+
+
+@dataclass(frozen=True, slots=True)
 class CellConfig:
     """A whole cell."""
 
@@ -57,12 +80,14 @@ class CellConfig:
     """The file this was read from (None when built in code)."""
     sim: dict[str, Any] = field(default_factory=dict)
     """``[sim]``: options of the simulated cell (tasks, seed)."""
+    serial: SerialConfig = field(default_factory=SerialConfig)
+    daemon: DaemonConfig = field(default_factory=DaemonConfig)
 
     def camera_models(self) -> list[CameraModel]:
         return [c.model() for c in self.cameras]
 
 
-_TOP_KEYS = {"cell", "cameras", "fusion", "sim"}
+_TOP_KEYS = {"cell", "cameras", "fusion", "sim", "serial", "daemon"}
 _CELL_KEYS = {"name"}
 _CAMERA_KEYS = {"name", "to_world", "source", "intrinsics", "serial", "replay", "rate_hz"}
 _SOURCES = ("sim", "oak", "replay", "zenoh")
@@ -228,6 +253,48 @@ def _fusion(raw: Any, problems: _Problems) -> FusionParams:
     return replace(base, lengths=lengths, **overrides)
 
 
+def _serial(raw: Any, problems: _Problems, base: Path | None) -> SerialConfig:
+    if not isinstance(raw, dict):
+        problems.add("serial", "a table", raw)
+        return SerialConfig()
+    problems.unknown("serial.", raw, {"port", "baudrate", "connection_id"})
+    port = raw.get("port", "pty")
+    if not isinstance(port, str) or not port:
+        problems.add("serial.port", "a device path, a pyserial URL or 'pty'", port)
+        port = "pty"
+    elif port != "pty" and "://" not in port and base is not None and not Path(port).is_absolute():
+        port = str(base / port)  # relative paths resolve from the config file's folder
+    baud = raw.get("baudrate", 115200)
+    if not isinstance(baud, int) or isinstance(baud, bool) or not 300 <= baud <= 4_000_000:
+        problems.add("serial.baudrate", "an integer baud rate 300..4000000", baud)
+        baud = 115200
+    conn = raw.get("connection_id", 1)
+    if not isinstance(conn, int) or isinstance(conn, bool) or not 0 <= conn <= 0xFFFF:
+        problems.add("serial.connection_id", "an integer 0..65535", conn)
+        conn = 1
+    return SerialConfig(port, baud, conn)
+
+
+def _daemon(raw: Any, problems: _Problems) -> DaemonConfig:
+    if not isinstance(raw, dict):
+        problems.add("daemon", "a table", raw)
+        return DaemonConfig()
+    problems.unknown("daemon.", raw, {"heartbeat_ms", "status_interval_s", "start_timeout_s"})
+    hb = raw.get("heartbeat_ms", 50)
+    if not isinstance(hb, int) or isinstance(hb, bool) or not 5 <= hb <= 1000:
+        problems.add("daemon.heartbeat_ms", "an integer 5..1000", hb)
+        hb = 50
+    si = raw.get("status_interval_s", 1.0)
+    if not _is_number(si) or si <= 0:
+        problems.add("daemon.status_interval_s", "a positive number of seconds", si)
+        si = 1.0
+    st = raw.get("start_timeout_s", 10.0)
+    if not _is_number(st) or st <= 0:
+        problems.add("daemon.start_timeout_s", "a positive number of seconds", st)
+        st = 10.0
+    return DaemonConfig(hb, float(si), float(st))
+
+
 def parse_config(data: dict[str, Any], source: str, path: Path | None = None) -> CellConfig:
     """Validate a parsed TOML document; raises :class:`ConfigError` listing every problem."""
     problems = _Problems()
@@ -260,9 +327,12 @@ def parse_config(data: dict[str, Any], source: str, path: Path | None = None) ->
         sim = {}
     else:
         problems.unknown("sim.", sim, _SIM_KEYS)
+    base = path.parent if path is not None else None
+    serial_cfg = _serial(data.get("serial", {}), problems, base)
+    daemon_cfg = _daemon(data.get("daemon", {}), problems)
     if problems.items:
         raise ConfigError(source, problems.items)
-    return CellConfig(str(name), tuple(cams), fusion, path, dict(sim))
+    return CellConfig(str(name), tuple(cams), fusion, path, dict(sim), serial_cfg, daemon_cfg)
 
 
 def load_config(path: Path) -> CellConfig:

@@ -26,7 +26,7 @@ def skelfuse(*args: str, timeout: float = 300.0) -> subprocess.CompletedProcess[
 def test_help_lists_the_subcommands():
     r = skelfuse("--help")
     assert r.returncode == 0
-    for cmd in ("fuse", "calibrate", "bench", "live", "sim", "check-config"):
+    for cmd in ("run", "fuse", "calibrate", "bench", "sim", "check-config", "plc-monitor"):
         assert cmd in r.stdout
 
 
@@ -113,14 +113,6 @@ def test_calibrate_recovers_the_extrinsics_from_a_noisy_recording(tmp_path):
     assert rot < 1.0, errs
     assert trans < 0.02, errs
     assert errs["three-point"][0] > rot  # the paper's method, reported beside it
-
-
-def test_live_prints_a_status_line():
-    r = skelfuse("live", "--config", str(CONFIG), "--seconds", "6", "--speed", "3", timeout=200)
-    assert r.returncode == 0, r.stderr
-    lines = [x for x in r.stdout.splitlines() if "obs/s" in x]
-    assert lines
-    assert any("valid" in x and "wrist err" in x for x in lines)
 
 
 def test_calibrate_reference_camera_from_three_robot_points(tmp_path):

@@ -16,8 +16,9 @@ from skelfuse.outputs.serial_link import PTY, SerialLink, line_time_s
 from skelfuse.outputs.telegram import SafetyState, StatusBit, Telegram, TelegramChecker
 
 
-def telegram(seq: int, state: SafetyState = SafetyState.CLEAR) -> bytes:
-    return Telegram(7, seq & 0xFFFF, seq, 30, state, StatusBit.CALIBRATED, 0xFFFF).pack()
+def telegram(mark: int, state: SafetyState = SafetyState.CLEAR) -> Telegram:
+    """A telegram told apart by its timestamp (the link stamps the sequence)."""
+    return Telegram(7, 0, mark, 30, state, StatusBit.CALIBRATED, 0xFFFF)
 
 
 def read_for(path: str, seconds: float, checker: TelegramChecker) -> list[Telegram]:
@@ -43,7 +44,7 @@ def wait_for(predicate, timeout: float = 5.0) -> bool:
 
 
 def test_a_reader_on_the_pty_decodes_every_telegram_in_order():
-    link = SerialLink(PTY, 115200)
+    link = SerialLink(PTY, 115200, first_sequence=65530)
     assert link.reader_path
     assert link.reader_path.startswith("/dev/pts/")
     link.start()
@@ -99,13 +100,10 @@ def test_never_queued_the_newest_replaces_the_waiting_one():
     t.join()
     link.stop()
     assert link.replaced > 100
-    # every telegram that arrived decoded (the sequence jumps are the replaced ones)
-    arrived = checker.good + checker.faults["sequence"]
-    assert set(checker.faults) <= {"sequence"}
-    assert 2 <= arrived <= elapsed / line_time_s(32, 9600) + 3
-    assert checker.last is not None
-    assert checker.last.sequence == 199  # the newest made it, not a backlog
-    assert received
+    # what arrived decoded, its sequence advancing by one although most were replaced
+    assert sum(checker.faults.values()) == 0, checker.faults
+    assert 2 <= len(received) <= elapsed / line_time_s(32, 9600) + 3
+    assert received[-1].timestamp_ms == 199  # the newest made it, not a backlog
     assert line_time_s(32, 115200) == 32 * 10 / 115200
 
 

@@ -1,7 +1,9 @@
 """The serial line to the PLC: latest telegram only, paced to the baud rate, reconnecting.
 
 Never queued: a telegram offered while the line is still busy replaces the one waiting,
-so the PLC always gets the newest state and never a backlog. A pseudo-terminal ignores
+so the PLC always gets the newest state and never a backlog. The sequence number is
+stamped when a telegram goes on the line, so the receiver sees it advance by exactly
+one per telegram received, replaced ones included. A pseudo-terminal ignores
 the baud rate, so the line time (10 bits per byte, 8N1) is kept here: 32 bytes take
 2.78 ms at 115200 baud. A port that is missing, unplugged or failing is reopened with
 back-off in this thread; the caller never blocks and fusion never stops for it.
@@ -16,9 +18,12 @@ import threading
 import time
 import tty
 from collections.abc import Callable
+from dataclasses import replace
 from typing import Protocol
 
 import serial
+
+from skelfuse.outputs.telegram import LENGTH, Telegram
 
 log = logging.getLogger("skelfuse.serial")
 
@@ -67,6 +72,7 @@ class SerialLink:
         clock: Callable[[], float] = time.monotonic,
         retry_initial_s: float = 0.25,
         retry_max_s: float = 5.0,
+        first_sequence: int = 0,
     ) -> None:
         if baudrate <= 0:
             raise ValueError(f"Not a valid baudrate: {baudrate!r}")
@@ -75,7 +81,8 @@ class SerialLink:
         self._clock = clock
         self._retry_initial, self._retry_max = retry_initial_s, retry_max_s
         self._cond = threading.Condition()
-        self._waiting: bytes | None = None
+        self._waiting: Telegram | None = None
+        self._sequence = first_sequence & 0xFFFF
         self._stop = False
         self._port: _Port | None = None
         self.reader_path: str | None = None
@@ -92,7 +99,7 @@ class SerialLink:
     def start(self) -> None:
         self._thread.start()
 
-    def offer(self, telegram: bytes) -> None:
+    def offer(self, telegram: Telegram) -> None:
         """Hand over the newest telegram; a waiting, unsent one is replaced (never queued)."""
         with self._cond:
             if self._waiting is not None:
@@ -100,7 +107,7 @@ class SerialLink:
             self._waiting = telegram
             self._cond.notify()
 
-    def stop(self, last: bytes | None = None, timeout_s: float = 1.0) -> None:
+    def stop(self, last: Telegram | None = None, timeout_s: float = 1.0) -> None:
         """Send ``last`` (if given) as the final telegram, then close the port."""
         with self._cond:
             if last is not None:
@@ -112,7 +119,7 @@ class SerialLink:
         if self._port is not None:
             if last is not None:
                 # Let the last telegram leave the line (and a reader take it) before closing.
-                time.sleep(line_time_s(len(last), self.baudrate) + 0.05)
+                time.sleep(line_time_s(LENGTH, self.baudrate) + 0.05)
             self._port.close()
             self._port = None
         self._set_state("closed")
@@ -161,11 +168,13 @@ class SerialLink:
             if delay > 0:  # the previous telegram is still on the line
                 time.sleep(delay)
             with self._cond:
-                data, self._waiting = self._waiting, None
-            if data is not None and self._port is not None:
+                waiting, self._waiting = self._waiting, None
+            if waiting is not None and self._port is not None:
+                data = replace(waiting, sequence=self._sequence).pack()
                 try:
                     self._port.write(data)
                     self.sent += 1
+                    self._sequence = (self._sequence + 1) & 0xFFFF
                     free_at = self._clock() + line_time_s(len(data), self.baudrate)
                 except (serial.SerialException, OSError) as e:
                     self.write_errors += 1

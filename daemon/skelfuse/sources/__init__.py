@@ -1,0 +1,56 @@
+"""Camera sources, all behind one interface: each camera delivers observations into its
+own bounded queue; the fusion loop drains the queues and owns all state.
+
+Today: ``sim`` (the simulated cell in real time). The OAK, replay and Zenoh sources plug in
+behind the same interface.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import deque
+from typing import Protocol
+
+from skelfuse.observation import Observation
+
+
+class FrameQueue:
+    """A bounded queue of one camera's observations that drops the oldest when full.
+
+    Camera frames lose their worth with age: when the fusion loop falls behind, the newest
+    frame is what it needs, so a full queue drops its oldest entry (counted in
+    ``dropped``) instead of blocking the camera thread.
+    """
+
+    def __init__(self, camera: str, maxsize: int = 4, wakeup: threading.Event | None = None):
+        self.camera = camera
+        self._items: deque[Observation] = deque(maxlen=maxsize)
+        self._lock = threading.Lock()
+        self._wakeup = wakeup
+        self.dropped = 0
+        self.put_count = 0
+
+    def put(self, obs: Observation) -> None:
+        with self._lock:
+            if len(self._items) == self._items.maxlen:
+                self.dropped += 1
+            self._items.append(obs)
+            self.put_count += 1
+        if self._wakeup is not None:
+            self._wakeup.set()
+
+    def drain(self) -> list[Observation]:
+        """Everything queued, oldest first."""
+        with self._lock:
+            out = list(self._items)
+            self._items.clear()
+        return out
+
+
+class CameraSource(Protocol):
+    """What the daemon needs of a source: start delivering, stop, and its queues."""
+
+    queues: dict[str, FrameQueue]
+
+    def start(self) -> None: ...
+    def stop(self) -> None: ...

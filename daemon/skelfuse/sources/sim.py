@@ -1,0 +1,140 @@
+"""The ``sim`` source: the simulated cell in real time.
+
+A driver thread simulates the dynamic task a few seconds ahead, chunk by chunk, and hands
+each observation to its camera's queue at its arrival time (capture time + the tracker's
+latency), with capture times on the wall clock (Unix seconds), as a real camera would.
+Ground truth stays available for the status line (``truth_near``).
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from skelfuse.config import CellConfig
+from skelfuse.sim.cell import SimCamera, SimCell, SimRun, simulate
+from skelfuse.sim.tasks import RATE_HZ, dynamic_task
+from skelfuse.sources import FrameQueue
+
+CHUNK_S = 4.0
+
+
+def sim_cell(cfg: CellConfig) -> SimCell:
+    """The simulated cell of a config: its cameras, with their intrinsics where given."""
+    cams = tuple(
+        SimCamera(c.name, c.to_world, phase_s=0.007 * i)
+        if c.intrinsics is None
+        else SimCamera(c.name, c.to_world, c.intrinsics, phase_s=0.007 * i)
+        for i, c in enumerate(cfg.cameras)
+    )
+    return SimCell(cameras=cams)
+
+
+class SimSource:
+    """Delivers the simulated cameras' observations in real time (or ``speed`` x)."""
+
+    def __init__(
+        self,
+        cfg: CellConfig,
+        wakeup: threading.Event | None = None,
+        speed: float = 1.0,
+        wall: Callable[[], float] = time.time,
+        stall: dict[str, float] | None = None,
+    ) -> None:
+        self.cell = sim_cell(cfg)
+        self.tracker = str(cfg.sim.get("trackers", ["mediapipe_2d"])[0])
+        self.seed = int(cfg.sim.get("seed", 0))
+        self.speed = speed
+        self._wall = wall
+        self.stall = dict(stall or {})
+        """Camera name -> seconds after start at which it stops delivering (fault tests)."""
+        self.queues = {c.name: FrameQueue(c.name, wakeup=wakeup) for c in self.cell.cameras}
+        self._truth: deque[tuple[float, NDArray[np.float64]]] = deque(maxlen=300)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="sim-source", daemon=True)
+        self.error: BaseException | None = None
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+
+    def truth_near(self, t: float) -> NDArray[np.float64] | None:
+        """The true joints of the frame captured nearest ``t`` (None before any)."""
+        best = None
+        for tt, joints in reversed(self._truth):
+            if best is None or abs(tt - t) < abs(best[0] - t):
+                best = (tt, joints)
+            if tt < t - 0.1:
+                break
+        return None if best is None else best[1]
+
+    def _run(self) -> None:
+        try:
+            self._loop()
+        except BaseException as e:  # reported by the daemon, which goes fail-safe
+            self.error = e
+
+    def _produce(self, chunks: queue.Queue[SimRun]) -> None:
+        """Simulate chunk after chunk, ahead of the delivery (a full queue waits)."""
+        try:
+            cycle = 0
+            while not self._stop.is_set():
+                motion = dynamic_task(1, 1, seed=self.seed + cycle)
+                step = int(CHUNK_S * RATE_HZ)
+                for i in range(0, motion.times.size - step, step):
+                    seed = self.seed * 1000 + cycle * 100 + i
+                    part = motion.window(i, i + step)
+                    run = simulate(part, self.cell, [self.tracker], ["improved"], seed=seed)
+                    while not self._stop.is_set():
+                        try:
+                            chunks.put(run[(self.tracker, "improved")], timeout=0.1)
+                            break
+                        except queue.Full:
+                            continue
+                    if self._stop.is_set():
+                        return
+                cycle += 1
+        except BaseException as e:
+            self.error = e
+
+    def _loop(self) -> None:
+        chunks: queue.Queue[SimRun] = queue.Queue(maxsize=2)
+        producer = threading.Thread(target=self._produce, args=(chunks,), name="sim-render",
+                                    daemon=True)  # fmt: skip
+        producer.start()
+        start: float | None = None
+        sim_clock = 0.0
+        while not self._stop.is_set():
+            try:
+                run = chunks.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            if start is None:
+                start = self._wall()
+            frames = zip(run.observations, run.truth, run.arrival, strict=True)
+            for obs, truth, arrival in frames:
+                due = start + (sim_clock + arrival) / self.speed
+                while not self._stop.is_set():
+                    delay = due - self._wall()
+                    if delay <= 0:
+                        break
+                    self._stop.wait(min(delay, 0.05))
+                if self._stop.is_set():
+                    return
+                stalled_at = self.stall.get(obs.camera)
+                if stalled_at is not None and self._wall() - start >= stalled_at:
+                    continue
+                t_wall = start + (sim_clock + obs.t) / self.speed
+                self._truth.append((t_wall, truth))
+                self.queues[obs.camera].put(replace(obs, t=t_wall))
+            sim_clock += CHUNK_S
