@@ -56,6 +56,25 @@ class SerialConfig:
     """Telegram bytes 4-5: the PLC checks it, so a cable to the wrong cell shows."""
 
 
+DEFAULT_LISTEN = ("tcp/127.0.0.1:7447",)
+
+
+@dataclass(frozen=True, slots=True)
+class ZenohConfig:
+    """``[zenoh]``: the session that publishes to the factory network."""
+
+    mode: str = "peer"
+    """``peer`` or ``client``."""
+    listen: tuple[str, ...] = DEFAULT_LISTEN
+    """Endpoints to listen on (default: loopback only)."""
+    connect: tuple[str, ...] = ()
+    """Endpoints to connect to (peers or routers)."""
+    config: Path | None = None
+    """A Zenoh JSON5 file for everything else (TLS, access control); its keys come first,
+    ``mode``/``listen``/``connect`` given here override them. Multicast scouting is off
+    unless that file turns it on."""
+
+
 @dataclass(frozen=True, slots=True)
 class DaemonConfig:
     """``[daemon]``: timing of the long-running process."""
@@ -82,12 +101,13 @@ class CellConfig:
     """``[sim]``: options of the simulated cell (tasks, seed)."""
     serial: SerialConfig = field(default_factory=SerialConfig)
     daemon: DaemonConfig = field(default_factory=DaemonConfig)
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
 
     def camera_models(self) -> list[CameraModel]:
         return [c.model() for c in self.cameras]
 
 
-_TOP_KEYS = {"cell", "cameras", "fusion", "sim", "serial", "daemon"}
+_TOP_KEYS = {"cell", "cameras", "fusion", "sim", "serial", "daemon", "zenoh"}
 _CELL_KEYS = {"name"}
 _CAMERA_KEYS = {"name", "to_world", "source", "intrinsics", "serial", "replay", "rate_hz"}
 _SOURCES = ("sim", "oak", "replay", "zenoh")
@@ -275,6 +295,35 @@ def _serial(raw: Any, problems: _Problems, base: Path | None) -> SerialConfig:
     return SerialConfig(port, baud, conn)
 
 
+def _zenoh(raw: Any, problems: _Problems, base: Path | None) -> ZenohConfig:
+    if not isinstance(raw, dict):
+        problems.add("zenoh", "a table", raw)
+        return ZenohConfig()
+    problems.unknown("zenoh.", raw, {"mode", "listen", "connect", "config"})
+    mode = raw.get("mode", "peer")
+    if mode not in ("peer", "client"):
+        problems.add("zenoh.mode", "'peer' or 'client'", mode)
+        mode = "peer"
+    lists: dict[str, tuple[str, ...]] = {}
+    for key, default in (("listen", DEFAULT_LISTEN), ("connect", ())):
+        value = raw.get(key, list(default))
+        ok = isinstance(value, list) and all(isinstance(v, str) and "/" in v for v in value)
+        if not ok:
+            problems.add(f"zenoh.{key}", "a list of endpoints like 'tcp/127.0.0.1:7447'", value)
+            value = list(default)
+        lists[key] = tuple(value)
+    conf: Path | None = None
+    if "config" in raw:
+        c = raw["config"]
+        if not isinstance(c, str) or not c:
+            problems.add("zenoh.config", "a path to a Zenoh JSON5 file", c)
+        else:
+            conf = Path(c) if Path(c).is_absolute() or base is None else base / c
+            if not conf.is_file():
+                problems.add("zenoh.config", "an existing Zenoh JSON5 file", str(conf))
+    return ZenohConfig(str(mode), lists["listen"], lists["connect"], conf)
+
+
 def _daemon(raw: Any, problems: _Problems) -> DaemonConfig:
     if not isinstance(raw, dict):
         problems.add("daemon", "a table", raw)
@@ -330,9 +379,12 @@ def parse_config(data: dict[str, Any], source: str, path: Path | None = None) ->
     base = path.parent if path is not None else None
     serial_cfg = _serial(data.get("serial", {}), problems, base)
     daemon_cfg = _daemon(data.get("daemon", {}), problems)
+    zenoh_cfg = _zenoh(data.get("zenoh", {}), problems, base)
     if problems.items:
         raise ConfigError(source, problems.items)
-    return CellConfig(str(name), tuple(cams), fusion, path, dict(sim), serial_cfg, daemon_cfg)
+    return CellConfig(
+        str(name), tuple(cams), fusion, path, dict(sim), serial_cfg, daemon_cfg, zenoh_cfg
+    )
 
 
 def load_config(path: Path) -> CellConfig:

@@ -132,23 +132,25 @@ def parse_observation(
 
 
 def _vec(p: F64) -> list[float] | None:
-    return None if not np.all(np.isfinite(p)) else [round(float(x), 6) for x in p]
+    return None if not np.all(np.isfinite(p)) else [float(x) for x in p]
 
 
 def observation_to_json(obs: Observation) -> str:
-    """One observation as a JSON line (no newline)."""
+    """One observation as a JSON line (no newline).
+
+    Floats are written in full (Python's shortest round-trip form), so a recording
+    replays to exactly the fused output the daemon produced from it.
+    """
     obj: dict[str, Any] = {
-        "t": round(obs.t, 6),
+        "t": obs.t,
         "camera": obs.camera,
         "joints": {j.key: _vec(obs.joints[j]) for j in Joint},
     }
     if obs.depth_step is not None:
-        obj["depth_step"] = round(obs.depth_step, 6)
+        obj["depth_step"] = obs.depth_step
     if obs.confidence is not None:
         obj["confidence"] = {
-            j.key: round(float(obs.confidence[j]), 4)
-            for j in Joint
-            if np.isfinite(obs.confidence[j])
+            j.key: float(obs.confidence[j]) for j in Joint if np.isfinite(obs.confidence[j])
         }
     return json.dumps(obj, separators=(",", ":"))
 

@@ -25,11 +25,13 @@ from typing import IO, Any
 
 import numpy as np
 
+from skelfuse import __version__
 from skelfuse.config import CellConfig
 from skelfuse.fusion.fuser import EXTRAPOLATED, Fuser
 from skelfuse.observation import FusedFrame, observation_to_json
 from skelfuse.outputs.serial_link import SerialLink
 from skelfuse.outputs.telegram import SafetyState, Telegram, pack_zone_states
+from skelfuse.outputs.zenoh_publisher import ZenohPublisher
 from skelfuse.safety.assessment import Assessment, assess
 from skelfuse.skeleton import Joint
 from skelfuse.sources.sim import SimSource
@@ -99,6 +101,7 @@ class Daemon:
         self.source = SimSource(cfg, self._wakeup, speed, wall, stall)
         self.fuser = Fuser(cfg.camera_models(), cfg.fusion)
         self.serial = SerialLink(cfg.serial.port, cfg.serial.baudrate, clock)
+        self.zenoh: ZenohPublisher | None = None
         self.notifier = Notifier()
         self._record: IO[str] | None = record.open("w") if record is not None else None
         self._status_out = status_out if status_out is not None else sys.stdout
@@ -148,6 +151,10 @@ class Daemon:
         if self.serial.reader_path is not None:
             print(f"telegram on pseudo-terminal: {self.serial.reader_path}", file=self._status_out,
                   flush=True)  # fmt: skip
+        try:
+            self.zenoh = ZenohPublisher(self.cfg.name, self.cfg.zenoh)
+        except Exception as e:  # no network output, but fusion and the PLC line go on
+            log.error("zenoh session could not be opened: %s", e)
         self.serial.start()
         self.source.start()
         d = self.cfg.daemon
@@ -165,8 +172,12 @@ class Daemon:
                     self._last_t[obs.camera] = obs.t
                     if self._record is not None:
                         self._record.write(observation_to_json(obs) + "\n")
-                    self.serial.offer(self._telegram(self._assess()))
+                    a = self._assess()
+                    self.serial.offer(self._telegram(a))
                     last_telegram = self._clock()
+                    if self.zenoh is not None:
+                        age = None if a.data_age_ms == 0xFFFF else a.data_age_ms
+                        self.zenoh.publish_skeleton(self._frame, age)
                 self._error = None
             except Exception as e:  # an internal error: say UNKNOWN, keep running
                 log.exception("fusion loop")
@@ -209,6 +220,17 @@ class Daemon:
         line = (f"up {uptime:6.1f} s  state {a.state.name}  {a.reason}  cameras {cams}  "
                 f"serial {self.serial.state}  telegrams {self.telegrams}{err}")  # fmt: skip
         self.notifier.notify(f"STATUS={line}")
+        if self.zenoh is not None:
+            self.zenoh.publish_status({
+                "uptime_s": round(uptime, 3), "version": __version__,
+                "config_digest": self._digest, "state": a.state.name.lower(),
+                "reason": a.reason, "serial": self.serial.state,
+                "cameras": {
+                    n: {"state": "stale" if n in a.stale else "streaming",
+                        "frames": q.put_count, "dropped": q.dropped}
+                    for n, q in self.source.queues.items()
+                },
+            })  # fmt: skip
         out = self._status_out
         if out.isatty():
             out.write("\r" + line[:160].ljust(160))
@@ -221,6 +243,8 @@ class Daemon:
         last = self._telegram(self._assess(), SafetyState.UNKNOWN)  # the PLC sees doubt last
         self.serial.stop(last=last)
         self.source.stop()
+        if self.zenoh is not None:
+            self.zenoh.close()
         if self._record is not None:
             self._record.close()
         if self._status_out.isatty():

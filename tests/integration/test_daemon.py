@@ -22,14 +22,14 @@ CONFIG = ROOT / "config" / "skelfuse.toml"
 
 
 class Daemon:
-    def __init__(self, tmp: Path, *args: str) -> None:
+    def __init__(self, tmp: Path, *args: str, config: Path = CONFIG) -> None:
         self.notify_path = tmp / "notify.sock"
         self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
         self.sock.bind(str(self.notify_path))
         self.sock.settimeout(0.05)
         env = dict(os.environ, NOTIFY_SOCKET=str(self.notify_path), WATCHDOG_USEC="400000")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "skelfuse", "run", "--config", str(CONFIG), *args],
+            [sys.executable, "-m", "skelfuse", "run", "--config", str(config), *args],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
         )  # fmt: skip
         assert self.proc.stdout is not None
@@ -102,20 +102,27 @@ def test_daemon_sends_checked_telegrams_and_talks_to_systemd(tmp_path: Path):
 
 
 def test_a_stalled_camera_degrades_and_all_stalled_is_unknown(tmp_path: Path):
-    d = Daemon(tmp_path, "--sim-stall", "right:4", "--sim-stall", "left:6")
-    d.pump(5.5)
-    degraded = [t for t in d.telegrams if StatusBit.DEGRADED in t.status and t.cameras_ok == 1]
-    assert degraded, "one stalled camera of two must set the degraded bit"
-    d.pump(2.0)
+    d = Daemon(tmp_path, "--sim-stall", "right:3", "--sim-stall", "left:5")
+    d.pump(8.0)
     code, _ = d.stop()
     assert code == 0
-    late = d.telegrams[-10:-1]
-    assert late
-    for t in late:
+    tel = d.telegrams
+    degraded = [t for t in tel if StatusBit.DEGRADED in t.status and t.cameras_ok == 1]
+    assert degraded, "one stalled camera of two must set the degraded bit"
+    streaming = next(i for i, t in enumerate(tel) if t.cameras_ok == 2)
+    last_fresh = max(i for i, t in enumerate(tel) if t.cameras_ok > 0)
+    assert last_fresh > streaming
+    first_dark = last_fresh + 1
+    after = tel[first_dark:]
+    assert len(after) > 10
+    for t in after:  # every camera stale: UNKNOWN with fail-safe, never CLEAR
         assert t.state is SafetyState.UNKNOWN
         assert StatusBit.FAIL_SAFE in t.status
         assert t.cameras_ok == 0
         assert t.data_age_ms == 0xFFFF
+    # stale within 100 ms of the last frame (its age was under 100 ms one heartbeat before)
+    gap = tel[first_dark].timestamp_ms - tel[last_fresh].timestamp_ms
+    assert tel[last_fresh].data_age_ms + gap <= 100 + 60
 
 
 @pytest.mark.parametrize(
@@ -134,3 +141,65 @@ def test_run_with_a_bad_config_exits_2(tmp_path: Path, text: str, message: str):
                        capture_output=True, text=True, timeout=60)  # fmt: skip
     assert r.returncode == 2
     assert message in r.stderr
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def test_zenoh_skeletons_validate_have_no_gap_and_replay_exactly(tmp_path: Path):
+    import jsonschema
+    import zenoh
+
+    port = free_port()
+    cfg = tmp_path / "cell.toml"
+    cfg.write_text(CONFIG.read_text() + f'\n[zenoh]\nlisten = ["tcp/127.0.0.1:{port}"]\n')
+    record = tmp_path / "rec.jsonl"
+    d = Daemon(tmp_path, "--record", str(record), config=cfg)
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("scouting/gossip/enabled", "false")
+    conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    got: list[tuple[str, str, str]] = []
+    with zenoh.open(conf) as session:
+        sub = session.declare_subscriber(
+            "skelfuse/sim/**",
+            lambda s: got.append((str(s.key_expr), str(s.encoding), s.payload.to_string())),
+        )
+        d.pump(7.0)
+        alive = list(session.liveliness().get("skelfuse/sim/alive"))
+        code, _ = d.stop()
+        sub.undeclare()
+    assert code == 0
+    assert any(str(r.ok.key_expr) == "skelfuse/sim/alive" for r in alive if r.ok is not None)
+    schema = json.loads((ROOT / "docs" / "schemas" / "skeleton.json").read_text())
+    status_schema = json.loads((ROOT / "docs" / "schemas" / "status.json").read_text())
+    skeletons = [json.loads(p) for k, e, p in got if k == "skelfuse/sim/skeleton"]
+    statuses = [json.loads(p) for k, e, p in got if k == "skelfuse/sim/status"]
+    assert {e for k, e, _ in got if k.endswith("skeleton")} == {
+        "application/json;skelfuse.skeleton/1"
+    }
+    assert len(skeletons) > 100
+    assert statuses
+    for s in statuses:
+        jsonschema.validate(s, status_schema)
+    for m in skeletons:
+        jsonschema.validate(m, schema)
+    seqs = [m["seq"] for m in skeletons]
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))  # no gap
+    # --record, then skelfuse fuse: the same skeletons, line k = published seq k
+    out = tmp_path / "fused.jsonl"
+    cmd = ["fuse", "--config", str(cfg), "--in", str(record), "--out", str(out)]
+    r = subprocess.run([sys.executable, "-m", "skelfuse", *cmd], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    fused = [json.loads(x) for x in out.read_text().splitlines()]
+    valid = [m for m in skeletons if m["persons"][0]["valid"]]
+    assert len(valid) > 50
+    for m in valid:
+        line = fused[m["seq"]]
+        assert line["t"] == m["t"]
+        assert line["joints"] == m["persons"][0]["joints"]
+        assert line["links"] == m["persons"][0]["links"]
