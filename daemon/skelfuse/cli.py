@@ -76,6 +76,13 @@ def _cmd_bench(a: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_watch(a: argparse.Namespace) -> int:
+    from skelfuse.config import load_config
+    from skelfuse.watch import watch
+
+    return watch(load_config(a.config), a.seconds)
+
+
 def _cmd_plc_monitor(a: argparse.Namespace) -> int:
     from skelfuse.plcmonitor import monitor
 
@@ -176,6 +183,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     b.add_argument("--seed", type=int, default=0)
     b.set_defaults(func=_cmd_bench)
+
+    w = sub.add_parser("watch", help="show a cell's Zenoh messages live with their rates")
+    w.add_argument("--config", type=Path, default=Path("config/skelfuse.toml"))
+    w.add_argument("--seconds", type=float, default=0.0, help="stop after this long (0 = never)")
+    w.set_defaults(func=_cmd_watch)
 
     m = sub.add_parser("plc-monitor", help="receive and check safety telegrams as a PLC would")
     m.add_argument("port", help="serial port path or pyserial URL (e.g. /dev/ttyUSB0)")

@@ -203,3 +203,23 @@ def test_zenoh_skeletons_validate_have_no_gap_and_replay_exactly(tmp_path: Path)
         assert line["t"] == m["t"]
         assert line["joints"] == m["persons"][0]["joints"]
         assert line["links"] == m["persons"][0]["links"]
+
+
+def test_watch_shows_the_cell_live_with_rates(tmp_path: Path):
+    port = free_port()
+    cfg = tmp_path / "cell.toml"
+    cfg.write_text(CONFIG.read_text() + f'\n[zenoh]\nlisten = ["tcp/127.0.0.1:{port}"]\n')
+    d = Daemon(tmp_path, config=cfg)
+    watcher = subprocess.Popen(
+        [sys.executable, "-m", "skelfuse", "watch", "--config", str(cfg), "--seconds", "6"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    d.pump(7.0)
+    out, err = watcher.communicate(timeout=20)
+    d.stop()
+    assert watcher.returncode == 0, err
+    skel = [x for x in out.splitlines() if "skeleton seq" in x]
+    assert skel, out
+    rates = [float(x.split("/s")[0]) for x in skel]
+    assert max(rates) > 20  # about 60 fused frames a second from two 30 Hz cameras
+    assert any("status" in x for x in out.splitlines())
