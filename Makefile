@@ -11,7 +11,7 @@ export DEPTHAI_TELEMETRY := 0
 export ORT_DISABLE_TELEMETRY := 1
 export MPLBACKEND := Agg
 
-.PHONY: setup run test check bench clean
+.PHONY: setup run test check bench clean install uninstall
 
 setup: $(STAMP)
 
@@ -39,6 +39,12 @@ check: setup
 bench: setup
 	$(BIN)/skelfuse bench accuracy --out bench-results
 	$(BIN)/skelfuse bench speed --out bench-results
+
+install:
+	DESTDIR=$(DESTDIR) bash deploy/install.sh
+
+uninstall:
+	DESTDIR=$(DESTDIR) bash deploy/uninstall.sh
 
 clean:
 	rm -rf $(VENV) bench-results build *.egg-info daemon/*.egg-info

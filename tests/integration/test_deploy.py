@@ -1,0 +1,78 @@
+"""The service unit and the install into a scratch root (DESTDIR), never the machine itself."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+UNIT = ROOT / "deploy" / "skelfuse.service"
+
+
+def analyze(*args: str) -> subprocess.CompletedProcess[str]:
+    if shutil.which("systemd-analyze") is None:
+        pytest.skip("systemd-analyze is not installed")
+    return subprocess.run(["systemd-analyze", *args], capture_output=True, text=True, timeout=60)
+
+
+def unit_with_existing_binary(tmp_path: Path) -> Path:
+    """verify needs ExecStart to exist: point it at a binary that does."""
+    unit = tmp_path / "skelfuse.service"
+    unit.write_text(UNIT.read_text().replace("/opt/skelfuse/bin/skelfuse", "/bin/true"))
+    return unit
+
+
+def test_unit_verifies_and_is_hardened(tmp_path: Path):
+    unit = unit_with_existing_binary(tmp_path)
+    r = analyze("verify", str(unit))
+    assert r.returncode == 0, r.stderr
+    assert "skelfuse.service" not in r.stderr  # no complaint about our unit
+    r = analyze("security", "--offline=true", "--threshold=20", str(unit))
+    assert r.returncode == 0, r.stdout[-2000:]
+    level = float(r.stdout.split("Overall exposure level for skelfuse.service:")[1].split()[0])
+    assert level <= 2.0
+    text = UNIT.read_text()
+    assert "Type=notify" in text
+    assert "WatchdogSec=" in text
+    assert "PrivateDevices=yes" not in text
+    assert "PrivateUsers=yes" not in text
+    assert "DeviceAllow=char-usb_device rw" in text
+
+
+@pytest.mark.slow
+def test_install_and_uninstall_into_a_scratch_root(tmp_path: Path):
+    root = tmp_path / "root"
+    r = subprocess.run(["make", "-s", "install", f"DESTDIR={root}"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=600)  # fmt: skip
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "[install] 5/5" not in r.stdout or "skipped" in r.stdout
+    exe = root / "opt/skelfuse/bin/skelfuse"
+    assert exe.exists()
+    assert (root / "etc/skelfuse/skelfuse.toml").read_text() == (
+        ROOT / "config/skelfuse.toml"
+    ).read_text()
+    assert (root / "etc/systemd/system/skelfuse.service").exists()
+    assert (
+        'ATTRS{idVendor}=="03e7"' in (root / "etc/udev/rules.d/99-skelfuse-oak.rules").read_text()
+    )
+    assert (root / "usr/lib/sysusers.d/skelfuse.conf").exists()
+    r = subprocess.run([str(exe), "check-config", str(root / "etc/skelfuse/skelfuse.toml")],
+                       capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    # a changed config is never overwritten
+    cfg = root / "etc/skelfuse/skelfuse.toml"
+    cfg.write_text(cfg.read_text() + "\n# changed by the integrator\n")
+    r = subprocess.run(["make", "-s", "install", f"DESTDIR={root}"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=600)  # fmt: skip
+    assert r.returncode == 0
+    assert "changed by the integrator" in cfg.read_text()
+    assert (root / "etc/skelfuse/skelfuse.toml.new").exists()
+    r = subprocess.run(["make", "-s", "uninstall", f"DESTDIR={root}"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert not exe.exists()
+    assert not (root / "etc/systemd/system/skelfuse.service").exists()
+    assert cfg.exists()  # the integrator's config stays
