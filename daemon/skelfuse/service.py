@@ -110,6 +110,8 @@ class Daemon:
         self._frame: FusedFrame | None = None
         self._error: str | None = None
         self.telegrams = 0
+        self.fuser_frames = 0
+        self._frames_at_status = 0
 
     def request_stop(self, *_: Any) -> None:
         self._stop.set()
@@ -169,6 +171,7 @@ class Daemon:
             try:
                 for obs in self._drain():
                     self._frame = self.fuser.push(obs)
+                    self.fuser_frames += 1
                     self._last_t[obs.camera] = obs.t
                     if self._record is not None:
                         self._record.write(observation_to_json(obs) + "\n")
@@ -211,14 +214,22 @@ class Daemon:
         cams = " ".join(f"{n}:{'ok' if n not in a.stale else 'STALE'}" for n in self._last_t)
         err = ""
         f = self._frame
+        fused = self.fuser_frames - self._frames_at_status
+        self._frames_at_status = self.fuser_frames
+        rate = fused / max(self.cfg.daemon.status_interval_s, 1e-9)
+        links = ""
+        if f is not None and f.valid:
+            # one letter per link (Link order): the first letter of its camera, x = extrapolated
+            links = "  links " + "".join("x" if s == EXTRAPOLATED else s[:1] for s in f.sources)
         if f is not None and f.valid:
             truth = self.source.truth_near(f.t)
             if truth is not None:
                 w = [Joint.LEFT_WRIST, Joint.RIGHT_WRIST]
                 e = np.linalg.norm(f.joints[w] - truth[w], axis=1) * 100
                 err = f"  wrist err (sim) L {e[0]:.1f} R {e[1]:.1f} cm"
-        line = (f"up {uptime:6.1f} s  state {a.state.name}  {a.reason}  cameras {cams}  "
-                f"serial {self.serial.state}  telegrams {self.telegrams}{err}")  # fmt: skip
+        line = (f"up {uptime:6.1f} s  {rate:5.1f} fused/s  state {a.state.name}  {a.reason}  "
+                f"cameras {cams}  serial {self.serial.state}  telegrams {self.telegrams}"
+                f"{links}{err}")  # fmt: skip
         self.notifier.notify(f"STATUS={line}")
         if self.zenoh is not None:
             self.zenoh.publish_status({

@@ -223,3 +223,18 @@ def test_watch_shows_the_cell_live_with_rates(tmp_path: Path):
     rates = [float(x.split("/s")[0]) for x in skel]
     assert max(rates) > 20  # about 60 fused frames a second from two 30 Hz cameras
     assert any("status" in x for x in out.splitlines())
+
+
+def test_an_unreachable_zenoh_peer_never_stops_the_plc_line(tmp_path: Path):
+    dead = free_port()  # nothing listens there
+    cfg = tmp_path / "cell.toml"
+    cfg.write_text(
+        CONFIG.read_text() + f'\n[zenoh]\nlisten = []\nconnect = ["tcp/127.0.0.1:{dead}"]\n'
+    )
+    d = Daemon(tmp_path, config=cfg)
+    d.pump(5.0)
+    code, _ = d.stop()
+    assert code == 0
+    assert len(d.telegrams) > 60  # fusion and the serial telegram went on
+    assert any(t.state is SafetyState.CLEAR for t in d.telegrams)
+    assert set(d.checker.faults) <= {"garbage"}
