@@ -100,7 +100,7 @@ def _cmd_run(a: argparse.Namespace) -> int:
             stall[name] = float(seconds)
         except ValueError:
             raise FatalError(f"--sim-stall: expected CAMERA:SECONDS, got {item!r}") from None
-    return run_daemon(load_config(a.config), a.record, a.speed, stall)
+    return run_daemon(load_config(a.config), a.record, a.speed, stall, a.exit_at_end)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -114,7 +114,8 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="the daemon: cameras -> fusion -> telegram, until SIGTERM")
     r.add_argument("--config", type=Path, required=True, help="cell config (TOML)")
     r.add_argument("--record", type=Path, help="write every observation used, in fusion order")
-    r.add_argument("--speed", type=float, default=1.0, help="sim source: playback speed")
+    r.add_argument("--speed", type=float, default=1.0, help="sim/replay: playback speed")
+    r.add_argument("--exit-at-end", action="store_true", help="replay: exit when it ends")
     r.add_argument(
         "--sim-stall",
         action="append",

@@ -39,6 +39,9 @@ class CameraConfig:
     """Where frames come from (``sim``, ``oak``, ``replay``, ``zenoh``)."""
     intrinsics: Intrinsics | None = None
     """Pinhole intrinsics; None = read from the device (or the simulator's default)."""
+    replay: Path | None = None
+    """``source = "replay"``: the recording (observation format) this camera's frames
+    come from; several cameras may name the same file."""
 
     def model(self) -> CameraModel:
         return CameraModel(self.name, self.to_world)
@@ -159,7 +162,7 @@ def _matrix(value: Any, key: str, problems: _Problems) -> F64 | None:
     return T
 
 
-def _camera(i: int, table: Any, problems: _Problems) -> CameraConfig | None:
+def _camera(i: int, table: Any, problems: _Problems, base: Path | None) -> CameraConfig | None:
     key = f"cameras[{i}]"
     if not isinstance(table, dict):
         problems.add(key, "a table", table)
@@ -195,9 +198,20 @@ def _camera(i: int, table: Any, problems: _Problems) -> CameraConfig | None:
                     int(vals["width"]), int(vals["height"]),
                     float(vals["fx"]), float(vals["fy"]), float(vals["cx"]), float(vals["cy"]),
                 )  # fmt: skip
+    replay: Path | None = None
+    if source == "replay" or "replay" in table:
+        raw_path = table.get("replay")
+        if not isinstance(raw_path, str) or not raw_path:
+            problems.add(f"{key}.replay", "the path of a recording (observation format)", raw_path)
+        else:
+            replay = Path(raw_path)
+            if not replay.is_absolute() and base is not None:
+                replay = base / replay  # relative paths resolve from the config's folder
+            if source == "replay" and not replay.is_file():
+                problems.add(f"{key}.replay", "an existing recording file", str(replay))
     if not isinstance(name, str) or not name or T is None or source not in _SOURCES:
         return None
-    return CameraConfig(name, T, str(source), intr)
+    return CameraConfig(name, T, str(source), intr, replay)
 
 
 def _fusion(raw: Any, problems: _Problems) -> FusionParams:
@@ -362,8 +376,9 @@ def parse_config(data: dict[str, Any], source: str, path: Path | None = None) ->
     if not isinstance(raw_cams, list) or not raw_cams:
         problems.add("cameras", "at least one [[cameras]] table", raw_cams)
     else:
+        base_dir = path.parent if path is not None else None
         for i, t in enumerate(raw_cams):
-            c = _camera(i, t, problems)
+            c = _camera(i, t, problems, base_dir)
             if c is not None:
                 cams.append(c)
         names = [c.name for c in cams]

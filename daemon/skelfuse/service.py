@@ -27,6 +27,7 @@ import numpy as np
 
 from skelfuse import __version__
 from skelfuse.config import CellConfig
+from skelfuse.errors import FatalError
 from skelfuse.fusion.fuser import EXTRAPOLATED, Fuser
 from skelfuse.observation import FusedFrame, observation_to_json
 from skelfuse.outputs.serial_link import SerialLink
@@ -34,6 +35,7 @@ from skelfuse.outputs.telegram import SafetyState, Telegram, pack_zone_states
 from skelfuse.outputs.zenoh_publisher import ZenohPublisher
 from skelfuse.safety.assessment import Assessment, assess
 from skelfuse.skeleton import Joint
+from skelfuse.sources.replay import ReplaySource
 from skelfuse.sources.sim import SimSource
 
 log = logging.getLogger("skelfuse")
@@ -81,6 +83,26 @@ def config_digest(cfg: CellConfig) -> int:
     return binascii.crc32(canonical.encode()) & 0xFFFF
 
 
+def make_source(
+    cfg: CellConfig,
+    wakeup: threading.Event,
+    speed: float,
+    wall: Callable[[], float],
+    stall: dict[str, float] | None,
+) -> SimSource | ReplaySource:
+    """The cameras' source; exit 2 (FatalError) for kinds this version cannot run yet."""
+    kinds = {c.source for c in cfg.cameras}
+    if kinds == {"sim"}:
+        return SimSource(cfg, wakeup, speed, wall, stall)
+    if kinds == {"replay"}:
+        return ReplaySource(cfg, wakeup, speed, wall)
+    which = ", ".join(f"cameras[{i}].source = {c.source!r}" for i, c in enumerate(cfg.cameras))
+    raise FatalError(
+        f"{which}: this version runs all cameras from 'sim' or all from 'replay'; "
+        "the 'oak' and 'zenoh' sources are not available yet"
+    )
+
+
 class Daemon:
     """``skelfuse run``: one instance per process."""
 
@@ -93,12 +115,14 @@ class Daemon:
         clock: Callable[[], float] = time.monotonic,
         wall: Callable[[], float] = time.time,
         stall: dict[str, float] | None = None,
+        exit_at_end: bool = False,
     ) -> None:
         self.cfg = cfg
         self._clock, self._wall = clock, wall
         self._wakeup = threading.Event()
         self._stop = threading.Event()
-        self.source = SimSource(cfg, self._wakeup, speed, wall, stall)
+        self.source: SimSource | ReplaySource = make_source(cfg, self._wakeup, speed, wall, stall)
+        self.exit_at_end = exit_at_end
         self.fuser = Fuser(cfg.camera_models(), cfg.fusion)
         self.serial = SerialLink(cfg.serial.port, cfg.serial.baudrate, clock)
         self.zenoh: ZenohPublisher | None = None
@@ -202,6 +226,10 @@ class Daemon:
             if now - last_status >= d.status_interval_s:
                 self._status(now - started)
                 last_status = now
+            finished = getattr(self.source, "finished", None)
+            done = self.exit_at_end and finished is not None and finished.is_set()
+            if done and not any(q.size() for q in self.source.queues.values()):
+                break
         return self._shutdown()
 
     def _drain(self) -> list[Any]:
@@ -264,9 +292,13 @@ class Daemon:
 
 
 def run_daemon(
-    cfg: CellConfig, record: Path | None, speed: float, stall: dict[str, float] | None = None
+    cfg: CellConfig,
+    record: Path | None,
+    speed: float,
+    stall: dict[str, float] | None = None,
+    exit_at_end: bool = False,
 ) -> int:
     """``skelfuse run``."""
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     faulthandler.enable()  # a watchdog abort leaves stack traces in the log
-    return Daemon(cfg, record, speed, stall=stall).run()
+    return Daemon(cfg, record, speed, stall=stall, exit_at_end=exit_at_end).run()

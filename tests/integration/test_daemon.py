@@ -238,3 +238,42 @@ def test_an_unreachable_zenoh_peer_never_stops_the_plc_line(tmp_path: Path):
     assert len(d.telegrams) > 60  # fusion and the serial telegram went on
     assert any(t.state is SafetyState.CLEAR for t in d.telegrams)
     assert set(d.checker.faults) <= {"garbage"}
+
+
+def test_replay_source_plays_a_recording_and_exits_at_its_end(tmp_path: Path):
+    obs = tmp_path / "obs.jsonl"
+    r = subprocess.run([sys.executable, "-m", "skelfuse", "sim", "--task", "dynamic", "--out",
+                        str(obs)], capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    cfg = tmp_path / "cell.toml"
+    text = CONFIG.read_text().replace('source = "sim"', 'source = "replay"\nreplay = "obs.jsonl"')
+    cfg.write_text(text + "\n[zenoh]\nlisten = []\n")
+    record = tmp_path / "rec.jsonl"
+    d = Daemon(tmp_path, "--speed", "4", "--exit-at-end", "--record", str(record), config=cfg)
+    end = time.monotonic() + 60
+    while d.proc.poll() is None and time.monotonic() < end:
+        d.pump(0.2)
+    code, _ = d.stop()
+    assert code == 0
+    assert any(t.state is SafetyState.CLEAR for t in d.telegrams)
+    played = record.read_text().splitlines()
+    assert len(played) == len(obs.read_text().splitlines())  # every observation used once
+    recorded = [json.loads(x) for x in obs.read_text().splitlines()]
+    replayed = [json.loads(x) for x in played]
+    for cam in ("left", "right"):  # each camera's frames, all of them, in order
+        mine = [o["joints"] for o in replayed if o["camera"] == cam]
+        assert mine == [o["joints"] for o in recorded if o["camera"] == cam]
+    # timing kept at 4 x: the replayed clock spans a quarter of the recorded one
+    span = replayed[-1]["t"] - replayed[0]["t"]
+    assert abs(span - (recorded[-1]["t"] - recorded[0]["t"]) / 4) < 0.05
+
+
+def test_a_missing_replay_file_is_a_config_error(tmp_path: Path):
+    cfg = tmp_path / "cell.toml"
+    cfg.write_text(
+        CONFIG.read_text().replace('source = "sim"', 'source = "replay"\nreplay = "gone.jsonl"')
+    )
+    r = subprocess.run([sys.executable, "-m", "skelfuse", "run", "--config", str(cfg)],
+                       capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert r.returncode == 2
+    assert "cameras[0].replay: expected an existing recording file" in r.stderr

@@ -39,6 +39,14 @@ class FrameQueue:
         if self._wakeup is not None:
             self._wakeup.set()
 
+    @property
+    def maxsize(self) -> int:
+        return self._items.maxlen or 0
+
+    def size(self) -> int:
+        with self._lock:
+            return len(self._items)
+
     def drain(self) -> list[Observation]:
         """Everything queued, oldest first."""
         with self._lock:
