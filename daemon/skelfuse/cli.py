@@ -70,6 +70,11 @@ def _cmd_bench(a: argparse.Namespace) -> int:
             for r in per.values()
         )
         return EXIT_OK if ok or a.quick else EXIT_INTERNAL
+    if a.which == "latency":
+        from skelfuse.bench import latency
+
+        latency.run(a.out, frames=a.frames, quick=a.quick)
+        return EXIT_OK
     from skelfuse.bench import speed
 
     speed.run(a.out, quick=a.quick)
@@ -161,8 +166,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     k.set_defaults(func=_cmd_calibrate)
 
-    b = sub.add_parser("bench", help="benchmarks: accuracy (simulated tasks) or speed")
-    b.add_argument("which", choices=["accuracy", "speed"])
+    b = sub.add_parser("bench", help="benchmarks: accuracy (simulated tasks), speed, latency")
+    b.add_argument("which", choices=["accuracy", "speed", "latency"])
+    b.add_argument("--frames", type=int, default=10_000, help="latency: observations to time")
     b.add_argument("--out", type=Path, default=Path("bench-results"), help="folder for JSON/PNG")
     b.add_argument("--quick", action="store_true", help="a small smoke run")
     b.add_argument(

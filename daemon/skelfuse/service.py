@@ -29,7 +29,7 @@ from skelfuse import __version__
 from skelfuse.config import CellConfig
 from skelfuse.errors import FatalError
 from skelfuse.fusion.fuser import EXTRAPOLATED, Fuser
-from skelfuse.observation import FusedFrame, observation_to_json
+from skelfuse.observation import FusedFrame, Observation, observation_to_json
 from skelfuse.outputs.serial_link import SerialLink
 from skelfuse.outputs.telegram import SafetyState, Telegram, pack_zone_states
 from skelfuse.outputs.zenoh_publisher import ZenohPublisher
@@ -135,6 +135,8 @@ class Daemon:
         self._error: str | None = None
         self.telegrams = 0
         self.fuser_frames = 0
+        self.on_published: Callable[[float, float], None] | None = None
+        """Called with (arrival, monotonic time the Zenoh put returned) (the latency bench)."""
         self._frames_at_status = 0
 
     def request_stop(self, *_: Any) -> None:
@@ -193,18 +195,20 @@ class Daemon:
             self._wakeup.wait(max(0.0, min(heartbeat - (now - last_telegram), 0.05)))
             self._wakeup.clear()
             try:
-                for obs in self._drain():
+                for arrived, obs in self._drain():
                     self._frame = self.fuser.push(obs)
                     self.fuser_frames += 1
                     self._last_t[obs.camera] = obs.t
                     if self._record is not None:
                         self._record.write(observation_to_json(obs) + "\n")
                     a = self._assess()
-                    self.serial.offer(self._telegram(a))
+                    self.serial.offer(self._telegram(a), tag=arrived)
                     last_telegram = self._clock()
                     if self.zenoh is not None:
                         age = None if a.data_age_ms == 0xFFFF else a.data_age_ms
                         self.zenoh.publish_skeleton(self._frame, age)
+                        if self.on_published is not None:
+                            self.on_published(arrived, time.monotonic())
                 self._error = None
             except Exception as e:  # an internal error: say UNKNOWN, keep running
                 log.exception("fusion loop")
@@ -232,10 +236,10 @@ class Daemon:
                 break
         return self._shutdown()
 
-    def _drain(self) -> list[Any]:
-        obs = [o for q in self.source.queues.values() for o in q.drain()]
-        obs.sort(key=lambda o: o.t)
-        return obs
+    def _drain(self) -> list[tuple[float, Observation]]:
+        items = [item for q in self.source.queues.values() for item in q.drain()]
+        items.sort(key=lambda item: item[1].t)  # capture order within what arrived together
+        return items
 
     def _status(self, uptime: float) -> None:
         a = self._assess()

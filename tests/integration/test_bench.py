@@ -36,3 +36,17 @@ def test_speed_quick_writes_json(tmp_path: Path):
     data = json.loads((tmp_path / "speed.json").read_text())
     assert data["push_2cam_paper"]["median_us"] > 0
     assert data["fuse_file_improved"]["frames_per_s_median"] > 100
+
+
+def test_latency_quick_writes_json(tmp_path: Path):
+    r = subprocess.run(
+        [sys.executable, "-m", "skelfuse", "bench", "latency", "--quick", "--out", str(tmp_path)],
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    data = json.loads((tmp_path / "latency.json").read_text())
+    assert data["observations"] > 500
+    assert data["arrival_to_telegram_write"]["n"] > 100
+    assert data["arrival_to_zenoh_put"]["n"] == data["observations"]
+    assert 0.0 < data["cpu_share_of_one_core"] < 2.0
+    assert "line time of a telegram" in r.stdout

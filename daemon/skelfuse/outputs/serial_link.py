@@ -82,6 +82,10 @@ class SerialLink:
         self._retry_initial, self._retry_max = retry_initial_s, retry_max_s
         self._cond = threading.Condition()
         self._waiting: Telegram | None = None
+        self._waiting_tag: float | None = None
+        self.on_written: Callable[[float, float], None] | None = None
+        """Called from the writer thread with (tag, monotonic time write() returned) for
+        telegrams offered with a tag (the latency benchmark)."""
         self._sequence = first_sequence & 0xFFFF
         self._stop = False
         self._port: _Port | None = None
@@ -99,12 +103,12 @@ class SerialLink:
     def start(self) -> None:
         self._thread.start()
 
-    def offer(self, telegram: Telegram) -> None:
+    def offer(self, telegram: Telegram, tag: float | None = None) -> None:
         """Hand over the newest telegram; a waiting, unsent one is replaced (never queued)."""
         with self._cond:
             if self._waiting is not None:
                 self.replaced += 1
-            self._waiting = telegram
+            self._waiting, self._waiting_tag = telegram, tag
             self._cond.notify()
 
     def stop(self, last: Telegram | None = None, timeout_s: float = 1.0) -> None:
@@ -169,10 +173,13 @@ class SerialLink:
                 time.sleep(delay)
             with self._cond:
                 waiting, self._waiting = self._waiting, None
+                tag, self._waiting_tag = self._waiting_tag, None
             if waiting is not None and self._port is not None:
                 data = replace(waiting, sequence=self._sequence).pack()
                 try:
                     self._port.write(data)
+                    if tag is not None and self.on_written is not None:
+                        self.on_written(tag, time.monotonic())
                     self.sent += 1
                     self._sequence = (self._sequence + 1) & 0xFFFF
                     free_at = self._clock() + line_time_s(len(data), self.baudrate)

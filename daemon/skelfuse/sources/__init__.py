@@ -8,6 +8,7 @@ behind the same interface.
 from __future__ import annotations
 
 import threading
+import time
 from collections import deque
 from typing import Protocol
 
@@ -24,7 +25,7 @@ class FrameQueue:
 
     def __init__(self, camera: str, maxsize: int = 4, wakeup: threading.Event | None = None):
         self.camera = camera
-        self._items: deque[Observation] = deque(maxlen=maxsize)
+        self._items: deque[tuple[float, Observation]] = deque(maxlen=maxsize)
         self._lock = threading.Lock()
         self._wakeup = wakeup
         self.dropped = 0
@@ -34,7 +35,7 @@ class FrameQueue:
         with self._lock:
             if len(self._items) == self._items.maxlen:
                 self.dropped += 1
-            self._items.append(obs)
+            self._items.append((time.monotonic(), obs))
             self.put_count += 1
         if self._wakeup is not None:
             self._wakeup.set()
@@ -47,8 +48,8 @@ class FrameQueue:
         with self._lock:
             return len(self._items)
 
-    def drain(self) -> list[Observation]:
-        """Everything queued, oldest first."""
+    def drain(self) -> list[tuple[float, Observation]]:
+        """Everything queued, oldest first, each with its arrival time (monotonic seconds)."""
         with self._lock:
             out = list(self._items)
             self._items.clear()

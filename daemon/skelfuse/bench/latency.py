@@ -1,0 +1,151 @@
+"""The latency benchmark: the daemon on a replay of the simulated cell (2 cameras, 30 Hz).
+
+Measures, per observation, the time from its arrival in its camera queue to its
+telegram's write() returning (telegrams replaced on a busy line have no write and are
+counted apart) and to its Zenoh put returning; the line time of a telegram is reported
+apart (a pty ignores the baud rate). CPU share of one core and resident memory are for
+the whole daemon process on a replay source, so neither pose inference nor the
+simulator's rendering is in them (the recording is rendered before the clock starts).
+"""
+
+from __future__ import annotations
+
+import os
+import resource
+import socket
+import sys
+import tempfile
+import threading
+import time
+from io import StringIO
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from skelfuse.bench._report import table, write_json
+from skelfuse.config import parse_config
+from skelfuse.observation import observation_to_json
+from skelfuse.outputs.serial_link import line_time_s
+from skelfuse.service import Daemon
+from skelfuse.sim.cell import SimCell, default_cameras, simulate
+from skelfuse.sim.tasks import RATE_HZ, dynamic_task
+
+
+def _recording(path: Path, frames: int) -> int:
+    seconds = frames / 57.0 + 4.0  # two 30 Hz cameras, 2 % of frames dropped
+    cycles = max(1, int(seconds / 35.0) + 1)
+    motion = dynamic_task(cycles, 0)
+    motion = motion.window(0, min(motion.times.size, int(seconds * RATE_HZ)))
+    cell = SimCell(cameras=tuple(default_cameras(2)))
+    run = simulate(motion, cell, ["mediapipe_2d"], ["improved"])[("mediapipe_2d", "improved")]
+    with path.open("w") as f:
+        for obs in run.observations:
+            f.write(observation_to_json(obs) + "\n")
+    return len(run.observations)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _stats_ms(values: list[float]) -> dict[str, float]:
+    a = np.asarray(values) * 1000.0
+    if a.size == 0:
+        return {"median_ms": float("nan"), "p99_ms": float("nan"), "n": 0}
+    return {"median_ms": float(np.median(a)), "p99_ms": float(np.percentile(a, 99)),
+            "max_ms": float(a.max()), "n": int(a.size)}  # fmt: skip
+
+
+def _rss_mb() -> float:
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return float("nan")
+
+
+def run(out_dir: Path, frames: int = 10_000, quick: bool = False) -> dict[str, Any]:
+    n = 600 if quick else frames
+    with tempfile.TemporaryDirectory() as tmp:
+        rec = Path(tmp) / "replay.jsonl"
+        sys.stderr.write(f"[latency] rendering a recording of {n} observations (not timed)\n")
+        n_obs = _recording(rec, n)
+        cams = [
+            {
+                "name": c.name,
+                "to_world": c.to_world.tolist(),
+                "source": "replay",
+                "replay": str(rec),
+            }
+            for c in default_cameras(2)
+        ]
+        cfg = parse_config(
+            {"cell": {"name": "bench"}, "cameras": cams,
+             "zenoh": {"listen": [f"tcp/127.0.0.1:{_free_port()}"]}},
+            "latency-bench",
+        )  # fmt: skip
+        daemon = Daemon(cfg, exit_at_end=True, status_out=StringIO())
+        serial_lat: list[float] = []
+        zenoh_lat: list[float] = []
+        daemon.serial.on_written = lambda tag, t: serial_lat.append(t - tag)
+        daemon.on_published = lambda tag, t: zenoh_lat.append(t - tag)
+        stop = threading.Event()
+
+        def drain_pty() -> None:  # the PLC side: read everything so writes never block
+            fd = os.open(daemon.serial.reader_path or "", os.O_RDONLY | os.O_NONBLOCK)
+            try:
+                while not stop.is_set():
+                    try:
+                        os.read(fd, 4096)
+                    except BlockingIOError:
+                        time.sleep(0.001)
+            finally:
+                os.close(fd)
+
+        def progress() -> None:
+            while not stop.wait(5.0):
+                sys.stderr.write(f"[latency] {daemon.fuser_frames}/{n_obs} observations fused\n")
+
+        threads = [threading.Thread(target=drain_pty, daemon=True),
+                   threading.Thread(target=progress, daemon=True)]  # fmt: skip
+        for th in threads:
+            th.start()
+        cpu0 = resource.getrusage(resource.RUSAGE_SELF)
+        wall0 = time.monotonic()
+        daemon.run()
+        wall = time.monotonic() - wall0
+        cpu1 = resource.getrusage(resource.RUSAGE_SELF)
+        stop.set()
+        rss = _rss_mb()
+    cpu = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
+    results = {
+        "observations": daemon.fuser_frames,
+        "telegrams_written": daemon.serial.sent,
+        "telegrams_replaced": daemon.serial.replaced,
+        "arrival_to_telegram_write": _stats_ms(serial_lat),
+        "arrival_to_zenoh_put": _stats_ms(zenoh_lat),
+        "line_time_ms_115200": line_time_s(32, 115200) * 1000.0,
+        "cpu_share_of_one_core": cpu / wall,
+        "resident_memory_mb": rss,
+        "peak_resident_memory_mb": cpu1.ru_maxrss / 1024.0,
+        "wall_s": wall,
+    }
+    rows = [[k, f"{v['median_ms']:.3f}", f"{v['p99_ms']:.3f}", v["n"]]
+            for k, v in results.items() if isinstance(v, dict)]  # fmt: skip
+    print(table(["latency (ms)", "median", "p99", "n"], rows))
+    print(f"line time of a telegram at 115200 baud: {results['line_time_ms_115200']:.2f} ms "
+          f"(not included above)")  # fmt: skip
+    share = 100.0 * cpu / wall
+    peak = cpu1.ru_maxrss / 1024.0
+    print(
+        f"CPU: {share:.1f} % of one core over {wall:.0f} s; "
+        f"memory: {rss:.0f} MB resident (peak {peak:.0f} MB)"
+    )
+    write_json(out_dir / "latency.json", results)
+    print(f"\nwrote {out_dir / 'latency.json'}")
+    return results
