@@ -34,7 +34,7 @@ from skelfuse.sim.tasks import RATE_HZ, dynamic_task
 
 def _recording(path: Path, frames: int) -> int:
     seconds = frames / 57.0 + 4.0  # two 30 Hz cameras, 2 % of frames dropped
-    cycles = max(1, int(seconds / 35.0) + 1)
+    cycles = max(1, int(seconds / 10.0) + 1)  # one 1-3-1 cycle per wrist lasts 10 s
     motion = dynamic_task(cycles, 0)
     motion = motion.window(0, min(motion.times.size, int(seconds * RATE_HZ)))
     cell = SimCell(cameras=tuple(default_cameras(2)))
