@@ -39,6 +39,7 @@ check: setup
 bench: setup
 	$(BIN)/skelfuse bench accuracy --out bench-results
 	$(BIN)/skelfuse bench speed --out bench-results
+	$(BIN)/skelfuse bench latency --out bench-results
 
 install:
 	DESTDIR=$(DESTDIR) bash deploy/install.sh
