@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import tomlkit
@@ -139,10 +138,3 @@ def transform_error(estimated: F64, truth: F64) -> tuple[float, float]:
     return transforms.rotation_angle_deg(d[:3, :3]), float(
         np.linalg.norm(estimated[:3, 3] - truth[:3, 3])
     )
-
-
-def summary(results: dict[str, calibration.Calibration]) -> dict[str, Any]:
-    return {
-        k: {"method": r.method, "residual_rms_m": r.residual_rms_m, "inliers": r.n_inliers}
-        for k, r in results.items()
-    }

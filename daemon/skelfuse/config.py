@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 from skelfuse.errors import ConfigError
 from skelfuse.fusion.fuser import CameraModel
 from skelfuse.fusion.lengths import LengthCaptureParams
-from skelfuse.fusion.params import MODES, FusionParams, preset
+from skelfuse.fusion.params import DEFAULT_MODE, MODES, FusionParams, preset
 from skelfuse.geometry import transforms
 from skelfuse.lifting import Intrinsics
 
@@ -217,12 +217,12 @@ def _camera(i: int, table: Any, problems: _Problems, base: Path | None) -> Camer
 def _fusion(raw: Any, problems: _Problems) -> FusionParams:
     if not isinstance(raw, dict):
         problems.add("fusion", "a table", raw)
-        return preset("improved")
+        return preset(DEFAULT_MODE)
     problems.unknown("fusion.", raw, _FUSION_FIELDS | {"lengths"})
-    mode = raw.get("mode", "improved")
+    mode = raw.get("mode", DEFAULT_MODE)
     if mode not in MODES:
         problems.add("fusion.mode", f"one of {', '.join(MODES)}", mode)
-        mode = "improved"
+        mode = DEFAULT_MODE
     base = preset(mode)
     overrides: dict[str, Any] = {}
     for f in fields(FusionParams):

@@ -35,6 +35,7 @@ from skelfuse.outputs.telegram import SafetyState, Telegram, pack_zone_states
 from skelfuse.outputs.zenoh_publisher import ZenohPublisher
 from skelfuse.safety.assessment import Assessment, assess
 from skelfuse.skeleton import Joint
+from skelfuse.sources import CameraSource
 from skelfuse.sources.replay import ReplaySource
 from skelfuse.sources.sim import SimSource
 
@@ -89,7 +90,7 @@ def make_source(
     speed: float,
     wall: Callable[[], float],
     stall: dict[str, float] | None,
-) -> SimSource | ReplaySource:
+) -> CameraSource:
     """The cameras' source; exit 2 (FatalError) for kinds this version cannot run yet."""
     kinds = {c.source for c in cfg.cameras}
     if kinds == {"sim"}:
@@ -121,7 +122,7 @@ class Daemon:
         self._clock, self._wall = clock, wall
         self._wakeup = threading.Event()
         self._stop = threading.Event()
-        self.source: SimSource | ReplaySource = make_source(cfg, self._wakeup, speed, wall, stall)
+        self.source: CameraSource = make_source(cfg, self._wakeup, speed, wall, stall)
         self.exit_at_end = exit_at_end
         self.fuser = Fuser(cfg.camera_models(), cfg.fusion)
         self.serial = SerialLink(cfg.serial.port, cfg.serial.baudrate, clock)
@@ -230,8 +231,7 @@ class Daemon:
             if now - last_status >= d.status_interval_s:
                 self._status(now - started)
                 last_status = now
-            finished = getattr(self.source, "finished", None)
-            done = self.exit_at_end and finished is not None and finished.is_set()
+            done = self.exit_at_end and self.source.finished.is_set()
             if done and not any(q.size() for q in self.source.queues.values()):
                 break
         return self._shutdown()

@@ -67,7 +67,6 @@ class Link(IntEnum):
 N_JOINTS = len(Joint)
 N_LINKS = len(Link)
 JOINT_BY_KEY = {j.key: j for j in Joint}
-LINK_BY_KEY = {link.key: link for link in Link}
 
 LINK_PROXIMAL = np.array(
     [Joint.PELVIS, Joint.SPINE, Joint.SHOULDER_MID, Joint.SHOULDER_MID,

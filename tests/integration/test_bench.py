@@ -8,12 +8,13 @@ import sys
 from pathlib import Path
 
 
+def bench(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "skelfuse", "bench", *args],
+                          capture_output=True, text=True, timeout=600)  # fmt: skip
+
+
 def test_accuracy_quick_writes_tables_json_and_plot(tmp_path: Path):
-    r = subprocess.run(
-        [sys.executable, "-m", "skelfuse", "bench", "accuracy", "--quick", "--no-mocap",
-         "--out", str(tmp_path)],
-        capture_output=True, text=True, timeout=600,
-    )  # fmt: skip
+    r = bench("accuracy", "--quick", "--no-mocap", "--out", str(tmp_path))
     assert r.returncode == 0, r.stderr
     assert "[accuracy] 2/2" in r.stderr  # progress
     assert "static: wrist error" in r.stdout
@@ -28,10 +29,7 @@ def test_accuracy_quick_writes_tables_json_and_plot(tmp_path: Path):
 
 
 def test_speed_quick_writes_json(tmp_path: Path):
-    r = subprocess.run(
-        [sys.executable, "-m", "skelfuse", "bench", "speed", "--quick", "--out", str(tmp_path)],
-        capture_output=True, text=True, timeout=600,
-    )  # fmt: skip
+    r = bench("speed", "--quick", "--out", str(tmp_path))
     assert r.returncode == 0, r.stderr
     data = json.loads((tmp_path / "speed.json").read_text())
     assert data["push_2cam_paper"]["median_us"] > 0
@@ -39,10 +37,7 @@ def test_speed_quick_writes_json(tmp_path: Path):
 
 
 def test_latency_quick_writes_json(tmp_path: Path):
-    r = subprocess.run(
-        [sys.executable, "-m", "skelfuse", "bench", "latency", "--quick", "--out", str(tmp_path)],
-        capture_output=True, text=True, timeout=600,
-    )  # fmt: skip
+    r = bench("latency", "--quick", "--out", str(tmp_path))
     assert r.returncode == 0, r.stderr
     data = json.loads((tmp_path / "latency.json").read_text())
     assert data["observations"] > 500

@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 import serial
 
+from skelfuse.bench.latency import free_port
 from skelfuse.outputs.telegram import SafetyState, StatusBit, Telegram, TelegramChecker
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -141,12 +142,6 @@ def test_run_with_a_bad_config_exits_2(tmp_path: Path, text: str, message: str):
                        capture_output=True, text=True, timeout=60)  # fmt: skip
     assert r.returncode == 2
     assert message in r.stderr
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def test_zenoh_skeletons_validate_have_no_gap_and_replay_exactly(tmp_path: Path):

@@ -45,7 +45,8 @@ def _recording(path: Path, frames: int) -> int:
     return len(run.observations)
 
 
-def _free_port() -> int:
+def free_port() -> int:
+    """A TCP port on loopback that nothing listens on right now."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
@@ -86,7 +87,7 @@ def run(out_dir: Path, frames: int = 10_000, quick: bool = False) -> dict[str, A
         ]
         cfg = parse_config(
             {"cell": {"name": "bench"}, "cameras": cams,
-             "zenoh": {"listen": [f"tcp/127.0.0.1:{_free_port()}"]}},
+             "zenoh": {"listen": [f"tcp/127.0.0.1:{free_port()}"]}},
             "latency-bench",
         )  # fmt: skip
         daemon = Daemon(cfg, exit_at_end=True, status_out=StringIO())

@@ -122,11 +122,6 @@ class Fuser:
         self._valid = False
         self._last_seen = -math.inf
 
-    @property
-    def captured_cameras(self) -> list[str]:
-        """Cameras whose link lengths have been captured."""
-        return [n for n, c in zip(self.names, self._captures, strict=True) if c.nominal is not None]
-
     def capture_progress(self) -> dict[str, tuple[int, float]]:
         """Per camera: samples in the capture window and its last ratio-spread sum."""
         return {

@@ -1,8 +1,7 @@
 """Unit quaternions as ``(..., 4)`` float arrays in ``(w, x, y, z)`` order (Hamilton).
 
-Only what the fusion needs: product, conjugate, rotation of vectors, the rotation that
-takes one direction onto another (Eqs. 10-15) and sign alignment (q and -q are one
-rotation).
+Only what the fusion needs: product, rotation of vectors, the rotation that
+takes one direction onto another (Eqs. 10-15) and rotation averages.
 """
 
 from __future__ import annotations
@@ -41,12 +40,6 @@ def multiply(a: F64, b: F64) -> F64:
         ],
         axis=-1,
     )
-
-
-def conjugate(q: F64) -> F64:
-    """The inverse of a unit quaternion."""
-    out: F64 = q * np.array([1.0, -1.0, -1.0, -1.0])
-    return out
 
 
 def normalize(q: F64) -> F64:
@@ -109,13 +102,6 @@ def axis(q: F64) -> F64:
     s = q[..., 1:] * np.sign(np.where(q[..., :1] < 0, -1.0, 1.0))
     n = norm(s)[..., None]
     out: F64 = np.where(n > 1e-9, s / np.maximum(n, 1e-9), 0.0)
-    return out
-
-
-def align_sign(q: F64, reference: F64) -> F64:
-    """Flip each quaternion to the hemisphere of ``reference`` (q and -q are one rotation)."""
-    s = np.sum(q * reference, axis=-1, keepdims=True)
-    out: F64 = np.where(s < 0.0, -q, q)
     return out
 
 

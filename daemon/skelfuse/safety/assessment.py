@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 from skelfuse.outputs.telegram import NO_VALUE_U16, SafetyState, StatusBit
@@ -63,8 +62,3 @@ def assess(
         return Assessment(SafetyState.UNKNOWN, status | StatusBit.FAIL_SAFE, age, len(fresh),
                           len(camera_last_t), stale, reason)  # fmt: skip
     return Assessment(SafetyState.CLEAR, status, age, len(fresh), len(camera_last_t), stale, reason)
-
-
-def never_seen() -> float:
-    """The last-frame time of a camera that has not delivered yet."""
-    return -math.inf

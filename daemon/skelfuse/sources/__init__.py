@@ -12,6 +12,9 @@ import time
 from collections import deque
 from typing import Protocol
 
+import numpy as np
+from numpy.typing import NDArray
+
 from skelfuse.observation import Observation
 
 
@@ -57,9 +60,17 @@ class FrameQueue:
 
 
 class CameraSource(Protocol):
-    """What the daemon needs of a source: start delivering, stop, and its queues."""
+    """What the daemon needs of a source: its queues, start, stop, and how it is doing."""
 
     queues: dict[str, FrameQueue]
+    """One bounded queue per configured camera."""
+    finished: threading.Event
+    """Set when the source has nothing more to deliver (a replay's end; never for live)."""
+    error: BaseException | None
+    """An exception that stopped the source's thread (the daemon then says UNKNOWN)."""
 
     def start(self) -> None: ...
     def stop(self) -> None: ...
+    def truth_near(self, t: float) -> NDArray[np.float64] | None:
+        """Ground truth near ``t`` where the source knows it (the simulator), else None."""
+        ...

@@ -13,6 +13,9 @@ from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+from numpy.typing import NDArray
+
 from skelfuse.config import CellConfig
 from skelfuse.errors import FatalError
 from skelfuse.observation import Observation, read_observations
@@ -70,7 +73,7 @@ class ReplaySource:
         self._stop.set()
         self._thread.join(2.0)
 
-    def truth_near(self, t: float) -> None:
+    def truth_near(self, t: float) -> NDArray[np.float64] | None:
         return None  # a recording carries no ground truth
 
     def _run(self) -> None:

@@ -58,6 +58,8 @@ class SimSource:
         self.queues = {c.name: FrameQueue(c.name, wakeup=wakeup) for c in self.cell.cameras}
         self._truth: deque[tuple[float, NDArray[np.float64]]] = deque(maxlen=300)
         self._stop = threading.Event()
+        self.finished = threading.Event()
+        """Never set: the simulated cell plays on until stopped."""
         self._thread = threading.Thread(target=self._run, name="sim-source", daemon=True)
         self.error: BaseException | None = None
 
