@@ -3,6 +3,10 @@
 At ``speed`` 1 each observation arrives at its recorded pace (relative to the first),
 its capture time moved to the wall clock (at ``speed`` x, x times faster). When the file
 ends the cameras fall silent (and go stale), as unplugged cameras would.
+
+A replay never drops: where the fusion loop falls behind (a busy machine, a high
+``speed``), playback waits for room in the camera's queue, so every recorded observation
+is used exactly once and ``--record`` of a replay reproduces the file.
 """
 
 from __future__ import annotations
@@ -84,10 +88,13 @@ class ReplaySource:
                 t = start + (obs.t - t0) / self.speed
                 while not self._stop.is_set() and (delay := t - self._wall()) > 0:
                     self._stop.wait(min(delay, 0.05))
+                queue = self.queues[obs.camera]
+                while not self._stop.is_set() and queue.size() >= queue.maxsize:
+                    self._stop.wait(0.001)  # back-pressure instead of drop-oldest
                 if self._stop.is_set():
                     return
                 self.arrivals.append(self._wall())
-                self.queues[obs.camera].put(replace(obs, t=t))
+                queue.put(replace(obs, t=t))
         except BaseException as e:
             self.error = e
         finally:
