@@ -5,7 +5,8 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 # Debian packages the project needs; installed by `make setup` when run as root.
-APT_PACKAGES :=
+# libsystemd-dev and pkg-config: systemd-python (sd_notify, journald) builds from source.
+APT_PACKAGES := libsystemd-dev pkg-config
 
 export DEPTHAI_TELEMETRY := 0
 export ORT_DISABLE_TELEMETRY := 1

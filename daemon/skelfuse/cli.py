@@ -94,18 +94,42 @@ def _cmd_plc_monitor(a: argparse.Namespace) -> int:
     return monitor(a.port, a.baudrate, a.connection_id, a.watchdog_ms, a.max_age_ms, a.count)
 
 
-def _cmd_run(a: argparse.Namespace) -> int:
-    from skelfuse.config import load_config
-    from skelfuse.service import run_daemon
-
+def _stalls(items: list[str] | None) -> dict[str, float]:
     stall: dict[str, float] = {}
-    for item in a.sim_stall or []:
+    for item in items or []:
         name, _, seconds = item.partition(":")
         try:
             stall[name] = float(seconds)
         except ValueError:
             raise FatalError(f"--sim-stall: expected CAMERA:SECONDS, got {item!r}") from None
-    return run_daemon(load_config(a.config), a.record, a.speed, stall, a.exit_at_end)
+    return stall
+
+
+def _cmd_run(a: argparse.Namespace) -> int:
+    from skelfuse.config import load_config
+    from skelfuse.service import run_daemon
+
+    cfg = load_config(a.config)
+    return run_daemon(cfg, a.record, a.speed, _stalls(a.sim_stall), a.exit_at_end)
+
+
+def _cmd_camera_node(a: argparse.Namespace) -> int:
+    from skelfuse.camera_node import run_camera_node
+    from skelfuse.config import load_config
+
+    return run_camera_node(load_config(a.config), a.speed, _stalls(a.sim_stall), a.exit_at_end)
+
+
+def _source_options(r: argparse.ArgumentParser) -> None:
+    r.add_argument("--config", type=Path, required=True, help="cell config (TOML)")
+    r.add_argument("--speed", type=float, default=1.0, help="sim/replay: playback speed")
+    r.add_argument("--exit-at-end", action="store_true", help="replay: exit when it ends")
+    r.add_argument(
+        "--sim-stall",
+        action="append",
+        metavar="CAMERA:SECONDS",
+        help="sim source: this camera stops delivering after SECONDS (fault drills)",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -117,17 +141,13 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     r = sub.add_parser("run", help="the daemon: cameras -> fusion -> telegram, until SIGTERM")
-    r.add_argument("--config", type=Path, required=True, help="cell config (TOML)")
+    _source_options(r)
     r.add_argument("--record", type=Path, help="write every observation used, in fusion order")
-    r.add_argument("--speed", type=float, default=1.0, help="sim/replay: playback speed")
-    r.add_argument("--exit-at-end", action="store_true", help="replay: exit when it ends")
-    r.add_argument(
-        "--sim-stall",
-        action="append",
-        metavar="CAMERA:SECONDS",
-        help="sim source: this camera stops delivering after SECONDS (fault drills)",
-    )
     r.set_defaults(func=_cmd_run)
+
+    n = sub.add_parser("camera-node", help="run cameras only and publish them over Zenoh")
+    _source_options(n)
+    n.set_defaults(func=_cmd_camera_node)
 
     f = sub.add_parser("fuse", help="fuse a recording of observations offline")
     f.add_argument("--config", type=Path, required=True, help="cell config (TOML)")

@@ -42,6 +42,12 @@ class CameraConfig:
     replay: Path | None = None
     """``source = "replay"``: the recording (observation format) this camera's frames
     come from; several cameras may name the same file."""
+    serial: str | None = None
+    """``source = "oak"``: the device's serial number (MXID), which picks the device."""
+    rate_hz: float = 30.0
+    """``source = "oak"``: frames per second asked of the device."""
+    nn_archive: Path | None = None
+    """``source = "oak"``: a depthai NN archive run on the camera; None = pose on the host."""
 
     def model(self) -> CameraModel:
         return CameraModel(self.name, self.to_world)
@@ -87,6 +93,11 @@ class DaemonConfig:
     status_interval_s: float = 1.0
     start_timeout_s: float = 10.0
     """READY=1 after this long even when not every part is up (then as degraded)."""
+    max_clock_offset_ms: float = 10.0
+    """``zenoh`` cameras: a camera node whose clock is further off than this is logged
+    and reported (``clock_ok`` false); its frames are still judged by their capture time."""
+    node: str = ""
+    """``skelfuse camera-node``: this node's name on the network (default: the host name)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -105,6 +116,8 @@ class CellConfig:
     serial: SerialConfig = field(default_factory=SerialConfig)
     daemon: DaemonConfig = field(default_factory=DaemonConfig)
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+    """The TOML document as parsed (the config digest and SIGHUP reload compare it)."""
 
     def camera_models(self) -> list[CameraModel]:
         return [c.model() for c in self.cameras]
@@ -112,7 +125,9 @@ class CellConfig:
 
 _TOP_KEYS = {"cell", "cameras", "fusion", "sim", "serial", "daemon", "zenoh"}
 _CELL_KEYS = {"name"}
-_CAMERA_KEYS = {"name", "to_world", "source", "intrinsics", "serial", "replay", "rate_hz"}
+_CAMERA_KEYS = {
+    "name", "to_world", "source", "intrinsics", "serial", "replay", "rate_hz", "nn_archive",
+}  # fmt: skip
 _SOURCES = ("sim", "oak", "replay", "zenoh")
 _INTRINSICS_KEYS = {"width", "height", "fx", "fy", "cx", "cy"}
 _FUSION_FIELDS = {f.name for f in fields(FusionParams)} - {"lengths"}
@@ -204,14 +219,37 @@ def _camera(i: int, table: Any, problems: _Problems, base: Path | None) -> Camer
         if not isinstance(raw_path, str) or not raw_path:
             problems.add(f"{key}.replay", "the path of a recording (observation format)", raw_path)
         else:
-            replay = Path(raw_path)
-            if not replay.is_absolute() and base is not None:
-                replay = base / replay  # relative paths resolve from the config's folder
+            replay = _resolve(raw_path, base)
             if source == "replay" and not replay.is_file():
                 problems.add(f"{key}.replay", "an existing recording file", str(replay))
+    mxid = table.get("serial")
+    if source == "oak" and (not isinstance(mxid, str) or not mxid):
+        problems.add(f"{key}.serial", "the OAK device's serial number (MXID) as a string", mxid)
+    elif mxid is not None and not isinstance(mxid, str):
+        problems.add(f"{key}.serial", "a string (the OAK device's MXID)", mxid)
+    rate = table.get("rate_hz", 30.0)
+    if not _is_number(rate) or not 1 <= rate <= 120:
+        problems.add(f"{key}.rate_hz", "a frame rate 1..120 (Hz)", rate)
+        rate = 30.0
+    archive: Path | None = None
+    if "nn_archive" in table:
+        raw_archive = table["nn_archive"]
+        if not isinstance(raw_archive, str) or not raw_archive:
+            problems.add(f"{key}.nn_archive", "the path of a depthai NN archive", raw_archive)
+        else:
+            archive = _resolve(raw_archive, base)
+            if not archive.is_file():
+                problems.add(f"{key}.nn_archive", "an existing NN archive file", str(archive))
     if not isinstance(name, str) or not name or T is None or source not in _SOURCES:
         return None
-    return CameraConfig(name, T, str(source), intr, replay)
+    serial_number = mxid if isinstance(mxid, str) else None
+    return CameraConfig(name, T, str(source), intr, replay, serial_number, float(rate), archive)
+
+
+def _resolve(raw: str, base: Path | None) -> Path:
+    """A path from the config: relative ones resolve from the config file's folder."""
+    p = Path(raw)
+    return base / p if not p.is_absolute() and base is not None else p
 
 
 def _fusion(raw: Any, problems: _Problems) -> FusionParams:
@@ -296,8 +334,8 @@ def _serial(raw: Any, problems: _Problems, base: Path | None) -> SerialConfig:
     if not isinstance(port, str) or not port:
         problems.add("serial.port", "a device path, a pyserial URL or 'pty'", port)
         port = "pty"
-    elif port != "pty" and "://" not in port and base is not None and not Path(port).is_absolute():
-        port = str(base / port)  # relative paths resolve from the config file's folder
+    elif port != "pty" and "://" not in port:
+        port = str(_resolve(port, base))
     baud = raw.get("baudrate", 115200)
     if not isinstance(baud, int) or isinstance(baud, bool) or not 300 <= baud <= 4_000_000:
         problems.add("serial.baudrate", "an integer baud rate 300..4000000", baud)
@@ -332,7 +370,7 @@ def _zenoh(raw: Any, problems: _Problems, base: Path | None) -> ZenohConfig:
         if not isinstance(c, str) or not c:
             problems.add("zenoh.config", "a path to a Zenoh JSON5 file", c)
         else:
-            conf = Path(c) if Path(c).is_absolute() or base is None else base / c
+            conf = _resolve(c, base)
             if not conf.is_file():
                 problems.add("zenoh.config", "an existing Zenoh JSON5 file", str(conf))
     return ZenohConfig(str(mode), lists["listen"], lists["connect"], conf)
@@ -342,7 +380,8 @@ def _daemon(raw: Any, problems: _Problems) -> DaemonConfig:
     if not isinstance(raw, dict):
         problems.add("daemon", "a table", raw)
         return DaemonConfig()
-    problems.unknown("daemon.", raw, {"heartbeat_ms", "status_interval_s", "start_timeout_s"})
+    problems.unknown("daemon.", raw, {"heartbeat_ms", "status_interval_s", "start_timeout_s",
+                                      "max_clock_offset_ms", "node"})  # fmt: skip
     hb = raw.get("heartbeat_ms", 50)
     if not isinstance(hb, int) or isinstance(hb, bool) or not 5 <= hb <= 1000:
         problems.add("daemon.heartbeat_ms", "an integer 5..1000", hb)
@@ -355,7 +394,15 @@ def _daemon(raw: Any, problems: _Problems) -> DaemonConfig:
     if not _is_number(st) or st <= 0:
         problems.add("daemon.start_timeout_s", "a positive number of seconds", st)
         st = 10.0
-    return DaemonConfig(hb, float(si), float(st))
+    mo = raw.get("max_clock_offset_ms", 10.0)
+    if not _is_number(mo) or mo <= 0:
+        problems.add("daemon.max_clock_offset_ms", "a positive number of milliseconds", mo)
+        mo = 10.0
+    node = raw.get("node", "")
+    if not isinstance(node, str) or "/" in node or "*" in node:
+        problems.add("daemon.node", "a node name without '/' or '*'", node)
+        node = ""
+    return DaemonConfig(hb, float(si), float(st), float(mo), node)
 
 
 def parse_config(data: dict[str, Any], source: str, path: Path | None = None) -> CellConfig:
@@ -398,7 +445,7 @@ def parse_config(data: dict[str, Any], source: str, path: Path | None = None) ->
     if problems.items:
         raise ConfigError(source, problems.items)
     return CellConfig(
-        str(name), tuple(cams), fusion, path, dict(sim), serial_cfg, daemon_cfg, zenoh_cfg
+        str(name), tuple(cams), fusion, path, dict(sim), serial_cfg, daemon_cfg, zenoh_cfg, data
     )
 
 

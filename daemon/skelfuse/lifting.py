@@ -8,6 +8,8 @@ Camera frame as in OpenCV and depthai: x right, y down, z forward; depth is z (m
   cluster the keypoint sits on, the background or an occluder edge are the others).
 - :func:`place_model_landmarks`: a model's own metric, hip-centred landmarks (the paper's
   "MediaPipe 3D") placed by the measured depth of the hip midpoint.
+- :func:`lift_landmarks`: a live camera's BlazePose landmarks and depth frame -> the
+  joints, confidences and depth-step score of one observation (the three above together).
 - :func:`depth_step_score`: Sec. 2.6, the largest depth step between neighbouring pixels
   along the hip-hip and hip-shoulder lines; an occluder on the torso shows as a step.
 
@@ -23,7 +25,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from skelfuse.skeleton import N_JOINTS, Joint
+from skelfuse.skeleton import N_JOINTS, TRACKED_JOINTS, Joint, derive_joints, from_blazepose
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
@@ -244,3 +246,33 @@ def place_model_landmarks(
     hip = hip * (1.0 + surface_offset_m / max(float(np.linalg.norm(hip)), 1e-9))
     out: F64 = landmarks + hip
     return out
+
+
+def lift_landmarks(
+    pixels: F64 | None,
+    visibility: F64 | None,
+    depth_mm: NDArray[np.generic],
+    intrinsics: Intrinsics,
+    params: LiftingParams,
+    min_visibility: float = 0.5,
+) -> tuple[F64, F64, float | None]:
+    """BlazePose ``(33, 2)`` pixels and ``(33,)`` visibility + a depth image aligned to them
+    (uint16 millimetres) -> (``(J, 3)`` joints in the camera frame, ``(J,)`` confidence,
+    the Sec. 2.6 depth step). Landmarks below ``min_visibility`` are not seen; derived
+    joints (pelvis, spine, shoulder midpoint) come from the lifted joints, each joint's
+    centre behind its visible surface. ``pixels`` None: nobody found (all unseen).
+    """
+    confidence = np.full(N_JOINTS, np.nan)
+    if pixels is None or visibility is None:
+        return np.full((N_JOINTS, 3), np.nan), confidence, None
+    joints_px = from_blazepose(np.asarray(pixels, dtype=np.float64))
+    joint_vis = from_blazepose(np.asarray(visibility, dtype=np.float64)[:, None])[:, 0]
+    tracked = list(TRACKED_JOINTS)
+    confidence[tracked] = joint_vis[tracked]
+    seen_px = np.full_like(joints_px, np.nan)
+    ok = [j for j in tracked if joint_vis[j] >= min_visibility]
+    seen_px[ok] = joints_px[ok]
+    depth = ArrayDepth(depth_mm)
+    step = depth_step_score(seen_px, depth, intrinsics, params)
+    joints = surface_to_centre(lift_keypoints(seen_px, depth, intrinsics, params))
+    return derive_joints(joints, copy=False), confidence, step

@@ -1,60 +1,57 @@
-"""The daemon loop: sources -> fusion -> assessment -> telegram (and, later, Zenoh).
+"""The daemon loop: sources -> fusion -> assessment -> telegram and Zenoh.
 
 The loop owns all state. Camera threads only hand observations over (bounded queues); the
 loop drains them, fuses each, sends a telegram after every fused frame and a heartbeat at
-least every ``[daemon] heartbeat_ms``, talks to systemd (READY, WATCHDOG, STATUS,
-STOPPING) and on SIGTERM sends a last UNKNOWN telegram and exits within 2 s.
+least every ``[daemon] heartbeat_ms``, publishes skeletons, camera frames and status over
+Zenoh, talks to systemd (READY, WATCHDOG, STATUS, STOPPING), reloads its config on SIGHUP
+and on SIGTERM sends a last UNKNOWN telegram and exits within 2 s.
 """
 
 from __future__ import annotations
 
 import binascii
-import faulthandler
 import json
 import logging
 import os
 import signal
-import socket
 import sys
 import threading
 import time
-import tomllib
 from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
+from systemd import daemon as systemd_daemon
 
 from skelfuse import __version__
-from skelfuse.config import CellConfig
-from skelfuse.errors import FatalError
+from skelfuse.config import CellConfig, load_config
+from skelfuse.errors import ConfigError, FatalError
 from skelfuse.fusion.fuser import EXTRAPOLATED, Fuser
-from skelfuse.observation import FusedFrame, Observation, observation_to_json
+from skelfuse.logs import fields, setup_logging
+from skelfuse.monitoring import CameraMonitor, percentiles_ms
+from skelfuse.observation import FusedFrame, observation_to_json
 from skelfuse.outputs.serial_link import SerialLink
 from skelfuse.outputs.telegram import SafetyState, Telegram, pack_zone_states
 from skelfuse.outputs.zenoh_publisher import ZenohPublisher
 from skelfuse.safety.assessment import Assessment, assess
 from skelfuse.skeleton import Joint
-from skelfuse.sources import CameraSource
-from skelfuse.sources.replay import ReplaySource
-from skelfuse.sources.sim import SimSource
+from skelfuse.sources.composite import CompositeSource, open_sources
+from skelfuse.wire import open_session
 
 log = logging.getLogger("skelfuse")
 
 
 class Notifier:
-    """sd_notify(3): datagrams to ``$NOTIFY_SOCKET``, the protocol systemd.daemon.notify speaks.
+    """sd_notify(3) through systemd-python (``systemd.daemon.notify``).
 
-    Without ``NOTIFY_SOCKET`` (not under systemd) every call is a no-op returning False.
+    Without ``NOTIFY_SOCKET`` (not under systemd) every call is a no-op returning False; a
+    socket that fails is logged once per change, never raised into the loop.
     """
 
     def __init__(self, env: dict[str, str] | None = None) -> None:
         env = dict(os.environ) if env is None else env
-        path = env.get("NOTIFY_SOCKET", "")
-        self.address = "\0" + path[1:] if path.startswith("@") else path
-        self._sock: socket.socket | None = None
-        if self.address:
-            self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.enabled = bool(env.get("NOTIFY_SOCKET"))
         usec = env.get("WATCHDOG_USEC")
         pid = env.get("WATCHDOG_PID")
         mine = pid is None or pid == str(os.getpid())
@@ -62,46 +59,29 @@ class Notifier:
         self._failed = False
 
     def notify(self, message: str) -> bool:
-        if self._sock is None:
+        if not self.enabled:
             return False
         try:
-            self._sock.sendto(message.encode(), self.address)
+            ok = bool(systemd_daemon.notify(message))
             self._failed = False
-            return True
+            return ok
         except OSError as e:
             if not self._failed:  # logged once per change
-                log.warning("NOTIFY_SOCKET %s: %s", self.address, e)
+                log.warning("NOTIFY_SOCKET: %s", e)
             self._failed = True
             return False
 
 
 def config_digest(cfg: CellConfig) -> int:
     """Low 16 bits of the CRC-32 of the config's canonical form (sorted-key JSON of the TOML)."""
-    if cfg.path is None:
+    if not cfg.raw:
         return 0
-    data = tomllib.loads(cfg.path.read_text())
-    canonical = json.dumps(data, sort_keys=True, separators=(",", ":"), default=str)
+    canonical = json.dumps(cfg.raw, sort_keys=True, separators=(",", ":"), default=str)
     return binascii.crc32(canonical.encode()) & 0xFFFF
 
 
-def make_source(
-    cfg: CellConfig,
-    wakeup: threading.Event,
-    speed: float,
-    wall: Callable[[], float],
-    stall: dict[str, float] | None,
-) -> CameraSource:
-    """The cameras' source; exit 2 (FatalError) for kinds this version cannot run yet."""
-    kinds = {c.source for c in cfg.cameras}
-    if kinds == {"sim"}:
-        return SimSource(cfg, wakeup, speed, wall, stall)
-    if kinds == {"replay"}:
-        return ReplaySource(cfg, wakeup, speed, wall)
-    which = ", ".join(f"cameras[{i}].source = {c.source!r}" for i, c in enumerate(cfg.cameras))
-    raise FatalError(
-        f"{which}: this version runs all cameras from 'sim' or all from 'replay'; "
-        "the 'oak' and 'zenoh' sources are not available yet"
-    )
+def _changed(old: CellConfig, new: CellConfig, *sections: str) -> bool:
+    return any(old.raw.get(k) != new.raw.get(k) for k in sections)
 
 
 class Daemon:
@@ -120,41 +100,139 @@ class Daemon:
     ) -> None:
         self.cfg = cfg
         self._clock, self._wall = clock, wall
+        self._speed, self._stall = speed, stall
         self._wakeup = threading.Event()
         self._stop = threading.Event()
-        self.source: CameraSource = make_source(cfg, self._wakeup, speed, wall, stall)
+        self._reload = threading.Event()
         self.exit_at_end = exit_at_end
-        self.fuser = Fuser(cfg.camera_models(), cfg.fusion)
-        self.serial = SerialLink(cfg.serial.port, cfg.serial.baudrate, clock)
+        self.session: Any = None
         self.zenoh: ZenohPublisher | None = None
+        self._open_zenoh()
+        self.source: CompositeSource = open_sources(cfg, self._wakeup, speed, wall, stall,
+                                                    self.session)  # fmt: skip
+        self.fuser = Fuser(cfg.camera_models(), cfg.fusion)
+        self.monitor = CameraMonitor([c.name for c in cfg.cameras], cfg.fusion.staleness_s)
+        self.serial = SerialLink(cfg.serial.port, cfg.serial.baudrate, clock)
         self.notifier = Notifier()
         self._record: IO[str] | None = record.open("w") if record is not None else None
         self._status_out = status_out if status_out is not None else sys.stdout
         self._digest = config_digest(cfg)
-        self._last_t = {c.name: -np.inf for c in cfg.cameras}
         self._frame: FusedFrame | None = None
         self._error: str | None = None
+        self._camera_states: dict[str, str] = {}
+        self._dropped_seen: dict[str, int] = {}
         self.telegrams = 0
         self.fuser_frames = 0
+        self.reloads = 0
         self.on_published: Callable[[float, float], None] | None = None
         """Called with (arrival, monotonic time the Zenoh put returned) (the latency bench)."""
         self._frames_at_status = 0
+        self._started = clock()
+
+    # --- parts that a reload may replace ----------------------------------------------------
+    def _open_zenoh(self, cfg: CellConfig | None = None) -> None:
+        """Open the session and publishers; on failure fusion and the PLC line go on."""
+        cfg = cfg or self.cfg
+        try:
+            self.session = open_session(cfg.zenoh)
+            self.zenoh = ZenohPublisher(cfg.name, self.session)
+        except Exception as e:
+            log.error("zenoh session could not be opened (%s): no network output", e)
+            self.session, self.zenoh = None, None
+
+    def _close_zenoh(self) -> None:
+        if self.zenoh is not None:
+            self.zenoh.close()
+        if self.session is not None:
+            try:
+                self.session.close()
+            except Exception as e:
+                log.debug("zenoh close: %s", e)
+        self.session, self.zenoh = None, None
 
     def request_stop(self, *_: Any) -> None:
         self._stop.set()
         self._wakeup.set()
 
+    def request_reload(self, *_: Any) -> None:
+        self._reload.set()
+        self._wakeup.set()
+
+    def reload(self) -> bool:
+        """SIGHUP: re-read the config file; an invalid one is logged and the running one stays.
+
+        Only what changed is rebuilt. New cameras or fusion settings restart the sources
+        and the fuser (the cameras must stream again before the outputs can vouch: UNKNOWN
+        meanwhile); a new port or baud rate reopens the serial line; a new ``[zenoh]`` or
+        cell name reopens the session. The telegram's config digest follows at once.
+        """
+        path = self.cfg.path
+        if path is None:
+            log.warning("SIGHUP: this config was not read from a file; nothing to reload")
+            return False
+        try:
+            new = load_config(path)
+        except ConfigError as e:
+            log.error("SIGHUP: %s; the running config stays (digest %04x)", e, self._digest)
+            return False
+        old = self.cfg
+        changed = [
+            k for k in sorted(set(old.raw) | set(new.raw)) if old.raw.get(k) != new.raw.get(k)
+        ]
+        if not changed:
+            log.info("SIGHUP: %s unchanged", path)
+            return True
+        restart = _changed(old, new, "cameras", "fusion", "sim", "cell", "zenoh", "daemon")
+        if restart:
+            self.source.stop()
+            if _changed(old, new, "zenoh", "cell"):  # a zenoh source holds the session
+                self._close_zenoh()
+                self._open_zenoh(new)
+            try:
+                source = open_sources(new, self._wakeup, self._speed, self._wall, self._stall,
+                                      self.session)  # fmt: skip
+            except FatalError as e:  # e.g. an OAK camera this build cannot run
+                log.error("SIGHUP: %s; the running config stays (digest %04x)", e, self._digest)
+                if _changed(old, new, "zenoh", "cell"):
+                    self._close_zenoh()
+                    self._open_zenoh(old)
+                self.source = open_sources(old, self._wakeup, self._speed, self._wall,
+                                           self._stall, self.session)  # fmt: skip
+                self.source.start()
+                return False
+            self.source = source
+            self.fuser = Fuser(new.camera_models(), new.fusion)
+            self.monitor = CameraMonitor([c.name for c in new.cameras], new.fusion.staleness_s)
+            self._frame = None
+            self._camera_states = {}
+            self.source.start()
+        self.cfg = new
+        if (old.serial.port, old.serial.baudrate) != (new.serial.port, new.serial.baudrate):
+            self.serial.stop(last=self._telegram(self._assess(), SafetyState.UNKNOWN))
+            self.serial = SerialLink(new.serial.port, new.serial.baudrate, self._clock)
+            if self.serial.reader_path is not None:
+                print(f"telegram on pseudo-terminal: {self.serial.reader_path}",
+                      file=self._status_out, flush=True)  # fmt: skip
+            self.serial.start()
+        digest = config_digest(new)
+        log.info("SIGHUP: config reloaded from %s (digest %04x -> %04x; changed: %s)", path,
+                 self._digest, digest, ", ".join(changed))  # fmt: skip
+        self._digest = digest
+        self.reloads += 1
+        return True
+
     # --- one telegram ------------------------------------------------------------------
     def _assess(self) -> Assessment:
         f = self._frame
+        err = self.source.error
         return assess(
             now=self._wall(),
-            camera_last_t=self._last_t,
+            camera_last_t=self.monitor.last_t(),
             staleness_s=self.cfg.fusion.staleness_s,
             fused_valid=bool(f is not None and f.valid),
             calibrated=True,  # every camera of a valid config has a rigid to_world
             extrapolating=bool(f is not None and f.valid and EXTRAPOLATED in f.sources),
-            internal_error=self._error or (repr(self.source.error) if self.source.error else None),
+            internal_error=self._error or (repr(err) if err is not None else None),
         )
 
     def _telegram(self, a: Assessment, state: SafetyState | None = None) -> Telegram:
@@ -177,39 +255,30 @@ class Daemon:
     def run(self) -> int:
         signal.signal(signal.SIGTERM, self.request_stop)
         signal.signal(signal.SIGINT, self.request_stop)
+        signal.signal(signal.SIGHUP, self.request_reload)
         if self.serial.reader_path is not None:
             print(f"telegram on pseudo-terminal: {self.serial.reader_path}", file=self._status_out,
                   flush=True)  # fmt: skip
-        try:
-            self.zenoh = ZenohPublisher(self.cfg.name, self.cfg.zenoh)
-        except Exception as e:  # no network output, but fusion and the PLC line go on
-            log.error("zenoh session could not be opened: %s", e)
         self.serial.start()
         self.source.start()
-        d = self.cfg.daemon
-        heartbeat = d.heartbeat_ms / 1000.0
-        started = self._clock()
+        self._started = self._clock()
         last_telegram = last_status = last_watchdog = -np.inf
         ready = False
         while not self._stop.is_set():
+            d = self.cfg.daemon
+            heartbeat = d.heartbeat_ms / 1000.0
             now = self._clock()
             self._wakeup.wait(max(0.0, min(heartbeat - (now - last_telegram), 0.05)))
             self._wakeup.clear()
+            if self._reload.is_set():
+                self._reload.clear()
+                try:
+                    self.reload()
+                except Exception:  # a reload must never take the daemon down
+                    log.exception("SIGHUP reload")
             try:
-                for arrived, obs in self._drain():
-                    self._frame = self.fuser.push(obs)
-                    self.fuser_frames += 1
-                    self._last_t[obs.camera] = obs.t
-                    if self._record is not None:
-                        self._record.write(observation_to_json(obs) + "\n")
-                    a = self._assess()
-                    self.serial.offer(self._telegram(a), tag=arrived)
+                if self._fuse_arrived():
                     last_telegram = self._clock()
-                    if self.zenoh is not None:
-                        age = None if a.data_age_ms == 0xFFFF else a.data_age_ms
-                        self.zenoh.publish_skeleton(self._frame, age)
-                        if self.on_published is not None:
-                            self.on_published(arrived, time.monotonic())
                 self._error = None
             except Exception as e:  # an internal error: say UNKNOWN, keep running
                 log.exception("fusion loop")
@@ -222,38 +291,84 @@ class Daemon:
                 self.notifier.notify("WATCHDOG=1")  # the loop runs: that is progress
                 last_watchdog = now
             if not ready:
-                streaming = all(np.isfinite(t) for t in self._last_t.values())
-                timed_out = now - started > d.start_timeout_s
-                if (streaming and self.serial.state == "open") or timed_out:
-                    why = "" if streaming else " (degraded: not every camera streams)"
-                    self.notifier.notify(f"READY=1\nSTATUS=started{why}")
-                    ready = True
-            if now - last_status >= d.status_interval_s:
-                self._status(now - started)
+                ready = self._maybe_ready(now)
+            if self._cameras_changed() or now - last_status >= d.status_interval_s:
+                self._status(now - self._started)
                 last_status = now
             done = self.exit_at_end and self.source.finished.is_set()
             if done and not any(q.size() for q in self.source.queues.values()):
                 break
         return self._shutdown()
 
-    def _drain(self) -> list[tuple[float, Observation]]:
+    def _fuse_arrived(self) -> bool:
+        """Fuse everything queued, a telegram and a skeleton after each; True if any."""
         items = [item for q in self.source.queues.values() for item in q.drain()]
         items.sort(key=lambda item: item[1].t)  # capture order within what arrived together
-        return items
+        remote = {c.name for c in self.cfg.cameras if c.source == "zenoh"}
+        for arrived, obs in items:
+            self._frame = self.fuser.push(obs)
+            self.fuser_frames += 1
+            self.monitor.frame(obs.camera, obs.t, self._wall() - (time.monotonic() - arrived))
+            if self._record is not None:
+                self._record.write(observation_to_json(obs) + "\n")
+            a = self._assess()
+            self.serial.offer(self._telegram(a), tag=arrived)
+            if self.zenoh is not None:
+                age = None if a.data_age_ms == 0xFFFF else a.data_age_ms
+                self.zenoh.publish_skeleton(self._frame, age)
+                if obs.camera not in remote:  # a remote camera's node publishes its own
+                    self.zenoh.publish_observation(obs)
+                if self.on_published is not None:
+                    self.on_published(arrived, time.monotonic())
+            self.monitor.processing.append(time.monotonic() - arrived)
+        return bool(items)
+
+    def _maybe_ready(self, now: float) -> bool:
+        """READY=1 once cameras stream, Zenoh is open and the line is open (or timed out)."""
+        states = self.monitor.states(self._wall(), self.source.link_states())
+        streaming = all(s == "streaming" for s in states.values())
+        parts_ok = self.serial.state == "open" and self.zenoh is not None
+        timed_out = now - self._started > self.cfg.daemon.start_timeout_s
+        if not ((streaming and parts_ok) or timed_out):
+            return False
+        missing = [n for n, s in states.items() if s != "streaming"]
+        why = []
+        if missing:
+            why.append("not streaming: " + ", ".join(missing))
+        if self.zenoh is None:
+            why.append("no Zenoh session")
+        if self.serial.state != "open":
+            why.append(f"serial {self.serial.state}")
+        degraded = f" (degraded: {'; '.join(why)})" if why else ""
+        self.notifier.notify(f"READY=1\nSTATUS=started{degraded}")
+        log.info("ready%s", degraded)
+        return True
+
+    def _cameras_changed(self) -> bool:
+        """Log every change of a camera's state; True when one changed (status goes out now)."""
+        states = self.monitor.states(self._wall(), self.source.link_states())
+        if states == self._camera_states:
+            return False
+        for n, s in states.items():
+            before = self._camera_states.get(n)
+            if before is not None and before != s:
+                level = logging.INFO if s == "streaming" else logging.WARNING
+                log.log(level, "camera %s: %s -> %s", n, before, s, extra=fields(camera=n))
+        self._camera_states = states
+        return True
 
     def _status(self, uptime: float) -> None:
         a = self._assess()
-        cams = " ".join(f"{n}:{'ok' if n not in a.stale else 'STALE'}" for n in self._last_t)
-        err = ""
+        states = self._camera_states or self.monitor.states(self._wall())
+        cams = " ".join(f"{n}:{s if s != 'streaming' else 'ok'}" for n, s in states.items())
         f = self._frame
         fused = self.fuser_frames - self._frames_at_status
         self._frames_at_status = self.fuser_frames
         rate = fused / max(self.cfg.daemon.status_interval_s, 1e-9)
-        links = ""
+        links = err = ""
         if f is not None and f.valid:
             # one letter per link (Link order): the first letter of its camera, x = extrapolated
             links = "  links " + "".join("x" if s == EXTRAPOLATED else s[:1] for s in f.sources)
-        if f is not None and f.valid:
             truth = self.source.truth_near(f.t)
             if truth is not None:
                 w = [Joint.LEFT_WRIST, Joint.RIGHT_WRIST]
@@ -263,17 +378,13 @@ class Daemon:
                 f"cameras {cams}  serial {self.serial.state}  telegrams {self.telegrams}"
                 f"{links}{err}")  # fmt: skip
         self.notifier.notify(f"STATUS={line}")
+        for n, q in self.source.queues.items():
+            if q.dropped > self._dropped_seen.get(n, 0):
+                log.warning("camera %s: %d frames dropped so far (the fusion loop fell behind)",
+                            n, q.dropped, extra=fields(camera=n))  # fmt: skip
+                self._dropped_seen[n] = q.dropped
         if self.zenoh is not None:
-            self.zenoh.publish_status({
-                "uptime_s": round(uptime, 3), "version": __version__,
-                "config_digest": self._digest, "state": a.state.name.lower(),
-                "reason": a.reason, "serial": self.serial.state,
-                "cameras": {
-                    n: {"state": "stale" if n in a.stale else "streaming",
-                        "frames": q.put_count, "dropped": q.dropped}
-                    for n, q in self.source.queues.items()
-                },
-            })  # fmt: skip
+            self.zenoh.publish_status(self.status_message(uptime, a, states))
         out = self._status_out
         if out.isatty():
             out.write("\r" + line[:160].ljust(160))
@@ -281,13 +392,28 @@ class Daemon:
             out.write(line + "\n")
         out.flush()
 
+    def status_message(
+        self, uptime: float, a: Assessment, states: dict[str, str]
+    ) -> dict[str, Any]:
+        """The ``skelfuse.status/1`` payload (``docs/schemas/status.json``)."""
+        summary = self.monitor.summary(self._wall())
+        cameras: dict[str, Any] = {}
+        for n, q in self.source.queues.items():
+            cameras[n] = {"state": states.get(n, "stale"), "dropped": q.dropped, **summary[n]}
+        return {
+            "t": round(self._wall(), 6), "uptime_s": round(uptime, 3), "version": __version__,
+            "config_digest": self._digest, "state": a.state.name.lower(), "reason": a.reason,
+            "serial": self.serial.state, "telegrams": self.serial.sent,
+            "processing_ms": percentiles_ms(self.monitor.processing),
+            "cameras": cameras, "source": self.source.describe(), "reloads": self.reloads,
+        }  # fmt: skip
+
     def _shutdown(self) -> int:
         self.notifier.notify("STOPPING=1")
         last = self._telegram(self._assess(), SafetyState.UNKNOWN)  # the PLC sees doubt last
         self.serial.stop(last=last)
         self.source.stop()
-        if self.zenoh is not None:
-            self.zenoh.close()
+        self._close_zenoh()
         if self._record is not None:
             self._record.close()
         if self._status_out.isatty():
@@ -303,6 +429,6 @@ def run_daemon(
     exit_at_end: bool = False,
 ) -> int:
     """``skelfuse run``."""
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    faulthandler.enable()  # a watchdog abort leaves stack traces in the log
+    where = setup_logging()
+    log.info("skelfuse %s starting (%s, logging to %s)", __version__, cfg.path, where)
     return Daemon(cfg, record, speed, stall=stall, exit_at_end=exit_at_end).run()

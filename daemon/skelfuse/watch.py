@@ -12,7 +12,7 @@ from typing import Any, TextIO
 import zenoh
 
 from skelfuse.config import CellConfig
-from skelfuse.outputs.zenoh_publisher import session_config
+from skelfuse.wire import session_config
 
 
 def _summary(key: str, payload: str) -> str:
@@ -32,9 +32,7 @@ def _summary(key: str, payload: str) -> str:
 
 def watch(cfg: CellConfig, seconds: float, out: TextIO = sys.stdout) -> int:
     """Print the newest message of each key and its rate, once a second."""
-    z = cfg.zenoh
-    # A watcher connects to the daemon's endpoints rather than listening on them.
-    conf = session_config(type(z)(z.mode, (), z.connect or z.listen, z.config))
+    conf = session_config(cfg.zenoh, listen=False)  # connects to the daemon's endpoints
     lock = threading.Lock()
     counts: Counter[str] = Counter()
     latest: dict[str, str] = {}

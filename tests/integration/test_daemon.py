@@ -4,70 +4,16 @@ NOTIFY_SOCKET listener, SIGTERM, a recording that `skelfuse fuse` accepts, fault
 from __future__ import annotations
 
 import json
-import os
-import signal
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
-import serial
+from daemon_process import CONFIG, ROOT, Daemon
 
 from skelfuse.bench.latency import free_port
-from skelfuse.outputs.telegram import SafetyState, StatusBit, Telegram, TelegramChecker
-
-ROOT = Path(__file__).resolve().parents[2]
-CONFIG = ROOT / "config" / "skelfuse.toml"
-
-
-class Daemon:
-    def __init__(self, tmp: Path, *args: str, config: Path = CONFIG) -> None:
-        self.notify_path = tmp / "notify.sock"
-        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-        self.sock.bind(str(self.notify_path))
-        self.sock.settimeout(0.05)
-        env = dict(os.environ, NOTIFY_SOCKET=str(self.notify_path), WATCHDOG_USEC="400000")
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "skelfuse", "run", "--config", str(config), *args],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
-        )  # fmt: skip
-        assert self.proc.stdout is not None
-        first = self.proc.stdout.readline()
-        assert first.startswith("telegram on pseudo-terminal: "), first
-        self.pty = first.split(": ", 1)[1].strip()
-        self.port = serial.Serial(self.pty, timeout=0.02)
-        self.checker = TelegramChecker(connection_id=1, max_data_age_ms=1000)
-        self.telegrams: list[Telegram] = []
-        self.messages: list[str] = []
-
-    def pump(self, seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            try:
-                data = self.port.read(1024)
-            except serial.SerialException:
-                data = b""
-            self.telegrams += self.checker.feed(data, time.monotonic())
-            try:
-                while True:
-                    self.messages.append(self.sock.recv(4096).decode())
-            except (TimeoutError, BlockingIOError):
-                pass
-
-    def stop(self) -> tuple[int, float]:
-        t0 = time.monotonic()
-        self.proc.send_signal(signal.SIGTERM)
-        while self.proc.poll() is None and time.monotonic() - t0 < 5.0:
-            self.pump(0.05)
-        self.pump(0.1)
-        out, err = self.proc.communicate(timeout=5)
-        self.stdout, self.stderr = out, err
-        code = self.proc.returncode
-        self.port.close()
-        self.sock.close()
-        return code, time.monotonic() - t0
+from skelfuse.outputs.telegram import SafetyState, StatusBit
 
 
 def test_daemon_sends_checked_telegrams_and_talks_to_systemd(tmp_path: Path):

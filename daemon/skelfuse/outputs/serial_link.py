@@ -87,6 +87,8 @@ class SerialLink:
         """Called from the writer thread with (tag, monotonic time write() returned) for
         telegrams offered with a tag (the latency benchmark)."""
         self._sequence = first_sequence & 0xFFFF
+        self._free_at = 0.0
+        """Monotonic time the last telegram has left the line (8N1 at the baud rate)."""
         self._stop = False
         self._port: _Port | None = None
         self.reader_path: str | None = None
@@ -104,12 +106,20 @@ class SerialLink:
         self._thread.start()
 
     def offer(self, telegram: Telegram, tag: float | None = None) -> None:
-        """Hand over the newest telegram; a waiting, unsent one is replaced (never queued)."""
+        """Hand over the newest telegram; a waiting, unsent one is replaced (never queued).
+
+        When the line is free the telegram is written at once, in the caller's thread (a
+        non-blocking write of 32 bytes: no thread hand-over between fusion and the line);
+        otherwise it waits for the writer thread, which sends it when the line frees up.
+        """
         with self._cond:
             if self._waiting is not None:
                 self.replaced += 1
             self._waiting, self._waiting_tag = telegram, tag
-            self._cond.notify()
+            if self._port is not None and not self._stop and self._clock() >= self._free_at:
+                self._write_waiting()
+            else:
+                self._cond.notify()
 
     def stop(self, last: Telegram | None = None, timeout_s: float = 1.0) -> None:
         """Send ``last`` (if given) as the final telegram, then close the port."""
@@ -151,9 +161,29 @@ class SerialLink:
         self._set_state("open")
         return True
 
+    def _write_waiting(self) -> None:
+        """Write the waiting telegram (caller holds the lock and has checked the line)."""
+        waiting, self._waiting = self._waiting, None
+        tag, self._waiting_tag = self._waiting_tag, None
+        if waiting is None or self._port is None:
+            return
+        data = replace(waiting, sequence=self._sequence).pack()
+        try:
+            self._port.write(data)
+            if tag is not None and self.on_written is not None:
+                self.on_written(tag, time.monotonic())
+            self.sent += 1
+            self._sequence = (self._sequence + 1) & 0xFFFF
+            self._free_at = self._clock() + line_time_s(len(data), self.baudrate)
+        except (serial.SerialException, OSError) as e:
+            self.write_errors += 1
+            self._port.close()
+            self._port = None
+            self._set_state(f"retrying ({e})")
+            self._cond.notify()  # the writer thread reopens it
+
     def _run(self) -> None:
         backoff = self._retry_initial
-        free_at = 0.0
         while True:
             with self._cond:
                 while self._waiting is None and not self._stop:
@@ -168,25 +198,11 @@ class SerialLink:
                     backoff = min(2.0 * backoff, self._retry_max)
                     continue
                 backoff = self._retry_initial
-            delay = free_at - self._clock()
+            delay = self._free_at - self._clock()
             if delay > 0:  # the previous telegram is still on the line
                 time.sleep(delay)
             with self._cond:
-                waiting, self._waiting = self._waiting, None
-                tag, self._waiting_tag = self._waiting_tag, None
-            if waiting is not None and self._port is not None:
-                data = replace(waiting, sequence=self._sequence).pack()
-                try:
-                    self._port.write(data)
-                    if tag is not None and self.on_written is not None:
-                        self.on_written(tag, time.monotonic())
-                    self.sent += 1
-                    self._sequence = (self._sequence + 1) & 0xFFFF
-                    free_at = self._clock() + line_time_s(len(data), self.baudrate)
-                except (serial.SerialException, OSError) as e:
-                    self.write_errors += 1
-                    self._port.close()
-                    self._port = None
-                    self._set_state(f"retrying ({e})")
+                if self._clock() >= self._free_at:
+                    self._write_waiting()
             if stopping:
                 return

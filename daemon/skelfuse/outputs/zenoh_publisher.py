@@ -1,10 +1,10 @@
 """Publishing to the factory network over Zenoh (JSON payloads, schema in the encoding).
 
-Keys (``<cell>`` = ``[cell] name``): ``skelfuse/<cell>/skeleton`` every fused frame,
-``skelfuse/<cell>/status`` once a second, a liveliness token ``skelfuse/<cell>/alive``.
-Payloads are JSON with the schema name and version in the encoding
-(``application/json;skelfuse.skeleton/1``); schemas in ``docs/schemas/``. Puts use
-congestion control DROP, so a slow or absent subscriber never blocks the fusion loop.
+Keys (``<cell>`` = ``[cell] name``, spelt in :mod:`skelfuse.wire`):
+``skelfuse/<cell>/skeleton`` every fused frame, ``skelfuse/<cell>/camera/<name>/observation``
+every camera frame, ``skelfuse/<cell>/status`` once a second and on every change of a
+camera's state, a liveliness token ``skelfuse/<cell>/alive``. Schemas in ``docs/schemas/``.
+Puts use congestion control DROP, so a slow or absent subscriber never blocks the fusion loop.
 """
 
 from __future__ import annotations
@@ -15,27 +15,20 @@ from typing import Any
 
 import zenoh
 
-from skelfuse.config import ZenohConfig
-from skelfuse.observation import FusedFrame, fused_to_dict
+from skelfuse.observation import FusedFrame, Observation, fused_to_dict, observation_to_json
+from skelfuse.wire import (
+    OBSERVATION_SCHEMA,
+    SKELETON_SCHEMA,
+    STATUS_SCHEMA,
+    alive_key,
+    json_encoding,
+    node_key,
+    observation_key,
+    skeleton_key,
+    status_key,
+)
 
 log = logging.getLogger("skelfuse.zenoh")
-
-SKELETON_SCHEMA = "skelfuse.skeleton/1"
-STATUS_SCHEMA = "skelfuse.status/1"
-
-
-def session_config(z: ZenohConfig) -> zenoh.Config:
-    """The Zenoh config: the JSON5 file if given, then mode, endpoints, scouting off."""
-    conf = zenoh.Config.from_file(str(z.config)) if z.config is not None else zenoh.Config()
-    conf.insert_json5("mode", json.dumps(z.mode))
-    if z.config is None:  # a deliberate file may turn scouting on; by default it is off
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        conf.insert_json5("scouting/gossip/enabled", "false")
-    if z.listen:
-        conf.insert_json5("listen/endpoints", json.dumps(list(z.listen)))
-    if z.connect:
-        conf.insert_json5("connect/endpoints", json.dumps(list(z.connect)))
-    return conf
 
 
 def skeleton_message(frame: FusedFrame, seq: int, data_age_ms: int | None) -> dict[str, Any]:
@@ -46,44 +39,70 @@ def skeleton_message(frame: FusedFrame, seq: int, data_age_ms: int | None) -> di
 
 
 class ZenohPublisher:
-    """One session, its publishers and the liveliness token."""
+    """The publishers of one cell on an open session, and its liveliness token."""
 
-    def __init__(self, cell: str, z: ZenohConfig) -> None:
+    def __init__(self, cell: str, session: zenoh.Session, node: str | None = None) -> None:
+        """``node`` (a camera node): observations only, each put carrying the node's name as
+        its attachment; status and liveliness under ``skelfuse/<cell>/node/<node>/``."""
         self.cell = cell
-        self.session = zenoh.open(session_config(z))
-        enc = zenoh.Encoding.APPLICATION_JSON
-        drop = zenoh.CongestionControl.DROP
-        self._skeleton = self.session.declare_publisher(
-            f"skelfuse/{cell}/skeleton", encoding=enc.with_schema(SKELETON_SCHEMA),
-            congestion_control=drop, express=True,
+        self.session = session
+        self._drop = zenoh.CongestionControl.DROP
+        self.node = node
+        self._attachment = node.encode() if node else None
+        self._skeleton: Any = None
+        if node is None:
+            self._skeleton = session.declare_publisher(
+                skeleton_key(cell), encoding=json_encoding(SKELETON_SCHEMA),
+                congestion_control=self._drop, express=True,
+            )  # fmt: skip
+        self._status = session.declare_publisher(
+            status_key(cell) if node is None else node_key(cell, node, "status"),
+            encoding=json_encoding(STATUS_SCHEMA), congestion_control=self._drop,
         )  # fmt: skip
-        self._status = self.session.declare_publisher(
-            f"skelfuse/{cell}/status", encoding=enc.with_schema(STATUS_SCHEMA),
-            congestion_control=drop,
-        )  # fmt: skip
-        self._token = self.session.liveliness().declare_token(f"skelfuse/{cell}/alive")
+        self._observations: dict[str, Any] = {}
+        alive = alive_key(cell) if node is None else node_key(cell, node, "alive")
+        self._token = session.liveliness().declare_token(alive)
         self.seq = 0
         self.errors = 0
 
-    def _put(self, publisher: Any, payload: dict[str, Any]) -> None:
+    def _put(self, publisher: Any, payload: str, attachment: bytes | None = None) -> None:
         try:
-            publisher.put(json.dumps(payload, separators=(",", ":")))
+            publisher.put(payload, attachment=attachment)
         except Exception as e:  # the network must never stop fusion
             if self.errors == 0:
                 log.warning("zenoh put failed: %s", e)
             self.errors += 1
 
+    @staticmethod
+    def _json(payload: dict[str, Any]) -> str:
+        return json.dumps(payload, separators=(",", ":"))
+
     def publish_skeleton(self, frame: FusedFrame, data_age_ms: int | None) -> None:
-        self._put(self._skeleton, skeleton_message(frame, self.seq, data_age_ms))
-        self.seq += 1
+        if self._skeleton is not None:
+            self._put(self._skeleton, self._json(skeleton_message(frame, self.seq, data_age_ms)))
+            self.seq += 1
+
+    def publish_observation(self, obs: Observation) -> None:
+        """One camera frame, in the observation format (one JSON line, no newline)."""
+        pub = self._observations.get(obs.camera)
+        if pub is None:
+            pub = self.session.declare_publisher(
+                observation_key(self.cell, obs.camera), encoding=json_encoding(OBSERVATION_SCHEMA),
+                congestion_control=self._drop, express=True,
+            )  # fmt: skip
+            self._observations[obs.camera] = pub
+        self._put(pub, observation_to_json(obs), self._attachment)
 
     def publish_status(self, status: dict[str, Any]) -> None:
-        self._put(self._status, status)
+        self._put(self._status, self._json(status))
 
     def close(self) -> None:
-        for thing in (self._token, self._skeleton, self._status):
+        """Undeclare everything (the session stays open: its owner closes it)."""
+        things = [self._token, self._status, *self._observations.values()]
+        if self._skeleton is not None:
+            things.append(self._skeleton)
+        for thing in things:
             try:
-                thing.undeclare()  # type: ignore[no-untyped-call]
+                thing.undeclare()
             except Exception as e:
                 log.debug("zenoh undeclare: %s", e)
-        self.session.close()  # type: ignore[no-untyped-call]

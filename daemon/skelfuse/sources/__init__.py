@@ -1,8 +1,9 @@
 """Camera sources, all behind one interface: each camera delivers observations into its
 own bounded queue; the fusion loop drains the queues and owns all state.
 
-Today: ``sim`` (the simulated cell in real time). The OAK, replay and Zenoh sources plug in
-behind the same interface.
+Kinds: ``sim`` (the simulated cell in real time), ``replay`` (a recording), ``oak``
+(Luxonis depth cameras), ``zenoh`` (cameras another box publishes). A cell may mix them;
+:mod:`skelfuse.sources.composite` puts one source per kind behind the same interface.
 """
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ from __future__ import annotations
 import threading
 import time
 from collections import deque
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -73,4 +74,13 @@ class CameraSource(Protocol):
     def stop(self) -> None: ...
     def truth_near(self, t: float) -> NDArray[np.float64] | None:
         """Ground truth near ``t`` where the source knows it (the simulator), else None."""
+        ...
+
+    def link_states(self) -> dict[str, str]:
+        """The source's own view of cameras that are ``lost`` or ``reconnecting`` (a device
+        being reopened); cameras not named are judged by their frames' age."""
+        ...
+
+    def describe(self) -> dict[str, Any]:
+        """What the status message should say about the source (clock offsets, reopen counts)."""
         ...

@@ -16,6 +16,7 @@ import time
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -76,6 +77,12 @@ class ReplaySource:
     def stop(self) -> None:
         self._stop.set()
         self._thread.join(2.0)
+
+    def link_states(self) -> dict[str, str]:
+        return {}
+
+    def describe(self) -> dict[str, Any]:
+        return {}
 
     def truth_near(self, t: float) -> NDArray[np.float64] | None:
         return None  # a recording carries no ground truth

@@ -14,6 +14,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -69,6 +70,12 @@ class SimSource:
     def stop(self) -> None:
         self._stop.set()
         self._thread.join(2.0)
+
+    def link_states(self) -> dict[str, str]:
+        return {}
+
+    def describe(self) -> dict[str, Any]:
+        return {}
 
     def truth_near(self, t: float) -> NDArray[np.float64] | None:
         """The true joints of the frame captured nearest ``t`` (None before any)."""

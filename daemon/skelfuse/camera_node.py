@@ -1,0 +1,134 @@
+"""``skelfuse camera-node``: sources only, their observations published over Zenoh.
+
+A cell that outgrows one box spreads its cameras over several: each camera box runs a
+camera node (its cameras as ``sim``, ``replay`` or ``oak`` in its own config), the fusion
+box names the same cameras with ``source = "zenoh"``. The node publishes every frame on
+``skelfuse/<cell>/camera/<name>/observation`` (attachment: the node's name), answers clock
+queries on ``skelfuse/<cell>/node/<node>/clock`` so the fusion box can measure the offset
+between their clocks, and says how it is doing on ``skelfuse/<cell>/node/<node>/status``
+(once a second) and to systemd (READY, WATCHDOG, STATUS, STOPPING).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import signal
+import socket
+import sys
+import threading
+import time
+from typing import IO, Any
+
+from skelfuse import __version__
+from skelfuse.config import CellConfig
+from skelfuse.errors import FatalError
+from skelfuse.logs import setup_logging
+from skelfuse.monitoring import CameraMonitor
+from skelfuse.outputs.zenoh_publisher import ZenohPublisher
+from skelfuse.service import Notifier
+from skelfuse.sources.composite import open_sources
+from skelfuse.wire import CLOCK_SCHEMA, clock_key, json_encoding, open_session
+
+log = logging.getLogger("skelfuse.node")
+
+
+class CameraNode:
+    """One camera box: its sources, published."""
+
+    def __init__(
+        self,
+        cfg: CellConfig,
+        speed: float = 1.0,
+        stall: dict[str, float] | None = None,
+        status_out: IO[str] | None = None,
+        exit_at_end: bool = False,
+    ) -> None:
+        remote = [c.name for c in cfg.cameras if c.source == "zenoh"]
+        if remote:
+            raise FatalError(
+                f"cameras {', '.join(remote)}: a camera node runs its own cameras "
+                "(source 'sim', 'replay' or 'oak'), not 'zenoh' ones"
+            )
+        self.cfg = cfg
+        self.name = cfg.daemon.node or socket.gethostname()
+        self._wakeup = threading.Event()
+        self._stop = threading.Event()
+        try:
+            self.session = open_session(cfg.zenoh)
+        except Exception as e:  # a node without its network has no purpose: exit 1
+            raise FatalError(f"zenoh: the session could not be opened: {e}") from e
+        self.publisher = ZenohPublisher(cfg.name, self.session, node=self.name)
+        self._clock_q = self.session.declare_queryable(clock_key(cfg.name, self.name),
+                                                        self._on_clock)  # fmt: skip
+        self.source = open_sources(cfg, self._wakeup, speed, stall=stall)
+        self.monitor = CameraMonitor([c.name for c in cfg.cameras], cfg.fusion.staleness_s)
+        self.notifier = Notifier()
+        self._out = status_out if status_out is not None else sys.stdout
+        self.exit_at_end = exit_at_end
+        self.published = 0
+
+    def _on_clock(self, query: Any) -> None:
+        """Reply with this node's wall clock (the fusion box times the round trip)."""
+        query.reply(clock_key(self.cfg.name, self.name), json.dumps({"t": time.time()}),
+                    encoding=json_encoding(CLOCK_SCHEMA))  # fmt: skip
+
+    def request_stop(self, *_: Any) -> None:
+        self._stop.set()
+        self._wakeup.set()
+
+    def run(self) -> int:
+        signal.signal(signal.SIGTERM, self.request_stop)
+        signal.signal(signal.SIGINT, self.request_stop)
+        self.source.start()
+        self.notifier.notify(f"READY=1\nSTATUS=camera node {self.name} publishing")
+        started = last_status = last_watchdog = time.monotonic()
+        while not self._stop.is_set():
+            self._wakeup.wait(0.05)
+            self._wakeup.clear()
+            for arrived, obs in sorted(
+                (item for q in self.source.queues.values() for item in q.drain()),
+                key=lambda item: item[1].t,
+            ):
+                self.publisher.publish_observation(obs)
+                self.monitor.frame(obs.camera, obs.t, time.time() - (time.monotonic() - arrived))
+                self.published += 1
+            now = time.monotonic()
+            if now - last_watchdog >= self.notifier.watchdog_interval_s:
+                self.notifier.notify("WATCHDOG=1")
+                last_watchdog = now
+            if now - last_status >= self.cfg.daemon.status_interval_s:
+                self._status(now - started)
+                last_status = now
+            drained = not any(q.size() for q in self.source.queues.values())
+            if self.exit_at_end and self.source.finished.is_set() and drained:
+                break
+        self.notifier.notify("STOPPING=1")
+        self.source.stop()
+        self._clock_q.undeclare()  # type: ignore[no-untyped-call]
+        self.publisher.close()
+        self.session.close()  # type: ignore[no-untyped-call]
+        return 0
+
+    def _status(self, uptime: float) -> None:
+        states = self.monitor.states(time.time(), self.source.link_states())
+        summary = self.monitor.summary(time.time())
+        cams = " ".join(f"{n}:{s}" for n, s in states.items())
+        line = f"node {self.name} up {uptime:6.1f} s  published {self.published}  cameras {cams}"
+        self.notifier.notify(f"STATUS={line}")
+        self.publisher.publish_status({
+            "t": round(time.time(), 6), "node": self.name, "uptime_s": round(uptime, 3),
+            "version": __version__, "published": self.published,
+            "cameras": {n: {"state": states[n], **summary[n]} for n in states},
+            "source": self.source.describe(),
+        })  # fmt: skip
+        self._out.write(line + "\n")
+        self._out.flush()
+
+
+def run_camera_node(
+    cfg: CellConfig, speed: float, stall: dict[str, float] | None, exit_at_end: bool
+) -> int:
+    """``skelfuse camera-node``."""
+    setup_logging()
+    return CameraNode(cfg, speed, stall, exit_at_end=exit_at_end).run()

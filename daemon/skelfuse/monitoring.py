@@ -1,0 +1,88 @@
+"""Per-camera health for the status message: state, rate, latency (numbers in, state out).
+
+A camera is ``streaming`` while its newest frame is younger than the staleness window,
+``stale`` after that; a source that knows more (a device being reopened, a node gone)
+says ``lost`` or ``reconnecting``, which wins. Rates and latency percentiles cover the
+last ``window_s`` seconds.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+CAMERA_STATES = ("streaming", "stale", "lost", "reconnecting")
+
+
+def percentiles_ms(samples: deque[float] | list[float]) -> dict[str, float] | None:
+    """``{"p50": .., "p99": ..}`` of seconds, in milliseconds; None with no samples."""
+    if not samples:
+        return None
+    p50, p99 = np.percentile(np.fromiter(samples, float), [50, 99])
+    return {"p50": round(float(p50) * 1e3, 3), "p99": round(float(p99) * 1e3, 3)}
+
+
+@dataclass
+class _Camera:
+    last_t: float = -np.inf
+    """Capture time of the newest frame used (observations' clock, Unix seconds)."""
+    arrivals: deque[tuple[float, float]] = field(default_factory=deque)
+    """(arrival, capture-to-arrival latency) of the frames in the window."""
+    frames: int = 0
+
+
+class CameraMonitor:
+    """Tracks every configured camera; the fusion loop feeds it, status reads it."""
+
+    def __init__(self, names: list[str], staleness_s: float, window_s: float = 2.0) -> None:
+        self.staleness_s = staleness_s
+        self.window_s = window_s
+        self._cams = {n: _Camera() for n in names}
+        self.processing: deque[float] = deque(maxlen=600)
+        """Arrival to outputs written, seconds, of the latest frames."""
+
+    @property
+    def names(self) -> list[str]:
+        return list(self._cams)
+
+    def last_t(self) -> dict[str, float]:
+        return {n: c.last_t for n, c in self._cams.items()}
+
+    def frame(self, camera: str, t: float, arrived_wall: float) -> None:
+        """One frame of ``camera`` captured at ``t`` reached the loop at ``arrived_wall``."""
+        c = self._cams[camera]
+        c.last_t = max(c.last_t, t)
+        c.frames += 1
+        c.arrivals.append((arrived_wall, arrived_wall - t))
+
+    def _trim(self, now: float) -> None:
+        for c in self._cams.values():
+            while c.arrivals and c.arrivals[0][0] < now - self.window_s:
+                c.arrivals.popleft()
+
+    def states(self, now: float, reported: dict[str, str] | None = None) -> dict[str, str]:
+        """Each camera's state at ``now`` (wall clock); ``reported`` is the source's own view."""
+        reported = reported or {}
+        out = {}
+        for n, c in self._cams.items():
+            said = reported.get(n)
+            if said in ("lost", "reconnecting"):
+                out[n] = said
+            else:
+                out[n] = "streaming" if 0.0 <= now - c.last_t < self.staleness_s else "stale"
+        return out
+
+    def summary(self, now: float) -> dict[str, dict[str, object]]:
+        """Per camera: frames so far, rate (Hz) and capture-to-arrival latency percentiles."""
+        self._trim(now)
+        out: dict[str, dict[str, object]] = {}
+        for n, c in self._cams.items():
+            span = self.window_s
+            out[n] = {
+                "frames": c.frames,
+                "rate_hz": round(len(c.arrivals) / span, 2),
+                "latency_ms": percentiles_ms([lat for _, lat in c.arrivals]),
+            }
+        return out

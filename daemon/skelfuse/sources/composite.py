@@ -1,0 +1,92 @@
+"""One source for a cell whose cameras come from several kinds (``sim``, ``replay``,
+``oak``, ``zenoh``): one source per kind, their queues side by side."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from skelfuse.config import CellConfig
+from skelfuse.sources import CameraSource, FrameQueue
+
+
+class CompositeSource:
+    """Several sources as one; finished when every one is, failed when any one is."""
+
+    def __init__(self, parts: dict[str, CameraSource]) -> None:
+        self.parts = parts
+        self.queues: dict[str, FrameQueue] = {}
+        for p in parts.values():
+            self.queues |= p.queues
+        self.finished = threading.Event()
+        self._watch = threading.Thread(target=self._wait_all, name="sources", daemon=True)
+
+    @property
+    def error(self) -> BaseException | None:
+        return next((p.error for p in self.parts.values() if p.error is not None), None)
+
+    def _wait_all(self) -> None:
+        for p in self.parts.values():
+            p.finished.wait()
+        self.finished.set()
+
+    def start(self) -> None:
+        for p in self.parts.values():
+            p.start()
+        self._watch.start()
+
+    def stop(self) -> None:
+        for p in self.parts.values():
+            p.stop()
+
+    def truth_near(self, t: float) -> NDArray[np.float64] | None:
+        return next((x for p in self.parts.values() if (x := p.truth_near(t)) is not None), None)
+
+    def link_states(self) -> dict[str, str]:
+        out: dict[str, str] = {}
+        for p in self.parts.values():
+            out |= p.link_states()
+        return out
+
+    def describe(self) -> dict[str, Any]:
+        return {kind: d for kind, p in self.parts.items() if (d := p.describe())}
+
+
+def open_sources(
+    cfg: CellConfig,
+    wakeup: threading.Event,
+    speed: float = 1.0,
+    wall: Callable[[], float] = time.time,
+    stall: dict[str, float] | None = None,
+    session: Any = None,
+) -> CompositeSource:
+    """The cameras' sources, one per kind in the config (``session``: for ``zenoh`` cameras).
+
+    ``speed`` and ``stall`` apply to the simulated and replayed cameras only.
+    """
+    parts: dict[str, CameraSource] = {}
+    for kind in dict.fromkeys(c.source for c in cfg.cameras):
+        sub = replace(cfg, cameras=tuple(c for c in cfg.cameras if c.source == kind))
+        if kind == "sim":
+            from skelfuse.sources.sim import SimSource
+
+            parts[kind] = SimSource(sub, wakeup, speed, wall, stall)
+        elif kind == "replay":
+            from skelfuse.sources.replay import ReplaySource
+
+            parts[kind] = ReplaySource(sub, wakeup, speed, wall)
+        elif kind == "oak":
+            from skelfuse.sources.oak import OakSource
+
+            parts[kind] = OakSource(sub, wakeup)
+        elif kind == "zenoh":
+            from skelfuse.sources.zenoh_source import ZenohSource
+
+            parts[kind] = ZenohSource(sub, session, wakeup, wall)
+    return CompositeSource(parts)

@@ -1,0 +1,183 @@
+"""The ``zenoh`` source: cameras that another box (``skelfuse camera-node``) publishes.
+
+Each frame arrives on ``skelfuse/<cell>/camera/<name>/observation`` in the observation
+format, its capture time on the node's clock. The boxes' clocks must agree (chrony or
+PTP): fusion compares capture times across cameras and judges staleness against its own
+clock. So this source measures each node's clock offset the way NTP does: it asks the
+node's clock queryable once a second and takes ``offset = t_node - (t_sent + t_back)/2``
+from the reply with the shortest round trip of the last few; the status message reports
+it, and an offset over ``[daemon] max_clock_offset_ms`` is logged. Frames are not shifted
+by the estimate (a synchronised clock is the contract; the estimate checks it).
+
+A message that does not parse, names a camera other than its key, or goes back in time
+is rejected: counted per camera and logged (the 1st, 10th and every 100th), never used.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from skelfuse.config import CellConfig
+from skelfuse.errors import InputError
+from skelfuse.logs import fields, worth_logging
+from skelfuse.observation import parse_observation
+from skelfuse.sources import FrameQueue
+from skelfuse.wire import camera_of_observation_key, clock_key, node_of_clock_key, observation_key
+
+log = logging.getLogger("skelfuse.source.zenoh")
+
+CLOCK_PERIOD_S = 1.0
+CLOCK_SAMPLES = 8
+"""Round trips kept per node; the shortest gives the offset (least queueing in it)."""
+
+
+def clock_offset(samples: list[tuple[float, float, float]]) -> tuple[float, float]:
+    """(offset, round trip) in seconds from ``(t_sent, t_node, t_back)`` samples (NTP)."""
+    best = min(samples, key=lambda s: s[2] - s[0])
+    sent, node, back = best
+    return node - 0.5 * (sent + back), back - sent
+
+
+class ZenohSource:
+    """Subscribes to the observations of this config's ``zenoh`` cameras."""
+
+    def __init__(
+        self,
+        cfg: CellConfig,
+        session: Any,
+        wakeup: threading.Event | None = None,
+        wall: Callable[[], float] = time.time,
+    ) -> None:
+        self.cell = cfg.name
+        self.session = session
+        self.max_offset_s = cfg.daemon.max_clock_offset_ms / 1000.0
+        self._wall = wall
+        self.queues = {c.name: FrameQueue(c.name, wakeup=wakeup) for c in cfg.cameras}
+        self.rejected = dict.fromkeys(self.queues, 0)
+        self._last_t = dict.fromkeys(self.queues, -np.inf)
+        self._lock = threading.Lock()
+        self._clock: dict[str, deque[tuple[float, float, float]]] = {}
+        self._node_of: dict[str, str] = {}
+        self._clock_bad: set[str] = set()
+        self.finished = threading.Event()
+        """Never set: remote cameras may always come back."""
+        self.error: BaseException | None = None
+        self._stop = threading.Event()
+        self._sub: Any = None
+        self._thread = threading.Thread(target=self._clock_loop, name="zenoh-clock", daemon=True)
+
+    def start(self) -> None:
+        if self.session is None:
+            self.error = RuntimeError("no Zenoh session: the zenoh cameras cannot be received")
+            return
+        self._sub = self.session.declare_subscriber(observation_key(self.cell), self._on_sample)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._sub is not None:
+            try:
+                self._sub.undeclare()
+            except Exception as e:
+                log.debug("zenoh undeclare: %s", e)
+        if self._thread.is_alive():
+            self._thread.join(2.0)
+
+    def truth_near(self, t: float) -> NDArray[np.float64] | None:
+        return None
+
+    def link_states(self) -> dict[str, str]:
+        return {}
+
+    # --- observations ------------------------------------------------------------------
+    def _reject(self, camera: str, key: str, why: str) -> None:
+        with self._lock:
+            self.rejected[camera] = n = self.rejected[camera] + 1
+        if worth_logging(n):
+            log.warning("%s: message rejected (%d so far): %s", key, n, why,
+                        extra=fields(camera=camera))  # fmt: skip
+
+    def _on_sample(self, sample: Any) -> None:
+        """Runs on Zenoh's thread: parse, check, hand over; nothing blocks here."""
+        key = str(sample.key_expr)
+        camera = camera_of_observation_key(key)
+        if camera not in self.queues:
+            return  # another camera of the cell (not one this config receives)
+        node = sample.attachment.to_string() if sample.attachment is not None else ""
+        try:
+            obs = parse_observation(sample.payload.to_string(), f"zenoh {key}", 1)
+        except (InputError, UnicodeDecodeError) as e:
+            self._reject(camera, key, str(e))
+            return
+        if obs.camera != camera:
+            self._reject(camera, key, f"field 'camera': expected {camera!r}, got {obs.camera!r}")
+            return
+        with self._lock:
+            last = self._last_t[camera]
+            if obs.t <= last:
+                ok = False
+            else:
+                ok = True
+                self._last_t[camera] = obs.t
+                if node:
+                    self._node_of[camera] = node
+        if not ok:
+            self._reject(camera, key, f"field 't': {obs.t} is not after the last frame's {last}")
+            return
+        self.queues[camera].put(obs)
+
+    # --- the nodes' clocks -------------------------------------------------------------
+    def _clock_loop(self) -> None:
+        while not self._stop.wait(CLOCK_PERIOD_S):
+            try:
+                self.poll_clocks()
+            except Exception as e:  # a failed query is no reason to stop receiving
+                log.debug("clock query: %s", e)
+
+    def poll_clocks(self, timeout_s: float = 0.5) -> None:
+        """One round of clock queries to every node that answers."""
+        sent = self._wall()
+        for reply in self.session.get(clock_key(self.cell), timeout=timeout_s):
+            back = self._wall()
+            if reply.ok is None:
+                continue
+            node = node_of_clock_key(str(reply.ok.key_expr))
+            try:
+                t_node = float(json.loads(reply.ok.payload.to_string())["t"])
+            except (ValueError, KeyError, TypeError) as e:
+                log.warning("%s: clock reply rejected: %s", reply.ok.key_expr, e)
+                continue
+            with self._lock:
+                q = self._clock.setdefault(node, deque(maxlen=CLOCK_SAMPLES))
+                q.append((sent, t_node, back))
+                offset, _ = clock_offset(list(q))
+            bad = abs(offset) > self.max_offset_s
+            if bad != (node in self._clock_bad):
+                (self._clock_bad.add if bad else self._clock_bad.discard)(node)
+                log.log(logging.WARNING if bad else logging.INFO,
+                        "camera node %s: clock offset %.1f ms (%s %.0f ms)", node,
+                        offset * 1e3, "over" if bad else "back within", self.max_offset_s * 1e3,
+                        extra=fields(node=node))  # fmt: skip
+
+    def describe(self) -> dict[str, Any]:
+        """Per node: clock offset and round trip (ms), whether within the limit, its cameras."""
+        with self._lock:
+            nodes: dict[str, Any] = {}
+            for node, q in self._clock.items():
+                offset, rtt = clock_offset(list(q))
+                nodes[node] = {
+                    "clock_offset_ms": round(offset * 1e3, 3),
+                    "round_trip_ms": round(rtt * 1e3, 3),
+                    "clock_ok": abs(offset) <= self.max_offset_s,
+                    "cameras": sorted(c for c, n in self._node_of.items() if n == node),
+                }
+            return {"nodes": nodes, "rejected": dict(self.rejected)}

@@ -1,0 +1,70 @@
+"""The daemon as a real process for end-to-end tests: its pty, its NOTIFY_SOCKET, SIGTERM."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import serial
+
+from skelfuse.outputs.telegram import Telegram, TelegramChecker
+
+ROOT = Path(__file__).resolve().parents[2]
+CONFIG = ROOT / "config" / "skelfuse.toml"
+
+
+class Daemon:
+    """``skelfuse run`` as a child process, read through a real pty and a real notify socket."""
+
+    def __init__(self, tmp: Path, *args: str, config: Path = CONFIG,
+                 env: dict[str, str] | None = None) -> None:  # fmt: skip
+        self.notify_path = tmp / "notify.sock"
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.sock.bind(str(self.notify_path))
+        self.sock.settimeout(0.05)
+        env = dict(os.environ if env is None else env, NOTIFY_SOCKET=str(self.notify_path),
+                   WATCHDOG_USEC="400000")  # fmt: skip
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "skelfuse", "run", "--config", str(config), *args],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+        )  # fmt: skip
+        assert self.proc.stdout is not None
+        first = self.proc.stdout.readline()
+        assert first.startswith("telegram on pseudo-terminal: "), first
+        self.pty = first.split(": ", 1)[1].strip()
+        self.port = serial.Serial(self.pty, timeout=0.02)
+        self.checker = TelegramChecker(connection_id=1, max_data_age_ms=1000)
+        self.telegrams: list[Telegram] = []
+        self.messages: list[str] = []
+
+    def pump(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            try:
+                data = self.port.read(1024)
+            except serial.SerialException:
+                data = b""
+            self.telegrams += self.checker.feed(data, time.monotonic())
+            try:
+                while True:
+                    self.messages.append(self.sock.recv(4096).decode())
+            except (TimeoutError, BlockingIOError):
+                pass
+
+    def stop(self) -> tuple[int, float]:
+        t0 = time.monotonic()
+        self.proc.send_signal(signal.SIGTERM)
+        while self.proc.poll() is None and time.monotonic() - t0 < 5.0:
+            self.pump(0.05)
+        self.pump(0.1)
+        out, err = self.proc.communicate(timeout=5)
+        self.stdout, self.stderr = out, err
+        code = self.proc.returncode
+        self.port.close()
+        self.sock.close()
+        return code, time.monotonic() - t0
