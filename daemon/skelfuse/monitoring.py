@@ -75,13 +75,15 @@ class CameraMonitor:
         return out
 
     def summary(self, now: float) -> dict[str, dict[str, object]]:
-        """Per camera: frames so far, rate (Hz) and capture-to-arrival latency percentiles."""
+        """Per camera: frames so far, age of the newest (ms, None before any), rate (Hz) and
+        capture-to-arrival latency percentiles."""
         self._trim(now)
         out: dict[str, dict[str, object]] = {}
         for n, c in self._cams.items():
             span = self.window_s
             out[n] = {
                 "frames": c.frames,
+                "age_ms": round((now - c.last_t) * 1e3, 1) if np.isfinite(c.last_t) else None,
                 "rate_hz": round(len(c.arrivals) / span, 2),
                 "latency_ms": percentiles_ms([lat for _, lat in c.arrivals]),
             }

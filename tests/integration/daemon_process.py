@@ -22,17 +22,20 @@ class Daemon:
     """``skelfuse run`` as a child process, read through a real pty and a real notify socket."""
 
     def __init__(self, tmp: Path, *args: str, config: Path = CONFIG,
-                 env: dict[str, str] | None = None) -> None:  # fmt: skip
+                 env: dict[str, str] | None = None, stderr_path: Path | None = None) -> None:  # fmt: skip
         self.notify_path = tmp / "notify.sock"
         self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
         self.sock.bind(str(self.notify_path))
         self.sock.settimeout(0.05)
         env = dict(os.environ if env is None else env, NOTIFY_SOCKET=str(self.notify_path),
                    WATCHDOG_USEC="400000")  # fmt: skip
+        self._err_file = stderr_path.open("a") if stderr_path is not None else None
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "skelfuse", "run", "--config", str(config), *args],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+            stdout=subprocess.PIPE, text=True, env=env,
+            stderr=subprocess.PIPE if self._err_file is None else self._err_file,
         )  # fmt: skip
+        self.stderr_path = stderr_path
         assert self.proc.stdout is not None
         first = self.proc.stdout.readline()
         assert first.startswith("telegram on pseudo-terminal: "), first
@@ -63,6 +66,9 @@ class Daemon:
             self.pump(0.05)
         self.pump(0.1)
         out, err = self.proc.communicate(timeout=5)
+        if self.stderr_path is not None and self._err_file is not None:
+            self._err_file.close()
+            err = self.stderr_path.read_text()
         self.stdout, self.stderr = out, err
         code = self.proc.returncode
         self.port.close()

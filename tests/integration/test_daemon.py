@@ -13,6 +13,7 @@ import pytest
 from daemon_process import CONFIG, ROOT, Daemon
 
 from skelfuse.bench.latency import free_port
+from skelfuse.observation import parse_observation
 from skelfuse.outputs.telegram import SafetyState, StatusBit
 
 
@@ -73,17 +74,32 @@ def test_a_stalled_camera_degrades_and_all_stalled_is_unknown(tmp_path: Path):
 
 
 @pytest.mark.parametrize(
-    ("text", "message"),
+    ("old", "new", "message"),
     [
-        ("[serial]\nbaudrate = 12\n", "serial.baudrate: expected an integer baud rate"),
-        ("[serial]\nconnection_id = 70000\n", "serial.connection_id: expected an integer 0..65535"),
-        ("[serial]\nprot = 'pty'\n", "serial.prot: unknown key (did you mean 'port'?)"),
-        ("[daemon]\nheartbeat_ms = 0\n", "daemon.heartbeat_ms: expected an integer 5..1000"),
+        ("", "[serial]\nbaudrate = 12\n", "serial.baudrate: expected an integer baud rate"),
+        ("", "[serial]\nconnection_id = 70000\n",
+         "serial.connection_id: expected an integer 0..65535"),
+        ("", "[serial]\nprot = 'pty'\n", "serial.prot: unknown key (did you mean 'port'?)"),
+        ("", "[daemon]\nheartbeat_ms = 0\n", "daemon.heartbeat_ms: expected an integer 5..1000"),
+        ("", "[zenoh]\nmode = 'router'\n", "zenoh.mode: expected 'peer' or 'client'"),
+        ("", "[zenoh]\nlisten = ['7447']\n", "zenoh.listen: expected a list of endpoints"),
+        ("", "[zenoh]\nconfig = 'missing.json5'\n",
+         "zenoh.config: expected an existing Zenoh JSON5 file"),
+        ('source = "sim"', 'source = "oak"',
+         "cameras[0].serial: expected the OAK device's serial number (MXID)"),
+        ('source = "sim"', 'source = "replay"',
+         "cameras[0].replay: expected the path of a recording"),
+        ('name = "right"', 'name = "left"', "cameras: expected unique camera names, got 'left'"),
+        ('mode = "improved"', 'mode = "fast"', "fusion.mode: expected one of paper, improved"),
+        ('name = "sim"', 'name = "a/b"', "cell.name: expected a non-empty string without '/'"),
+        ("0.926092360, -0.099838974", "2.0, -0.099838974",
+         "cameras[0].to_world: expected a rigid transform"),
     ],
-)
-def test_run_with_a_bad_config_exits_2(tmp_path: Path, text: str, message: str):
+)  # fmt: skip
+def test_run_with_a_bad_config_exits_2(tmp_path: Path, old: str, new: str, message: str):
     cfg = tmp_path / "cell.toml"
-    cfg.write_text(CONFIG.read_text() + "\n" + text)
+    text = CONFIG.read_text()
+    cfg.write_text(text.replace(old, new, 1) if old else text + "\n" + new)
     r = subprocess.run([sys.executable, "-m", "skelfuse", "run", "--config", str(cfg)],
                        capture_output=True, text=True, timeout=60)  # fmt: skip
     assert r.returncode == 2
@@ -131,6 +147,12 @@ def test_zenoh_skeletons_validate_have_no_gap_and_replay_exactly(tmp_path: Path)
         jsonschema.validate(m, schema)
     seqs = [m["seq"] for m in skeletons]
     assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))  # no gap
+    # every camera frame on its own key, in the observation format
+    for cam in ("left", "right"):
+        frames = [(e, p) for k, e, p in got if k == f"skelfuse/sim/camera/{cam}/observation"]
+        assert len(frames) > 50
+        assert {e for e, _ in frames} == {"application/json;skelfuse.observation/1"}
+        assert parse_observation(frames[-1][1], "zenoh", 1, ["left", "right"]).camera == cam
     # --record, then skelfuse fuse: the same skeletons, line k = published seq k
     out = tmp_path / "fused.jsonl"
     cmd = ["fuse", "--config", str(cfg), "--in", str(record), "--out", str(out)]

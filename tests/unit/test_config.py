@@ -72,3 +72,28 @@ def test_unreadable_and_invalid_toml(tmp_path):
     p.write_text("[cell\nname=")
     with pytest.raises(ConfigError, match="not valid TOML"):
         load_config(p)
+
+
+def test_camera_source_mistakes_are_named(tmp_path):
+    data = {
+        "cameras": [
+            {"name": "a", "to_world": EYE, "source": "oak"},
+            {"name": "b", "to_world": EYE, "source": "oak", "serial": 1844, "rate_hz": 500},
+            {"name": "c", "to_world": EYE, "source": "oak", "serial": "X", "nn_archive": "no.tar"},
+            {"name": "d", "to_world": EYE, "source": "webcam"},
+        ],
+        "daemon": {"node": "box/1", "max_clock_offset_ms": -3},
+    }
+    with pytest.raises(ConfigError) as e:
+        parse_config(data, "cell.toml", tmp_path / "cell.toml")
+    msg = str(e.value)
+    for expected in [
+        "cameras[0].serial: expected the OAK device's serial number (MXID) as a string, got None",
+        "cameras[1].serial: expected the OAK device's serial number (MXID) as a string, got 1844",
+        "cameras[1].rate_hz: expected a frame rate 1..120 (Hz), got 500",
+        f"cameras[2].nn_archive: expected an existing NN archive file, got '{tmp_path}/no.tar'",
+        "cameras[3].source: expected one of sim, oak, replay, zenoh, got 'webcam'",
+        "daemon.node: expected a node name without '/' or '*', got 'box/1'",
+        "daemon.max_clock_offset_ms: expected a positive number of milliseconds, got -3",
+    ]:
+        assert expected in msg, expected

@@ -1,0 +1,139 @@
+"""Running the daemon for months: status at once on a camera's change, SIGHUP reload,
+journald with structured fields. Real processes, real Zenoh, a real journal socket."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import threading
+from pathlib import Path
+from typing import Any
+
+import pytest
+import zenoh
+from daemon_process import CONFIG, Daemon
+
+from skelfuse.bench.latency import free_port
+from skelfuse.outputs.telegram import SafetyState
+
+
+def _watch_status(port: int) -> tuple[zenoh.Session, list[dict[str, Any]], Any]:
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    session = zenoh.open(conf)
+    got: list[dict[str, Any]] = []
+    lock = threading.Lock()
+
+    def on_sample(sample: Any) -> None:
+        with lock:
+            got.append(json.loads(sample.payload.to_string()))
+
+    return session, got, session.declare_subscriber("skelfuse/sim/status", on_sample)
+
+
+def test_status_goes_out_at_once_when_a_camera_goes_stale(tmp_path: Path):
+    port = free_port()
+    cfg = tmp_path / "cell.toml"
+    cfg.write_text(CONFIG.read_text() + f'\n[zenoh]\nlisten = ["tcp/127.0.0.1:{port}"]\n')
+    d = Daemon(tmp_path, "--sim-stall", "right:3", config=cfg)
+    session, got, sub = _watch_status(port)
+    try:
+        d.pump(6.0)
+    finally:
+        d.stop()
+        sub.undeclare()
+        session.close()
+    states = [(s["cameras"]["right"]["state"], s) for s in got]
+    first_stale = next(i for i, (st, _) in enumerate(states) if st == "stale" and i > 0
+                       and states[i - 1][0] == "streaming")  # fmt: skip
+    status = states[first_stale][1]
+    # published on the change (not at the next 1 s tick): within 100 ms of the last frame
+    assert status["cameras"]["right"]["age_ms"] < 100 + 60
+    assert status["cameras"]["left"]["state"] == "streaming"
+    assert status["cameras"]["left"]["rate_hz"] > 10
+    assert status["cameras"]["left"]["latency_ms"]["p50"] > 0
+    assert status["processing_ms"]["p99"] > 0
+    assert "camera right: streaming -> stale" in d.stderr
+
+
+def test_sighup_reloads_a_valid_config_and_keeps_the_running_one_on_a_bad_one(tmp_path: Path):
+    cfg = tmp_path / "cell.toml"
+    base = CONFIG.read_text() + "\n[zenoh]\nlisten = []\n"
+    cfg.write_text(base + "[serial]\nport = 'pty'\nconnection_id = 1\n")
+    d = Daemon(tmp_path, config=cfg)
+    d.pump(3.0)
+    before = d.telegrams[-1]
+    assert before.connection_id == 1
+    cfg.write_text(base + "[serial]\nport = 'pty'\nconnection_id = 7\n")
+    d.proc.send_signal(signal.SIGHUP)
+    d.checker.connection_id = None  # the PLC would be told of the new id with the new layout
+    d.pump(3.0)
+    after = d.telegrams[-1]
+    assert after.connection_id == 7
+    assert after.config_digest != before.config_digest
+    assert any(t.state is SafetyState.CLEAR for t in d.telegrams[-30:])  # still fusing
+    cfg.write_text(base + "[serial]\nport = 'pty'\nconection_id = 9\n")  # a typo
+    d.proc.send_signal(signal.SIGHUP)
+    d.pump(2.0)
+    code, _ = d.stop()
+    assert code == 0
+    last_good = [t for t in d.telegrams if t.state is not SafetyState.UNKNOWN][-1]
+    assert last_good.connection_id == 7  # the running config stayed
+    assert last_good.config_digest == after.config_digest
+    assert "serial.conection_id: unknown key (did you mean 'connection_id'?)" in d.stderr
+    assert "the running config stays" in d.stderr
+    assert "config reloaded" in d.stderr
+
+
+JOURNAL = Path("/run/systemd/journal/socket")
+
+
+def _journal_fields(datagram: bytes) -> dict[str, str]:
+    """The journal's native protocol: KEY=value lines (binary-safe form not used here)."""
+    out = {}
+    for line in datagram.decode(errors="replace").split("\n"):
+        key, eq, value = line.partition("=")
+        if eq:
+            out[key] = value
+    return out
+
+
+@pytest.mark.skipif(JOURNAL.exists(), reason="a real journald runs here; not taking its socket")
+@pytest.mark.skipif(os.geteuid() != 0, reason="binding the journal socket needs root")
+def test_under_systemd_it_logs_to_journald_with_camera_fields(tmp_path: Path):
+    JOURNAL.parent.mkdir(parents=True, exist_ok=True)
+    journal = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    journal.bind(str(JOURNAL))
+    journal.settimeout(0.05)
+    try:
+        # systemd tells a service its stderr is the journal by naming that stream's inode
+        err_file = tmp_path / "stderr"
+        err_file.touch()
+        st = err_file.stat()
+        env = dict(os.environ, JOURNAL_STREAM=f"{st.st_dev}:{st.st_ino}")
+        cfg = tmp_path / "cell.toml"
+        cfg.write_text(CONFIG.read_text() + "\n[zenoh]\nlisten = []\n")
+        d = Daemon(tmp_path, "--sim-stall", "right:2", config=cfg, env=env,
+                   stderr_path=err_file)  # fmt: skip
+        entries: list[dict[str, str]] = []
+        for _ in range(50):
+            d.pump(0.1)
+            try:
+                while True:
+                    entries.append(_journal_fields(journal.recv(65536)))
+            except (TimeoutError, BlockingIOError):
+                pass
+        d.stop()
+    finally:
+        journal.close()
+        JOURNAL.unlink(missing_ok=True)
+    assert any(e.get("MESSAGE", "").startswith("skelfuse ") for e in entries), entries[:3]
+    stale = [e for e in entries if "streaming -> stale" in e.get("MESSAGE", "")]
+    assert stale, [e.get("MESSAGE") for e in entries]
+    assert stale[0]["SKELFUSE_CAMERA"] == "right"
+    assert stale[0]["SYSLOG_IDENTIFIER"] == "skelfuse"
+    assert stale[0]["PRIORITY"] == "4"  # warning
