@@ -21,8 +21,14 @@ CONFIG = ROOT / "config" / "skelfuse.toml"
 class Daemon:
     """``skelfuse run`` as a child process, read through a real pty and a real notify socket."""
 
-    def __init__(self, tmp: Path, *args: str, config: Path = CONFIG,
-                 env: dict[str, str] | None = None, stderr_path: Path | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        tmp: Path,
+        *args: str,
+        config: Path = CONFIG,
+        env: dict[str, str] | None = None,
+        stderr_path: Path | None = None,
+    ) -> None:
         self.notify_path = tmp / "notify.sock"
         self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
         self.sock.bind(str(self.notify_path))
