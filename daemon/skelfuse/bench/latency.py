@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 import resource
+import select
 import socket
 import sys
 import tempfile
@@ -99,12 +100,10 @@ def run(out_dir: Path, frames: int = 10_000, quick: bool = False) -> dict[str, A
 
         def drain_pty() -> None:  # the PLC side: read everything so writes never block
             fd = os.open(daemon.serial.reader_path or "", os.O_RDONLY | os.O_NONBLOCK)
-            try:
+            try:  # blocks in select between telegrams, so its CPU share is negligible
                 while not stop.is_set():
-                    try:
+                    if select.select([fd], [], [], 0.1)[0]:
                         os.read(fd, 4096)
-                    except BlockingIOError:
-                        time.sleep(0.001)
             finally:
                 os.close(fd)
 
