@@ -1,9 +1,9 @@
 """Per-camera health for the status message: state, rate, latency (numbers in, state out).
 
 A camera is ``streaming`` while its newest frame is younger than the staleness window,
-``stale`` after that; a source that knows more (a device being reopened, a node gone)
-says ``lost`` or ``reconnecting``, which wins. Rates and latency percentiles cover the
-last ``window_s`` seconds.
+``stale`` after that; a source that knows more (a device being reopened, a node whose
+clock is off) says ``lost``, ``reconnecting`` or ``stale``, which wins. Rates and latency
+percentiles cover the last ``window_s`` seconds.
 """
 
 from __future__ import annotations
@@ -47,8 +47,10 @@ class CameraMonitor:
     def names(self) -> list[str]:
         return list(self._cams)
 
-    def last_t(self) -> dict[str, float]:
-        return {n: c.last_t for n, c in self._cams.items()}
+    def last_t(self, unusable: dict[str, str] | None = None) -> dict[str, float]:
+        """Newest capture time per camera; -inf (never fresh) for the ``unusable`` ones."""
+        unusable = unusable or {}
+        return {n: -np.inf if n in unusable else c.last_t for n, c in self._cams.items()}
 
     def frame(self, camera: str, t: float, arrived_wall: float) -> None:
         """One frame of ``camera`` captured at ``t`` reached the loop at ``arrived_wall``."""
@@ -68,7 +70,7 @@ class CameraMonitor:
         out = {}
         for n, c in self._cams.items():
             said = reported.get(n)
-            if said in ("lost", "reconnecting"):
+            if said in ("lost", "reconnecting", "stale"):
                 out[n] = said
             else:
                 out[n] = "streaming" if 0.0 <= now - c.last_t < self.staleness_s else "stale"

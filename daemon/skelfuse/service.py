@@ -227,7 +227,7 @@ class Daemon:
         err = self.source.error
         return assess(
             now=self._wall(),
-            camera_last_t=self.monitor.last_t(),
+            camera_last_t=self.monitor.last_t(self.source.link_states()),
             staleness_s=self.cfg.fusion.staleness_s,
             fused_valid=bool(f is not None and f.valid),
             calibrated=True,  # every camera of a valid config has a rigid to_world

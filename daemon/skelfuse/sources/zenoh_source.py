@@ -6,8 +6,9 @@ PTP): fusion compares capture times across cameras and judges staleness against 
 clock. So this source measures each node's clock offset the way NTP does: it asks the
 node's clock queryable once a second and takes ``offset = t_node - (t_sent + t_back)/2``
 from the reply with the shortest round trip of the last few; the status message reports
-it, and an offset over ``[daemon] max_clock_offset_ms`` is logged. Frames are not shifted
-by the estimate (a synchronised clock is the contract; the estimate checks it).
+it, and a node whose offset is over ``[daemon] max_clock_offset_ms`` is logged and its
+cameras count as stale until it is back within (fail-safe). Frames are not shifted by the
+estimate: a synchronised clock is the contract; the estimate checks it.
 
 A message that does not parse, names a camera other than its key, or goes back in time
 is rejected: counted per camera and logged (the 1st, 10th and every 100th), never used.
@@ -96,7 +97,10 @@ class ZenohSource:
         return None
 
     def link_states(self) -> dict[str, str]:
-        return {}
+        """Cameras of a node whose clock is off by more than the limit count as stale: their
+        capture times cannot be compared with the others' nor aged (fail-safe)."""
+        with self._lock:
+            return {c: "stale" for c, n in self._node_of.items() if n in self._clock_bad}
 
     # --- observations ------------------------------------------------------------------
     def _reject(self, camera: str, key: str, why: str) -> None:
@@ -161,8 +165,11 @@ class ZenohSource:
                 q.append((sent, t_node, back))
                 offset, _ = clock_offset(list(q))
             bad = abs(offset) > self.max_offset_s
-            if bad != (node in self._clock_bad):
-                (self._clock_bad.add if bad else self._clock_bad.discard)(node)
+            with self._lock:
+                flipped = bad != (node in self._clock_bad)
+                if flipped:
+                    (self._clock_bad.add if bad else self._clock_bad.discard)(node)
+            if flipped:
                 log.log(logging.WARNING if bad else logging.INFO,
                         "camera node %s: clock offset %.1f ms (%s %.0f ms)", node,
                         offset * 1e3, "over" if bad else "back within", self.max_offset_s * 1e3,
