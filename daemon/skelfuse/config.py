@@ -7,22 +7,24 @@ Relative paths resolve from the config file's folder.
 
 from __future__ import annotations
 
-import difflib
-import math
 import tomllib
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any, TypeGuard
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from skelfuse.configcheck import Problems as _Problems
+from skelfuse.configcheck import is_number as _is_number
+from skelfuse.configcheck import resolve as _resolve
 from skelfuse.errors import ConfigError
 from skelfuse.fusion.fuser import CameraModel
 from skelfuse.fusion.lengths import LengthCaptureParams
 from skelfuse.fusion.params import DEFAULT_MODE, MODES, FusionParams, preset
 from skelfuse.geometry import transforms
 from skelfuse.lifting import Intrinsics
+from skelfuse.safety.settings import SafetyConfig, parse_safety
 
 F64 = NDArray[np.float64]
 
@@ -116,6 +118,8 @@ class CellConfig:
     serial: SerialConfig = field(default_factory=SerialConfig)
     daemon: DaemonConfig = field(default_factory=DaemonConfig)
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    """``[[zones]]``, ``[safety]``, ``[robot]``."""
     raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
     """The TOML document as parsed (the config digest and SIGHUP reload compare it)."""
 
@@ -123,7 +127,9 @@ class CellConfig:
         return [c.model() for c in self.cameras]
 
 
-_TOP_KEYS = {"cell", "cameras", "fusion", "sim", "serial", "daemon", "zenoh"}
+_TOP_KEYS = {
+    "cell", "cameras", "fusion", "sim", "serial", "daemon", "zenoh", "zones", "safety", "robot",
+}  # fmt: skip
 _CELL_KEYS = {"name"}
 _CAMERA_KEYS = {
     "name", "to_world", "source", "intrinsics", "serial", "replay", "rate_hz", "nn_archive",
@@ -133,25 +139,6 @@ _INTRINSICS_KEYS = {"width", "height", "fx", "fy", "cx", "cy"}
 _FUSION_FIELDS = {f.name for f in fields(FusionParams)} - {"lengths"}
 _LENGTH_FIELDS = {f.name for f in fields(LengthCaptureParams)}
 _SIM_KEYS = {"seed", "trackers", "task", "touches_per_wrist", "speed"}
-
-
-class _Problems:
-    def __init__(self) -> None:
-        self.items: list[str] = []
-
-    def add(self, key: str, expected: str, got: Any) -> None:
-        self.items.append(f"{key}: expected {expected}, got {got!r}")
-
-    def unknown(self, prefix: str, table: dict[str, Any], known: set[str]) -> None:
-        for k in table:
-            if k not in known:
-                near = difflib.get_close_matches(k, sorted(known), n=1)
-                hint = f" (did you mean {near[0]!r}?)" if near else ""
-                self.items.append(f"{prefix}{k}: unknown key{hint}")
-
-
-def _is_number(v: Any) -> TypeGuard[int | float]:
-    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
 
 def _matrix(value: Any, key: str, problems: _Problems) -> F64 | None:
@@ -244,12 +231,6 @@ def _camera(i: int, table: Any, problems: _Problems, base: Path | None) -> Camer
         return None
     serial_number = mxid if isinstance(mxid, str) else None
     return CameraConfig(name, T, str(source), intr, replay, serial_number, float(rate), archive)
-
-
-def _resolve(raw: str, base: Path | None) -> Path:
-    """A path from the config: relative ones resolve from the config file's folder."""
-    p = Path(raw)
-    return base / p if not p.is_absolute() and base is not None else p
 
 
 def _fusion(raw: Any, problems: _Problems) -> FusionParams:
@@ -442,11 +423,13 @@ def parse_config(data: dict[str, Any], source: str, path: Path | None = None) ->
     serial_cfg = _serial(data.get("serial", {}), problems, base)
     daemon_cfg = _daemon(data.get("daemon", {}), problems)
     zenoh_cfg = _zenoh(data.get("zenoh", {}), problems, base)
+    safety_cfg = parse_safety(data, problems, base)
     if problems.items:
         raise ConfigError(source, problems.items)
     return CellConfig(
-        str(name), tuple(cams), fusion, path, dict(sim), serial_cfg, daemon_cfg, zenoh_cfg, data
-    )
+        str(name), tuple(cams), fusion, path, dict(sim), serial_cfg, daemon_cfg, zenoh_cfg,
+        safety_cfg, data,
+    )  # fmt: skip
 
 
 def load_config(path: Path) -> CellConfig:

@@ -17,6 +17,7 @@ import signal
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
@@ -32,12 +33,21 @@ from skelfuse.logs import fields, setup_logging
 from skelfuse.monitoring import CameraMonitor, percentiles_ms
 from skelfuse.observation import FusedFrame, observation_to_json
 from skelfuse.outputs.serial_link import SerialLink
-from skelfuse.outputs.telegram import SafetyState, Telegram, pack_zone_states
+from skelfuse.outputs.telegram import (
+    NO_VALUE_U16,
+    SafetyState,
+    StatusBit,
+    Telegram,
+    pack_zone_states,
+)
 from skelfuse.outputs.zenoh_publisher import ZenohPublisher
 from skelfuse.safety.assessment import Assessment, assess
+from skelfuse.safety.judge import FrameFacts, SafetyJudge, SafetyReport, fastest_joint_speed
+from skelfuse.safety.reset import ResetVerifier, read_secret
+from skelfuse.safety.robot import RobotState, parse_robot_state, static_robot
 from skelfuse.skeleton import Joint
 from skelfuse.sources.composite import CompositeSource, open_sources
-from skelfuse.wire import open_session
+from skelfuse.wire import open_session, reset_key, robot_state_key, zone_set_key
 
 log = logging.getLogger("skelfuse")
 
@@ -118,6 +128,15 @@ class Daemon:
         self._status_out = status_out if status_out is not None else sys.stdout
         self._digest = config_digest(cfg)
         self._frame: FusedFrame | None = None
+        self.judge = SafetyJudge(cfg.safety)
+        self._verdict: tuple[Assessment, SafetyReport] | None = None
+        self._resets = self._reset_verifier(cfg)
+        self._inbox: deque[tuple[str, str]] = deque(maxlen=1000)
+        """Control messages from Zenoh's threads (zone set, reset, robot state), handled
+        by the loop, which owns all state."""
+        self._robot: RobotState | None = None
+        self._prev_fused: tuple[float, Any] | None = None
+        self._human_speed = 0.0
         self._error: str | None = None
         self._camera_states: dict[str, str] = {}
         self._dropped_seen: dict[str, int] = {}
@@ -136,11 +155,71 @@ class Daemon:
         try:
             self.session = open_session(cfg.zenoh)
             self.zenoh = ZenohPublisher(cfg.name, self.session)
+            self._subscribers = [
+                self.session.declare_subscriber(key, self._on_control(kind))
+                for kind, key in (("zone-set", zone_set_key(cfg.name)),
+                                  ("reset", reset_key(cfg.name)),
+                                  ("robot", robot_state_key(cfg.name)))
+            ]  # fmt: skip
         except Exception as e:
             log.error("zenoh session could not be opened (%s): no network output", e)
             self.session, self.zenoh = None, None
 
+    def _on_control(self, kind: str) -> Callable[[Any], None]:
+        def on_sample(sample: Any) -> None:  # Zenoh's thread: hand over only
+            try:
+                self._inbox.append((kind, sample.payload.to_string()))
+            except UnicodeDecodeError:
+                self._inbox.append((kind, "\ufffd"))  # refused (not UTF-8) in the loop
+            self._wakeup.set()
+
+        return on_sample
+
+    @staticmethod
+    def _reset_verifier(cfg: CellConfig) -> ResetVerifier:
+        path = cfg.safety.reset_secret_file
+        if path is None:
+            return ResetVerifier(None)
+        try:
+            return ResetVerifier(read_secret(path))
+        except (OSError, ValueError) as e:
+            raise FatalError(f"safety.reset_secret_file: {e}") from e
+
+    def _handle_inbox(self) -> None:
+        """Zone set switches, resets and robot states, in arrival order."""
+        while self._inbox:
+            kind, text = self._inbox.popleft()
+            if kind == "zone-set":
+                why = self.judge.set_zone_set(text.strip())
+                if why is None:
+                    log.warning("zone set is now %r (switched over Zenoh)", text.strip(),
+                                extra=fields(zone_set=text.strip()))  # fmt: skip
+                else:
+                    log.error("zone set switch refused: %s", why)
+            elif kind == "reset":
+                zone, why = self._resets.check(text, self._wall())
+                if why is None:
+                    why = self.judge.reset(zone)
+                if why is None:
+                    log.warning("zone %s: operator reset accepted (the daemon's latch only)",
+                                zone, extra=fields(zone=zone))  # fmt: skip
+                else:
+                    log.error("reset of zone %r refused: %s", zone, why, extra=fields(zone=zone))
+            elif kind == "robot":
+                try:
+                    self._robot = parse_robot_state(text, "robot state")
+                    self._robot_errors = 0
+                except ValueError as e:
+                    self._robot_errors = getattr(self, "_robot_errors", 0) + 1
+                    log.warning("%s (%d so far)", e, self._robot_errors)
+
     def _close_zenoh(self) -> None:
+        for sub in getattr(self, "_subscribers", []):
+            try:
+                sub.undeclare()
+            except Exception as e:
+                log.debug("zenoh undeclare: %s", e)
+        self._subscribers = []
         if self.zenoh is not None:
             self.zenoh.close()
         if self.session is not None:
@@ -172,7 +251,8 @@ class Daemon:
             return False
         try:
             new = load_config(path)
-        except ConfigError as e:
+            resets = self._reset_verifier(new)
+        except (ConfigError, FatalError) as e:
             log.error("SIGHUP: %s; the running config stays (digest %04x)", e, self._digest)
             return False
         old = self.cfg
@@ -207,8 +287,12 @@ class Daemon:
             self._camera_states = {}
             self.source.start()
         self.cfg = new
+        if restart or _changed(old, new, "zones", "safety", "robot"):
+            self._resets = resets
+            self.judge = SafetyJudge(new.safety)
+            self._verdict = None
         if (old.serial.port, old.serial.baudrate) != (new.serial.port, new.serial.baudrate):
-            self.serial.stop(last=self._telegram(self._assess(), SafetyState.UNKNOWN))
+            self.serial.stop(last=self._telegram(self._last_verdict(), SafetyState.UNKNOWN))
             self.serial = SerialLink(new.serial.port, new.serial.baudrate, self._clock)
             if self.serial.reader_path is not None:
                 print(f"telegram on pseudo-terminal: {self.serial.reader_path}",
@@ -235,21 +319,58 @@ class Daemon:
             internal_error=self._error or (repr(err) if err is not None else None),
         )
 
-    def _telegram(self, a: Assessment, state: SafetyState | None = None) -> Telegram:
+    def _judge(self) -> tuple[Assessment, SafetyReport]:
+        """Assess and judge this instant afresh (advances the zone flags' clock)."""
+        a = self._assess()
+        f = self._frame
+        now = self._wall()
+        valid = f is not None and f.valid
+        unusable = self.source.link_states()
+        views = {n: v for n, v in self.fuser.camera_views(now - self.cfg.fusion.staleness_s).items()
+                 if n not in unusable}  # fmt: skip
+        robot = self.cfg.safety.robot
+        state = static_robot(robot, now) if robot.source == "static" else self._robot
+        facts = FrameFacts(
+            now, a, f.joints if f is not None and valid else None,
+            sum(s == EXTRAPOLATED for s in f.sources) if f is not None and valid else 0,
+            views, state, self._human_speed,
+        )  # fmt: skip
+        self._verdict = (a, self.judge.judge(facts))
+        return self._verdict
+
+    def _telegram(
+        self, verdict: tuple[Assessment, SafetyReport], state: SafetyState | None = None
+    ) -> Telegram:
         """A telegram computed afresh (the serial link stamps its sequence number)."""
+        a, r = verdict
         self.telegrams += 1
+        status = a.status
+        if r.latched:
+            status |= StatusBit.LATCHED
+        if r.fail_safe:
+            status |= StatusBit.FAIL_SAFE
+
+        def mm(m: float | None) -> int:
+            return NO_VALUE_U16 if m is None else min(int(m * 1000.0), NO_VALUE_U16 - 1)
+
         return Telegram(
             connection_id=self.cfg.serial.connection_id,
             sequence=0,
             timestamp_ms=int(self._clock() * 1000.0) & 0xFFFFFFFF,
             data_age_ms=a.data_age_ms,
-            state=a.state if state is None else state,
-            status=a.status,
-            zone_states=pack_zone_states([]),
+            state=r.state if state is None else state,
+            status=status,
+            zone_states=pack_zone_states([s for _, s, _ in r.zones]),
+            min_separation_mm=mm(r.separation_m),
+            required_separation_mm=mm(r.required_m),
             cameras_ok=a.cameras_ok,
             cameras_configured=a.cameras_configured,
+            zone_set=r.zone_set_index,
             config_digest=self._digest,
         )
+
+    def _last_verdict(self) -> tuple[Assessment, SafetyReport]:
+        return self._verdict if self._verdict is not None else self._judge()
 
     # --- the loop ----------------------------------------------------------------------
     def run(self) -> int:
@@ -270,6 +391,7 @@ class Daemon:
             now = self._clock()
             self._wakeup.wait(max(0.0, min(heartbeat - (now - last_telegram), 0.05)))
             self._wakeup.clear()
+            self._handle_inbox()
             if self._reload.is_set():
                 self._reload.clear()
                 try:
@@ -285,7 +407,7 @@ class Daemon:
                 self._error = f"{type(e).__name__}: {e}"
             now = self._clock()
             if now - last_telegram >= heartbeat:  # heartbeat: assessed afresh
-                self.serial.offer(self._telegram(self._assess()))
+                self.serial.offer(self._telegram(self._judge()))
                 last_telegram = now
             if now - last_watchdog >= self.notifier.watchdog_interval_s:
                 self.notifier.notify("WATCHDOG=1")  # the loop runs: that is progress
@@ -306,16 +428,21 @@ class Daemon:
         items.sort(key=lambda item: item[1].t)  # capture order within what arrived together
         remote = {c.name for c in self.cfg.cameras if c.source == "zenoh"}
         for arrived, obs in items:
-            self._frame = self.fuser.push(obs)
+            self._frame = f = self.fuser.push(obs)
             self.fuser_frames += 1
+            if f.valid:
+                self._human_speed = fastest_joint_speed(self._prev_fused, f.t, f.joints)
+                self._prev_fused = (f.t, f.joints)
             self.monitor.frame(obs.camera, obs.t, self._wall() - (time.monotonic() - arrived))
             if self._record is not None:
                 self._record.write(observation_to_json(obs) + "\n")
-            a = self._assess()
-            self.serial.offer(self._telegram(a), tag=arrived)
+            verdict = self._judge()
+            self.serial.offer(self._telegram(verdict), tag=arrived)
             if self.zenoh is not None:
-                age = None if a.data_age_ms == 0xFFFF else a.data_age_ms
-                self.zenoh.publish_skeleton(self._frame, age)
+                a, report = verdict
+                age = None if a.data_age_ms == NO_VALUE_U16 else a.data_age_ms
+                self.zenoh.publish_skeleton(f, age, report.zone_set)
+                self.zenoh.publish_zones(self._wall(), report.to_dict())
                 if obs.camera not in remote:  # a remote camera's node publishes its own
                     self.zenoh.publish_observation(obs)
                 if self.on_published is not None:
@@ -358,7 +485,7 @@ class Daemon:
         return True
 
     def _status(self, uptime: float) -> None:
-        a = self._assess()
+        a, report = self._last_verdict()
         states = self._camera_states or self.monitor.states(self._wall())
         cams = " ".join(f"{n}:{s if s != 'streaming' else 'ok'}" for n, s in states.items())
         f = self._frame
@@ -374,7 +501,8 @@ class Daemon:
                 w = [Joint.LEFT_WRIST, Joint.RIGHT_WRIST]
                 e = np.linalg.norm(f.joints[w] - truth[w], axis=1) * 100
                 err = f"  wrist err (sim) L {e[0]:.1f} R {e[1]:.1f} cm"
-        line = (f"up {uptime:6.1f} s  {rate:5.1f} fused/s  state {a.state.name}  {a.reason}  "
+        line = (f"up {uptime:6.1f} s  {rate:5.1f} fused/s  state {report.state.name}  "
+                f"{report.reason}  "
                 f"cameras {cams}  serial {self.serial.state}  telegrams {self.telegrams}"
                 f"{links}{err}")  # fmt: skip
         self.notifier.notify(f"STATUS={line}")
@@ -384,7 +512,7 @@ class Daemon:
                             n, q.dropped, extra=fields(camera=n))  # fmt: skip
                 self._dropped_seen[n] = q.dropped
         if self.zenoh is not None:
-            self.zenoh.publish_status(self.status_message(uptime, a, states))
+            self.zenoh.publish_status(self.status_message(uptime, a, report, states))
         out = self._status_out
         if out.isatty():
             out.write("\r" + line[:160].ljust(160))
@@ -393,7 +521,7 @@ class Daemon:
         out.flush()
 
     def status_message(
-        self, uptime: float, a: Assessment, states: dict[str, str]
+        self, uptime: float, a: Assessment, report: SafetyReport, states: dict[str, str]
     ) -> dict[str, Any]:
         """The ``skelfuse.status/1`` payload (``docs/schemas/status.json``)."""
         summary = self.monitor.summary(self._wall())
@@ -402,7 +530,9 @@ class Daemon:
             cameras[n] = {"state": states.get(n, "stale"), "dropped": q.dropped, **summary[n]}
         return {
             "t": round(self._wall(), 6), "uptime_s": round(uptime, 3), "version": __version__,
-            "config_digest": self._digest, "state": a.state.name.lower(), "reason": a.reason,
+            "config_digest": self._digest, "state": report.state.name.lower(),
+            "reason": report.reason, "zone_set": report.zone_set,
+            "latched": list(report.latched),
             "serial": self.serial.state, "telegrams": self.serial.sent,
             "processing_ms": percentiles_ms(self.monitor.processing),
             "cameras": cameras, "source": self.source.describe(), "reloads": self.reloads,
@@ -410,7 +540,7 @@ class Daemon:
 
     def _shutdown(self) -> int:
         self.notifier.notify("STOPPING=1")
-        last = self._telegram(self._assess(), SafetyState.UNKNOWN)  # the PLC sees doubt last
+        last = self._telegram(self._last_verdict(), SafetyState.UNKNOWN)  # doubt is the last word
         self.serial.stop(last=last)
         self.source.stop()
         self._close_zenoh()

@@ -17,6 +17,7 @@ SKELETON_SCHEMA = "skelfuse.skeleton/1"
 STATUS_SCHEMA = "skelfuse.status/1"
 OBSERVATION_SCHEMA = "skelfuse.observation/1"
 CLOCK_SCHEMA = "skelfuse.clock/1"
+ZONES_SCHEMA = "skelfuse.zones/1"
 
 
 def skeleton_key(cell: str) -> str:
@@ -25,6 +26,26 @@ def skeleton_key(cell: str) -> str:
 
 def status_key(cell: str) -> str:
     return f"skelfuse/{cell}/status"
+
+
+def zones_key(cell: str) -> str:
+    """Every fused frame: the state of each zone of the active set."""
+    return f"skelfuse/{cell}/zones"
+
+
+def zone_set_key(cell: str) -> str:
+    """Put a zone set's name (UTF-8) here to make it the active one."""
+    return f"skelfuse/{cell}/zone-set"
+
+
+def reset_key(cell: str) -> str:
+    """An operator's signed reset of a latched zone (:mod:`skelfuse.safety.reset`)."""
+    return f"skelfuse/{cell}/reset"
+
+
+def robot_state_key(cell: str) -> str:
+    """The robot's link end points and radii (separation monitoring)."""
+    return f"skelfuse/{cell}/robot/state"
 
 
 def alive_key(cell: str) -> str:

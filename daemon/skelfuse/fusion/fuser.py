@@ -128,6 +128,12 @@ class Fuser:
             n: (c.frames, c.last_std_sum) for n, c in zip(self.names, self._captures, strict=True)
         }
 
+    def camera_views(self, since: float) -> dict[str, F64]:
+        """Each camera's newest world-frame joints ``(J, 3)``, for cameras with a frame
+        captured at or after ``since`` (the safety checks compare the views)."""
+        return {n: self._cam_joints[i] for i, n in enumerate(self.names)
+                if self._cam_t[i] >= since}  # fmt: skip
+
     # --- input -------------------------------------------------------------------------
     def push(self, obs: Observation) -> FusedFrame:
         """Consume one observation; returns the fused skeleton as of its time."""

@@ -20,22 +20,27 @@ from skelfuse.wire import (
     OBSERVATION_SCHEMA,
     SKELETON_SCHEMA,
     STATUS_SCHEMA,
+    ZONES_SCHEMA,
     alive_key,
     json_encoding,
     node_key,
     observation_key,
     skeleton_key,
     status_key,
+    zones_key,
 )
 
 log = logging.getLogger("skelfuse.zenoh")
 
 
-def skeleton_message(frame: FusedFrame, seq: int, data_age_ms: int | None) -> dict[str, Any]:
+def skeleton_message(
+    frame: FusedFrame, seq: int, data_age_ms: int | None, zone_set: str = ""
+) -> dict[str, Any]:
     """The ``skelfuse.skeleton/1`` payload of one fused frame (one person until multi-person)."""
     body = fused_to_dict(frame)
     person = {"id": 0, "valid": body["valid"], "joints": body["joints"], "links": body["links"]}
-    return {"seq": seq, "t": body["t"], "data_age_ms": data_age_ms, "persons": [person]}
+    return {"seq": seq, "t": body["t"], "data_age_ms": data_age_ms, "zone_set": zone_set,
+            "persons": [person]}  # fmt: skip
 
 
 class ZenohPublisher:
@@ -59,6 +64,13 @@ class ZenohPublisher:
             status_key(cell) if node is None else node_key(cell, node, "status"),
             encoding=json_encoding(STATUS_SCHEMA), congestion_control=self._drop,
         )  # fmt: skip
+        self._zones: Any = None
+        if node is None:
+            self._zones = session.declare_publisher(
+                zones_key(cell), encoding=json_encoding(ZONES_SCHEMA),
+                congestion_control=self._drop, express=True,
+            )  # fmt: skip
+        self._zones_seq = 0
         self._observations: dict[str, Any] = {}
         alive = alive_key(cell) if node is None else node_key(cell, node, "alive")
         self._token = session.liveliness().declare_token(alive)
@@ -77,10 +89,17 @@ class ZenohPublisher:
     def _json(payload: dict[str, Any]) -> str:
         return json.dumps(payload, separators=(",", ":"))
 
-    def publish_skeleton(self, frame: FusedFrame, data_age_ms: int | None) -> None:
+    def publish_skeleton(self, frame: FusedFrame, data_age_ms: int | None, zone_set: str) -> None:
         if self._skeleton is not None:
-            self._put(self._skeleton, self._json(skeleton_message(frame, self.seq, data_age_ms)))
+            msg = skeleton_message(frame, self.seq, data_age_ms, zone_set)
+            self._put(self._skeleton, self._json(msg))
             self.seq += 1
+
+    def publish_zones(self, t: float, body: dict[str, Any]) -> None:
+        """The ``skelfuse.zones/1`` message (``docs/schemas/zones.json``)."""
+        if self._zones is not None:
+            self._put(self._zones, self._json({"seq": self._zones_seq, "t": round(t, 6), **body}))
+            self._zones_seq += 1
 
     def publish_observation(self, obs: Observation) -> None:
         """One camera frame, in the observation format (one JSON line, no newline)."""
@@ -99,8 +118,7 @@ class ZenohPublisher:
     def close(self) -> None:
         """Undeclare everything (the session stays open: its owner closes it)."""
         things = [self._token, self._status, *self._observations.values()]
-        if self._skeleton is not None:
-            things.append(self._skeleton)
+        things += [p for p in (self._skeleton, self._zones) if p is not None]
         for thing in things:
             try:
                 thing.undeclare()

@@ -32,10 +32,11 @@ def assess(
     extrapolating: bool,
     internal_error: str | None = None,
 ) -> Assessment:
-    """The state at ``now`` (seconds, the observations' clock).
+    """Whether the daemon can vouch at ``now`` (seconds, the observations' clock).
 
-    UNKNOWN (fail-safe) on any doubt: an internal error, no calibration, every camera
-    stale, no valid fused skeleton. One camera of several stale sets the degraded bit.
+    UNKNOWN (fail-safe) on an internal error, no calibration, or every camera stale; one
+    camera of several stale sets the degraded bit. What is seen is judged afterwards
+    (:mod:`skelfuse.safety.judge`): a person in view but not fused is UNKNOWN there.
     """
     fresh = {n: now - t for n, t in camera_last_t.items() if 0.0 <= now - t < staleness_s}
     stale = tuple(n for n in camera_last_t if n not in fresh)
@@ -56,8 +57,6 @@ def assess(
         reason = "not calibrated"
     elif not fresh:
         reason = "no camera delivers"
-    elif not fused_valid:
-        reason = "no valid skeleton yet (capturing link lengths)"
     if reason != "ok":
         return Assessment(SafetyState.UNKNOWN, status | StatusBit.FAIL_SAFE, age, len(fresh),
                           len(camera_last_t), stale, reason)  # fmt: skip

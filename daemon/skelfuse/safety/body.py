@@ -1,0 +1,102 @@
+"""The person as capsules along the fused links, inflated by what the data cannot vouch for.
+
+Tracked joints stop at the wrists, the shoulder midpoint and the hips, so the body is
+completed from anthropometry: a hand beyond each wrist along its forearm, a head above the
+shoulder midpoint along the spine, and each leg as a capsule from its hip straight down to
+the floor (no leg joints are tracked; a step sideways stays inside the leg radius).
+
+Default radii are rounded up from 95th-percentile adult dimensions (ISO 7250-1 /
+DIN 33402-2: chest depth about 0.28 m, upper arm circumference 0.35 m, forearm 0.30 m,
+head breadth 0.16 m and length 0.20 m, thigh circumference 0.65 m, hand length 0.19 m).
+
+The margin added to every radius grows with the age of the data (a person keeps moving
+at the ISO 13855 approach speed while the data ages), with every extrapolated link, and
+when a camera is missing (:func:`uncertainty_margin`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from skelfuse.skeleton import Joint
+
+F64 = NDArray[np.float64]
+
+APPROACH_SPEED_M_S = 2.0
+"""ISO 13855 approach speed of a hand or arm (2.0 m/s; the walking-body value is 1.6)."""
+
+
+@dataclass(frozen=True, slots=True)
+class BodyModel:
+    """``[safety.body]``: radii (m) and the parts beyond the tracked joints."""
+
+    torso_radius_m: float = 0.16
+    upper_arm_radius_m: float = 0.06
+    forearm_radius_m: float = 0.05
+    hand_radius_m: float = 0.06
+    hand_length_m: float = 0.20
+    head_radius_m: float = 0.12
+    head_height_m: float = 0.32
+    """From the shoulder midpoint to the top of the head (neck and head)."""
+    leg_radius_m: float = 0.12
+    base_margin_m: float = 0.05
+    """Added to every radius always (fusion error: the improved mode's wrist error is
+    about 5 cm mean on the benchmark)."""
+    extrapolated_link_margin_m: float = 0.10
+    """Added for every link of the frame that was extrapolated rather than seen."""
+    degraded_margin_m: float = 0.05
+    """Added while a configured camera is missing (fewer views, more error)."""
+    approach_speed_m_s: float = APPROACH_SPEED_M_S
+
+
+def uncertainty_margin(
+    body: BodyModel, data_age_s: float, extrapolated_links: int, degraded: bool
+) -> float:
+    """Metres every capsule is inflated by, for this frame."""
+    return (body.base_margin_m + body.approach_speed_m_s * max(data_age_s, 0.0)
+            + body.extrapolated_link_margin_m * extrapolated_links
+            + (body.degraded_margin_m if degraded else 0.0))  # fmt: skip
+
+
+_J = Joint
+
+
+def person_capsules(joints: F64, body: BodyModel, margin_m: float) -> tuple[F64, F64, F64]:
+    """Fused world joints ``(J, 3)`` -> capsules ``(a, b, radius)``: ``(C, 3)``, ``(C, 3)``,
+    ``(C,)``, every radius inflated by ``margin_m``. Capsules with an unseen end are left
+    out (a valid fused frame has every joint)."""
+    j = joints
+    segs: list[tuple[F64, F64, float]] = [
+        (j[_J.PELVIS], j[_J.SPINE], body.torso_radius_m),
+        (j[_J.SPINE], j[_J.SHOULDER_MID], body.torso_radius_m),
+        (j[_J.LEFT_HIP], j[_J.RIGHT_HIP], body.torso_radius_m),
+    ]
+    up = j[_J.SHOULDER_MID] - j[_J.PELVIS]
+    n = np.linalg.norm(up)
+    up = up / n if n > 1e-6 else np.array([0.0, 0.0, 1.0])
+    segs.append((j[_J.SHOULDER_MID], j[_J.SHOULDER_MID] + body.head_height_m * up,
+                 body.head_radius_m))  # fmt: skip
+    for sh, el, wr, hip in (
+        (_J.LEFT_SHOULDER, _J.LEFT_ELBOW, _J.LEFT_WRIST, _J.LEFT_HIP),
+        (_J.RIGHT_SHOULDER, _J.RIGHT_ELBOW, _J.RIGHT_WRIST, _J.RIGHT_HIP),
+    ):
+        segs.append((j[_J.SHOULDER_MID], j[sh], body.upper_arm_radius_m))
+        segs.append((j[sh], j[el], body.upper_arm_radius_m))
+        segs.append((j[el], j[wr], body.forearm_radius_m))
+        fore = j[wr] - j[el]
+        fl = np.linalg.norm(fore)
+        if np.isfinite(fl) and fl > 1e-6:
+            segs.append((j[wr], j[wr] + body.hand_length_m * fore / fl, body.hand_radius_m))
+        else:  # no direction for the hand: a ball of the hand's length round the wrist
+            segs.append((j[wr], j[wr], body.hand_radius_m + body.hand_length_m))
+        foot = j[hip].copy()
+        foot[2] = 0.0
+        segs.append((j[hip], foot, body.leg_radius_m))
+    a = np.array([s[0] for s in segs])
+    b = np.array([s[1] for s in segs])
+    r = np.array([s[2] for s in segs]) + margin_m
+    ok = np.isfinite(a).all(axis=1) & np.isfinite(b).all(axis=1)
+    return a[ok], b[ok], r[ok]

@@ -1,0 +1,210 @@
+"""Per frame: from what the daemon knows to a state per zone, for separation and overall.
+
+The judge is the pure core of the safety stage (a clock comes in as ``now``). Its order:
+
+1. **Can the daemon vouch?** (:func:`skelfuse.safety.assessment.assess`): start-up, every
+   camera stale, no calibration, an internal error -> every zone UNKNOWN.
+2. **Is the picture consistent?** A person in view whom fusion cannot place (still
+   capturing link lengths, or lost by the fuser), or cameras whose views of the pelvis
+   disagree by more than ``[safety] disagreement_m`` (two people, or a camera that moved)
+   -> every zone UNKNOWN. Separation monitoring on and the robot state stale -> UNKNOWN.
+3. **Where is the person?** The body capsules (:mod:`skelfuse.safety.body`) inflated by the
+   frame's uncertainty margin; each zone's distance to them: entered (<= 0) is STOP in a
+   protective zone and WARN in a warning zone; near is within the warning margin.
+   Nobody in view: CLEAR, unless someone was lost there (the flags' memory).
+4. **Separation** (ISO/TS 15066): STOP under S_p, WARN under S_p + the warning margin.
+5. **Flags** (:mod:`skelfuse.safety.flags`): assert at once, hold, latch, lost-inside.
+
+The overall state is the worst of the zones and the separation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from skelfuse.outputs.telegram import SafetyState
+from skelfuse.safety.assessment import Assessment
+from skelfuse.safety.body import person_capsules, uncertainty_margin
+from skelfuse.safety.flags import Evidence, ZoneFlags
+from skelfuse.safety.robot import RobotState
+from skelfuse.safety.separation import capsule_separation, protective_distance
+from skelfuse.safety.settings import SafetyConfig, ZoneConfig
+from skelfuse.safety.zones import capsules_to_zone
+from skelfuse.skeleton import Joint
+
+F64 = NDArray[np.float64]
+
+SEPARATION = "separation"
+"""The flag name of speed and separation monitoring (not a zone: no telegram zone slot)."""
+
+
+@dataclass(frozen=True, slots=True)
+class SafetyReport:
+    """What the outputs say about one instant."""
+
+    state: SafetyState
+    zone_set: str
+    zone_set_index: int
+    zones: tuple[tuple[str, SafetyState, float | None], ...]
+    """Per zone of the active set, config order: name, state, distance (m; 0 inside;
+    None when unknown or nobody is in view)."""
+    separation_m: float | None = None
+    required_m: float | None = None
+    latched: tuple[str, ...] = ()
+    reason: str = "ok"
+    fail_safe: bool = False
+    """UNKNOWN because the daemon cannot vouch (not because of what it saw)."""
+
+    def to_dict(self) -> dict[str, Any]:
+        """The body of the ``skelfuse.zones/1`` message (without ``seq`` and ``t``)."""
+        return {
+            "zone_set": self.zone_set, "state": self.state.name.lower(),
+            "zones": [
+                {"name": n, "state": s.name.lower(),
+                 "distance_m": None if d is None else round(d, 4)}
+                for n, s, d in self.zones
+            ],
+            "separation_m": None if self.separation_m is None else round(self.separation_m, 4),
+            "required_separation_m": None if self.required_m is None else round(self.required_m, 4),
+            "latched": list(self.latched), "reason": self.reason,
+        }  # fmt: skip
+
+
+@dataclass
+class FrameFacts:
+    """Everything the judge needs of one instant, gathered by the daemon."""
+
+    now: float
+    """Unix seconds (the observations' clock)."""
+    assessment: Assessment
+    joints: F64 | None
+    """The fused world joints when the fused frame is valid, else None."""
+    extrapolated_links: int = 0
+    views: dict[str, F64] = field(default_factory=dict)
+    """Fresh cameras' newest world joints ``(J, 3)`` (NaN = not seen)."""
+    robot: RobotState | None = None
+    human_speed_m_s: float = 0.0
+    """Measured speed of the person (fastest joint), m/s."""
+
+
+class SafetyJudge:
+    """Zones of the active set, separation, flags; one :meth:`judge` per telegram."""
+
+    def __init__(self, safety: SafetyConfig) -> None:
+        self.cfg = safety
+        self.zone_set = safety.zone_set
+        self._new_flags()
+
+    def _new_flags(self) -> None:
+        zones = self.zones()
+        names = [z.name for z in zones]
+        if self.cfg.robot.enabled:
+            names.append(SEPARATION)
+        latching = frozenset(z.name for z in zones if z.restart_interlock)
+        self.flags = ZoneFlags(names, self.cfg.hold_s, latching)
+
+    def zones(self) -> list[ZoneConfig]:
+        return self.cfg.zones_of(self.zone_set)
+
+    def set_zone_set(self, name: str) -> str | None:
+        """Switch the active set; None when done, else why it was refused."""
+        sets = self.cfg.sets()
+        if name not in sets:
+            return f"no zone set {name!r} (sets: {', '.join(sets) or 'none configured'})"
+        if name != self.zone_set:
+            self.zone_set = name
+            self._new_flags()
+        return None
+
+    def reset(self, zone: str) -> str | None:
+        return self.flags.reset(zone)
+
+    # --- one instant -------------------------------------------------------------------
+    def _doubt(self, f: FrameFacts) -> str | None:
+        """Why every zone must be UNKNOWN now, or None."""
+        a = f.assessment
+        if a.state is SafetyState.UNKNOWN:
+            return a.reason
+        seen = [v for v in f.views.values() if np.isfinite(v).any()]
+        if f.joints is None and seen:
+            return "a person is in view whom fusion cannot place yet"
+        pelvis = {
+            n: v[Joint.PELVIS] for n, v in f.views.items() if np.isfinite(v[Joint.PELVIS]).all()
+        }
+        names = sorted(pelvis)
+        for i, m in enumerate(names):
+            for n in names[i + 1 :]:
+                gap = float(np.linalg.norm(pelvis[m] - pelvis[n]))
+                if gap > self.cfg.disagreement_m:
+                    return (f"cameras {m} and {n} disagree about the person by {gap:.2f} m "
+                            "(two people, or a camera moved)")  # fmt: skip
+        robot = self.cfg.robot
+        if robot.enabled and (f.robot is None or f.now - f.robot.t > robot.staleness_ms / 1000.0):
+            return "robot state stale" if f.robot is not None else "no robot state yet"
+        return None
+
+    def judge(self, f: FrameFacts) -> SafetyReport:
+        zones = self.zones()
+        doubt = self._doubt(f)
+        evidence: dict[str, Evidence] = {}
+        distances: dict[str, float | None] = {z.name: None for z in zones}
+        separation = required = None
+        person = f.joints is not None and doubt is None
+        if doubt is not None:
+            evidence = {}  # every flag gets UNKNOWN
+        else:
+            a = f.assessment
+            degraded = a.cameras_ok < a.cameras_configured
+            margin = uncertainty_margin(self.cfg.body, a.data_age_ms / 1000.0,
+                                        f.extrapolated_links, degraded)  # fmt: skip
+            caps = (person_capsules(f.joints, self.cfg.body, margin)
+                    if f.joints is not None else None)  # fmt: skip
+            for z in zones:
+                if caps is None:
+                    evidence[z.name] = Evidence(SafetyState.CLEAR)
+                    continue
+                d = capsules_to_zone(*caps, z.shape)
+                distances[z.name] = max(d, 0.0)
+                entered = SafetyState.STOP if z.level == "protective" else SafetyState.WARN
+                evidence[z.name] = Evidence(entered if d <= 0.0 else SafetyState.CLEAR,
+                                            near=d <= self.cfg.warning_margin_m)  # fmt: skip
+            robot = self.cfg.robot
+            if robot.enabled and f.robot is not None:
+                v_r = f.robot.speed_m_s if f.robot.speed_m_s is not None else robot.speed_m_s
+                required, _ = protective_distance(robot, v_r, margin, f.human_speed_m_s)
+                if f.joints is not None:
+                    bare = person_capsules(f.joints, self.cfg.body, 0.0)
+                    pts = f.robot.points
+                    separation = capsule_separation(*bare, pts[:-1], pts[1:], f.robot.radii)
+                    state = (SafetyState.STOP if separation < required else SafetyState.WARN
+                             if separation < required + robot.warning_margin_m
+                             else SafetyState.CLEAR)  # fmt: skip
+                else:
+                    state = SafetyState.CLEAR
+                evidence[SEPARATION] = Evidence(state)
+        states = self.flags.update(f.now, evidence, person)
+        zone_rows = tuple((z.name, states[z.name], distances[z.name]) for z in zones)
+        overall = max(states.values(), default=SafetyState.CLEAR)
+        if doubt is not None:
+            overall = SafetyState.UNKNOWN
+        sets = self.cfg.sets()
+        index = sets.index(self.zone_set) if self.zone_set in sets else 0
+        reason = doubt or (f.assessment.reason if overall is SafetyState.UNKNOWN
+                           and f.assessment.state is SafetyState.UNKNOWN else "ok")  # fmt: skip
+        if doubt is None and self.flags.lost_inside():
+            reason = "person lost from view in or near " + ", ".join(self.flags.lost_inside())
+        return SafetyReport(overall, self.zone_set, index, zone_rows, separation, required,
+                            tuple(self.flags.latched()), reason, doubt is not None)  # fmt: skip
+
+
+def fastest_joint_speed(prev: tuple[float, F64] | None, t: float, joints: F64) -> float:
+    """The fastest joint's speed between two fused frames (m/s); 0 without a previous one."""
+    if prev is None or t - prev[0] <= 1e-6:
+        return 0.0
+    d = np.linalg.norm(joints - prev[1], axis=1)
+    d = d[np.isfinite(d)]
+    return float(d.max() / (t - prev[0])) if d.size else 0.0

@@ -1,0 +1,396 @@
+"""The safety core: zone geometry, body capsules, the flag state machine (every transition,
+injected clock), separation distance, the judge's doubt rules, resets, bad zone configs."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from skelfuse.config import parse_config
+from skelfuse.errors import ConfigError
+from skelfuse.outputs.telegram import NO_VALUE_U16, SafetyState, StatusBit
+from skelfuse.safety.assessment import Assessment
+from skelfuse.safety.body import BodyModel, person_capsules, uncertainty_margin
+from skelfuse.safety.flags import Evidence, ZoneFlags
+from skelfuse.safety.judge import FrameFacts, SafetyJudge
+from skelfuse.safety.reset import ResetVerifier, reset_mac
+from skelfuse.safety.robot import RobotState, parse_robot_state
+from skelfuse.safety.separation import protective_distance, segment_distances
+from skelfuse.safety.settings import RobotConfig
+from skelfuse.safety.zones import SEGMENT_STEP_M, Box, Cylinder, Prism, capsules_to_zone
+from skelfuse.skeleton import N_JOINTS, Joint
+
+S = SafetyState
+EYE = np.eye(4).tolist()
+
+
+# --- zones -----------------------------------------------------------------------------
+def test_point_distances_to_each_shape():
+    p = np.array([[0.5, 0.5, 0.5], [2.0, 0.5, 0.5], [2.0, 3.0, 0.5], [0.5, 0.5, 3.0]])
+    box = Box((0, 0, 0), (1, 1, 1))
+    np.testing.assert_allclose(box.distance(p), [0, 1.0, math.hypot(1, 2), 2.0])
+    # a 2 x 1 box turned 90 degrees about its centre (1, 0.5) becomes 1 wide, 2 deep
+    turned = Box((0, 0, 0), (2, 1, 1), yaw_deg=90)
+    q = np.array([[1.0, 1.4, 0.5], [1.0, 1.6, 0.5], [1.6, 0.5, 0.5]])
+    np.testing.assert_allclose(turned.distance(q), [0.0, 0.1, 0.1], atol=1e-9)
+    cyl = Cylinder((0, 0), 1.0, 0.0, 2.0)
+    q = np.array([[0.5, 0, 1], [3, 0, 1], [0, 0, 3], [2, 0, 3]])
+    np.testing.assert_allclose(cyl.distance(q), [0, 2, 1, math.sqrt(2)])
+    # an L-shaped (concave) floor polygon: the notch is outside
+    ell = Prism(((0, 0), (2, 0), (2, 1), (1, 1), (1, 2), (0, 2)), 0.0, 2.0)
+    q = np.array([[0.5, 1.5, 1], [1.5, 1.5, 1], [1.5, 0.5, 1], [3, 0.5, 1]])
+    np.testing.assert_allclose(ell.distance(q), [0, 0.5, 0, 1.0])
+
+
+def test_a_capsule_enters_a_zone_even_when_no_joint_does():
+    box = Box((0.0, 0.0, 0.0), (1.0, 1.0, 2.0))
+    # a forearm passing a corner: both ends outside, its middle 4 cm inside
+    a, b = np.array([[-0.3, 0.5, 1.0]]), np.array([[0.5, 1.3, 1.0]])
+    assert box.distance(np.vstack([a, b])).min() > 0.2
+    assert capsules_to_zone(a, b, np.array([0.05]), box) <= 0.0
+    # conservative: never further than it is, and off by at most half a sampling step
+    far_a, far_b = np.array([[1.3, 0.0, 1.0]]), np.array([[1.3, 1.0, 1.0]])
+    d = capsules_to_zone(far_a, far_b, np.array([0.05]), box)
+    assert 0.25 - SEGMENT_STEP_M / 2 - 1e-9 <= d <= 0.25
+
+
+def _joints(at=(0.0, 0.0)) -> np.ndarray:
+    j = np.full((N_JOINTS, 3), np.nan)
+    x, y = at
+    j[Joint.PELVIS] = (x, y, 1.0)
+    j[Joint.SPINE] = (x, y, 1.4)
+    j[Joint.SHOULDER_MID] = (x, y, 1.5)
+    j[Joint.LEFT_HIP], j[Joint.RIGHT_HIP] = (x - 0.1, y, 1.0), (x + 0.1, y, 1.0)
+    j[Joint.LEFT_SHOULDER], j[Joint.RIGHT_SHOULDER] = (x - 0.2, y, 1.5), (x + 0.2, y, 1.5)
+    j[Joint.LEFT_ELBOW], j[Joint.RIGHT_ELBOW] = (x - 0.2, y, 1.2), (x + 0.2, y + 0.3, 1.5)
+    j[Joint.LEFT_WRIST], j[Joint.RIGHT_WRIST] = (x - 0.2, y, 0.95), (x + 0.2, y + 0.55, 1.5)
+    return j
+
+
+def test_body_capsules_reach_beyond_the_joints():
+    body = BodyModel()
+    a, b, r = person_capsules(_joints(), body, margin_m=0.0)
+    ends = np.vstack([a, b])
+    assert ends[:, 2].min() == pytest.approx(0.0)  # legs to the floor
+    assert ends[:, 2].max() == pytest.approx(1.5 + body.head_height_m)  # the head
+    assert ends[:, 1].max() == pytest.approx(0.55 + body.hand_length_m)  # the hand
+    assert uncertainty_margin(body, 0.1, 2, True) == pytest.approx(
+        body.base_margin_m + 2.0 * 0.1 + 2 * body.extrapolated_link_margin_m
+        + body.degraded_margin_m)  # fmt: skip
+    _, _, r2 = person_capsules(_joints(), body, margin_m=0.3)
+    np.testing.assert_allclose(r2 - r, 0.3)
+
+
+# --- the flag state machine ------------------------------------------------------------
+def _flags(latching: frozenset[str] = frozenset()) -> ZoneFlags:
+    f = ZoneFlags(["z"], hold_s=0.5, latching=latching)
+    assert f.update(0.0, {"z": Evidence(S.CLEAR)}, True) == {"z": S.CLEAR}  # fresh: taken
+    return f
+
+
+def test_assert_at_once_and_release_only_after_the_hold():
+    f = _flags()
+    assert f.update(1.0, {"z": Evidence(S.STOP, near=True)}, True)["z"] is S.STOP
+    assert f.update(1.1, {"z": Evidence(S.CLEAR)}, True)["z"] is S.STOP  # hold starts
+    assert f.update(1.3, {"z": Evidence(S.WARN, near=True)}, True)["z"] is S.STOP
+    assert f.update(1.59, {"z": Evidence(S.CLEAR)}, True)["z"] is S.STOP
+    assert f.update(1.61, {"z": Evidence(S.CLEAR)}, True)["z"] is S.CLEAR  # 0.51 s better
+    assert f.update(1.62, {"z": Evidence(S.WARN)}, True)["z"] is S.WARN  # assert at once
+
+
+def test_a_flicker_during_the_hold_restarts_it():
+    f = _flags()
+    f.update(0.1, {"z": Evidence(S.STOP)}, True)
+    f.update(0.2, {"z": Evidence(S.CLEAR)}, True)
+    f.update(0.6, {"z": Evidence(S.STOP)}, True)  # back in: re-asserted, hold reset
+    assert f.update(0.9, {"z": Evidence(S.CLEAR)}, True)["z"] is S.STOP
+    assert f.update(1.41, {"z": Evidence(S.CLEAR)}, True)["z"] is S.CLEAR
+
+
+def test_latch_holds_stop_until_a_reset_of_a_clear_zone():
+    f = _flags(frozenset({"z"}))
+    f.update(1.0, {"z": Evidence(S.STOP)}, True)
+    assert f.update(5.0, {"z": Evidence(S.CLEAR)}, True)["z"] is S.STOP  # latched
+    assert f.latched() == ["z"]
+    f.update(5.1, {"z": Evidence(S.WARN)}, True)
+    assert "not clear now" in (f.reset("z") or "")  # refused: not clear now
+    f.update(5.2, {"z": Evidence(S.CLEAR)}, True)
+    assert f.reset("z") is None
+    assert f.update(5.3, {"z": Evidence(S.CLEAR)}, True)["z"] is S.CLEAR
+    assert "neither latched" in (f.reset("z") or "")  # nothing to reset
+    assert "no zone 'y'" in (f.reset("y") or "")
+
+
+def test_a_person_lost_inside_keeps_the_zone_unknown_until_seen_again_or_reset():
+    f = _flags()
+    f.update(1.0, {"z": Evidence(S.STOP, near=True)}, True)
+    # hidden (by the robot): the data says nothing is there, but nobody is seen either
+    for t in (1.1, 2.0, 9.0):
+        assert f.update(t, {"z": Evidence(S.CLEAR)}, False)["z"] is S.UNKNOWN
+    assert f.lost_inside() == ["z"]
+    f.update(9.1, {"z": Evidence(S.CLEAR)}, True)  # seen again, outside
+    assert f.lost_inside() == []
+    assert f.update(9.7, {"z": Evidence(S.CLEAR)}, True)["z"] is S.CLEAR  # after the hold
+    # lost again while near, then an operator reset
+    f.update(10.0, {"z": Evidence(S.CLEAR, near=True)}, True)
+    assert f.update(10.1, {"z": Evidence(S.CLEAR)}, False)["z"] is S.UNKNOWN
+    assert f.reset("z") is None
+    assert f.update(10.2, {"z": Evidence(S.CLEAR)}, False)["z"] is S.CLEAR
+
+
+def test_a_person_who_leaves_from_far_away_leaves_nothing_behind():
+    f = _flags()
+    f.update(1.0, {"z": Evidence(S.CLEAR, near=False)}, True)
+    assert f.update(1.1, {"z": Evidence(S.CLEAR)}, False)["z"] is S.CLEAR
+
+
+def test_camera_loss_is_unknown_and_release_needs_the_hold():
+    f = _flags()
+    assert f.update(1.0, {}, False)["z"] is S.UNKNOWN  # no evidence: cannot vouch
+    assert f.update(1.2, {"z": Evidence(S.CLEAR)}, True)["z"] is S.UNKNOWN
+    assert f.update(1.71, {"z": Evidence(S.CLEAR)}, True)["z"] is S.CLEAR
+
+
+# --- separation ------------------------------------------------------------------------
+def test_protective_separation_distance_follows_iso_13855_speeds():
+    r = RobotConfig(source="static", reaction_time_s=0.1, stopping_time_s=0.1,
+                    stopping_distance_m=0.05, intrusion_m=0.0, robot_uncertainty_m=0.0)  # fmt: skip
+    s, v = protective_distance(r, v_robot=0.5, z_d=0.0)
+    assert v == 2.0
+    assert s == pytest.approx(2.0 * 0.2 + 0.05 + 0.05)  # 0.5 m: stays at 2.0
+    slow = RobotConfig(source="static", reaction_time_s=0.3, stopping_time_s=0.4)
+    s, v = protective_distance(slow, v_robot=1.0, z_d=0.05)
+    rest = 1.0 * 0.3 + slow.stopping_distance_m + slow.intrusion_m + 0.05 + slow.robot_uncertainty_m
+    assert v == 1.6
+    assert s == pytest.approx(1.6 * 0.7 + rest)  # over 0.5 m: 1.6 m/s
+    s, v = protective_distance(slow, v_robot=1.0, z_d=0.05, v_human_measured=2.5)
+    assert v == 2.5
+    assert s == pytest.approx(2.5 * 0.7 + rest)  # measured faster: used
+
+
+def test_segment_distances_match_brute_force():
+    rng = np.random.default_rng(3)
+    a0, a1, b0, b1 = (rng.normal(size=(15, 3)) for _ in range(4))
+    a1[0] = a0[0]  # a point
+    b1[1] = b0[1] + 1e-14  # degenerate
+    d = segment_distances(a0, a1, b0, b1)
+    s = np.linspace(0, 1, 501)
+    P = a0[:, None] + s[None, :, None] * (a1 - a0)[:, None]
+    Q = b0[:, None] + s[None, :, None] * (b1 - b0)[:, None]
+    brute = np.linalg.norm(P[:, None, :, None] - Q[None, :, None, :], axis=-1).min(axis=(2, 3))
+    assert np.all(d <= brute + 1e-9)
+    np.testing.assert_allclose(d, brute, atol=5e-3)
+
+
+# --- the judge -------------------------------------------------------------------------
+def _cfg(**extra):
+    data = {
+        "cameras": [{"name": "a", "to_world": EYE}, {"name": "b", "to_world": EYE}],
+        "zones": [
+            {
+                "name": "cell",
+                "set": "run",
+                "level": "protective",
+                "shape": "box",
+                "min": [1.0, -1.0, 0.0],
+                "max": [2.0, 1.0, 2.0],
+                "restart_interlock": True,
+            },
+            {
+                "name": "aisle",
+                "set": "run",
+                "level": "warning",
+                "shape": "cylinder",
+                "center": [0.0, 0.0],
+                "radius": 0.5,
+                "z_min": 0.0,
+                "z_max": 2.0,
+            },
+            {
+                "name": "cell",
+                "set": "setup",
+                "level": "protective",
+                "shape": "prism",
+                "polygon": [[3, 3], [4, 3], [4, 4]],
+                "z_min": 0.0,
+                "z_max": 2.0,
+            },
+        ],
+        **extra,
+    }
+    return parse_config(data, "test").safety
+
+
+def _ok(cams_ok: int = 2, age_ms: int = 20) -> Assessment:
+    return Assessment(S.CLEAR, StatusBit.CALIBRATED, age_ms, cams_ok, 2, (), "ok")
+
+
+def test_the_judge_flags_the_zone_the_body_enters():
+    judge = SafetyJudge(_cfg())
+    far = _joints(at=(5.0, 5.0))
+    r = judge.judge(FrameFacts(0.0, _ok(), far, views={"a": far, "b": far}))
+    assert r.state is S.CLEAR
+    assert [s for _, s, _ in r.zones] == [S.CLEAR, S.CLEAR]
+    near = _joints(at=(0.5, 2.0))  # right hand at y = 2.55..2.75: outside both
+    inside = _joints(at=(0.0, 0.0))  # in the aisle cylinder
+    r = judge.judge(FrameFacts(0.1, _ok(), inside, views={"a": inside}))
+    assert dict((n, s) for n, s, _ in r.zones) == {"cell": S.CLEAR, "aisle": S.WARN}
+    assert r.state is S.WARN
+    reach = _joints(at=(0.75, 0.0))  # torso outside the box, the right arm in it
+    r = judge.judge(FrameFacts(0.2, _ok(), reach, views={"a": reach}))
+    assert r.zones[0][1] is S.STOP
+    assert r.zones[0][2] == 0.0
+    assert r.state is S.STOP
+    _ = near
+
+
+def test_doubt_makes_every_zone_unknown():
+    judge = SafetyJudge(_cfg())
+    j = _joints(at=(5.0, 5.0))
+    dark = Assessment(S.UNKNOWN, StatusBit.FAIL_SAFE, NO_VALUE_U16, 0, 2, ("a", "b"),
+                      "no camera delivers")  # fmt: skip
+    r = judge.judge(FrameFacts(0.0, dark, j))
+    assert r.state is S.UNKNOWN
+    assert r.fail_safe
+    assert r.reason == "no camera delivers"
+    assert {s for _, s, _ in r.zones} == {S.UNKNOWN}
+    # someone in view whom fusion cannot place
+    r = judge.judge(FrameFacts(1.0, _ok(), None, views={"a": j}))
+    assert r.state is S.UNKNOWN
+    assert "cannot place" in r.reason
+    # two cameras that disagree about where the person is
+    other = _joints(at=(5.0, 6.0))
+    r = judge.judge(FrameFacts(2.0, _ok(), j, views={"a": j, "b": other}))
+    assert r.state is S.UNKNOWN
+    assert "cameras a and b disagree" in r.reason
+    # nobody in view and nobody lost: clear (after the hold)
+    judge.judge(FrameFacts(3.0, _ok(), None, views={"a": np.full((N_JOINTS, 3), np.nan)}))
+    r = judge.judge(FrameFacts(3.6, _ok(), None, views={}))
+    assert r.state is S.CLEAR
+
+
+def test_robot_state_loss_is_unknown_with_separation_monitoring():
+    robot = {"source": "zenoh", "reaction_time_s": 0.1, "stopping_time_s": 0.1,
+             "staleness_ms": 100}  # fmt: skip
+    judge = SafetyJudge(_cfg(robot=robot))
+    j = _joints(at=(5.0, 5.0))
+    arm = RobotState(1.0, np.array([[5.0, 6.0, 0.8], [5.0, 6.0, 1.4]]), np.array([0.1]), 0.5)
+    r = judge.judge(FrameFacts(1.05, _ok(), j, views={"a": j}, robot=arm))
+    assert r.separation_m is not None
+    assert r.required_m is not None
+    assert r.separation_m < r.required_m
+    assert r.state is S.STOP  # 0.6 m - radii, well inside S_p
+    r = judge.judge(FrameFacts(1.2, _ok(), j, views={"a": j}, robot=arm))
+    assert r.state is S.UNKNOWN
+    assert r.reason == "robot state stale"
+    fresh = SafetyJudge(_cfg(robot=robot))
+    r = fresh.judge(FrameFacts(0.0, _ok(), j, views={"a": j}))
+    assert r.state is S.UNKNOWN
+    assert r.reason == "no robot state yet"
+
+
+def test_zone_set_switch_and_refusal():
+    judge = SafetyJudge(_cfg())
+    assert judge.zone_set == "run"
+    assert judge.set_zone_set("setup") is None
+    assert [n for n, _, _ in judge.judge(FrameFacts(0.0, _ok(), None)).zones] == ["cell"]
+    assert judge.judge(FrameFacts(0.0, _ok(), None)).zone_set_index == 1
+    assert "no zone set 'night'" in (judge.set_zone_set("night") or "")
+    assert judge.zone_set == "setup"
+
+
+# --- resets and robot messages ----------------------------------------------------------
+def test_reset_requests_are_checked():
+    secret = b"0123456789abcdef-cell7"
+    v = ResetVerifier(secret)
+    now = 1_800_000_000.0
+
+    def req(zone: str, t: float, key: bytes = secret) -> str:
+        return json.dumps({"zone": zone, "t": t, "mac": reset_mac(key, zone, t)})
+
+    assert v.check(req("cell", now - 1.0), now) == ("cell", None)
+    assert v.check(req("cell", now - 1.0), now)[1] == "this reset was used before (a replay)"
+    assert v.check(req("cell", now, b"wrong-secret-0123"), now)[1] == "wrong mac"
+    assert "from the daemon's clock" in (v.check(req("cell", now - 9.0), now)[1] or "")
+    assert "not JSON" in (v.check("{", now)[1] or "")
+    assert "field 'zone'" in (v.check('{"t": 1}', now)[1] or "")
+    assert "resets are off" in (ResetVerifier(None).check(req("cell", now), now)[1] or "")
+
+
+def test_robot_state_messages_are_parsed_strictly():
+    ok = parse_robot_state('{"t": 1.5, "points": [[0,0,0],[0,0,1]], "radii": [0.1], "speed": 0.3}',
+                           "robot")  # fmt: skip
+    assert ok.points.shape == (2, 3)
+    assert ok.speed_m_s == 0.3
+    for bad, field in [('{"t": 1, "points": [[0,0,0]], "radii": []}', "points"),
+                       ('{"t": 1, "points": [[0,0,0],[1,1,1]], "radii": [0.1, 0.2]}', "radii"),
+                       ('{"points": [[0,0,0],[1,1,1]], "radii": [0.1]}', "'t'")]:  # fmt: skip
+        with pytest.raises(ValueError, match=field):
+            parse_robot_state(bad, "robot")
+
+
+# --- bad zone configs ------------------------------------------------------------------
+def test_bad_zone_configs_are_named():
+    box = {"shape": "box", "min": [0, 0, 0], "max": [1, 1, 1], "level": "protective"}
+    data = {
+        "cameras": [{"name": "a", "to_world": EYE}],
+        "zones": [
+            {
+                "name": "p",
+                "set": "s",
+                "level": "protective",
+                "shape": "prism",
+                "polygon": [[0, 0], [1, 0]],
+                "z_min": 0,
+                "z_max": 2,
+            },
+            {
+                "name": "bow",
+                "set": "s",
+                "level": "protective",
+                "shape": "prism",
+                "polygon": [[0, 0], [2, 2], [2, 0], [0, 1]],
+                "z_min": 0,
+                "z_max": 2,
+            },
+            {
+                "name": "c",
+                "set": "s",
+                "level": "warning",
+                "shape": "cylinder",
+                "center": [0, 0],
+                "radius": -1,
+                "z_min": 0,
+                "z_max": 2,
+            },
+            {
+                "name": "b",
+                "set": "s",
+                "level": "protective",
+                "shape": "box",
+                "min": [0, 0, 0],
+                "max": [1, -1, 1],
+            },
+            {"name": "x", "set": "s", "level": "danger", "shape": "sphere"},
+            *({"name": f"z{i}", "set": "big", **box} for i in range(9)),
+        ],
+        "safety": {"zone_set": "night", "hold_ms": -5},
+    }
+    with pytest.raises(ConfigError) as e:
+        parse_config(data, "cell.toml")
+    msg = str(e.value)
+    for expected in [
+        "zones[0].polygon: expected at least 3 [x, y] points, got [[0, 0], [1, 0]]",
+        "zones[1].polygon: expected a simple polygon (edge 0-1 crosses edge 2-3)",
+        "zones[2].radius: expected a positive radius (m), got -1",
+        "zones[3].max: expected every coordinate above min (a positive size)",
+        "zones[4].level: expected 'warning' or 'protective', got 'danger'",
+        "zones[4].shape: expected 'box', 'cylinder' or 'prism', got 'sphere'",
+        "zones (set 'big'): expected at most 8 zones per set, got 9",
+        "safety.zone_set: expected one of the zone sets ['s', 'big'], got 'night'",
+        "safety.hold_ms: expected a hold time 0..60000 ms, got -5",
+    ]:
+        assert expected in msg, expected
