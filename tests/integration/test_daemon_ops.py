@@ -13,10 +13,10 @@ from typing import Any
 
 import pytest
 import zenoh
-from daemon_process import CONFIG, Daemon
+from daemon_process import CONFIG, ROOT, Daemon
 
 from skelfuse.bench.latency import free_port
-from skelfuse.outputs.telegram import SafetyState
+from skelfuse.outputs.telegram import SafetyState, StatusBit
 
 
 def _watch_status(port: int) -> tuple[zenoh.Session, list[dict[str, Any]], Any]:
@@ -137,3 +137,92 @@ def test_under_systemd_it_logs_to_journald_with_camera_fields(tmp_path: Path):
     assert stale[0]["SKELFUSE_CAMERA"] == "right"
     assert stale[0]["SYSLOG_IDENTIFIER"] == "skelfuse"
     assert stale[0]["PRIORITY"] == "4"  # warning
+
+
+ZONES = """
+[safety]
+zone_set = "run"
+hold_ms = 300
+reset_secret_file = "reset.key"
+
+[[zones]]
+name = "table"
+set = "run"
+level = "protective"
+shape = "box"
+min = [-2.0, 0.3, 0.0]
+max = [2.0, 2.0, 2.2]
+restart_interlock = true
+
+[[zones]]
+name = "far"
+set = "idle"
+level = "protective"
+shape = "cylinder"
+center = [0.0, -4.0]
+radius = 0.5
+z_min = 0.0
+z_max = 2.0
+"""
+
+
+def test_zones_in_the_telegram_and_on_zenoh_with_set_switches_and_refused_resets(tmp_path: Path):
+    import jsonschema
+
+    port = free_port()
+    (tmp_path / "reset.key").write_text("a-secret-of-enough-bytes\n")
+    cfg = tmp_path / "cell.toml"
+    cfg.write_text(CONFIG.read_text() + ZONES + f'\n[zenoh]\nlisten = ["tcp/127.0.0.1:{port}"]\n')
+    d = Daemon(tmp_path, config=cfg)
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    session = zenoh.open(conf)
+    zones: list[dict[str, Any]] = []
+    lock = threading.Lock()
+
+    def on_zones(sample: Any) -> None:
+        with lock:
+            zones.append(json.loads(sample.payload.to_string()))
+
+    sub = session.declare_subscriber("skelfuse/sim/zones", on_zones)
+    try:
+        d.pump(6.0)
+        in_run = len(d.telegrams)
+        session.put("skelfuse/sim/reset", json.dumps({"zone": "table", "t": 1.0, "mac": "00"}))
+        session.put("skelfuse/sim/zone-set", "idle")
+        d.pump(2.0)
+        in_idle = len(d.telegrams)
+        session.put("skelfuse/sim/zone-set", "nope")
+        d.pump(1.0)
+    finally:
+        code, _ = d.stop()
+        sub.undeclare()
+        session.close()
+    assert code == 0
+    run, idle = d.telegrams[:in_run], d.telegrams[in_run + 5 : in_idle]
+    stops = [t for t in run if t.state is SafetyState.STOP]
+    assert stops, "the person stands in the protective zone"
+    assert all(t.zone_states == 0xFFFE for t in stops)  # slot 0 STOP (2), slots 1-7 unknown
+    assert all(t.zone_set == 0 for t in run)
+    assert StatusBit.LATCHED in stops[-1].status  # restart interlock
+    assert idle
+    assert all(t.zone_set == 1 for t in idle)
+    assert any(t.state is SafetyState.CLEAR and t.zone_states == 0xFFFC for t in idle)
+    assert all(t.zone_set == 1 for t in d.telegrams[in_idle:-1])  # the bad switch refused
+    assert "zone set switch refused: no zone set 'nope' (sets: run, idle)" in d.stderr
+    assert "reset of zone 'table' refused: wrong mac" in d.stderr
+    assert "zone set is now 'idle'" in d.stderr
+    schema = json.loads((ROOT / "docs" / "schemas" / "zones.json").read_text())
+    with lock:
+        got = list(zones)
+    assert len(got) > 100
+    for m in got:
+        jsonschema.validate(m, schema)
+    seqs = [m["seq"] for m in got]
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
+    stop_msgs = [m for m in got if m["state"] == "stop"]
+    assert stop_msgs
+    assert stop_msgs[-1]["zones"] == [{"name": "table", "state": "stop", "distance_m": 0.0}]
+    assert stop_msgs[-1]["latched"] == ["table"]
