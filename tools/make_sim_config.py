@@ -1,5 +1,6 @@
-"""Write config/skelfuse.toml, the simulated cell that `make run` uses, from the simulator's
-default camera placement (run again after changing skelfuse.sim.cell.default_cameras)."""
+"""Write config/skelfuse.toml, the simulated cell that `make run` uses, and beside it
+config/zones-example.toml (the same cell with zones), from the simulator's default camera
+placement (run again after changing skelfuse.sim.cell.default_cameras)."""
 
 from __future__ import annotations
 
@@ -7,9 +8,11 @@ import sys
 from pathlib import Path
 
 from skelfuse.sim.cell import default_cameras
-from skelfuse.sim.config import render
+from skelfuse.sim.config import ZONES_EXAMPLE, render
 
 if __name__ == "__main__":
-    target = Path(sys.argv[1]) if len(sys.argv) > 1 else Path("config/skelfuse.toml")
-    target.write_text(render(default_cameras(2)))
-    print(f"wrote {target}")
+    folder = Path(sys.argv[1]) if len(sys.argv) > 1 else Path("config")
+    cell = render(default_cameras(2))
+    for name, text in (("skelfuse.toml", cell), ("zones-example.toml", cell + ZONES_EXAMPLE)):
+        (folder / name).write_text(text)
+        print(f"wrote {folder / name}")

@@ -37,6 +37,13 @@ def _cmd_check_config(a: argparse.Namespace) -> int:
 
     cfg = load_config(a.file)
     print(f"{a.file}: valid; cell {cfg.name!r}, cameras {', '.join(c.name for c in cfg.cameras)}")
+    sf = cfg.safety
+    for zset in sf.sets():
+        active = " (active at start)" if zset == sf.zone_set else ""
+        zones = ", ".join(f"{i}:{z.name} ({z.level})" for i, z in enumerate(sf.zones_of(zset)))
+        print(f"  zone set {zset!r}{active}: {zones}")
+    if sf.robot.enabled:
+        print(f"  separation monitoring: robot from {sf.robot.source}")
     return EXIT_OK
 
 

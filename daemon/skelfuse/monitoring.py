@@ -1,9 +1,10 @@
 """Per-camera health for the status message: state, rate, latency (numbers in, state out).
 
 A camera is ``streaming`` while its newest frame is younger than the staleness window,
-``stale`` after that; a source that knows more (a device being reopened, a node whose
-clock is off) says ``lost``, ``reconnecting`` or ``stale``, which wins. Rates and latency
-percentiles cover the last ``window_s`` seconds.
+``stale`` after that, and ``stale`` too while its frames are frozen (the same joints, bit
+for bit, for ``frozen_s``: a camera that streams but does not see); a source that knows
+more (a device being reopened, a node whose clock is off) says ``lost``, ``reconnecting``
+or ``stale``, which wins. Rates and latency percentiles cover the last ``window_s`` s.
 """
 
 from __future__ import annotations
@@ -31,13 +32,19 @@ class _Camera:
     arrivals: deque[tuple[float, float]] = field(default_factory=deque)
     """(arrival, capture-to-arrival latency) of the frames in the window."""
     frames: int = 0
+    last_joints: bytes = b""
+    same_since: float = np.inf
+    """Capture time its current seen joints first came (inf: nobody seen)."""
 
 
 class CameraMonitor:
     """Tracks every configured camera; the fusion loop feeds it, status reads it."""
 
-    def __init__(self, names: list[str], staleness_s: float, window_s: float = 2.0) -> None:
+    def __init__(
+        self, names: list[str], staleness_s: float, window_s: float = 2.0, frozen_s: float = 0.5
+    ) -> None:
         self.staleness_s = staleness_s
+        self.frozen_s = frozen_s
         self.window_s = window_s
         self._cams = {n: _Camera() for n in names}
         self.processing: deque[float] = deque(maxlen=600)
@@ -47,17 +54,31 @@ class CameraMonitor:
     def names(self) -> list[str]:
         return list(self._cams)
 
-    def last_t(self, unusable: dict[str, str] | None = None) -> dict[str, float]:
-        """Newest capture time per camera; -inf (never fresh) for the ``unusable`` ones."""
-        unusable = unusable or {}
-        return {n: -np.inf if n in unusable else c.last_t for n, c in self._cams.items()}
+    def frozen(self) -> list[str]:
+        """Cameras whose seen joints have not changed for ``frozen_s``."""
+        return [n for n, c in self._cams.items() if c.last_t - c.same_since >= self.frozen_s]
 
-    def frame(self, camera: str, t: float, arrived_wall: float) -> None:
+    def last_t(self, unusable: dict[str, str] | None = None) -> dict[str, float]:
+        """Newest capture time per camera; -inf (never fresh) for the ``unusable`` ones and
+        the frozen ones."""
+        bad = set(unusable or {}) | set(self.frozen())
+        return {n: -np.inf if n in bad else c.last_t for n, c in self._cams.items()}
+
+    def frame(
+        self, camera: str, t: float, arrived_wall: float, joints: np.ndarray | None = None
+    ) -> None:
         """One frame of ``camera`` captured at ``t`` reached the loop at ``arrived_wall``."""
         c = self._cams[camera]
         c.last_t = max(c.last_t, t)
         c.frames += 1
         c.arrivals.append((arrived_wall, arrived_wall - t))
+        if joints is not None:
+            seen = bool(np.isfinite(joints).any())
+            raw = joints.tobytes()
+            if not seen:  # nobody in view: nothing to be frozen
+                c.same_since, c.last_joints = np.inf, b""
+            elif raw != c.last_joints:
+                c.same_since, c.last_joints = t, raw
 
     def _trim(self, now: float) -> None:
         for c in self._cams.values():
@@ -66,7 +87,8 @@ class CameraMonitor:
 
     def states(self, now: float, reported: dict[str, str] | None = None) -> dict[str, str]:
         """Each camera's state at ``now`` (wall clock); ``reported`` is the source's own view."""
-        reported = reported or {}
+        reported = dict(reported or {})
+        reported |= dict.fromkeys(self.frozen(), "stale")
         out = {}
         for n, c in self._cams.items():
             said = reported.get(n)

@@ -41,8 +41,8 @@ from skelfuse.outputs.telegram import (
     pack_zone_states,
 )
 from skelfuse.outputs.zenoh_publisher import ZenohPublisher
-from skelfuse.safety.assessment import Assessment, assess
-from skelfuse.safety.judge import FrameFacts, SafetyJudge, SafetyReport, fastest_joint_speed
+from skelfuse.safety.assessment import Assessment
+from skelfuse.safety.judge import SafetyJudge, SafetyReport, fastest_joint_speed, gather_facts
 from skelfuse.safety.reset import ResetVerifier, read_secret
 from skelfuse.safety.robot import RobotState, parse_robot_state, static_robot
 from skelfuse.skeleton import Joint
@@ -306,36 +306,18 @@ class Daemon:
         return True
 
     # --- one telegram ------------------------------------------------------------------
-    def _assess(self) -> Assessment:
-        f = self._frame
-        err = self.source.error
-        return assess(
-            now=self._wall(),
-            camera_last_t=self.monitor.last_t(self.source.link_states()),
-            staleness_s=self.cfg.fusion.staleness_s,
-            fused_valid=bool(f is not None and f.valid),
-            calibrated=True,  # every camera of a valid config has a rigid to_world
-            extrapolating=bool(f is not None and f.valid and EXTRAPOLATED in f.sources),
-            internal_error=self._error or (repr(err) if err is not None else None),
-        )
-
     def _judge(self) -> tuple[Assessment, SafetyReport]:
         """Assess and judge this instant afresh (advances the zone flags' clock)."""
-        a = self._assess()
-        f = self._frame
         now = self._wall()
-        valid = f is not None and f.valid
-        unusable = self.source.link_states()
-        views = {n: v for n, v in self.fuser.camera_views(now - self.cfg.fusion.staleness_s).items()
-                 if n not in unusable}  # fmt: skip
         robot = self.cfg.safety.robot
-        state = static_robot(robot, now) if robot.source == "static" else self._robot
-        facts = FrameFacts(
-            now, a, f.joints if f is not None and valid else None,
-            sum(s == EXTRAPOLATED for s in f.sources) if f is not None and valid else 0,
-            views, state, self._human_speed,
+        err = self._error or (repr(self.source.error) if self.source.error is not None else None)
+        facts = gather_facts(
+            now, self.fuser, self._frame, self.monitor.last_t(self.source.link_states()),
+            self.cfg.fusion.staleness_s,
+            static_robot(robot, now) if robot.source == "static" else self._robot,
+            self._human_speed, err,
         )  # fmt: skip
-        self._verdict = (a, self.judge.judge(facts))
+        self._verdict = (facts.assessment, self.judge.judge(facts))
         return self._verdict
 
     def _telegram(
@@ -433,7 +415,8 @@ class Daemon:
             if f.valid:
                 self._human_speed = fastest_joint_speed(self._prev_fused, f.t, f.joints)
                 self._prev_fused = (f.t, f.joints)
-            self.monitor.frame(obs.camera, obs.t, self._wall() - (time.monotonic() - arrived))
+            arrived_wall = self._wall() - (time.monotonic() - arrived)
+            self.monitor.frame(obs.camera, obs.t, arrived_wall, obs.joints)
             if self._record is not None:
                 self._record.write(observation_to_json(obs) + "\n")
             verdict = self._judge()

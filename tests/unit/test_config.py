@@ -97,3 +97,12 @@ def test_camera_source_mistakes_are_named(tmp_path):
         "daemon.max_clock_offset_ms: expected a positive number of milliseconds, got -3",
     ]:
         assert expected in msg, expected
+
+
+def test_the_zones_example_is_the_builtin_cell_with_zones():
+    cfg = load_config(ROOT / "config" / "zones-example.toml")
+    base = load_config(ROOT / "config" / "skelfuse.toml")
+    assert [c.name for c in cfg.cameras] == [c.name for c in base.cameras]
+    assert cfg.safety.sets() == ["production", "setup"]
+    assert [z.level for z in cfg.safety.zones_of("production")] == ["protective", "warning"]
+    assert cfg.safety.zone_set == "production"

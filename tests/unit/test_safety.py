@@ -394,3 +394,25 @@ def test_bad_zone_configs_are_named():
         "safety.hold_ms: expected a hold time 0..60000 ms, got -5",
     ]:
         assert expected in msg, expected
+
+
+def test_frozen_frames_make_a_camera_stale():
+    from skelfuse.monitoring import CameraMonitor
+
+    m = CameraMonitor(["a", "b"], staleness_s=0.1, frozen_s=0.5)
+    frozen = np.full((N_JOINTS, 3), 0.4)
+    rng = np.random.default_rng(0)
+    for k in range(40):  # 30 Hz for 1.3 s: a's picture never changes, b's does
+        t = 100.0 + k / 30
+        m.frame("a", t, t + 0.02, frozen)
+        m.frame("b", t, t + 0.02, rng.normal(size=(N_JOINTS, 3)))
+    now = 100.0 + 39 / 30 + 0.03
+    assert m.frozen() == ["a"]
+    assert m.states(now) == {"a": "stale", "b": "streaming"}
+    assert m.last_t()["a"] == -np.inf
+    m.frame("a", now, now + 0.02, frozen + 0.001)  # it moves again
+    assert m.frozen() == []
+    # nobody in view is not frozen, however long
+    for k in range(40):
+        m.frame("b", 200.0 + k / 30, 200.0, np.full((N_JOINTS, 3), np.nan))
+    assert "b" not in m.frozen()

@@ -26,8 +26,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from skelfuse.fusion.fuser import EXTRAPOLATED, Fuser
+from skelfuse.observation import FusedFrame
 from skelfuse.outputs.telegram import SafetyState
-from skelfuse.safety.assessment import Assessment
+from skelfuse.safety.assessment import Assessment, assess
 from skelfuse.safety.body import person_capsules, uncertainty_margin
 from skelfuse.safety.flags import Evidence, ZoneFlags
 from skelfuse.safety.robot import RobotState
@@ -89,6 +91,32 @@ class FrameFacts:
     robot: RobotState | None = None
     human_speed_m_s: float = 0.0
     """Measured speed of the person (fastest joint), m/s."""
+
+
+def gather_facts(
+    now: float,
+    fuser: Fuser,
+    frame: FusedFrame | None,
+    camera_last_t: dict[str, float],
+    staleness_s: float,
+    robot: RobotState | None = None,
+    human_speed_m_s: float = 0.0,
+    internal_error: str | None = None,
+) -> FrameFacts:
+    """The facts of one instant, the same way in the daemon and offline: ``camera_last_t``
+    has -inf for cameras the source cannot vouch for."""
+    valid = frame is not None and frame.valid
+    a = assess(
+        now=now, camera_last_t=camera_last_t, staleness_s=staleness_s, fused_valid=valid,
+        calibrated=True,  # every camera of a valid config has a rigid to_world
+        extrapolating=bool(frame is not None and valid and EXTRAPOLATED in frame.sources),
+        internal_error=internal_error,
+    )  # fmt: skip
+    usable = {n for n, t in camera_last_t.items() if np.isfinite(t)}
+    views = {n: v for n, v in fuser.camera_views(now - staleness_s).items() if n in usable}
+    joints = frame.joints if frame is not None and valid else None
+    extrapolated = sum(s == EXTRAPOLATED for s in frame.sources) if frame and valid else 0
+    return FrameFacts(now, a, joints, extrapolated, views, robot, human_speed_m_s)
 
 
 class SafetyJudge:

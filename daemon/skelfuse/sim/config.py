@@ -38,3 +38,42 @@ def render(cameras: Sequence[SimCamera], header: str = HEADER) -> str:
             f"cx = {i.cx}, cy = {i.cy} }}\n"
         )
     return "".join(out)
+
+
+ZONES_EXAMPLE = """
+# Zones of the simulated cell (docs/safety.md). The robot stands on a table at the origin,
+# the person in front of it (+y).
+
+[safety]
+zone_set = "production"
+hold_ms = 500
+warning_margin_m = 0.3
+
+[[zones]]
+name = "robot"            # slot 0: reaching into the robot's reach is a STOP
+set = "production"
+level = "protective"
+shape = "cylinder"
+center = [0.0, 0.0]
+radius = 0.45
+z_min = 0.0
+z_max = 2.2
+restart_interlock = false
+
+[[zones]]
+name = "approach"         # slot 1: standing at the table is a WARN
+set = "production"
+level = "warning"
+shape = "box"
+min = [-1.0, 0.3, 0.0]
+max = [1.0, 1.0, 2.2]
+
+[[zones]]
+name = "robot"            # during set-up the arm is slow: a smaller protective zone
+set = "setup"
+level = "protective"
+shape = "prism"
+polygon = [[-0.3, -0.3], [0.3, -0.3], [0.3, 0.3], [-0.3, 0.3]]
+z_min = 0.0
+z_max = 2.2
+"""
