@@ -77,10 +77,15 @@ def _cmd_bench(a: argparse.Namespace) -> int:
             for r in per.values()
         )
         return EXIT_OK if ok or a.quick else EXIT_INTERNAL
+    if a.which == "safety":
+        from skelfuse.bench import safety
+
+        data = safety.run(a.out, quick=a.quick, seed=a.seed, frames=a.frames or 100_000)
+        return EXIT_OK if data["false_clear"] == 0 else EXIT_INTERNAL
     if a.which == "latency":
         from skelfuse.bench import latency
 
-        latency.run(a.out, frames=a.frames, quick=a.quick)
+        latency.run(a.out, frames=a.frames or 10_000, quick=a.quick)
         return EXIT_OK
     from skelfuse.bench import speed
 
@@ -194,8 +199,9 @@ def build_parser() -> argparse.ArgumentParser:
     k.set_defaults(func=_cmd_calibrate)
 
     b = sub.add_parser("bench", help="benchmarks: accuracy (simulated tasks), speed, latency")
-    b.add_argument("which", choices=["accuracy", "speed", "latency"])
-    b.add_argument("--frames", type=int, default=10_000, help="latency: observations to time")
+    b.add_argument("which", choices=["accuracy", "speed", "latency", "safety"])
+    b.add_argument("--frames", type=int, help="latency: observations to time (10,000); "
+                   "safety: fused frames at least (100,000)")  # fmt: skip
     b.add_argument("--out", type=Path, default=Path("bench-results"), help="folder for JSON/PNG")
     b.add_argument("--quick", action="store_true", help="a small smoke run")
     b.add_argument(

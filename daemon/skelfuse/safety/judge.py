@@ -182,8 +182,13 @@ class SafetyJudge:
         distances: dict[str, float | None] = {z.name: None for z in zones}
         separation = required = None
         person = f.joints is not None and doubt is None
+        in_view = any(np.isfinite(v).any() for v in f.views.values())
         if doubt is not None:
-            evidence = {}  # every flag gets UNKNOWN
+            # Someone is in view but where is not known: near every zone, so that losing
+            # them leaves every zone waiting (lost inside); no data at all: nothing new.
+            near = in_view and f.assessment.state is not SafetyState.UNKNOWN
+            evidence = {n: Evidence(SafetyState.UNKNOWN, near=near) for n in distances}
+            person = near
         else:
             a = f.assessment
             degraded = a.cameras_ok < a.cameras_configured

@@ -1,0 +1,411 @@
+"""The safety benchmark: simulated scenarios where the truth is known, per frame and zone.
+
+Scenarios: a person walks into a protective zone; reaches into one with an arm only; is
+hidden (no camera sees anyone) while inside; one camera and then all cameras fail while
+inside; the robot swings towards a standing person (separation monitoring); a person
+walks past outside every zone (false alarms). Each runs through the daemon's own chain:
+simulated cameras -> fuser -> :func:`~skelfuse.safety.judge.gather_facts` ->
+:class:`~skelfuse.safety.judge.SafetyJudge`, judged at each observation's arrival and on
+a 50 ms heartbeat where none arrives, exactly as the daemon does.
+
+Truth per frame: the simulated body's own capsules (true joints and radii) against each
+zone, and against the robot's capsules for S_p (with Z_d = 0 and ISO 13855 speeds). An
+output is compared with the truth at the capture time of the newest data behind it, so
+a false CLEAR counts from the first fused frame whose data shows the entry.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from skelfuse.bench._report import table, write_json
+from skelfuse.config import CameraConfig, CellConfig
+from skelfuse.fusion.fuser import Fuser
+from skelfuse.fusion.params import preset
+from skelfuse.observation import FusedFrame, Observation
+from skelfuse.outputs.telegram import SafetyState
+from skelfuse.safety.judge import SafetyJudge, fastest_joint_speed, gather_facts
+from skelfuse.safety.robot import RobotState
+from skelfuse.safety.separation import capsule_separation, protective_distance
+from skelfuse.safety.settings import RobotConfig, SafetyConfig, ZoneConfig
+from skelfuse.safety.zones import Box, capsules_to_zone
+from skelfuse.sim import robot as sim_robot
+from skelfuse.sim.body import PersonShape, capsules, pose
+from skelfuse.sim.cell import SimCell, default_cameras, simulate
+from skelfuse.sim.tasks import RATE_HZ, ROBOT_BASE, Motion
+from skelfuse.skeleton import Joint
+
+F64 = NDArray[np.float64]
+S = SafetyState
+HEARTBEAT_S = 0.05
+STALENESS_S = 0.1
+FACING = -math.pi / 2  # the person faces -y, towards the robot
+
+ZONES = (
+    ZoneConfig("robot", "bench", "protective", Box((-0.6, -0.6, 0.0), (0.6, 0.35, 2.2))),
+    ZoneConfig("approach", "bench", "warning", Box((-1.0, 0.35, 0.0), (1.0, 0.9, 2.2))),
+)
+"""The robot's table (protective) and the strip in front of it (warning)."""
+ROBOT = RobotConfig(source="zenoh", speed_m_s=1.0, reaction_time_s=0.2, stopping_time_s=0.25,
+                    stopping_distance_m=0.2, intrusion_m=0.05, robot_uncertainty_m=0.02,
+                    warning_margin_m=0.3, staleness_ms=100.0)  # fmt: skip
+REST_JOINTS = np.array([1.57, 0.3, 0.3, 0.0, 0.3, 0.0])
+"""The arm tucked over its base."""
+
+
+@dataclass
+class Scenario:
+    name: str
+    motion: Motion
+    hidden: list[tuple[float, float]] = field(default_factory=list)
+    """Windows (s) in which no camera sees the person (occluded by the robot)."""
+    camera_down: dict[str, list[tuple[float, float]]] = field(default_factory=dict)
+    """Per camera: windows (s) in which it delivers nothing."""
+    separation: bool = False
+
+
+# --- motions ---------------------------------------------------------------------------
+def _motion(name: str, bodies: list[F64], robot_joints: list[F64] | None = None) -> Motion:
+    n = len(bodies)
+    rj = np.array(robot_joints) if robot_joints is not None else np.tile(REST_JOINTS, (n, 1))
+    none = np.full(n, -1, dtype=np.int64)
+    return Motion(name, np.arange(n) / RATE_HZ, np.array(bodies), rj, np.full((n, 3), np.nan),
+                  none, np.zeros(n, bool), np.zeros(n, np.int64))  # fmt: skip
+
+
+def _path(points: list[tuple[float, float]], speed: float, dwell: list[float]) -> list[F64]:
+    """Pelvis xy samples walking through ``points`` at ``speed``, dwelling at each."""
+    out: list[F64] = []
+    for i, p in enumerate(points):
+        out += [np.array(p, float)] * max(1, int(dwell[i] * RATE_HZ))
+        if i + 1 < len(points):
+            a, b = np.array(p, float), np.array(points[i + 1], float)
+            n = max(1, int(np.linalg.norm(b - a) / speed * RATE_HZ))
+            out += [a + (b - a) * (k + 1) / n for k in range(n)]
+    return out
+
+
+def _walk(
+    name: str, points: list[tuple[float, float]], dwell: list[float],
+    rng: np.random.Generator, speed: float = 1.2,
+) -> Motion:  # fmt: skip
+    shape = PersonShape()
+    xy = _path(points, speed, dwell)
+    sway = rng.uniform(0, 2 * np.pi, 2)
+    bodies = []
+    for k, p in enumerate(xy):
+        s = 0.01 * np.sin(2 * np.pi * np.array([0.23, 0.31]) * k / RATE_HZ + sway)
+        bodies.append(pose(shape, p, FACING, 0.05, sway=np.array([s[0], s[1], 0.0])))
+    return _motion(name, bodies)
+
+
+def _reach(rng: np.random.Generator, cycles: int) -> Motion:
+    """Standing just outside the robot zone, the right hand reaches in and back."""
+    shape = PersonShape()
+    at = np.array([0.0 + rng.uniform(-0.1, 0.1), 0.82])
+    bodies = []
+    for _ in range(cycles):
+        target = np.array([rng.uniform(-0.2, 0.1), rng.uniform(0.05, 0.25), rng.uniform(0.9, 1.2)])
+        rest = pose(shape, at, FACING, 0.05)[Joint.RIGHT_WRIST]  # the relaxed right wrist
+        for s in np.concatenate([np.linspace(0, 1, 30), np.ones(30), np.linspace(1, 0, 30),
+                                 np.zeros(45)]):  # fmt: skip
+            w = rest + s * (target - rest)
+            bodies.append(pose(shape, at, FACING, 0.1 * s, right_target=w))
+    return _motion("reach_in", bodies)
+
+
+def _robot_approach(rng: np.random.Generator, cycles: int) -> tuple[Motion, list[F64]]:
+    """A person stands in front of the table, outside every zone; the arm swings
+    towards them and back."""
+    shape = PersonShape()
+    at = np.array([0.0, 1.9])
+    bodies, joints = [], []
+    for _ in range(cycles):
+        reach = rng.uniform(0.9, 1.3)
+        for s in np.concatenate([np.linspace(0, 1, 60), np.ones(20), np.linspace(1, 0, 60),
+                                 np.zeros(40)]):  # fmt: skip
+            bodies.append(pose(shape, at, FACING, 0.05))
+            # from pointing away (-y, rest) to pointing at the person (+y), reaching out
+            joints.append(np.array([-1.57 + s * 3.14, 0.3 + s * reach, 0.3 - 0.2 * s, 0, 0.3, 0]))
+    return _motion("robot_approach", bodies, joints), joints
+
+
+def scenarios(seed: int, scale: int) -> list[Scenario]:
+    """The six scenarios; ``scale`` repeats each (about 35 s of motion per unit)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    far, inside = (0.9, 1.9), (0.0, 0.15)  # far: in every camera's view, outside all zones
+    pts = [far, (0.4, 1.2), inside, (0.4, 1.2)] * scale + [far]
+    out.append(
+        Scenario("walk_in", _walk("walk_in", pts, [1.0, 0.3, 2.0, 0.3] * scale + [1.0], rng))
+    )
+    out.append(Scenario("reach_in", _reach(rng, 12 * scale)))
+    pts = [far, inside] * scale + [far]
+    dw = [1.0, 5.0] * scale + [1.0]
+    m = _walk("hidden_inside", pts, dw, rng)
+    hide = [(a + 1.0, a + 4.0) for a, _ in _inside_windows(m)]  # hidden while inside
+    out.append(Scenario("hidden_inside", m, hidden=hide))
+    m = _walk("camera_faults", pts, dw, rng)
+    wins = _inside_windows(m)
+    out.append(Scenario("camera_faults", m, camera_down={
+        "right": [(a + 0.8, a + 4.0) for a, _ in wins],
+        "left": [(a + 2.0, a + 3.2) for a, _ in wins],
+    }))  # fmt: skip
+    m, _ = _robot_approach(rng, 8 * scale)
+    out.append(Scenario("robot_approach", m, separation=True))
+    past = [(-1.0, 1.75), (1.0, 1.75)] * scale + [(-1.0, 1.75)]
+    out.append(Scenario("walk_past", _walk("walk_past", past, [0.5] * len(past), rng, 1.0)))
+    return out
+
+
+def _inside_windows(m: Motion) -> list[tuple[float, float]]:
+    """Windows (s) where the pelvis is inside the robot zone (by its floor box)."""
+    p = m.body[:, 0, :2]
+    box = ZONES[0].shape
+    assert isinstance(box, Box)
+    inside = (p[:, 1] < box.max[1]) & (np.abs(p[:, 0]) < box.max[0])
+    wins, start = [], None
+    for k, flag in enumerate(inside):
+        if flag and start is None:
+            start = k
+        if not flag and start is not None:
+            wins.append((start / RATE_HZ, k / RATE_HZ))
+            start = None
+    return wins
+
+
+# --- truth -----------------------------------------------------------------------------
+def _truth(m: Motion, shape: PersonShape, separation: bool) -> tuple[NDArray[np.bool_], F64]:
+    """Per motion sample: inside each zone ``(N, Z)``, and the true separation (m)."""
+    n = m.times.size
+    inside = np.zeros((n, len(ZONES)), bool)
+    sep = np.full(n, np.inf)
+    for k in range(n):
+        caps = capsules(m.body[k], shape)
+        a = np.array([c[0] for c in caps])
+        b = np.array([c[1] for c in caps])
+        r = np.array([c[2] for c in caps])
+        for zi, z in enumerate(ZONES):
+            inside[k, zi] = capsules_to_zone(a, b, r, z.shape) <= 0.0
+        if separation:
+            pts = sim_robot.link_points(m.robot_joints[k], ROBOT_BASE)
+            sep[k] = capsule_separation(
+                a, b, r, pts[:-1], pts[1:], np.array(sim_robot.LINK_RADII_M)
+            )
+    return inside, sep
+
+
+# --- one scenario through the chain ------------------------------------------------------
+def _cell_config() -> CellConfig:
+    cams = tuple(CameraConfig(c.name, c.to_world) for c in default_cameras(2))
+    safety = SafetyConfig(ZONES, "bench", 0.5, 0.3, None, 0.5, robot=ROBOT)
+    return CellConfig("bench", cams, preset("improved"), safety=safety)
+
+
+def _in(windows: list[tuple[float, float]], t: float) -> bool:
+    return any(a <= t < b for a, b in windows)
+
+
+def run_scenario(sc: Scenario, seed: int) -> dict[str, Any]:
+    cfg = _cell_config()
+    cell = SimCell(cameras=tuple(default_cameras(2)))
+    run = simulate(sc.motion, cell, ["mediapipe_2d"], ["improved"], seed=seed)[
+        ("mediapipe_2d", "improved")]  # fmt: skip
+    inside, sep = _truth(sc.motion, cell.shape, sc.separation)
+    robot = ROBOT if sc.separation else RobotConfig()
+    safety = SafetyConfig(ZONES, "bench", 0.5, 0.3, None, 0.5, robot=robot)
+    judge = SafetyJudge(safety)
+    fuser = Fuser(cfg.camera_models(), cfg.fusion)
+    last_t = {c.name: -math.inf for c in cfg.cameras}
+    s_p_true, _ = protective_distance(ROBOT, ROBOT.speed_m_s, 0.0)
+    frame: FusedFrame | None = None
+    prev: tuple[float, F64] | None = None
+    speed = 0.0
+    rows: list[tuple[float, float, bool, SafetyState]] = []
+    """(output time, capture time of the newest data, is a fused frame, the telegram state)"""
+
+    def judge_at(now: float, data_t: float, fused: bool) -> None:
+        robot_state = None
+        if sc.separation:
+            _, rj, _ = sc.motion.at(max(now - 0.01, 0.0))
+            robot_state = RobotState(now - 0.01, sim_robot.link_points(rj, ROBOT_BASE),
+                                     np.array(sim_robot.LINK_RADII_M), ROBOT.speed_m_s)  # fmt: skip
+        facts = gather_facts(now, fuser, frame, last_t, STALENESS_S, robot_state, speed)
+        r = judge.judge(facts)
+        rows.append((now, data_t, fused, r.state))
+
+    last_out = -math.inf
+    newest_data = -math.inf
+    for obs, arrival in zip(run.observations, run.arrival, strict=True):
+        while math.isfinite(last_out) and arrival - last_out > HEARTBEAT_S:
+            last_out += HEARTBEAT_S
+            judge_at(last_out, newest_data, False)
+        if _in(sc.camera_down.get(obs.camera, []), obs.t):
+            continue
+        if _in(sc.hidden, obs.t):
+            obs = Observation(obs.t, obs.camera, np.full_like(obs.joints, np.nan), None, None)
+        frame = fuser.push(obs)
+        last_t[obs.camera] = max(last_t[obs.camera], obs.t)
+        newest_data = max(newest_data, obs.t)
+        if frame.valid:
+            speed = fastest_joint_speed(prev, frame.t, frame.joints)
+            prev = (frame.t, frame.joints)
+        judge_at(arrival, obs.t, True)
+        last_out = arrival
+    return _score(sc, rows, inside, sep, s_p_true, run)
+
+
+def _score(sc: Scenario, rows: list[Any], inside: NDArray[np.bool_], sep: F64, s_p: float,
+           run: Any) -> dict[str, Any]:  # fmt: skip
+    n = inside.shape[0]
+
+    def truth_at(t: float) -> tuple[NDArray[np.bool_], bool]:
+        k = min(max(round(t * RATE_HZ), 0), n - 1)
+        return inside[k], bool(sep[k] < s_p)
+
+    false_clear = false_stop = false_unknown = fused = 0
+    entries: list[float] = []
+    latency: list[float] = []
+    frames_late: list[int] = []
+    protective = [zi for zi, z in enumerate(ZONES) if z.level == "protective"]
+    timeline = []
+    # true entries into the protective zone (or under S_p)
+    danger = inside[:, protective].any(axis=1) | (sep < s_p)
+    starts = np.flatnonzero(danger[1:] & ~danger[:-1]) + 1
+    entries = list(starts / RATE_HZ)
+    for now, data_t, is_fused, overall in rows:
+        if not math.isfinite(data_t):
+            continue
+        ins, under = truth_at(data_t)
+        timeline.append((now, bool(ins[protective].any() or under), int(overall)))
+        if not is_fused:
+            continue
+        fused += 1
+        danger_now = bool(ins[protective].any()) or under
+        if danger_now and overall in (S.CLEAR, S.WARN):
+            false_clear += 1
+        if not danger_now and overall is S.STOP:
+            false_stop += 1
+        if not danger_now and overall is S.UNKNOWN:
+            false_unknown += 1  # the PLC stops too, but because the daemon cannot vouch
+    cam_latency = float(
+        np.median(np.array(run.arrival) - np.array([o.t for o in run.observations]))
+    )
+    for t_e in entries:
+        first_data = next((i for i, r in enumerate(rows) if r[2] and r[1] >= t_e), None)
+        if first_data is None:
+            continue
+        stop = next((i for i in range(first_data, len(rows))
+                     if rows[i][3] in (S.STOP, S.UNKNOWN)), None)  # fmt: skip
+        if stop is None:
+            continue
+        latency.append(rows[stop][0] - t_e)
+        frames_late.append(sum(1 for r in rows[first_data:stop] if r[2]))
+    return {
+        "scenario": sc.name, "fused_frames": fused, "false_clear": false_clear,
+        "false_stop": false_stop, "false_unknown": false_unknown, "entries": len(entries),
+        "entry_to_stop_s": latency, "fused_frames_late": frames_late,
+        "camera_latency_median_s": cam_latency, "timeline": timeline,
+    }  # fmt: skip
+
+
+def run(out_dir: Path, quick: bool = False, seed: int = 0, frames: int = 100_000) -> dict[str, Any]:
+    """All scenarios, repeated until ``frames`` fused frames (``quick``: one short round)."""
+    results: list[dict[str, Any]] = []
+    total = 0
+    rnd = 0
+    scale = 1 if quick else 3
+    while True:
+        for sc in scenarios(seed + rnd, scale):
+            r = run_scenario(sc, seed + rnd)
+            results.append(r)
+            total += r["fused_frames"]
+            sys.stderr.write(f"[safety] round {rnd + 1} {sc.name}: {r['fused_frames']} frames, "
+                             f"false CLEAR {r['false_clear']}, false STOP {r['false_stop']} "
+                             f"({total} frames in all)\n")  # fmt: skip
+        rnd += 1
+        if quick or total >= frames:
+            break
+    return _report(out_dir, results, total)
+
+
+def _report(out_dir: Path, results: list[dict[str, Any]], total: int) -> dict[str, Any]:
+    names = list(dict.fromkeys(r["scenario"] for r in results))
+    summary: dict[str, Any] = {}
+    for name in names:
+        rs = [r for r in results if r["scenario"] == name]
+        lat = [x for r in rs for x in r["entry_to_stop_s"]]
+        late = [x for r in rs for x in r["fused_frames_late"]]
+        frames = sum(r["fused_frames"] for r in rs)
+        summary[name] = {
+            "fused_frames": frames,
+            "false_clear": sum(r["false_clear"] for r in rs),
+            "false_stop": sum(r["false_stop"] for r in rs),
+            "false_stop_rate": sum(r["false_stop"] for r in rs) / max(frames, 1),
+            "false_unknown_rate": sum(r["false_unknown"] for r in rs) / max(frames, 1),
+            "entries": sum(r["entries"] for r in rs),
+            "entry_to_stop_median_ms": float(np.median(lat) * 1e3) if lat else None,
+            "entry_to_stop_p99_ms": float(np.percentile(lat, 99) * 1e3) if lat else None,
+            "max_fused_frames_late": max(late) if late else None,
+            "camera_latency_median_ms": float(
+                np.median([r["camera_latency_median_s"] for r in rs]) * 1e3
+            ),
+        }
+    data = {"total_fused_frames": total,
+            "false_clear": sum(s["false_clear"] for s in summary.values()),
+            "summary": summary}  # fmt: skip
+    rows = [
+        [n, s["fused_frames"], s["false_clear"], f"{100 * s['false_stop_rate']:.2f} %",
+         f"{100 * s['false_unknown_rate']:.2f} %", s["entries"],
+         _ms(s["entry_to_stop_median_ms"]), _ms(s["entry_to_stop_p99_ms"]),
+         s["max_fused_frames_late"], f"{s['camera_latency_median_ms']:.0f}"]
+        for n, s in summary.items()
+    ]  # fmt: skip
+    print(table(["scenario", "fused frames", "false CLEAR", "false STOP", "UNKNOWN when clear",
+                 "entries", "entry->STOP median ms", "p99 ms", "frames late (max)",
+                 "camera latency ms"], rows))  # fmt: skip
+    print(f"\n{total} fused frames in all; false CLEAR: {data['false_clear']}")
+    write_json(out_dir / "safety.json", data)
+    _plot(out_dir / "safety.png", results)
+    print(f"wrote {out_dir / 'safety.json'} and {out_dir / 'safety.png'}")
+    return data
+
+
+def _ms(v: float | None) -> str:
+    return "-" if v is None else f"{v:.0f}"
+
+
+def _plot(path: Path, results: list[dict[str, Any]]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    first: dict[str, dict[str, Any]] = {}
+    for r in results:
+        first.setdefault(r["scenario"], r)
+    fig, axes = plt.subplots(len(first), 1, figsize=(12, 2.0 * len(first)), sharex=False)
+    for ax, (name, r) in zip(np.atleast_1d(axes), first.items(), strict=True):
+        tl = np.array(r["timeline"], dtype=float)
+        if tl.size == 0:
+            continue
+        t = tl[:, 0] - tl[0, 0]
+        ax.fill_between(t, 0, 3.2 * tl[:, 1], step="post", color="tab:red", alpha=0.2,
+                        label="truth: inside protective zone / under S_p")  # fmt: skip
+        ax.step(t, tl[:, 2], where="post", color="k", lw=0.8, label="telegram state")
+        ax.set_yticks([0, 1, 2, 3], ["CLEAR", "WARN", "STOP", "UNKNOWN"])
+        ax.set_title(name, fontsize=9, loc="left")
+        ax.set_xlim(0, min(t[-1], 60))
+    np.atleast_1d(axes)[0].legend(loc="upper right", fontsize=7)
+    np.atleast_1d(axes)[-1].set_xlabel("time (s)")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
