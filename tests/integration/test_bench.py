@@ -45,3 +45,22 @@ def test_latency_quick_writes_json(tmp_path: Path):
     assert data["arrival_to_zenoh_put"]["n"] == data["observations"]
     assert 0.0 < data["cpu_share_of_one_core"] < 2.0
     assert "line time of a telegram" in r.stdout
+
+
+def test_safety_quick_has_no_false_clear_and_stops_within_a_frame(tmp_path: Path):
+    r = bench("safety", "--quick", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stdout + r.stderr  # exit 1 would mean a false CLEAR
+    assert "[safety] round 1 walk_in" in r.stderr  # progress
+    data = json.loads((tmp_path / "safety.json").read_text())
+    summary = data["summary"]
+    assert set(summary) == {"walk_in", "reach_in", "hidden_inside", "camera_faults",
+                            "robot_approach", "walk_past"}  # fmt: skip
+    assert data["false_clear"] == 0
+    assert data["total_fused_frames"] > 3000
+    for name in ("walk_in", "reach_in", "robot_approach"):
+        assert summary[name]["entries"] > 0, name
+        assert summary[name]["max_fused_frames_late"] == 0, name  # STOP in the entry frame
+    assert summary["walk_past"]["entries"] == 0
+    assert summary["walk_past"]["false_stop"] == 0
+    png = (tmp_path / "safety.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"

@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 
 from skelfuse.fusion import kinematics
 from skelfuse.fusion.filters import AdaptiveSmoother, AlphaBetaGammaFilter, StreamingButterworth
-from skelfuse.fusion.lengths import LengthCapture
+from skelfuse.fusion.lengths import LengthCapture, pooled_nominal
 from skelfuse.fusion.params import FusionParams
 from skelfuse.geometry import quaternion
 from skelfuse.observation import FusedFrame, Observation
@@ -195,6 +195,8 @@ class Fuser:
         if capture.push(lengths):
             captured = [c.nominal for c in self._captures if c.nominal is not None]
             self.lengths = np.mean(captured, axis=0)  # fused lengths: mean over cameras
+        elif self.lengths is None and p.pooled_capture:
+            self.lengths = pooled_nominal(self._captures)
 
     # --- ticks -------------------------------------------------------------------------
     def _advance(self, t: float) -> None:

@@ -123,21 +123,50 @@ class LengthCapture:
         p = self.params
         if min(len(d) for d in self._per_link) < p.window:
             return False
-        win = [np.array(d) for d in self._per_link]
-        if p.robust:
-            centre = np.array([np.median(w) for w in win])
-            spread = np.array(
-                [1.4826 * np.median(np.abs(w - c)) for w, c in zip(win, centre, strict=True)]
-            )
-        else:
-            centre = np.array([w.mean() for w in win])
-            spread = np.array([w.std() for w in win])
-        spine = centre[Link.SPINE]
-        others = np.arange(len(win)) != Link.SPINE
-        self.last_std_sum = float((spread[others] / spine).sum())
-        if self.last_std_sum < p.max_ratio_std_sum and bool(
-            np.all(centre[others] / spine < p.max_ratio)
-        ):
+        centre, std_sum, ok = _checked_centres([np.array(d) for d in self._per_link], p)
+        self.last_std_sum = std_sum
+        if ok:
             self.nominal = centre
             return True
         return False
+
+    def link_samples(self, link: Link) -> deque[float]:
+        """The per-link window of ``link`` (per-link capture)."""
+        return self._per_link[link]
+
+
+def _checked_centres(win: list[F64], p: LengthCaptureParams) -> tuple[F64, float, bool]:
+    """Per-link centres of the windows, their ratio-spread sum against the spine, and
+    whether they pass the Sec. 2.3 checks."""
+    if p.robust:
+        centre = np.array([np.median(w) for w in win])
+        spread = np.array(
+            [1.4826 * np.median(np.abs(w - c)) for w, c in zip(win, centre, strict=True)]
+        )
+    else:
+        centre = np.array([w.mean() for w in win])
+        spread = np.array([w.std() for w in win])
+    spine = centre[Link.SPINE]
+    others = np.arange(len(win)) != Link.SPINE
+    std_sum = float((spread[others] / spine).sum())
+    ok = std_sum < p.max_ratio_std_sum and bool(np.all(centre[others] / spine < p.max_ratio))
+    return centre, std_sum, ok
+
+
+def pooled_nominal(captures: list[LengthCapture]) -> F64 | None:
+    """Lengths from several cameras' per-link windows together, when no camera alone has
+    every link (one camera never sees a shoulder well, another does): each link from the
+    cameras whose window of it is full, checked as one capture. None until every link is
+    covered and the checks pass."""
+    if not captures or not captures[0].params.per_link:
+        return None
+    p = captures[0].params
+    win = []
+    for link in Link:
+        full = [np.array(c.link_samples(link)) for c in captures
+                if len(c.link_samples(link)) >= p.window]  # fmt: skip
+        if not full:
+            return None
+        win.append(np.concatenate(full))
+    centre, _, ok = _checked_centres(win, p)
+    return centre if ok else None

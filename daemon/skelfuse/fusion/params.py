@@ -79,6 +79,10 @@ class FusionParams:
     min_confidence: float = 0.5
     """With ``use_confidence``: a joint under this confidence does not count towards the
     length capture, and is left out where another camera sees it with more."""
+    pooled_capture: bool = False
+    """Capture the link lengths from all cameras' per-link windows together when no camera
+    alone sees every link well (a person standing still with a shoulder half hidden from
+    one camera is otherwise never placed)."""
     root_filter: bool = False
     """Smooth the root position with the same alpha-beta-gamma filter as the links."""
     root_vote_radius_m: float = 0.10
@@ -103,6 +107,7 @@ IMPROVED = replace(
     root_from_all_joints=True,
     outlier_gate_m=0.25,
     use_confidence=True,
+    pooled_capture=True,
     root_filter=True,
     root_step_scale_m=0.1,
     root_jump_gate_m=0.10,
