@@ -8,6 +8,7 @@ import os
 import signal
 import socket
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -226,3 +227,49 @@ def test_zones_in_the_telegram_and_on_zenoh_with_set_switches_and_refused_resets
     assert stop_msgs
     assert stop_msgs[-1]["zones"] == [{"name": "table", "state": "stop", "distance_m": 0.0}]
     assert stop_msgs[-1]["latched"] == ["table"]
+
+
+def test_separation_monitoring_from_a_zenoh_robot_state_and_its_loss(tmp_path: Path):
+    port = free_port()
+    cfg = tmp_path / "cell.toml"
+    robot = ('\n[robot]\nsource = "zenoh"\nreaction_time_s = 0.1\nstopping_time_s = 0.1\n'
+             'stopping_distance_m = 0.05\nstaleness_ms = 150\n')  # fmt: skip
+    cfg.write_text(CONFIG.read_text() + robot + f'\n[zenoh]\nlisten = ["tcp/127.0.0.1:{port}"]\n')
+    d = Daemon(tmp_path, config=cfg)
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    session = zenoh.open(conf)
+
+    def put_robot(y: float) -> None:
+        state = {"t": time.time(), "points": [[0.0, y, 0.0], [0.0, y, 2.0]], "radii": [0.1],
+                 "speed": 0.5}  # fmt: skip
+        session.put("skelfuse/sim/robot/state", json.dumps(state))
+
+    try:
+        marks = {}
+        for phase, y in (("far", -3.0), ("near", 0.9), ("gone", None)):
+            marks[phase] = len(d.telegrams)
+            end = time.monotonic() + 3.0
+            while time.monotonic() < end:
+                if y is not None:
+                    put_robot(y)
+                d.pump(0.05)
+    finally:
+        code, _ = d.stop()
+        session.close()
+    assert code == 0
+    far = d.telegrams[marks["far"] : marks["near"]]
+    near = d.telegrams[marks["near"] + 10 : marks["gone"]]
+    gone = d.telegrams[marks["gone"] + 10 : -1]
+    clear = [t for t in far if t.state is SafetyState.CLEAR]
+    assert clear, "a robot 3 m behind the table is far enough"
+    assert all(t.required_separation_mm < 0xFFFF for t in clear)
+    assert all(t.min_separation_mm > t.required_separation_mm for t in clear)
+    stops = [t for t in near if t.state is SafetyState.STOP]
+    assert stops, "a robot column in front of the person is under S_p"
+    assert all(t.min_separation_mm < t.required_separation_mm for t in stops)
+    assert gone
+    assert all(t.state is SafetyState.UNKNOWN for t in gone)  # robot state stale
+    assert StatusBit.FAIL_SAFE in gone[-1].status
