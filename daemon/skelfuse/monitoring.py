@@ -32,6 +32,10 @@ class _Camera:
     arrivals: deque[tuple[float, float]] = field(default_factory=deque)
     """(arrival, capture-to-arrival latency) of the frames in the window."""
     frames: int = 0
+    depth_valid: float | None = None
+    """Of the newest frame (None: unknown)."""
+    persons: int | None = None
+    """People the tracker found in the newest frame (None: unknown)."""
     last_joints: bytes = b""
     same_since: float = np.inf
     """Capture time its current seen joints first came (inf: nobody seen)."""
@@ -41,9 +45,11 @@ class CameraMonitor:
     """Tracks every configured camera; the fusion loop feeds it, status reads it."""
 
     def __init__(
-        self, names: list[str], staleness_s: float, window_s: float = 2.0, frozen_s: float = 0.5
-    ) -> None:
+        self, names: list[str], staleness_s: float, window_s: float = 2.0, frozen_s: float = 0.5,
+        min_depth_valid: float = 0.2,
+    ) -> None:  # fmt: skip
         self.staleness_s = staleness_s
+        self.min_depth_valid = min_depth_valid
         self.frozen_s = frozen_s
         self.window_s = window_s
         self._cams = {n: _Camera() for n in names}
@@ -55,8 +61,18 @@ class CameraMonitor:
         return list(self._cams)
 
     def frozen(self) -> list[str]:
-        """Cameras whose seen joints have not changed for ``frozen_s``."""
-        return [n for n, c in self._cams.items() if c.last_t - c.same_since >= self.frozen_s]
+        """Cameras that stream but cannot see: their seen joints have not changed for
+        ``frozen_s``, or their newest depth image is mostly empty (covered, blinded)."""
+        return [
+            n for n, c in self._cams.items()
+            if c.last_t - c.same_since >= self.frozen_s
+            or (c.depth_valid is not None and c.depth_valid < self.min_depth_valid)
+        ]  # fmt: skip
+
+    def crowded(self, now: float) -> list[str]:
+        """Fresh cameras whose newest frame shows more than one person."""
+        return [n for n, c in self._cams.items()
+                if (c.persons or 0) > 1 and 0.0 <= now - c.last_t < self.staleness_s]  # fmt: skip
 
     def last_t(self, unusable: dict[str, str] | None = None) -> dict[str, float]:
         """Newest capture time per camera; -inf (never fresh) for the ``unusable`` ones and
@@ -65,10 +81,12 @@ class CameraMonitor:
         return {n: -np.inf if n in bad else c.last_t for n, c in self._cams.items()}
 
     def frame(
-        self, camera: str, t: float, arrived_wall: float, joints: np.ndarray | None = None
-    ) -> None:
+        self, camera: str, t: float, arrived_wall: float, joints: np.ndarray | None = None,
+        depth_valid: float | None = None, persons: int | None = None,
+    ) -> None:  # fmt: skip
         """One frame of ``camera`` captured at ``t`` reached the loop at ``arrived_wall``."""
         c = self._cams[camera]
+        c.depth_valid, c.persons = depth_valid, persons
         c.last_t = max(c.last_t, t)
         c.frames += 1
         c.arrivals.append((arrived_wall, arrived_wall - t))

@@ -35,6 +35,11 @@ class Observation:
     """Sec. 2.6: largest depth step (m) along the hip and hip-shoulder lines; None = unknown."""
     confidence: F64 | None = None
     """``(J,)`` tracker confidence 0..1 per joint, NaN where not given; None = not given."""
+    depth_valid: float | None = None
+    """Share 0..1 of the frame's depth pixels with a depth (a covered or blinded camera has
+    few); None = unknown."""
+    persons: int | None = None
+    """People the tracker found in the frame (the joints are of one of them); None = unknown."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -122,12 +127,22 @@ def parse_observation(
             if not _number(value) or not 0.0 <= value <= 1.0:
                 raise bad(f"confidence.{name}", "a number in [0, 1]", value)
             confidence[joint] = value
+    depth_valid = obj.get("depth_valid")
+    if depth_valid is not None and (not _number(depth_valid) or not 0.0 <= depth_valid <= 1.0):
+        raise bad("depth_valid", "a share in [0, 1] or absent", depth_valid)
+    persons = obj.get("persons")
+    if persons is not None and (
+        not isinstance(persons, int) or isinstance(persons, bool) or persons < 0
+    ):
+        raise bad("persons", "a count of people >= 0 or absent", persons)
     return Observation(
         t=float(t),
         camera=cam,
         joints=joints,
         depth_step=None if depth_step is None else float(depth_step),
         confidence=confidence,
+        depth_valid=None if depth_valid is None else float(depth_valid),
+        persons=persons,
     )
 
 
@@ -152,6 +167,10 @@ def observation_to_json(obs: Observation) -> str:
         obj["confidence"] = {
             j.key: float(obs.confidence[j]) for j in Joint if np.isfinite(obs.confidence[j])
         }
+    if obs.depth_valid is not None:
+        obj["depth_valid"] = obs.depth_valid
+    if obs.persons is not None:
+        obj["persons"] = obs.persons
     return json.dumps(obj, separators=(",", ":"))
 
 

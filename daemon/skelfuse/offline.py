@@ -22,6 +22,7 @@ from skelfuse.config import CellConfig
 from skelfuse.errors import InputError
 from skelfuse.fusion.fuser import Fuser
 from skelfuse.fusion.params import Mode, preset
+from skelfuse.monitoring import CameraMonitor
 from skelfuse.observation import FusedFrame, Observation, fused_to_dict, read_observations
 from skelfuse.safety.judge import SafetyJudge, fastest_joint_speed, gather_facts
 from skelfuse.safety.robot import static_robot
@@ -77,7 +78,8 @@ class _OfflineZones:
     def __init__(self, cfg: CellConfig, fuser: Fuser) -> None:
         self.cfg, self.fuser = cfg, fuser
         self.judge_ = SafetyJudge(cfg.safety)
-        self.last_t = {c.name: -math.inf for c in cfg.cameras}
+        self.monitor = CameraMonitor([c.name for c in cfg.cameras], cfg.fusion.staleness_s,
+                                     min_depth_valid=cfg.safety.min_depth_valid)  # fmt: skip
         self.frame: FusedFrame | None = None
         self.prev: tuple[float, Any] | None = None
         self.speed = 0.0
@@ -88,8 +90,9 @@ class _OfflineZones:
     def _zones(self, now: float) -> dict[str, Any]:
         robot = self.cfg.safety.robot
         state = static_robot(robot, now) if robot.source == "static" else None
-        facts = gather_facts(now, self.fuser, self.frame, self.last_t,
-                             self.cfg.fusion.staleness_s, state, self.speed)  # fmt: skip
+        facts = gather_facts(now, self.fuser, self.frame, self.monitor.last_t(),
+                             self.cfg.fusion.staleness_s, state, self.speed,
+                             crowded=self.monitor.crowded(now))  # fmt: skip
         body = {"seq": self.seq, "t": round(now, 6), **self.judge_.judge(facts).to_dict()}
         self.seq += 1
         self.last_out = now
@@ -103,7 +106,7 @@ class _OfflineZones:
 
     def judge(self, obs: Observation, frame: FusedFrame) -> dict[str, Any]:
         self.frame = frame
-        self.last_t[obs.camera] = max(self.last_t[obs.camera], obs.t)
+        self.monitor.frame(obs.camera, obs.t, obs.t, obs.joints, obs.depth_valid, obs.persons)
         if frame.valid:
             self.speed = fastest_joint_speed(self.prev, frame.t, frame.joints)
             self.prev = (frame.t, frame.joints)

@@ -121,7 +121,7 @@ class Daemon:
         self.source: CompositeSource = open_sources(cfg, self._wakeup, speed, wall, stall,
                                                     self.session)  # fmt: skip
         self.fuser = Fuser(cfg.camera_models(), cfg.fusion)
-        self.monitor = CameraMonitor([c.name for c in cfg.cameras], cfg.fusion.staleness_s)
+        self.monitor = self._monitor(cfg)
         self.serial = SerialLink(cfg.serial.port, cfg.serial.baudrate, clock)
         self.notifier = Notifier()
         self._record: IO[str] | None = record.open("w") if record is not None else None
@@ -147,6 +147,11 @@ class Daemon:
         """Called with (arrival, monotonic time the Zenoh put returned) (the latency bench)."""
         self._frames_at_status = 0
         self._started = clock()
+
+    @staticmethod
+    def _monitor(cfg: CellConfig) -> CameraMonitor:
+        return CameraMonitor([c.name for c in cfg.cameras], cfg.fusion.staleness_s,
+                             min_depth_valid=cfg.safety.min_depth_valid)  # fmt: skip
 
     # --- parts that a reload may replace ----------------------------------------------------
     def _open_zenoh(self, cfg: CellConfig | None = None) -> None:
@@ -282,7 +287,7 @@ class Daemon:
                 return False
             self.source = source
             self.fuser = Fuser(new.camera_models(), new.fusion)
-            self.monitor = CameraMonitor([c.name for c in new.cameras], new.fusion.staleness_s)
+            self.monitor = self._monitor(new)
             self._frame = None
             self._camera_states = {}
             self.source.start()
@@ -315,7 +320,7 @@ class Daemon:
             now, self.fuser, self._frame, self.monitor.last_t(self.source.link_states()),
             self.cfg.fusion.staleness_s,
             static_robot(robot, now) if robot.source == "static" else self._robot,
-            self._human_speed, err,
+            self._human_speed, err, self.monitor.crowded(now),
         )  # fmt: skip
         self._verdict = (facts.assessment, self.judge.judge(facts))
         return self._verdict
@@ -416,7 +421,8 @@ class Daemon:
                 self._human_speed = fastest_joint_speed(self._prev_fused, f.t, f.joints)
                 self._prev_fused = (f.t, f.joints)
             arrived_wall = self._wall() - (time.monotonic() - arrived)
-            self.monitor.frame(obs.camera, obs.t, arrived_wall, obs.joints)
+            self.monitor.frame(obs.camera, obs.t, arrived_wall, obs.joints, obs.depth_valid,
+                               obs.persons)  # fmt: skip
             if self._record is not None:
                 self._record.write(observation_to_json(obs) + "\n")
             verdict = self._judge()

@@ -74,6 +74,8 @@ def test_a_device_message_group_becomes_an_observation():
     assert obs.confidence[Joint.RIGHT_ELBOW] < 0.01 < 0.99 < obs.confidence[Joint.LEFT_WRIST]
     assert np.isfinite(obs.joints[Joint.PELVIS]).all()  # derived from the lifted hips
     assert obs.depth_step == pytest.approx(0.0)  # a flat wall: no step
+    assert obs.depth_valid == 1.0  # every pixel has a depth
+    assert obs.persons == 1
 
 
 def test_nobody_found_is_an_observation_with_every_joint_unseen():

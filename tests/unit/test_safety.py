@@ -266,9 +266,14 @@ def test_doubt_makes_every_zone_unknown():
     r = judge.judge(FrameFacts(2.0, _ok(), j, views={"a": j, "b": other}))
     assert r.state is S.UNKNOWN
     assert "cameras a and b disagree" in r.reason
-    # nobody in view and nobody lost: clear (after the hold)
-    judge.judge(FrameFacts(3.0, _ok(), None, views={"a": np.full((N_JOINTS, 3), np.nan)}))
-    r = judge.judge(FrameFacts(3.6, _ok(), None, views={}))
+    # the person we could not place is gone from view: they may be anywhere, so every zone
+    # waits for them to be seen again
+    r = judge.judge(FrameFacts(3.0, _ok(), None, views={"a": np.full((N_JOINTS, 3), np.nan)}))
+    assert r.state is S.UNKNOWN
+    assert "person lost from view in or near cell, aisle" in r.reason
+    # seen again, placed, far from every zone: clear after the hold
+    judge.judge(FrameFacts(3.1, _ok(), j, views={"a": j}))
+    r = judge.judge(FrameFacts(3.7, _ok(), j, views={"a": j}))
     assert r.state is S.CLEAR
 
 
@@ -416,3 +421,32 @@ def test_frozen_frames_make_a_camera_stale():
     for k in range(40):
         m.frame("b", 200.0 + k / 30, 200.0, np.full((N_JOINTS, 3), np.nan))
     assert "b" not in m.frozen()
+
+
+def test_a_blind_camera_counts_as_stale():
+    from skelfuse.monitoring import CameraMonitor
+
+    m = CameraMonitor(["a", "b"], staleness_s=0.1, min_depth_valid=0.2)
+    rng = np.random.default_rng(1)
+    m.frame("a", 10.0, 10.02, rng.normal(size=(N_JOINTS, 3)), depth_valid=0.05)  # covered
+    m.frame("b", 10.0, 10.02, rng.normal(size=(N_JOINTS, 3)), depth_valid=0.9)
+    assert m.states(10.05) == {"a": "stale", "b": "streaming"}
+    assert m.last_t()["a"] == -np.inf
+    m.frame("a", 10.03, 10.05, rng.normal(size=(N_JOINTS, 3)), depth_valid=0.7)  # uncovered
+    assert m.states(10.06)["a"] == "streaming"
+
+
+def test_more_than_one_person_seen_is_unknown():
+    from skelfuse.monitoring import CameraMonitor
+
+    m = CameraMonitor(["a", "b"], staleness_s=0.1)
+    j = _joints(at=(5.0, 5.0))
+    m.frame("a", 1.0, 1.0, j, persons=2)
+    m.frame("b", 1.0, 1.0, j, persons=1)
+    assert m.crowded(1.05) == ["a"]
+    assert m.crowded(1.5) == []  # no longer fresh
+    judge = SafetyJudge(_cfg())
+    r = judge.judge(FrameFacts(1.05, _ok(), j, views={"a": j, "b": j}, crowded=["a"]))
+    assert r.state is S.UNKNOWN
+    assert r.fail_safe
+    assert "more than one person seen by a" in r.reason

@@ -91,6 +91,8 @@ class FrameFacts:
     robot: RobotState | None = None
     human_speed_m_s: float = 0.0
     """Measured speed of the person (fastest joint), m/s."""
+    crowded: list[str] = field(default_factory=list)
+    """Fresh cameras that see more than one person."""
 
 
 def gather_facts(
@@ -102,6 +104,7 @@ def gather_facts(
     robot: RobotState | None = None,
     human_speed_m_s: float = 0.0,
     internal_error: str | None = None,
+    crowded: list[str] | None = None,
 ) -> FrameFacts:
     """The facts of one instant, the same way in the daemon and offline: ``camera_last_t``
     has -inf for cameras the source cannot vouch for."""
@@ -116,7 +119,8 @@ def gather_facts(
     views = {n: v for n, v in fuser.camera_views(now - staleness_s).items() if n in usable}
     joints = frame.joints if frame is not None and valid else None
     extrapolated = sum(s == EXTRAPOLATED for s in frame.sources) if frame and valid else 0
-    return FrameFacts(now, a, joints, extrapolated, views, robot, human_speed_m_s)
+    return FrameFacts(now, a, joints, extrapolated, views, robot, human_speed_m_s,
+                      list(crowded or []))  # fmt: skip
 
 
 class SafetyJudge:
@@ -157,6 +161,9 @@ class SafetyJudge:
         a = f.assessment
         if a.state is SafetyState.UNKNOWN:
             return a.reason
+        if f.crowded:
+            return (f"more than one person seen by {', '.join(f.crowded)} "
+                    "(multi-person fusion does not exist yet)")  # fmt: skip
         seen = [v for v in f.views.values() if np.isfinite(v).any()]
         if f.joints is None and seen:
             return "a person is in view whom fusion cannot place yet"

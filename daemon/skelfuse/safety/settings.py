@@ -21,7 +21,7 @@ _SHAPE_KEYS = {
 }
 _ZONE_KEYS = {"name", "set", "level", "shape", "restart_interlock"}
 _SAFETY_KEYS = {"zone_set", "hold_ms", "warning_margin_m", "reset_secret_file",
-                "disagreement_m", "body"}  # fmt: skip
+                "disagreement_m", "body", "min_depth_valid"}  # fmt: skip
 _BODY_KEYS = {f.name for f in fields(BodyModel)}
 
 
@@ -83,6 +83,8 @@ class SafetyConfig:
     (two people, or a moved camera): UNKNOWN."""
     body: BodyModel = field(default_factory=BodyModel)
     robot: RobotConfig = field(default_factory=RobotConfig)
+    min_depth_valid: float = 0.2
+    """A camera whose depth image has a smaller share of valid pixels is blind (stale)."""
 
     def sets(self) -> list[str]:
         """Zone set names in config order."""
@@ -233,6 +235,8 @@ def parse_safety(data: dict[str, Any], p: Problems, base: Path | None) -> Safety
                       "a margin 0..10 m")  # fmt: skip
     disagree = p.number("safety.disagreement_m", t.get("disagreement_m"), 0.5, 0.05, 10.0,
                         "a distance 0.05..10 m")  # fmt: skip
+    depth_valid = p.number("safety.min_depth_valid", t.get("min_depth_valid"), 0.2, 0.0, 1.0,
+                           "a share 0..1")  # fmt: skip
     secret: Path | None = None
     if "reset_secret_file" in t:
         raw = t["reset_secret_file"]
@@ -251,4 +255,4 @@ def parse_safety(data: dict[str, Any], p: Problems, base: Path | None) -> Safety
     robot = _robot(p, data.get("robot", {}))
     return SafetyConfig(tuple(zones), str(zone_set) if isinstance(zone_set, str) else "",
                         hold / 1000.0, margin, secret, disagree, BodyModel(**body_vals),
-                        robot)  # fmt: skip
+                        robot, depth_valid)  # fmt: skip

@@ -150,7 +150,9 @@ def observation_from_group(
         None if found is None else found[0], None if found is None else found[1],
         depth_mm, intrinsics, params, min_visibility,
     )  # fmt: skip
-    return Observation(t, camera, joints, step, confidence)
+    depth_valid = float(np.count_nonzero(depth_mm)) / depth_mm.size  # 0 = no depth there
+    persons = None if nn is None else int(found is not None)  # one pose per frame on-camera
+    return Observation(t, camera, joints, step, confidence, depth_valid, persons)
 
 
 def _group_get(group: Any, name: str) -> Any:
