@@ -41,6 +41,7 @@ bench: setup
 	$(BIN)/skelfuse bench accuracy --out bench-results
 	$(BIN)/skelfuse bench speed --out bench-results
 	$(BIN)/skelfuse bench latency --out bench-results
+	$(BIN)/skelfuse bench safety --out bench-results
 
 install:
 	DESTDIR=$(DESTDIR) bash deploy/install.sh
