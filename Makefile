@@ -12,9 +12,11 @@ export DEPTHAI_TELEMETRY := 0
 export ORT_DISABLE_TELEMETRY := 1
 export MPLBACKEND := Agg
 
-.PHONY: setup run test check bench clean install uninstall
+.PHONY: setup run test check bench clean install uninstall models
 
-setup: $(STAMP)
+MODELS_BUILT := models/build/check.json
+
+setup: $(STAMP) $(MODELS_BUILT)
 
 $(STAMP): pyproject.toml
 	@if [ -n "$(APT_PACKAGES)" ] && [ "$$(id -u)" = 0 ]; then \
@@ -23,8 +25,15 @@ $(STAMP): pyproject.toml
 	fi
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[dev]'
+	$(BIN)/pip install -q -e '.[dev,models]'
 	touch $(STAMP)
+
+# The BlazePose ONNX files (models/manifest.toml): built when missing, then cached.
+$(MODELS_BUILT): $(STAMP) models/manifest.toml daemon/skelfuse/pose/convert.py
+	$(BIN)/skelfuse build-models
+
+models: $(STAMP)
+	$(BIN)/skelfuse build-models
 
 run: setup
 	$(BIN)/skelfuse run --config config/skelfuse.toml
@@ -50,4 +59,4 @@ uninstall:
 	DESTDIR=$(DESTDIR) bash deploy/uninstall.sh
 
 clean:
-	rm -rf $(VENV) bench-results build *.egg-info daemon/*.egg-info
+	rm -rf $(VENV) bench-results build *.egg-info daemon/*.egg-info models/build

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from skelfuse import __version__
-from skelfuse.errors import FatalError
+from skelfuse.errors import FatalError, SkelfuseError
 
 EXIT_OK, EXIT_INTERNAL, EXIT_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 
@@ -115,6 +115,13 @@ def _stalls(items: list[str] | None) -> dict[str, float]:
         except ValueError:
             raise FatalError(f"--sim-stall: expected CAMERA:SECONDS, got {item!r}") from None
     return stall
+
+
+def _cmd_build_models(a: argparse.Namespace) -> int:
+    from skelfuse.pose.build import build
+
+    build(a.out, a.photos or None)
+    return EXIT_OK
 
 
 def _cmd_run(a: argparse.Namespace) -> int:
@@ -224,6 +231,11 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--seed", type=int, default=0)
     b.set_defaults(func=_cmd_bench)
 
+    bm = sub.add_parser("build-models", help="build the BlazePose ONNX files (make models)")
+    bm.add_argument("--out", type=Path, help="folder for the ONNX files (default models/build)")
+    bm.add_argument("--photos", type=Path, nargs="*", help="real photos for the TFLite check")
+    bm.set_defaults(func=_cmd_build_models)
+
     w = sub.add_parser("watch", help="show a cell's Zenoh messages live with their rates")
     w.add_argument("--config", type=Path, default=Path("config/skelfuse.toml"))
     w.add_argument("--seconds", type=float, default=0.0, help="stop after this long (0 = never)")
@@ -251,6 +263,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except FatalError as e:
         print(f"skelfuse: error: {e}", file=sys.stderr)
         return EXIT_INPUT
+    except SkelfuseError as e:  # a step of long work failed (a model build): exit 1
+        print(f"skelfuse: error: {e}", file=sys.stderr)
+        return EXIT_INTERNAL
     except KeyboardInterrupt:
         return EXIT_INTERRUPTED
     except BrokenPipeError:
