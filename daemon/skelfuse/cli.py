@@ -124,6 +124,17 @@ def _cmd_build_models(a: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_pose(a: argparse.Namespace) -> int:
+    from skelfuse.pose.build import MODELS
+    from skelfuse.pose.images import run
+
+    models = a.models or MODELS / "build"
+    try:
+        return run(a.images, models, a.json, a.draw)
+    except FileNotFoundError as e:
+        raise FatalError(str(e)) from None
+
+
 def _cmd_run(a: argparse.Namespace) -> int:
     from skelfuse.config import load_config
     from skelfuse.service import run_daemon
@@ -230,6 +241,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     b.add_argument("--seed", type=int, default=0)
     b.set_defaults(func=_cmd_bench)
+
+    ps = sub.add_parser("pose", help="find the person in image files (BlazePose, onnxruntime)")
+    ps.add_argument("images", type=Path, nargs="+")
+    ps.add_argument("--json", action="store_true", help="one JSON line per image on stdout")
+    ps.add_argument("--draw", type=Path, metavar="OUT.png", help="write the skeleton over it")
+    ps.add_argument("--models", type=Path, help="folder of the ONNX files (default models/build)")
+    ps.set_defaults(func=_cmd_pose)
 
     bm = sub.add_parser("build-models", help="build the BlazePose ONNX files (make models)")
     bm.add_argument("--out", type=Path, help="folder for the ONNX files (default models/build)")

@@ -1,0 +1,210 @@
+"""BlazePose on the host: detector -> rotated region -> landmark network, with tracking.
+
+The detector (224 x 224, letterboxed) finds a person and two keypoints: the hip centre and
+a point that sets the body's size and rotation. The landmark network runs on a square
+crop centred on the hip centre, 2.5 times their distance wide, turned so the body stands
+upright (90 deg - atan2(-dy, dx)), and gives 33 landmarks (+ 6 helpers) in crop pixels,
+their visibility and presence, a pose presence and 39 metric "world" landmarks. As in
+MediaPipe, the next frame's crop comes from the current landmarks (helpers 33 and 34
+play the detector's two keypoints), and the detector runs again only when the pose
+presence drops under 0.5.
+
+onnxruntime sessions use explicit thread counts and no spinning: two sessions spinning
+against each other on 2 cores cost 4x (``../shared/ENVIRONMENT.md``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+F32 = NDArray[np.float32]
+F64 = NDArray[np.float64]
+
+DETECTOR_SIZE = 224
+LANDMARK_SIZE = 256
+MIN_DETECTION_SCORE = 0.5
+MIN_PRESENCE = 0.5
+ROI_SCALE = 1.25
+"""The crop's half side is this times the keypoints' distance (side 2.5 x distance)."""
+
+BLAZEPOSE_NAMES = (
+    "nose", "left_eye_inner", "left_eye", "left_eye_outer", "right_eye_inner", "right_eye",
+    "right_eye_outer", "left_ear", "right_ear", "mouth_left", "mouth_right",
+    "left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_wrist",
+    "right_wrist", "left_pinky", "right_pinky", "left_index", "right_index", "left_thumb",
+    "right_thumb", "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle",
+    "right_ankle", "left_heel", "right_heel", "left_foot_index", "right_foot_index",
+)  # fmt: skip
+"""The 33 landmarks in MediaPipe's order and spelling."""
+
+
+def _sigmoid(x: F64) -> F64:
+    out: F64 = 1.0 / (1.0 + np.exp(-np.clip(x, -80.0, 80.0)))
+    return out
+
+
+def anchors() -> F64:
+    """The detector's 2254 anchor centres ``(N, 2)`` in [0, 1]: strides 8, 16, 32 with 2, 2
+    and 6 anchors per cell (fixed size 1)."""
+    out = []
+    for stride, per_cell in ((8, 2), (16, 2), (32, 6)):
+        n = DETECTOR_SIZE // stride
+        ys, xs = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+        centres = np.stack([(xs + 0.5) / n, (ys + 0.5) / n], axis=-1).reshape(-1, 1, 2)
+        out.append(np.repeat(centres, per_cell, axis=1).reshape(-1, 2))
+    return np.concatenate(out)
+
+
+@dataclass(frozen=True, slots=True)
+class Region:
+    """A rotated square of the image: centre (px), side (px), rotation (rad)."""
+
+    cx: float
+    cy: float
+    side: float
+    rotation: float
+
+    @staticmethod
+    def from_keypoints(hip: F64, scale_point: F64) -> Region:
+        dx, dy = scale_point[0] - hip[0], scale_point[1] - hip[1]
+        rotation = math.pi / 2 - math.atan2(-dy, dx)
+        side = 2.0 * ROI_SCALE * math.hypot(dx, dy)
+        return Region(float(hip[0]), float(hip[1]), side, rotation)
+
+    def to_image(self, uv: F64, size: int) -> F64:
+        """Crop pixels ``(N, 2)`` of a ``size`` square -> image pixels."""
+        c, s = math.cos(self.rotation), math.sin(self.rotation)
+        local = (uv / size - 0.5) * self.side
+        x = self.cx + c * local[:, 0] - s * local[:, 1]
+        y = self.cy + s * local[:, 0] + c * local[:, 1]
+        out: F64 = np.stack([x, y], axis=1)
+        return out
+
+
+def warp(image: NDArray[np.uint8], region: Region, size: int) -> F32:
+    """The region of an RGB image as a ``size`` square, RGB in [0, 1] (bilinear, zeros
+    outside the image)."""
+    v, u = np.meshgrid(np.arange(size) + 0.5, np.arange(size) + 0.5, indexing="ij")
+    pts = region.to_image(np.stack([u.ravel(), v.ravel()], axis=1), size) - 0.5
+    h, w = image.shape[:2]
+    x0, y0 = np.floor(pts[:, 0]).astype(np.int64), np.floor(pts[:, 1]).astype(np.int64)
+    fx, fy = (pts[:, 0] - x0)[:, None], (pts[:, 1] - y0)[:, None]
+    img = image.astype(np.float32) / 255.0
+    out = np.zeros((pts.shape[0], 3), np.float32)
+    for dx, dy, wgt in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)),
+                        (0, 1, (1 - fx) * fy), (1, 1, fx * fy)):  # fmt: skip
+        xi, yi = x0 + dx, y0 + dy
+        ok = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
+        out[ok] += (wgt[ok] * img[yi[ok], xi[ok]]).astype(np.float32)
+    result: F32 = out.reshape(size, size, 3)
+    return result
+
+
+def letterbox(image: NDArray[np.uint8], size: int) -> tuple[F32, float, float, float]:
+    """The whole image scaled into a ``size`` square (padded), RGB in [-1, 1], and the
+    scale and offsets that map square pixels back to the image."""
+    h, w = image.shape[:2]
+    side = max(h, w)
+    region = Region(w / 2.0, h / 2.0, float(side), 0.0)
+    square = warp(image, region, size) * 2.0 - 1.0
+    return square, side / size, w / 2.0 - side / 2.0, h / 2.0 - side / 2.0
+
+
+@dataclass(frozen=True, slots=True)
+class Pose:
+    """One person in one image."""
+
+    presence: float
+    keypoints: F64
+    """``(33, 3)``: x, y in image pixels, visibility 0..1."""
+    world: F64
+    """``(33, 3)``: metres, hip-centred, x right, y down, z towards the camera's far side."""
+    region: Region
+    from_detector: bool
+
+
+def _session(path: Path, threads: int):  # type: ignore[no-untyped-def]
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = threads
+    so.inter_op_num_threads = 1
+    so.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+
+
+@dataclass
+class BlazePose:
+    """Detector + landmark network with MediaPipe-style tracking (one person)."""
+
+    models: Path
+    threads: int = 1
+    region: Region | None = None
+    """The tracked region for the next frame (None: run the detector)."""
+    detector_runs: int = 0
+    frames: int = 0
+    _anchors: F64 = field(default_factory=anchors)
+
+    def __post_init__(self) -> None:
+        for f in ("pose_detection.onnx", "pose_landmark_full.onnx"):
+            if not (self.models / f).is_file():
+                raise FileNotFoundError(f"{self.models / f}: missing; run `make models`")
+        self._det = _session(self.models / "pose_detection.onnx", self.threads)
+        self._lm = _session(self.models / "pose_landmark_full.onnx", self.threads)
+
+    def reset(self) -> None:
+        self.region = None
+
+    def detect(self, image: NDArray[np.uint8]) -> Region | None:
+        """The detector on the whole image: the best person's region, or None."""
+        square, scale, ox, oy = letterbox(image, DETECTOR_SIZE)
+        raw, logits = self._det.run(None, {self._det.get_inputs()[0].name: square[None]})
+        self.detector_runs += 1
+        scores = _sigmoid(logits[0, :, 0].astype(np.float64))
+        best = int(np.argmax(scores))
+        if scores[best] < MIN_DETECTION_SCORE:
+            return None
+        a = self._anchors[best] * DETECTOR_SIZE
+        kp = raw[0, best, 4:8].astype(np.float64).reshape(2, 2) + a  # square pixels
+        kp_img = kp * scale + np.array([ox, oy])
+        return Region.from_keypoints(kp_img[0], kp_img[1])
+
+    def landmarks(self, image: NDArray[np.uint8], region: Region) -> tuple[float, F64, F64, F64]:
+        """The landmark network on a region: presence, ``(39, 5)`` raw in image pixels,
+        world ``(39, 3)``, and the helper points 33 and 34 in image pixels."""
+        crop = warp(image, region, LANDMARK_SIZE)
+        outs = self._lm.run(None, {self._lm.get_inputs()[0].name: crop[None]})
+        named = dict(zip([o.name for o in self._lm.get_outputs()], outs, strict=True))
+        raw = named["Identity"].reshape(39, 5).astype(np.float64)
+        presence = float(np.asarray(named["Identity_1"]).ravel()[0])
+        world = named["Identity_4"].reshape(39, 3).astype(np.float64)
+        px = raw.copy()
+        px[:, :2] = region.to_image(raw[:, :2], LANDMARK_SIZE)
+        return presence, px, world, px[33:35, :2]
+
+    def __call__(self, image: NDArray[np.uint8]) -> Pose | None:
+        """The person in an RGB ``(H, W, 3)`` uint8 frame, or None; tracks across calls."""
+        self.frames += 1
+        from_detector = self.region is None
+        region = self.region if self.region is not None else self.detect(image)
+        if region is None:
+            return None
+        presence, px, world, helpers = self.landmarks(image, region)
+        if presence < MIN_PRESENCE and not from_detector:
+            region = self.detect(image)  # tracking lost: find the person again
+            from_detector = True
+            if region is None:
+                self.region = None
+                return None
+            presence, px, world, helpers = self.landmarks(image, region)
+        if presence < MIN_PRESENCE:
+            self.region = None
+            return None
+        self.region = Region.from_keypoints(helpers[0], helpers[1])
+        keypoints = np.concatenate([px[:33, :2], _sigmoid(px[:33, 3:4])], axis=1)
+        return Pose(presence, keypoints, world[:33], region, from_detector)
