@@ -77,6 +77,11 @@ def _cmd_bench(a: argparse.Namespace) -> int:
             for r in per.values()
         )
         return EXIT_OK if ok or a.quick else EXIT_INTERNAL
+    if a.which == "pose":
+        from skelfuse.bench import pose
+
+        pose.run(a.out, quick=a.quick)
+        return EXIT_OK
     if a.which == "safety":
         from skelfuse.bench import safety
 
@@ -217,7 +222,7 @@ def build_parser() -> argparse.ArgumentParser:
     k.set_defaults(func=_cmd_calibrate)
 
     b = sub.add_parser("bench", help="benchmarks: accuracy (simulated tasks), speed, latency")
-    b.add_argument("which", choices=["accuracy", "speed", "latency", "safety"])
+    b.add_argument("which", choices=["accuracy", "speed", "latency", "safety", "pose"])
     b.add_argument("--frames", type=int, help="latency: observations to time (10,000); "
                    "safety: fused frames at least (100,000)")  # fmt: skip
     b.add_argument("--out", type=Path, default=Path("bench-results"), help="folder for JSON/PNG")

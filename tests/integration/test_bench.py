@@ -64,3 +64,22 @@ def test_safety_quick_has_no_false_clear_and_stops_within_a_frame(tmp_path: Path
     assert summary["walk_past"]["false_stop"] == 0
     png = (tmp_path / "safety.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_pose_quick_reports_latency_tracking_and_two_cameras(tmp_path: Path):
+    video = Path(__file__).resolve().parents[3] / "shared" / "data" / "video" / "person.avi"
+    if not video.is_file():
+        import pytest
+
+        pytest.skip(f"the real video is not present at {video}")
+    r = bench("pose", "--quick", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    assert "[pose] 4/4" in r.stderr  # progress
+    data = json.loads((tmp_path / "pose.json").read_text())
+    assert data["tracked"]["n"] >= 100
+    assert data["detector_plus_landmark"]["median_ms"] > 0
+    assert data["detector_share_when_tracking"] < 0.5  # tracking holds: the detector is rare
+    for key in ("two_cameras_detector_at_once", "two_cameras_staggered"):
+        assert len(data[key]["per_camera"]) == 2
+        assert min(data[key]["detector_runs"]) >= 1
+    assert data["peak_resident_memory_mb"] > 50

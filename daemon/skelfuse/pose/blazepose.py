@@ -88,20 +88,17 @@ class Region:
 
 def warp(image: NDArray[np.uint8], region: Region, size: int) -> F32:
     """The region of an RGB image as a ``size`` square, RGB in [0, 1] (bilinear, zeros
-    outside the image)."""
-    v, u = np.meshgrid(np.arange(size) + 0.5, np.arange(size) + 0.5, indexing="ij")
-    pts = region.to_image(np.stack([u.ravel(), v.ravel()], axis=1), size) - 0.5
-    h, w = image.shape[:2]
-    x0, y0 = np.floor(pts[:, 0]).astype(np.int64), np.floor(pts[:, 1]).astype(np.int64)
-    fx, fy = (pts[:, 0] - x0)[:, None], (pts[:, 1] - y0)[:, None]
-    img = image.astype(np.float32) / 255.0
-    out = np.zeros((pts.shape[0], 3), np.float32)
-    for dx, dy, wgt in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)),
-                        (0, 1, (1 - fx) * fy), (1, 1, fx * fy)):  # fmt: skip
-        xi, yi = x0 + dx, y0 + dy
-        ok = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
-        out[ok] += (wgt[ok] * img[yi[ok], xi[ok]]).astype(np.float32)
-    result: F32 = out.reshape(size, size, 3)
+    outside the image). Pixel centres at +0.5, as :meth:`Region.to_image` has them."""
+    import cv2
+
+    c, s = math.cos(region.rotation), math.sin(region.rotation)
+    k = region.side / size
+    A = np.array([[k * c, -k * s], [k * s, k * c]])
+    b = np.array([region.cx, region.cy]) - 0.5 + A @ np.full(2, 0.5 - size / 2.0)
+    M = np.hstack([A, b[:, None]])
+    out = cv2.warpAffine(image, M, (size, size), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                         borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0))  # fmt: skip
+    result: F32 = out.astype(np.float32) * np.float32(1.0 / 255.0)
     return result
 
 
