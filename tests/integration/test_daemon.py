@@ -122,13 +122,20 @@ def test_zenoh_skeletons_validate_have_no_gap_and_replay_exactly(tmp_path: Path)
     conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
     got: list[tuple[str, str, str]] = []
     with zenoh.open(conf) as session:
-        sub = session.declare_subscriber(
-            "skelfuse/sim/**",
-            lambda s: got.append((str(s.key_expr), str(s.encoding), s.payload.to_string())),
-        )
-        d.pump(7.0)
+        # A channel, not a Python callback: Zenoh's receive thread never waits for the GIL
+        # (on a busy machine a slow callback backs up the link and the publisher drops).
+        sub = session.declare_subscriber("skelfuse/sim/**", zenoh.handlers.FifoChannel(200_000))
+
+        def drain() -> None:
+            while (s := sub.try_recv()) is not None:
+                got.append((str(s.key_expr), str(s.encoding), s.payload.to_string()))
+
+        for _ in range(35):
+            d.pump(0.2)
+            drain()
         alive = list(session.liveliness().get("skelfuse/sim/alive"))
         code, _ = d.stop()
+        drain()
         sub.undeclare()
     assert code == 0
     assert any(str(r.ok.key_expr) == "skelfuse/sim/alive" for r in alive if r.ok is not None)

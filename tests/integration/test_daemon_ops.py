@@ -181,15 +181,16 @@ def test_zones_in_the_telegram_and_on_zenoh_with_set_switches_and_refused_resets
     conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
     session = zenoh.open(conf)
     zones: list[dict[str, Any]] = []
-    lock = threading.Lock()
+    sub = session.declare_subscriber("skelfuse/sim/zones", zenoh.handlers.FifoChannel(100_000))
 
-    def on_zones(sample: Any) -> None:
-        with lock:
-            zones.append(json.loads(sample.payload.to_string()))
+    def drain() -> None:
+        while (s := sub.try_recv()) is not None:
+            zones.append(json.loads(s.payload.to_string()))
 
-    sub = session.declare_subscriber("skelfuse/sim/zones", on_zones)
     try:
-        d.pump(6.0)
+        for _ in range(30):
+            d.pump(0.2)
+            drain()
         in_run = len(d.telegrams)
         session.put("skelfuse/sim/reset", json.dumps({"zone": "table", "t": 1.0, "mac": "00"}))
         session.put("skelfuse/sim/zone-set", "idle")
@@ -199,6 +200,7 @@ def test_zones_in_the_telegram_and_on_zenoh_with_set_switches_and_refused_resets
         d.pump(1.0)
     finally:
         code, _ = d.stop()
+        drain()
         sub.undeclare()
         session.close()
     assert code == 0
@@ -216,8 +218,7 @@ def test_zones_in_the_telegram_and_on_zenoh_with_set_switches_and_refused_resets
     assert "reset of zone 'table' refused: wrong mac" in d.stderr
     assert "zone set is now 'idle'" in d.stderr
     schema = json.loads((ROOT / "docs" / "schemas" / "zones.json").read_text())
-    with lock:
-        got = list(zones)
+    got = zones
     assert len(got) > 100
     for m in got:
         jsonschema.validate(m, schema)
