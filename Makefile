@@ -12,7 +12,7 @@ export DEPTHAI_TELEMETRY := 0
 export ORT_DISABLE_TELEMETRY := 1
 export MPLBACKEND := Agg
 
-.PHONY: setup run test check bench clean install uninstall models
+.PHONY: setup run run-video test check bench clean install uninstall models
 
 MODELS_BUILT := models/build/check.json
 
@@ -38,6 +38,10 @@ models: $(STAMP)
 run: setup
 	$(BIN)/skelfuse run --config config/skelfuse.toml
 
+# The daemon on the real video (or edit config/video-example.toml for a webcam).
+run-video: setup
+	$(BIN)/skelfuse run --config config/video-example.toml
+
 test: setup
 	$(BIN)/pytest -q
 
@@ -51,6 +55,7 @@ bench: setup
 	$(BIN)/skelfuse bench speed --out bench-results
 	$(BIN)/skelfuse bench latency --out bench-results
 	$(BIN)/skelfuse bench safety --out bench-results
+	$(BIN)/skelfuse bench pose --out bench-results
 
 install:
 	DESTDIR=$(DESTDIR) bash deploy/install.sh

@@ -7,6 +7,7 @@ Relative paths resolve from the config file's folder.
 
 from __future__ import annotations
 
+import glob as globmod
 import tomllib
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -50,6 +51,14 @@ class CameraConfig:
     """``source = "oak"``: frames per second asked of the device."""
     nn_archive: Path | None = None
     """``source = "oak"``: a depthai NN archive run on the camera; None = pose on the host."""
+    video: str | None = None
+    """``source = "video"``: a video file (relative to the config) or a V4L2 device
+    (``/dev/video0``)."""
+    frames: str | None = None
+    """``source = "frames"``: a glob of image files (relative to the config), in name order."""
+    distance_m: float = 2.0
+    """``video``/``frames``: how far from the camera the person's hips are placed (RGB only:
+    the model's own 3D landmarks are placed at this distance)."""
 
     def model(self) -> CameraModel:
         return CameraModel(self.name, self.to_world)
@@ -133,8 +142,9 @@ _TOP_KEYS = {
 _CELL_KEYS = {"name"}
 _CAMERA_KEYS = {
     "name", "to_world", "source", "intrinsics", "serial", "replay", "rate_hz", "nn_archive",
+    "video", "frames", "distance_m",
 }  # fmt: skip
-_SOURCES = ("sim", "oak", "replay", "zenoh")
+_SOURCES = ("sim", "oak", "replay", "zenoh", "video", "frames")
 _INTRINSICS_KEYS = {"width", "height", "fx", "fy", "cx", "cy"}
 _FUSION_FIELDS = {f.name for f in fields(FusionParams)} - {"lengths"}
 _LENGTH_FIELDS = {f.name for f in fields(LengthCaptureParams)}
@@ -227,10 +237,36 @@ def _camera(i: int, table: Any, problems: _Problems, base: Path | None) -> Camer
             archive = _resolve(raw_archive, base)
             if not archive.is_file():
                 problems.add(f"{key}.nn_archive", "an existing NN archive file", str(archive))
+    video = frames = None
+    if source == "video" or "video" in table:
+        raw_video = table.get("video")
+        if not isinstance(raw_video, str) or not raw_video:
+            problems.add(
+                f"{key}.video", "a video file or a V4L2 device like /dev/video0", raw_video
+            )
+        elif raw_video.startswith("/dev/"):
+            video = raw_video
+        else:
+            video = str(_resolve(raw_video, base))
+            if source == "video" and not Path(video).is_file():
+                problems.add(f"{key}.video", "an existing video file", video)
+    if source == "frames" or "frames" in table:
+        raw_frames = table.get("frames")
+        if not isinstance(raw_frames, str) or not raw_frames:
+            problems.add(f"{key}.frames", "a glob of image files like 'frames/*.jpg'", raw_frames)
+        else:
+            frames = str(_resolve(raw_frames, base))
+            if source == "frames" and not globmod.glob(frames):
+                problems.add(f"{key}.frames", "a glob that matches image files", frames)
+    dist = table.get("distance_m", 2.0)
+    if not _is_number(dist) or not 0.3 <= dist <= 20.0:
+        problems.add(f"{key}.distance_m", "a distance 0.3..20 (m)", dist)
+        dist = 2.0
     if not isinstance(name, str) or not name or T is None or source not in _SOURCES:
         return None
     serial_number = mxid if isinstance(mxid, str) else None
-    return CameraConfig(name, T, str(source), intr, replay, serial_number, float(rate), archive)
+    return CameraConfig(name, T, str(source), intr, replay, serial_number, float(rate), archive,
+                        video, frames, float(dist))  # fmt: skip
 
 
 def _fusion(raw: Any, problems: _Problems) -> FusionParams:

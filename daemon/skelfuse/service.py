@@ -47,6 +47,7 @@ from skelfuse.safety.reset import ResetVerifier, read_secret
 from skelfuse.safety.robot import RobotState, parse_robot_state, static_robot
 from skelfuse.skeleton import Joint
 from skelfuse.sources.composite import CompositeSource, open_sources
+from skelfuse.sources.rgb import NOT_A_SAFETY_SOURCE
 from skelfuse.wire import open_session, reset_key, robot_state_key, zone_set_key
 
 log = logging.getLogger("skelfuse")
@@ -321,6 +322,8 @@ class Daemon:
             self.cfg.fusion.staleness_s,
             static_robot(robot, now) if robot.source == "static" else self._robot,
             self._human_speed, err, self.monitor.crowded(now),
+            NOT_A_SAFETY_SOURCE if any(c.source in ("video", "frames") for c in self.cfg.cameras)
+            else None,
         )  # fmt: skip
         self._verdict = (facts.assessment, self.judge.judge(facts))
         return self._verdict

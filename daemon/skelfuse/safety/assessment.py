@@ -31,6 +31,7 @@ def assess(
     calibrated: bool,
     extrapolating: bool,
     internal_error: str | None = None,
+    cannot_vouch: str | None = None,
 ) -> Assessment:
     """Whether the daemon can vouch at ``now`` (seconds, the observations' clock).
 
@@ -53,6 +54,8 @@ def assess(
     reason = "ok"
     if internal_error is not None:
         reason = f"internal error: {internal_error}"
+    elif cannot_vouch is not None:
+        reason = cannot_vouch
     elif not calibrated:
         reason = "not calibrated"
     elif not fresh:

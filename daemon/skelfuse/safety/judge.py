@@ -105,6 +105,7 @@ def gather_facts(
     human_speed_m_s: float = 0.0,
     internal_error: str | None = None,
     crowded: list[str] | None = None,
+    cannot_vouch: str | None = None,
 ) -> FrameFacts:
     """The facts of one instant, the same way in the daemon and offline: ``camera_last_t``
     has -inf for cameras the source cannot vouch for."""
@@ -113,7 +114,7 @@ def gather_facts(
         now=now, camera_last_t=camera_last_t, staleness_s=staleness_s, fused_valid=valid,
         calibrated=True,  # every camera of a valid config has a rigid to_world
         extrapolating=bool(frame is not None and valid and EXTRAPOLATED in frame.sources),
-        internal_error=internal_error,
+        internal_error=internal_error, cannot_vouch=cannot_vouch,
     )  # fmt: skip
     usable = {n for n, t in camera_last_t.items() if np.isfinite(t)}
     views = {n: v for n, v in fuser.camera_views(now - staleness_s).items() if n in usable}

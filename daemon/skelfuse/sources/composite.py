@@ -71,8 +71,10 @@ def open_sources(
     ``speed`` and ``stall`` apply to the simulated and replayed cameras only.
     """
     parts: dict[str, CameraSource] = {}
-    for kind in dict.fromkeys(c.source for c in cfg.cameras):
-        sub = replace(cfg, cameras=tuple(c for c in cfg.cameras if c.source == kind))
+    group = {"video": "rgb", "frames": "rgb"}  # one source runs both (one detector turn)
+    for kind in dict.fromkeys(group.get(c.source, c.source) for c in cfg.cameras):
+        sub = replace(cfg, cameras=tuple(c for c in cfg.cameras
+                                         if group.get(c.source, c.source) == kind))  # fmt: skip
         if kind == "sim":
             from skelfuse.sources.sim import SimSource
 
@@ -89,4 +91,8 @@ def open_sources(
             from skelfuse.sources.zenoh_source import ZenohSource
 
             parts[kind] = ZenohSource(sub, session, wakeup, wall)
+        elif kind == "rgb":
+            from skelfuse.sources.rgb import RgbSource
+
+            parts[kind] = RgbSource(sub, wakeup, speed, wall=wall)
     return CompositeSource(parts)

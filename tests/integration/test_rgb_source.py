@@ -1,0 +1,67 @@
+"""The daemon end to end on the real video with the real model: BlazePose on the host,
+skeletons over Zenoh, telegrams on the serial line saying UNKNOWN (never a safety source)."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from daemon_process import Daemon
+
+from skelfuse.observation import read_observations
+from skelfuse.outputs.telegram import SafetyState, StatusBit
+
+SHARED = Path(__file__).resolve().parents[3] / "shared" / "data"
+EYE = "[[1, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 1.5], [0, 0, 0, 1]]"  # looking along +y
+
+
+def _config(tmp: Path, table: str) -> Path:
+    cfg = tmp / "cell.toml"
+    cfg.write_text(f'[cell]\nname = "sim"\n[zenoh]\nlisten = []\n[[cameras]]\nname = "webcam"\n'
+                   f"to_world = {EYE}\n{table}\n")  # fmt: skip
+    return cfg
+
+
+def test_the_daemon_runs_on_the_real_video_with_the_real_model(tmp_path: Path):
+    video = SHARED / "video" / "person.avi"
+    if not video.is_file():
+        pytest.skip(f"the real video is not present at {video}")
+    cfg = _config(tmp_path, f'source = "video"\nvideo = "{video}"\nrate_hz = 25\ndistance_m = 2.5')
+    record = tmp_path / "rec.jsonl"
+    d = Daemon(tmp_path, "--exit-at-end", "--record", str(record), config=cfg)
+    end = time.monotonic() + 60
+    while d.proc.poll() is None and time.monotonic() < end:
+        d.pump(0.2)
+    code, _ = d.stop()
+    assert code == 0, d.stderr
+    with record.open() as f:
+        obs = list(read_observations(f, str(record), ["webcam"]))
+    assert len(obs) > 150  # 205 frames, a few skipped at most
+    found = [o for o in obs if o.persons == 1]
+    assert len(found) > 0.9 * len(obs)  # tracking holds across the video
+    pelvis = np.array([o.joints[0] for o in found])
+    assert np.nanmedian(pelvis[:, 2]) == pytest.approx(2.5, abs=0.3)  # placed at distance_m
+    assert d.telegrams
+    assert all(t.state is SafetyState.UNKNOWN for t in d.telegrams)  # never a safety source
+    assert StatusBit.FAIL_SAFE in d.telegrams[-1].status
+    assert "not a safety source" in d.stdout
+
+
+def test_frames_source_reads_image_files(tmp_path: Path):
+    coco = SHARED / "photos" / "coco"
+    if not coco.is_dir():
+        pytest.skip(f"real photos not present at {coco}")
+    cfg = _config(tmp_path, f'source = "frames"\nframes = "{coco}/*.jpg"\nrate_hz = 10')
+    record = tmp_path / "rec.jsonl"
+    d = Daemon(tmp_path, "--exit-at-end", "--record", str(record), config=cfg)
+    end = time.monotonic() + 60
+    while d.proc.poll() is None and time.monotonic() < end:
+        d.pump(0.2)
+    code, _ = d.stop()
+    assert code == 0, d.stderr
+    lines = [json.loads(x) for x in record.read_text().splitlines()]
+    assert len(lines) == len(list(coco.glob("*.jpg")))  # one observation per image
+    assert sum(x.get("persons", 0) for x in lines) >= 10  # people in most of the photos
