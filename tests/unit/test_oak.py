@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 
 from skelfuse.config import parse_config
-from skelfuse.errors import FatalError
 from skelfuse.lifting import JOINT_SURFACE_DEPTH_M, Intrinsics, LiftingParams
 from skelfuse.skeleton import BLAZEPOSE_INDEX, Joint
 from skelfuse.sources.oak import (
@@ -152,6 +151,26 @@ def test_a_lost_device_is_reopened_with_backoff_while_frames_go_on(tmp_path: Pat
     assert calls[2] - calls[1] >= 2 * 0.015
 
 
-def test_an_oak_camera_without_a_network_needs_the_host_pose_model(tmp_path: Path):
-    with pytest.raises(FatalError, match="left: source 'oak' without nn_archive"):
-        OakSource(_cfg(tmp_path, nn_archive=False), threading.Event())
+def test_an_oak_camera_without_a_network_runs_blazepose_on_the_host(tmp_path: Path):
+    from skelfuse.pose.images import read_rgb
+
+    photo = (
+        Path(__file__).resolve().parents[3]
+        / "shared/data/photos/coco/COCO_val2014_000000000474.jpg"
+    )
+    if not photo.is_file():
+        pytest.skip(f"real photos not present at {photo}")
+    src = OakSource(_cfg(tmp_path, nn_archive=False), threading.Event())
+    rgb = np.zeros((H, W, 3), np.uint8)
+    img = read_rgb(photo)[50:450, :333]  # 400 rows: the boy, on the left of a 640 x 400 frame
+    rgb[:, : img.shape[1]] = img
+    g = _group()
+    frame = dai.ImgFrame()
+    frame.setCvFrame(np.ascontiguousarray(rgb[:, :, ::-1]), dai.ImgFrame.Type.BGR888i)  # BGR
+    frame.setTimestamp(g["depth"].getTimestamp())
+    g2 = dai.MessageGroup()
+    g2["rgb"], g2["depth"] = frame, g["depth"]
+    obs = observation_from_group("left", g2, INTR, LiftingParams(), src._poses["left"])
+    assert obs.persons == 1
+    assert np.isfinite(obs.joints[Joint.LEFT_SHOULDER]).all()  # seen and lifted with depth
+    assert obs.joints[Joint.LEFT_SHOULDER][2] == pytest.approx(2.0, abs=0.1)

@@ -61,6 +61,20 @@ class HostPose(Protocol):
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None: ...
 
 
+def host_blazepose() -> HostPose:
+    """BlazePose on the host for an OAK camera without an on-camera network (BGR frames)."""
+    from skelfuse.pose.blazepose import BlazePose
+    from skelfuse.pose.build import MODELS
+
+    model = BlazePose(MODELS / "build")
+
+    def run(bgr: NDArray[np.uint8]) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+        pose = model(np.ascontiguousarray(bgr[:, :, ::-1]))
+        return None if pose is None else (pose.keypoints[:, :2], pose.keypoints[:, 2])
+
+    return run
+
+
 @dataclass
 class DeviceStreams:
     """What an opened device gives the host."""
@@ -151,7 +165,7 @@ def observation_from_group(
         depth_mm, intrinsics, params, min_visibility,
     )  # fmt: skip
     depth_valid = float(np.count_nonzero(depth_mm)) / depth_mm.size  # 0 = no depth there
-    persons = None if nn is None else int(found is not None)  # one pose per frame on-camera
+    persons = int(found is not None)  # one pose per frame (single-person models)
     return Observation(t, camera, joints, step, confidence, depth_valid, persons)
 
 
@@ -215,18 +229,20 @@ class OakSource:
         cfg: CellConfig,
         wakeup: threading.Event | None = None,
         opener: Callable[[CameraConfig], DeviceStreams] = open_device,
-        pose: HostPose | None = None,
+        pose_factory: Callable[[], HostPose] | None = None,
         backoff_s: tuple[float, float] = (BACKOFF_INITIAL_S, BACKOFF_MAX_S),
     ) -> None:
         self.cameras = [c for c in cfg.cameras if c.source == "oak"]
-        missing = [c.name for c in self.cameras if c.nn_archive is None and pose is None]
-        if missing:
-            raise FatalError(
-                f"cameras {', '.join(missing)}: source 'oak' without nn_archive needs the host "
-                "pose model, which this build does not have yet; set nn_archive"
-            )
+        host = [c.name for c in self.cameras if c.nn_archive is None]
+        factory = pose_factory or host_blazepose
+        try:  # one model per camera: each tracks its own person
+            self._poses: dict[str, HostPose | None] = {
+                c.name: factory() if c.nn_archive is None else None for c in self.cameras
+            }
+        except FileNotFoundError as e:
+            raise FatalError(f"cameras {', '.join(host)}: the host pose model: {e}") from None
         self.queues = {c.name: FrameQueue(c.name, wakeup=wakeup) for c in self.cameras}
-        self._opener, self._pose, self._backoff = opener, pose, backoff_s
+        self._opener, self._backoff = opener, backoff_s
         self.params = LiftingParams()
         self._states = dict.fromkeys(self.queues, "reconnecting")
         self.reopened = dict.fromkeys(self.queues, 0)
@@ -302,7 +318,7 @@ class OakSource:
                 continue  # nothing yet: the daemon's staleness check judges the silence
             try:
                 obs = observation_from_group(cam.name, group, streams.intrinsics, self.params,
-                                             self._pose)  # fmt: skip
+                                             self._poses[cam.name])  # fmt: skip
             except ValueError as e:  # one bad frame is logged and counted, never used
                 self.bad_frames[cam.name] = n = self.bad_frames[cam.name] + 1
                 if worth_logging(n):
