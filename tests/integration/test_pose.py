@@ -49,6 +49,22 @@ def _photo(name: str) -> Path:
     return p
 
 
+def test_the_astronaut(model: BlazePose):
+    """skimage's astronaut: an upper body, the hips below the frame."""
+    from skimage import data
+
+    from skelfuse.pose.blazepose import BLAZEPOSE_NAMES
+
+    model.reset()
+    pose = model(np.ascontiguousarray(data.astronaut()))
+    assert pose is not None
+    reference = {"left_shoulder": (310, 238), "right_shoulder": (118, 220),
+                 "right_elbow": (75, 365)}  # fmt: skip
+    for joint, (x, y) in reference.items():
+        got = pose.keypoints[BLAZEPOSE_NAMES.index(joint), :2]
+        assert np.hypot(got[0] - x, got[1] - y) < TOLERANCE_PX, (joint, got, (x, y))
+
+
 @pytest.mark.parametrize("name", sorted(REFERENCE))
 def test_joints_land_on_the_person_in_real_photos(model: BlazePose, name: str):
     from skelfuse.pose.blazepose import BLAZEPOSE_NAMES

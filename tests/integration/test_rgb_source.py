@@ -9,8 +9,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import zenoh
 from daemon_process import Daemon
 
+from skelfuse.bench.latency import free_port
 from skelfuse.observation import read_observations
 from skelfuse.outputs.telegram import SafetyState, StatusBit
 
@@ -18,10 +20,11 @@ SHARED = Path(__file__).resolve().parents[3] / "shared" / "data"
 EYE = "[[1, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 1.5], [0, 0, 0, 1]]"  # looking along +y
 
 
-def _config(tmp: Path, table: str) -> Path:
+def _config(tmp: Path, table: str, port: int | None = None) -> Path:
     cfg = tmp / "cell.toml"
-    cfg.write_text(f'[cell]\nname = "sim"\n[zenoh]\nlisten = []\n[[cameras]]\nname = "webcam"\n'
-                   f"to_world = {EYE}\n{table}\n")  # fmt: skip
+    listen = f'["tcp/127.0.0.1:{port}"]' if port else "[]"
+    cfg.write_text(f'[cell]\nname = "sim"\n[zenoh]\nlisten = {listen}\n[[cameras]]\n'
+                   f'name = "webcam"\nto_world = {EYE}\n{table}\n')  # fmt: skip
     return cfg
 
 
@@ -29,13 +32,27 @@ def test_the_daemon_runs_on_the_real_video_with_the_real_model(tmp_path: Path):
     video = SHARED / "video" / "person.avi"
     if not video.is_file():
         pytest.skip(f"the real video is not present at {video}")
-    cfg = _config(tmp_path, f'source = "video"\nvideo = "{video}"\nrate_hz = 25\ndistance_m = 2.5')
+    port = free_port()
+    table = f'source = "video"\nvideo = "{video}"\nrate_hz = 25\ndistance_m = 2.5'
+    cfg = _config(tmp_path, table, port)
     record = tmp_path / "rec.jsonl"
     d = Daemon(tmp_path, "--exit-at-end", "--record", str(record), config=cfg)
-    end = time.monotonic() + 60
-    while d.proc.poll() is None and time.monotonic() < end:
-        d.pump(0.2)
-    code, _ = d.stop()
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    skeletons = []
+    with zenoh.open(conf) as session:
+        sub = session.declare_subscriber(
+            "skelfuse/sim/skeleton", zenoh.handlers.FifoChannel(10_000)
+        )
+        end = time.monotonic() + 60
+        while d.proc.poll() is None and time.monotonic() < end:
+            d.pump(0.2)
+            while (s := sub.try_recv()) is not None:
+                skeletons.append(json.loads(s.payload.to_string()))
+        code, _ = d.stop()
+        sub.undeclare()
     assert code == 0, d.stderr
     with record.open() as f:
         obs = list(read_observations(f, str(record), ["webcam"]))
@@ -48,6 +65,8 @@ def test_the_daemon_runs_on_the_real_video_with_the_real_model(tmp_path: Path):
     assert all(t.state is SafetyState.UNKNOWN for t in d.telegrams)  # never a safety source
     assert StatusBit.FAIL_SAFE in d.telegrams[-1].status
     assert "not a safety source" in d.stdout
+    valid = [m for m in skeletons if m["persons"][0]["valid"]]
+    assert len(valid) > 50  # fused skeletons of the person in the video, over Zenoh
 
 
 def test_frames_source_reads_image_files(tmp_path: Path):

@@ -216,7 +216,10 @@ class Fuser:
         if self.lengths is not None and t - self._last_seen > p.lost_timeout_s:
             self.reset()
         age = t - self._cam_t
-        fresh = np.flatnonzero((age >= -1e-9) & (age < p.staleness_s))
+        # A tick runs when a frame arrives, so the frame that triggered it (captured up to
+        # one tick period after the tick's time) is current data too; without it a single
+        # camera slower than the tick rate never has a fresh frame at any tick.
+        fresh = np.flatnonzero((age >= -self.dt - 1e-9) & (age < p.staleness_s))
         if self.lengths is None or fresh.size == 0:
             self._valid = False
             return
