@@ -118,3 +118,23 @@ def test_a_bad_image_is_named_and_exits_2(tmp_path: Path):
                        text=True, timeout=60)  # fmt: skip
     assert r.returncode == 2
     assert f"{bad}: not an image this build can read" in r.stderr
+
+
+def test_one_detector_at_a_time_across_cameras(model: BlazePose):
+    from skelfuse.pose.blazepose import DetectorTurn
+
+    turn = DetectorTurn()
+    image = read_rgb(_photo("COCO_val2014_000000000474.jpg"))
+    model.reset()
+    with turn._lock:  # another camera is re-acquiring right now
+        ran, pose = turn.run(model, image)
+    assert (ran, pose, turn.skipped) == (False, None, 1)  # skipped, not "nobody seen"
+    ran, pose = turn.run(model, image)  # the turn is free: detector + landmarks
+    assert ran
+    assert pose is not None
+    assert pose.from_detector
+    with turn._lock:  # tracking needs no turn
+        ran, pose = turn.run(model, image)
+    assert ran
+    assert pose is not None
+    assert not pose.from_detector

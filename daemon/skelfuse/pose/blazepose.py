@@ -16,6 +16,7 @@ against each other on 2 cores cost 4x (``../shared/ENVIRONMENT.md``).
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -205,3 +206,24 @@ class BlazePose:
         self.region = Region.from_keypoints(helpers[0], helpers[1])
         keypoints = np.concatenate([px[:33, :2], _sigmoid(px[:33, 3:4])], axis=1)
         return Pose(presence, keypoints, world[:33], region, from_detector)
+
+
+class DetectorTurn:
+    """One detector run at a time across cameras (staggered re-acquisition)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.skipped = 0
+
+    def run(self, model: BlazePose, image: NDArray[np.uint8]) -> tuple[bool, Pose | None]:
+        """(ran, pose): a tracking camera runs at once; one that needs the detector waits
+        for no one: when another camera holds the turn, this frame is skipped."""
+        if model.region is not None:
+            return True, model(image)
+        if not self._lock.acquire(blocking=False):
+            self.skipped += 1
+            return False, None
+        try:
+            return True, model(image)
+        finally:
+            self._lock.release()

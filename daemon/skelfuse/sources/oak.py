@@ -36,6 +36,7 @@ from skelfuse.errors import FatalError
 from skelfuse.lifting import Intrinsics, LiftingParams, lift_landmarks
 from skelfuse.logs import fields, worth_logging
 from skelfuse.observation import Observation
+from skelfuse.pose.blazepose import DetectorTurn
 from skelfuse.sources import FrameQueue
 
 os.environ.setdefault("DEPTHAI_TELEMETRY", "0")
@@ -61,15 +62,24 @@ class HostPose(Protocol):
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None: ...
 
 
-def host_blazepose() -> HostPose:
-    """BlazePose on the host for an OAK camera without an on-camera network (BGR frames)."""
+class TurnTakenError(Exception):
+    """This frame was not inferred (another camera holds the detector turn)."""
+
+
+def host_blazepose(turn: DetectorTurn | None = None) -> HostPose:
+    """BlazePose on the host for an OAK camera without an on-camera network (BGR frames);
+    with ``turn``, one detector at a time across cameras (a skipped frame raises
+    :class:`TurnTakenError`: it is not "nobody seen")."""
     from skelfuse.pose.blazepose import BlazePose
     from skelfuse.pose.build import MODELS
 
     model = BlazePose(MODELS / "build")
+    turn = turn or DetectorTurn()
 
     def run(bgr: NDArray[np.uint8]) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
-        pose = model(np.ascontiguousarray(bgr[:, :, ::-1]))
+        ran, pose = turn.run(model, np.ascontiguousarray(bgr[:, :, ::-1]))
+        if not ran:
+            raise TurnTakenError
         return None if pose is None else (pose.keypoints[:, :2], pose.keypoints[:, 2])
 
     return run
@@ -234,7 +244,8 @@ class OakSource:
     ) -> None:
         self.cameras = [c for c in cfg.cameras if c.source == "oak"]
         host = [c.name for c in self.cameras if c.nn_archive is None]
-        factory = pose_factory or host_blazepose
+        self.turn = DetectorTurn()  # shared: one detector run at a time across cameras
+        factory = pose_factory or (lambda: host_blazepose(self.turn))
         try:  # one model per camera: each tracks its own person
             self._poses: dict[str, HostPose | None] = {
                 c.name: factory() if c.nn_archive is None else None for c in self.cameras
@@ -319,6 +330,8 @@ class OakSource:
             try:
                 obs = observation_from_group(cam.name, group, streams.intrinsics, self.params,
                                              self._poses[cam.name])  # fmt: skip
+            except TurnTakenError:
+                continue  # counted in self.turn.skipped; the next frame takes the turn
             except ValueError as e:  # one bad frame is logged and counted, never used
                 self.bad_frames[cam.name] = n = self.bad_frames[cam.name] + 1
                 if worth_logging(n):

@@ -30,7 +30,7 @@ from skelfuse.errors import FatalError
 from skelfuse.lifting import Intrinsics
 from skelfuse.logs import fields
 from skelfuse.observation import Observation
-from skelfuse.pose.blazepose import BlazePose, Pose
+from skelfuse.pose.blazepose import BlazePose, DetectorTurn, Pose
 from skelfuse.skeleton import N_JOINTS, TRACKED_JOINTS, derive_joints, from_blazepose
 from skelfuse.sources import FrameQueue
 
@@ -60,27 +60,6 @@ def place_pose(
     tracked = list(TRACKED_JOINTS)
     conf[tracked] = vis[tracked]
     return derive_joints(joints, copy=False), conf
-
-
-class DetectorTurn:
-    """One detector run at a time across cameras (staggered re-acquisition)."""
-
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self.skipped = 0
-
-    def run(self, model: BlazePose, image: NDArray[np.uint8]) -> tuple[bool, Pose | None]:
-        """(ran, pose): a tracking camera runs at once; one that needs the detector waits
-        for no one: when another camera holds the turn, this frame is skipped."""
-        if model.region is not None:
-            return True, model(image)
-        if not self._lock.acquire(blocking=False):
-            self.skipped += 1
-            return False, None
-        try:
-            return True, model(image)
-        finally:
-            self._lock.release()
 
 
 def _frames_of(cam: CameraConfig) -> Iterator[NDArray[np.uint8]]:
