@@ -92,7 +92,7 @@ def test_camera_source_mistakes_are_named(tmp_path):
         "cameras[1].serial: expected the OAK device's serial number (MXID) as a string, got 1844",
         "cameras[1].rate_hz: expected a frame rate 1..120 (Hz), got 500",
         f"cameras[2].nn_archive: expected an existing NN archive file, got '{tmp_path}/no.tar'",
-        "cameras[3].source: expected one of sim, oak, replay, zenoh, got 'webcam'",
+        "cameras[3].source: expected one of sim, oak, replay, zenoh, video, frames, got 'webcam'",
         "daemon.node: expected a node name without '/' or '*', got 'box/1'",
         "daemon.max_clock_offset_ms: expected a positive number of milliseconds, got -3",
     ]:

@@ -43,8 +43,9 @@ def _landmarks(presence_logit: float = 5.0, visible: float = 6.0) -> dai.NNData:
     return nn
 
 
-def _group(age_s: float = 0.03, depth_shape: tuple[int, int] = (H, W), **nn_args: float):
-    ts = datetime.timedelta(seconds=time.monotonic() - age_s)
+def _group(age_s: float = 0.03, depth_shape: tuple[int, int] = (H, W), now: float | None = None,
+           **nn_args: float):  # fmt: skip
+    ts = datetime.timedelta(seconds=(time.monotonic() if now is None else now) - age_s)
     rgb = dai.ImgFrame()
     rgb.setCvFrame(np.zeros((H, W, 3), np.uint8), dai.ImgFrame.Type.BGR888i)
     rgb.setTimestamp(ts)
@@ -60,9 +61,11 @@ def _group(age_s: float = 0.03, depth_shape: tuple[int, int] = (H, W), **nn_args
 
 
 def test_a_device_message_group_becomes_an_observation():
-    obs = observation_from_group("left", _group(), INTR, LiftingParams(), None)
+    # injected clocks: host monotonic 500 s, wall 1.8e9 s; the frame was taken 30 ms ago
+    obs = observation_from_group("left", _group(now=500.0), INTR, LiftingParams(), None,
+                                 monotonic=lambda: 500.0, wall=lambda: 1.8e9)  # fmt: skip
     assert obs.camera == "left"
-    assert obs.t == pytest.approx(time.time() - 0.03, abs=0.01)  # device time -> Unix time
+    assert obs.t == pytest.approx(1.8e9 - 0.03, abs=1e-6)  # device time -> Unix time
     u, v = WRIST_PX
     z = 2.0
     expect = np.array([(u - INTR.cx) / INTR.fx * z, (v - INTR.cy) / INTR.fy * z, z])

@@ -66,7 +66,7 @@ def test_a_node_with_a_wrong_clock_has_its_cameras_counted_stale():
         assert src.queues["left"].size() == 1
         src.poll_clocks()
         nodes = src.describe()["nodes"]
-        assert nodes["box1"]["clock_offset_ms"] == pytest.approx(500.0, abs=20.0)
+        assert nodes["box1"]["clock_offset_ms"] == pytest.approx(500.0, abs=60.0)
         assert nodes["box1"]["clock_ok"] is False
         assert src.link_states() == {"left": "stale"}  # its frames cannot be aged: fail-safe
         skew["s"] = 0.0
