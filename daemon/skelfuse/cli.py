@@ -7,6 +7,7 @@ arguments), 130 interrupted.
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import sys
 from collections.abc import Sequence
@@ -140,19 +141,34 @@ def _cmd_pose(a: argparse.Namespace) -> int:
         raise FatalError(str(e)) from None
 
 
+def _exit_now(code: int) -> int:
+    """Leave a long-running process at once once everything is closed.
+
+    The daemon closes its serial line, sources, Zenoh session and files itself; what is
+    left is the interpreter's finalisation, during which native runtimes (Zenoh's
+    threads) were seen to abort the process about once in 15 stops ("terminate called
+    without an active exception", exit -6), which systemd would record as a failure.
+    """
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 def _cmd_run(a: argparse.Namespace) -> int:
     from skelfuse.config import load_config
     from skelfuse.service import run_daemon
 
     cfg = load_config(a.config)
-    return run_daemon(cfg, a.record, a.speed, _stalls(a.sim_stall), a.exit_at_end)
+    return _exit_now(run_daemon(cfg, a.record, a.speed, _stalls(a.sim_stall), a.exit_at_end))
 
 
 def _cmd_camera_node(a: argparse.Namespace) -> int:
     from skelfuse.camera_node import run_camera_node
     from skelfuse.config import load_config
 
-    return run_camera_node(load_config(a.config), a.speed, _stalls(a.sim_stall), a.exit_at_end)
+    cfg = load_config(a.config)
+    return _exit_now(run_camera_node(cfg, a.speed, _stalls(a.sim_stall), a.exit_at_end))
 
 
 def _source_options(r: argparse.ArgumentParser) -> None:

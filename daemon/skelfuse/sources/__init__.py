@@ -60,6 +60,36 @@ class FrameQueue:
         return out
 
 
+class ThreadPerCamera:
+    """Threads for sources that run one thread per camera (``_run(camera)``), with the
+    interface's defaults for what such a source does not know (ground truth)."""
+
+    _stop: threading.Event
+    _threads: list[threading.Thread]
+
+    def _spawn(self, cameras: list[Any], prefix: str) -> None:
+        self._stop = threading.Event()
+        self._threads = [
+            threading.Thread(target=self._run, args=(c,), name=f"{prefix}-{c.name}", daemon=True)
+            for c in cameras
+        ]
+
+    def _run(self, camera: Any) -> None:
+        raise NotImplementedError
+
+    def start(self) -> None:
+        for t in self._threads:
+            t.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        for t in self._threads:
+            t.join(2.0)
+
+    def truth_near(self, t: float) -> NDArray[np.float64] | None:
+        return None  # a real camera knows no ground truth
+
+
 class CameraSource(Protocol):
     """What the daemon needs of a source: its queues, start, stop, and how it is doing."""
 

@@ -37,7 +37,7 @@ from skelfuse.lifting import Intrinsics, LiftingParams, lift_landmarks
 from skelfuse.logs import fields, worth_logging
 from skelfuse.observation import Observation
 from skelfuse.pose.blazepose import DetectorTurn
-from skelfuse.sources import FrameQueue
+from skelfuse.sources import FrameQueue, ThreadPerCamera
 
 os.environ.setdefault("DEPTHAI_TELEMETRY", "0")
 os.environ.setdefault("DEPTHAI_LEVEL", "error")
@@ -231,7 +231,7 @@ def open_device(cam: CameraConfig) -> DeviceStreams:  # pragma: no cover - needs
     return DeviceStreams(groups, intr, close)
 
 
-class OakSource:
+class OakSource(ThreadPerCamera):
     """The configured OAK cameras, one thread each, reopening lost devices."""
 
     def __init__(
@@ -262,23 +262,7 @@ class OakSource:
         self.finished = threading.Event()
         """Never set: a lost camera is reopened."""
         self.error: BaseException | None = None
-        self._stop = threading.Event()
-        self._threads = [
-            threading.Thread(target=self._run, args=(c,), name=f"oak-{c.name}", daemon=True)
-            for c in self.cameras
-        ]
-
-    def start(self) -> None:
-        for t in self._threads:
-            t.start()
-
-    def stop(self) -> None:
-        self._stop.set()
-        for t in self._threads:
-            t.join(2.0)
-
-    def truth_near(self, t: float) -> NDArray[np.float64] | None:
-        return None
+        self._spawn(self.cameras, "oak")
 
     def link_states(self) -> dict[str, str]:
         return {n: s for n, s in self._states.items() if s != "streaming"}

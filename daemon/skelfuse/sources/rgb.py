@@ -32,7 +32,7 @@ from skelfuse.logs import fields
 from skelfuse.observation import Observation
 from skelfuse.pose.blazepose import BlazePose, DetectorTurn, Pose
 from skelfuse.skeleton import N_JOINTS, TRACKED_JOINTS, derive_joints, from_blazepose
-from skelfuse.sources import FrameQueue
+from skelfuse.sources import FrameQueue, ThreadPerCamera
 
 log = logging.getLogger("skelfuse.source.rgb")
 
@@ -86,7 +86,7 @@ def _frames_of(cam: CameraConfig) -> Iterator[NDArray[np.uint8]]:
         cap.release()
 
 
-class RgbSource:
+class RgbSource(ThreadPerCamera):
     """The configured ``video`` and ``frames`` cameras."""
 
     def __init__(
@@ -112,23 +112,9 @@ class RgbSource:
         self.speed, self._wall = speed, wall
         self.finished = threading.Event()
         self.error: BaseException | None = None
-        self._stop = threading.Event()
         self._done = 0
         self._lock = threading.Lock()
-        self._threads = [threading.Thread(target=self._run, args=(c,), name=f"rgb-{c.name}",
-                                          daemon=True) for c in self.cameras]  # fmt: skip
-
-    def start(self) -> None:
-        for t in self._threads:
-            t.start()
-
-    def stop(self) -> None:
-        self._stop.set()
-        for t in self._threads:
-            t.join(2.0)
-
-    def truth_near(self, t: float) -> NDArray[np.float64] | None:
-        return None
+        self._spawn(self.cameras, "rgb")
 
     def link_states(self) -> dict[str, str]:
         return {}
