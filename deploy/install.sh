@@ -23,6 +23,13 @@ install -D -m 0644 "$here/deploy/skelfuse.service" "$dest/etc/systemd/system/ske
 install -D -m 0644 "$here/deploy/99-skelfuse-oak.rules" "$dest/etc/udev/rules.d/99-skelfuse-oak.rules"
 install -D -m 0644 "$here/deploy/skelfuse.sysusers" "$dest/usr/lib/sysusers.d/skelfuse.conf"
 install -D -m 0644 "$here/README.md" "$prefix/share/doc/README.md"
+if ls "$here"/models/build/*.onnx >/dev/null 2>&1; then
+  install -d "$prefix/share/models"
+  install -m 0644 "$here"/models/build/*.onnx "$here"/models/build/check.json "$prefix/share/models/"
+  echo "[install]     pose models in $prefix/share/models"
+else
+  echo "[install]     no built pose models (make models): host pose will not start"
+fi
 if [ -z "$dest" ] || [ "$dest" = "/" ]; then
   echo "[install] 4/5 user and udev"
   systemd-sysusers /usr/lib/sysusers.d/skelfuse.conf

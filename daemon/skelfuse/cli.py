@@ -131,10 +131,10 @@ def _cmd_build_models(a: argparse.Namespace) -> int:
 
 
 def _cmd_pose(a: argparse.Namespace) -> int:
-    from skelfuse.pose.build import MODELS
+    from skelfuse.pose.build import models_dir
     from skelfuse.pose.images import run
 
-    models = a.models or MODELS / "build"
+    models = a.models or models_dir()
     try:
         return run(a.images, models, a.json, a.draw)
     except FileNotFoundError as e:

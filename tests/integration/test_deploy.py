@@ -59,6 +59,12 @@ def test_install_and_uninstall_into_a_scratch_root(tmp_path: Path):
         'ATTRS{idVendor}=="03e7"' in (root / "etc/udev/rules.d/99-skelfuse-oak.rules").read_text()
     )
     assert (root / "usr/lib/sysusers.d/skelfuse.conf").exists()
+    # the pose models go with it, where the unit's SKELFUSE_MODELS points
+    models = root / "opt/skelfuse/share/models"
+    assert (models / "pose_landmark_full.onnx").is_file()
+    assert (models / "pose_detection.onnx").is_file()
+    unit = (root / "etc/systemd/system/skelfuse.service").read_text()
+    assert "Environment=SKELFUSE_MODELS=/opt/skelfuse/share/models" in unit
     r = subprocess.run([str(exe), "check-config", str(root / "etc/skelfuse/skelfuse.toml")],
                        capture_output=True, text=True, timeout=60)  # fmt: skip
     assert r.returncode == 0, r.stderr

@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 from skelfuse.bench._report import table, write_json
 from skelfuse.errors import FatalError
 from skelfuse.pose.blazepose import BlazePose
-from skelfuse.pose.build import MODELS, ROOT
+from skelfuse.pose.build import ROOT, models_dir
 
 VIDEO = ROOT.parent / "shared" / "data" / "video" / "person.avi"
 
@@ -100,7 +100,7 @@ def _two_cameras(frames: list[NDArray[np.uint8]], models: Path, stagger: bool,
 
 
 def run(out_dir: Path, quick: bool = False, models: Path | None = None) -> dict[str, Any]:
-    models = models or MODELS / "build"
+    models = models or models_dir()
     if not VIDEO.is_file():
         raise FatalError(f"{VIDEO}: the real video is not there (../shared/data/video/)")
     frames = read_video(VIDEO, 60 if quick else None)

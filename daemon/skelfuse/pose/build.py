@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import subprocess
 import sys
 import time
@@ -29,6 +30,13 @@ from skelfuse.errors import SkelfuseError
 
 ROOT = Path(__file__).resolve().parents[3]
 MODELS = ROOT / "models"
+
+
+def models_dir() -> Path:
+    """Where the built ONNX files are: ``$SKELFUSE_MODELS`` (an installed service:
+    /opt/skelfuse/share/models), else ``models/build`` of the source tree."""
+    env = os.environ.get("SKELFUSE_MODELS")
+    return Path(env) if env else MODELS / "build"
 
 
 class BuildError(SkelfuseError):

@@ -71,9 +71,9 @@ def host_blazepose(turn: DetectorTurn | None = None) -> HostPose:
     with ``turn``, one detector at a time across cameras (a skipped frame raises
     :class:`TurnTakenError`: it is not "nobody seen")."""
     from skelfuse.pose.blazepose import BlazePose
-    from skelfuse.pose.build import MODELS
+    from skelfuse.pose.build import models_dir
 
-    model = BlazePose(MODELS / "build")
+    model = BlazePose(models_dir())
     turn = turn or DetectorTurn()
 
     def run(bgr: NDArray[np.uint8]) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:

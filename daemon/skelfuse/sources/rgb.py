@@ -98,11 +98,11 @@ class RgbSource(ThreadPerCamera):
         model_factory: Callable[[], BlazePose] | None = None,
         wall: Callable[[], float] = time.time,
     ) -> None:
-        from skelfuse.pose.build import MODELS
+        from skelfuse.pose.build import models_dir
 
         self.cameras = [c for c in cfg.cameras if c.source in ("video", "frames")]
         self.queues = {c.name: FrameQueue(c.name, wakeup=wakeup) for c in self.cameras}
-        folder = models or MODELS / "build"
+        folder = models or models_dir()
         try:
             self._models = {c.name: (model_factory or (lambda: BlazePose(folder)))()
                             for c in self.cameras}  # fmt: skip
