@@ -118,6 +118,9 @@ class Daemon:
         self.exit_at_end = exit_at_end
         self.session: Any = None
         self.zenoh: ZenohPublisher | None = None
+        self._subscribers: list[Any] = []
+        self._robot_errors = 0
+        self._derive(cfg)
         self._open_zenoh()
         self.source: CompositeSource = open_sources(cfg, self._wakeup, speed, wall, stall,
                                                     self.session)  # fmt: skip
@@ -148,6 +151,13 @@ class Daemon:
         """Called with (arrival, monotonic time the Zenoh put returned) (the latency bench)."""
         self._frames_at_status = 0
         self._started = clock()
+
+    def _derive(self, cfg: CellConfig) -> None:
+        """What the loop needs of the config on every frame, worked out once per config."""
+        self._remote = {c.name for c in cfg.cameras if c.source == "zenoh"}
+        """Cameras whose node publishes their frames (not published again here)."""
+        rgb_only = any(c.source in ("video", "frames") for c in cfg.cameras)
+        self._cannot_vouch = NOT_A_SAFETY_SOURCE if rgb_only else None
 
     @staticmethod
     def _monitor(cfg: CellConfig) -> CameraMonitor:
@@ -216,11 +226,11 @@ class Daemon:
                     self._robot = parse_robot_state(text, "robot state")
                     self._robot_errors = 0
                 except ValueError as e:
-                    self._robot_errors = getattr(self, "_robot_errors", 0) + 1
+                    self._robot_errors += 1
                     log.warning("%s (%d so far)", e, self._robot_errors)
 
     def _close_zenoh(self) -> None:
-        for sub in getattr(self, "_subscribers", []):
+        for sub in self._subscribers:
             try:
                 sub.undeclare()
             except Exception as e:
@@ -293,6 +303,7 @@ class Daemon:
             self._camera_states = {}
             self.source.start()
         self.cfg = new
+        self._derive(new)
         if restart or _changed(old, new, "zones", "safety", "robot"):
             self._resets = resets
             self.judge = SafetyJudge(new.safety)
@@ -322,8 +333,7 @@ class Daemon:
             self.cfg.fusion.staleness_s,
             static_robot(robot, now) if robot.source == "static" else self._robot,
             self._human_speed, err, self.monitor.crowded(now),
-            NOT_A_SAFETY_SOURCE if any(c.source in ("video", "frames") for c in self.cfg.cameras)
-            else None,
+            self._cannot_vouch,
         )  # fmt: skip
         self._verdict = (facts.assessment, self.judge.judge(facts))
         return self._verdict
@@ -416,7 +426,6 @@ class Daemon:
         """Fuse everything queued, a telegram and a skeleton after each; True if any."""
         items = [item for q in self.source.queues.values() for item in q.drain()]
         items.sort(key=lambda item: item[1].t)  # capture order within what arrived together
-        remote = {c.name for c in self.cfg.cameras if c.source == "zenoh"}
         for arrived, obs in items:
             self._frame = f = self.fuser.push(obs)
             self.fuser_frames += 1
@@ -435,7 +444,7 @@ class Daemon:
                 age = None if a.data_age_ms == NO_VALUE_U16 else a.data_age_ms
                 self.zenoh.publish_skeleton(f, age, report.zone_set)
                 self.zenoh.publish_zones(self._wall(), report.to_dict())
-                if obs.camera not in remote:  # a remote camera's node publishes its own
+                if obs.camera not in self._remote:  # a remote camera's node publishes its own
                     self.zenoh.publish_observation(obs)
                 if self.on_published is not None:
                     self.on_published(arrived, time.monotonic())

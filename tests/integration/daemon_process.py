@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
@@ -11,11 +12,22 @@ import time
 from pathlib import Path
 
 import serial
+import zenoh
 
 from skelfuse.outputs.telegram import Telegram, TelegramChecker
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / "config" / "skelfuse.toml"
+
+
+def zenoh_peer(port: int) -> zenoh.Session:
+    """A real Zenoh peer on loopback that connects to ``port`` (no scouting)."""
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("scouting/gossip/enabled", "false")
+    conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    return zenoh.open(conf)
 
 
 class Daemon:

@@ -11,19 +11,10 @@ import threading
 from pathlib import Path
 from typing import Any
 
-import zenoh
-from daemon_process import CONFIG, Daemon
+from daemon_process import CONFIG, Daemon, zenoh_peer
 
 from skelfuse.bench.latency import free_port
 from skelfuse.outputs.telegram import SafetyState, StatusBit
-
-
-def _session(port: int) -> zenoh.Session:
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
-    return zenoh.open(conf)
 
 
 def test_fusion_from_a_camera_node_over_zenoh(tmp_path: Path):
@@ -51,7 +42,7 @@ def test_fusion_from_a_camera_node_over_zenoh(tmp_path: Path):
             statuses.append(json.loads(sample.payload.to_string()))
 
     d = Daemon(tmp_path, config=fusion_cfg)
-    watcher = _session(fusion_port)
+    watcher = zenoh_peer(fusion_port)
     sub = watcher.declare_subscriber("skelfuse/sim/status", on_status)
     try:
         d.pump(6.0)

@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
-from daemon_process import CONFIG, ROOT, Daemon
+from daemon_process import CONFIG, ROOT, Daemon, zenoh_peer
 
 from skelfuse.bench.latency import free_port
 from skelfuse.observation import parse_observation
@@ -115,13 +115,8 @@ def test_zenoh_skeletons_validate_have_no_gap_and_replay_exactly(tmp_path: Path)
     cfg.write_text(CONFIG.read_text() + f'\n[zenoh]\nlisten = ["tcp/127.0.0.1:{port}"]\n')
     record = tmp_path / "rec.jsonl"
     d = Daemon(tmp_path, "--record", str(record), config=cfg)
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("scouting/gossip/enabled", "false")
-    conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
     got: list[tuple[str, str, str]] = []
-    with zenoh.open(conf) as session:
+    with zenoh_peer(port) as session:
         # A channel, not a Python callback: Zenoh's receive thread never waits for the GIL
         # (on a busy machine a slow callback backs up the link and the publisher drops).
         sub = session.declare_subscriber("skelfuse/sim/**", zenoh.handlers.FifoChannel(200_000))

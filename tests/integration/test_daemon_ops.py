@@ -14,18 +14,14 @@ from typing import Any
 
 import pytest
 import zenoh
-from daemon_process import CONFIG, ROOT, Daemon
+from daemon_process import CONFIG, ROOT, Daemon, zenoh_peer
 
 from skelfuse.bench.latency import free_port
 from skelfuse.outputs.telegram import SafetyState, StatusBit
 
 
 def _watch_status(port: int) -> tuple[zenoh.Session, list[dict[str, Any]], Any]:
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
-    session = zenoh.open(conf)
+    session = zenoh_peer(port)
     got: list[dict[str, Any]] = []
     lock = threading.Lock()
 
@@ -175,11 +171,7 @@ def test_zones_in_the_telegram_and_on_zenoh_with_set_switches_and_refused_resets
     cfg = tmp_path / "cell.toml"
     cfg.write_text(CONFIG.read_text() + ZONES + f'\n[zenoh]\nlisten = ["tcp/127.0.0.1:{port}"]\n')
     d = Daemon(tmp_path, config=cfg)
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
-    session = zenoh.open(conf)
+    session = zenoh_peer(port)
     zones: list[dict[str, Any]] = []
     sub = session.declare_subscriber("skelfuse/sim/zones", zenoh.handlers.FifoChannel(100_000))
 
@@ -237,11 +229,7 @@ def test_separation_monitoring_from_a_zenoh_robot_state_and_its_loss(tmp_path: P
              'stopping_distance_m = 0.05\nstaleness_ms = 150\n')  # fmt: skip
     cfg.write_text(CONFIG.read_text() + robot + f'\n[zenoh]\nlisten = ["tcp/127.0.0.1:{port}"]\n')
     d = Daemon(tmp_path, config=cfg)
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
-    session = zenoh.open(conf)
+    session = zenoh_peer(port)
 
     def put_robot(y: float) -> None:
         state = {"t": time.time(), "points": [[0.0, y, 0.0], [0.0, y, 2.0]], "radii": [0.1],

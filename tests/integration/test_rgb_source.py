@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from daemon_process import Daemon
+from daemon_process import Daemon, zenoh_peer
 
 from skelfuse.bench.latency import free_port
 from skelfuse.observation import read_observations
@@ -37,12 +37,8 @@ def test_the_daemon_runs_on_the_real_video_with_the_real_model(tmp_path: Path):
     cfg = _config(tmp_path, table, port)
     record = tmp_path / "rec.jsonl"
     d = Daemon(tmp_path, "--exit-at-end", "--record", str(record), config=cfg)
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
     skeletons = []
-    with zenoh.open(conf) as session:
+    with zenoh_peer(port) as session:
         sub = session.declare_subscriber(
             "skelfuse/sim/skeleton", zenoh.handlers.FifoChannel(10_000)
         )

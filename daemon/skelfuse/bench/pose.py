@@ -12,6 +12,7 @@ and without staggering is reported against the 100 ms staleness window.
 
 from __future__ import annotations
 
+import itertools
 import resource
 import sys
 import threading
@@ -26,24 +27,14 @@ from skelfuse.bench._report import table, write_json
 from skelfuse.errors import FatalError
 from skelfuse.pose.blazepose import BlazePose
 from skelfuse.pose.build import ROOT, models_dir
+from skelfuse.pose.images import video_frames
 
 VIDEO = ROOT.parent / "shared" / "data" / "video" / "person.avi"
 
 
 def read_video(path: Path, limit: int | None = None) -> list[NDArray[np.uint8]]:
-    """Every frame of a video file as RGB uint8."""
-    import cv2
-
-    cap = cv2.VideoCapture(str(path))
-    if not cap.isOpened():
-        raise FatalError(f"{path}: cannot open the video (expected a file OpenCV can read)")
-    frames: list[NDArray[np.uint8]] = []
-    while limit is None or len(frames) < limit:
-        ok, bgr = cap.read()
-        if not ok:
-            break
-        frames.append(np.asarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), dtype=np.uint8))
-    cap.release()
+    """The first ``limit`` (all) frames of a video file as RGB uint8, held in memory."""
+    frames = list(itertools.islice(video_frames(str(path), "pose benchmark"), limit))
     if not frames:
         raise FatalError(f"{path}: no frames could be read")
     return frames

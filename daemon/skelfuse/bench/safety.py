@@ -203,9 +203,12 @@ def _truth(m: Motion, shape: PersonShape, separation: bool) -> tuple[NDArray[np.
 
 
 # --- one scenario through the chain ------------------------------------------------------
-def _cell_config() -> CellConfig:
+def _cell_config(separation: bool) -> CellConfig:
+    """The bench cell: two default cameras, improved fusion, the zones (and the robot for
+    the separation scenario)."""
     cams = tuple(CameraConfig(c.name, c.to_world) for c in default_cameras(2))
-    safety = SafetyConfig(ZONES, "bench", 0.5, 0.3, None, 0.5, robot=ROBOT)
+    robot = ROBOT if separation else RobotConfig()
+    safety = SafetyConfig(ZONES, "bench", 0.5, 0.3, None, 0.5, robot=robot)
     return CellConfig("bench", cams, preset("improved"), safety=safety)
 
 
@@ -214,14 +217,12 @@ def _in(windows: list[tuple[float, float]], t: float) -> bool:
 
 
 def run_scenario(sc: Scenario, seed: int) -> dict[str, Any]:
-    cfg = _cell_config()
+    cfg = _cell_config(sc.separation)
     cell = SimCell(cameras=tuple(default_cameras(2)))
     run = simulate(sc.motion, cell, ["mediapipe_2d"], ["improved"], seed=seed)[
         ("mediapipe_2d", "improved")]  # fmt: skip
     inside, sep = _truth(sc.motion, cell.shape, sc.separation)
-    robot = ROBOT if sc.separation else RobotConfig()
-    safety = SafetyConfig(ZONES, "bench", 0.5, 0.3, None, 0.5, robot=robot)
-    judge = SafetyJudge(safety)
+    judge = SafetyJudge(cfg.safety)
     fuser = Fuser(cfg.camera_models(), cfg.fusion)
     last_t = {c.name: -math.inf for c in cfg.cameras}
     s_p_true, _ = protective_distance(ROBOT, ROBOT.speed_m_s, 0.0)

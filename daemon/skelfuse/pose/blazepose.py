@@ -104,12 +104,11 @@ def warp(image: NDArray[np.uint8], region: Region, size: int) -> F32:
 
 
 def letterbox(image: NDArray[np.uint8], size: int) -> tuple[F32, float, float, float]:
-    """The whole image scaled into a ``size`` square (padded), RGB in [-1, 1], and the
+    """The whole image scaled into a ``size`` square (padded), RGB in [0, 1], and the
     scale and offsets that map square pixels back to the image."""
     h, w = image.shape[:2]
     side = max(h, w)
-    region = Region(w / 2.0, h / 2.0, float(side), 0.0)
-    square = warp(image, region, size) * 2.0 - 1.0
+    square = warp(image, Region(w / 2.0, h / 2.0, float(side), 0.0), size)
     return square, side / size, w / 2.0 - side / 2.0, h / 2.0 - side / 2.0
 
 
@@ -161,7 +160,8 @@ class BlazePose:
     def detect(self, image: NDArray[np.uint8]) -> Region | None:
         """The detector on the whole image: the best person's region, or None."""
         square, scale, ox, oy = letterbox(image, DETECTOR_SIZE)
-        raw, logits = self._det.run(None, {self._det.get_inputs()[0].name: square[None]})
+        signed = square * 2.0 - 1.0  # the detector takes RGB in [-1, 1]
+        raw, logits = self._det.run(None, {self._det.get_inputs()[0].name: signed[None]})
         self.detector_runs += 1
         scores = _sigmoid(logits[0, :, 0].astype(np.float64))
         best = int(np.argmax(scores))

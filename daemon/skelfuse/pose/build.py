@@ -81,15 +81,12 @@ def _wheel(manifest: dict[str, Any], cache: Path) -> Path:
 
 
 def _image(path: Path, size: int, signed: bool) -> NDArray[np.float32]:
-    """A photo letterboxed to ``size`` square, RGB in [0, 1] (or [-1, 1]), NHWC batch of 1."""
-    from PIL import Image
+    """A photo letterboxed to ``size`` square as the models take it: RGB in [0, 1] (or
+    [-1, 1]), NHWC batch of 1."""
+    from skelfuse.pose.blazepose import letterbox
+    from skelfuse.pose.images import read_rgb
 
-    img = Image.open(path).convert("RGB")
-    scale = size / max(img.size)
-    w, h = max(1, round(img.width * scale)), max(1, round(img.height * scale))
-    canvas = Image.new("RGB", (size, size))
-    canvas.paste(img.resize((w, h), Image.Resampling.BILINEAR), ((size - w) // 2, (size - h) // 2))
-    x = np.asarray(canvas, dtype=np.float32)[None] / 255.0
+    x = letterbox(read_rgb(path), size)[0][None]
     return (x * 2.0 - 1.0) if signed else x
 
 

@@ -16,13 +16,14 @@ from __future__ import annotations
 
 import json
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, TextIO
 
 import numpy as np
 from numpy.typing import NDArray
 
-from skelfuse.errors import InputError
+from skelfuse.errors import FatalError, InputError
 from skelfuse.pose.blazepose import BLAZEPOSE_NAMES, BlazePose, Pose
 from skelfuse.skeleton import Joint, from_blazepose
 
@@ -41,6 +42,24 @@ def read_rgb(path: Path) -> NDArray[np.uint8]:
         raise InputError(str(path), "no such image file") from None
     except (UnidentifiedImageError, OSError) as e:
         raise InputError(str(path), f"not an image this build can read ({e})") from None
+
+
+def video_frames(target: str, what: str) -> Iterator[NDArray[np.uint8]]:
+    """RGB frames of a video file or a V4L2 device (``/dev/video0``), read one at a time;
+    FatalError naming ``what`` when it cannot be opened."""
+    import cv2
+
+    cap = cv2.VideoCapture(target)
+    if not cap.isOpened():
+        raise FatalError(f"{what}: cannot open video {target} (a file OpenCV reads, or a device)")
+    try:
+        while True:
+            ok, bgr = cap.read()
+            if not ok:
+                return
+            yield np.asarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), dtype=np.uint8)
+    finally:
+        cap.release()
 
 
 def pose_to_dict(pose: Pose) -> dict[str, Any]:

@@ -60,9 +60,22 @@ class FrameQueue:
         return out
 
 
-class ThreadPerCamera:
-    """Threads for sources that run one thread per camera (``_run(camera)``), with the
-    interface's defaults for what such a source does not know (ground truth)."""
+class SourceDefaults:
+    """What a source says when it has nothing to say: no ground truth, no camera state
+    of its own (cameras judged by their frames' age), no status details."""
+
+    def truth_near(self, t: float) -> NDArray[np.float64] | None:
+        return None
+
+    def link_states(self) -> dict[str, str]:
+        return {}
+
+    def describe(self) -> dict[str, Any]:
+        return {}
+
+
+class ThreadPerCamera(SourceDefaults):
+    """Threads for sources that run one thread per camera (``_run(camera)``)."""
 
     _stop: threading.Event
     _threads: list[threading.Thread]
@@ -85,9 +98,6 @@ class ThreadPerCamera:
         self._stop.set()
         for t in self._threads:
             t.join(2.0)
-
-    def truth_near(self, t: float) -> NDArray[np.float64] | None:
-        return None  # a real camera knows no ground truth
 
 
 class CameraSource(Protocol):

@@ -16,15 +16,11 @@ import time
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
-
-import numpy as np
-from numpy.typing import NDArray
 
 from skelfuse.config import CellConfig
 from skelfuse.errors import FatalError
 from skelfuse.observation import Observation, read_observations
-from skelfuse.sources import FrameQueue
+from skelfuse.sources import FrameQueue, SourceDefaults
 
 
 def load_recordings(cfg: CellConfig) -> list[Observation]:
@@ -48,7 +44,7 @@ def load_recordings(cfg: CellConfig) -> list[Observation]:
     return out
 
 
-class ReplaySource:
+class ReplaySource(SourceDefaults):
     """Plays recordings into the cameras' queues."""
 
     def __init__(
@@ -77,15 +73,6 @@ class ReplaySource:
     def stop(self) -> None:
         self._stop.set()
         self._thread.join(2.0)
-
-    def link_states(self) -> dict[str, str]:
-        return {}
-
-    def describe(self) -> dict[str, Any]:
-        return {}
-
-    def truth_near(self, t: float) -> NDArray[np.float64] | None:
-        return None  # a recording carries no ground truth
 
     def _run(self) -> None:
         try:

@@ -31,6 +31,7 @@ from skelfuse.lifting import Intrinsics
 from skelfuse.logs import fields
 from skelfuse.observation import Observation
 from skelfuse.pose.blazepose import BlazePose, DetectorTurn, Pose
+from skelfuse.pose.images import read_rgb, video_frames
 from skelfuse.skeleton import N_JOINTS, TRACKED_JOINTS, derive_joints, from_blazepose
 from skelfuse.sources import FrameQueue, ThreadPerCamera
 
@@ -64,26 +65,9 @@ def place_pose(
 
 def _frames_of(cam: CameraConfig) -> Iterator[NDArray[np.uint8]]:
     """RGB frames of a camera's video (file or device) or image files."""
-    import cv2
-
     if cam.source == "frames":
-        from skelfuse.pose.images import read_rgb
-
-        for path in sorted(glob.glob(cam.frames or "")):
-            yield read_rgb(Path(path))
-        return
-    target: Any = cam.video
-    cap = cv2.VideoCapture(target)
-    if not cap.isOpened():
-        raise FatalError(f"camera {cam.name}: cannot open video {cam.video}")
-    try:
-        while True:
-            ok, bgr = cap.read()
-            if not ok:
-                return
-            yield np.asarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), dtype=np.uint8)
-    finally:
-        cap.release()
+        return (read_rgb(Path(p)) for p in sorted(glob.glob(cam.frames or "")))
+    return video_frames(cam.video or "", f"camera {cam.name}")
 
 
 class RgbSource(ThreadPerCamera):
@@ -115,9 +99,6 @@ class RgbSource(ThreadPerCamera):
         self._done = 0
         self._lock = threading.Lock()
         self._spawn(self.cameras, "rgb")
-
-    def link_states(self) -> dict[str, str]:
-        return {}
 
     def describe(self) -> dict[str, Any]:
         return {

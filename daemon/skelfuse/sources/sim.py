@@ -14,7 +14,6 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import replace
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -22,7 +21,7 @@ from numpy.typing import NDArray
 from skelfuse.config import CellConfig
 from skelfuse.sim.cell import SimCamera, SimCell, SimRun, simulate
 from skelfuse.sim.tasks import RATE_HZ, dynamic_task
-from skelfuse.sources import FrameQueue
+from skelfuse.sources import FrameQueue, SourceDefaults
 
 CHUNK_S = 4.0
 
@@ -38,7 +37,7 @@ def sim_cell(cfg: CellConfig) -> SimCell:
     return SimCell(cameras=cams)
 
 
-class SimSource:
+class SimSource(SourceDefaults):
     """Delivers the simulated cameras' observations in real time (or ``speed`` x)."""
 
     def __init__(
@@ -70,12 +69,6 @@ class SimSource:
     def stop(self) -> None:
         self._stop.set()
         self._thread.join(2.0)
-
-    def link_states(self) -> dict[str, str]:
-        return {}
-
-    def describe(self) -> dict[str, Any]:
-        return {}
 
     def truth_near(self, t: float) -> NDArray[np.float64] | None:
         """The true joints of the frame captured nearest ``t`` (None before any)."""

@@ -25,13 +25,12 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from skelfuse.config import CellConfig
 from skelfuse.errors import InputError
 from skelfuse.logs import fields, worth_logging
 from skelfuse.observation import parse_observation
-from skelfuse.sources import FrameQueue
+from skelfuse.sources import FrameQueue, SourceDefaults
 from skelfuse.wire import camera_of_observation_key, clock_key, node_of_clock_key, observation_key
 
 log = logging.getLogger("skelfuse.source.zenoh")
@@ -48,7 +47,7 @@ def clock_offset(samples: list[tuple[float, float, float]]) -> tuple[float, floa
     return node - 0.5 * (sent + back), back - sent
 
 
-class ZenohSource:
+class ZenohSource(SourceDefaults):
     """Subscribes to the observations of this config's ``zenoh`` cameras."""
 
     def __init__(
@@ -92,9 +91,6 @@ class ZenohSource:
                 log.debug("zenoh undeclare: %s", e)
         if self._thread.is_alive():
             self._thread.join(2.0)
-
-    def truth_near(self, t: float) -> NDArray[np.float64] | None:
-        return None
 
     def link_states(self) -> dict[str, str]:
         """Cameras of a node whose clock is off by more than the limit count as stale: their
