@@ -26,7 +26,7 @@ from skelfuse.errors import FatalError
 from skelfuse.logs import setup_logging
 from skelfuse.monitoring import CameraMonitor
 from skelfuse.outputs.zenoh_publisher import ZenohPublisher
-from skelfuse.service import Notifier
+from skelfuse.service import Backoff, Notifier, SteadyWall
 from skelfuse.sources.composite import open_sources
 from skelfuse.wire import CLOCK_SCHEMA, clock_key, json_encoding, open_session
 
@@ -54,23 +54,60 @@ class CameraNode:
         self.name = cfg.daemon.node or socket.gethostname()
         self._wakeup = threading.Event()
         self._stop = threading.Event()
-        try:
-            self.session = open_session(cfg.zenoh)
-        except Exception as e:  # a node without its network has no purpose: exit 1
-            raise FatalError(f"zenoh: the session could not be opened: {e}") from e
-        self.publisher = ZenohPublisher(cfg.name, self.session, node=self.name)
-        self._clock_q = self.session.declare_queryable(clock_key(cfg.name, self.name),
-                                                        self._on_clock)  # fmt: skip
-        self.source = open_sources(cfg, self._wakeup, speed, stall=stall)
+        self._wall = SteadyWall()
+        """Frames and clock replies on one clock that never steps (see SteadyWall)."""
+        self.session: Any = None
+        self.publisher: ZenohPublisher | None = None
+        self._clock_q: Any = None
+        self.zenoh_state = "closed"
+        self._retry = Backoff()
+        self.unpublished = 0
+        """Frames that came while no Zenoh session was open (counted, not queued: a live
+        camera's old frames are worth nothing to fusion)."""
+        self._open_zenoh()
+        self.source = open_sources(cfg, self._wakeup, speed, self._wall, stall=stall)
         self.monitor = CameraMonitor([c.name for c in cfg.cameras], cfg.fusion.staleness_s)
         self.notifier = Notifier()
         self._out = status_out if status_out is not None else sys.stdout
         self.exit_at_end = exit_at_end
         self.published = 0
 
+    def _open_zenoh(self) -> bool:
+        """Open the session, publisher and clock queryable; retried with back-off (0.5 s
+        doubling to 10 s) by the loop while it fails (a port taken, no interface yet)."""
+        try:
+            self.session = open_session(self.cfg.zenoh)
+            self.publisher = ZenohPublisher(self.cfg.name, self.session, node=self.name)
+            self._clock_q = self.session.declare_queryable(
+                clock_key(self.cfg.name, self.name), self._on_clock
+            )
+        except Exception as e:
+            if not self.zenoh_state.startswith("retrying"):
+                log.error("zenoh session could not be opened (%s); retrying with back-off", e)
+            self._close_zenoh()
+            self.zenoh_state = f"retrying ({str(e)[:120]})"
+            self._retry.failed(time.monotonic())
+            return False
+        if self.zenoh_state.startswith("retrying"):
+            log.warning("zenoh session open (%d frames came while it was not)", self.unpublished)
+        self.zenoh_state = "open"
+        self._retry.succeeded()
+        return True
+
+    def _close_zenoh(self) -> None:
+        for part in (self._clock_q, self.publisher, self.session):
+            if part is None:
+                continue
+            try:
+                part.undeclare() if part is self._clock_q else part.close()
+            except Exception as e:
+                log.debug("zenoh close: %s", e)
+        self.session, self.publisher, self._clock_q = None, None, None
+        self.zenoh_state = "closed"
+
     def _on_clock(self, query: Any) -> None:
-        """Reply with this node's wall clock (the fusion box times the round trip)."""
-        query.reply(clock_key(self.cfg.name, self.name), json.dumps({"t": time.time()}),
+        """Reply with this node's clock (the fusion box times the round trip)."""
+        query.reply(clock_key(self.cfg.name, self.name), json.dumps({"t": self._wall()}),
                     encoding=json_encoding(CLOCK_SCHEMA))  # fmt: skip
 
     def request_stop(self, *_: Any) -> None:
@@ -86,12 +123,20 @@ class CameraNode:
         while not self._stop.is_set():
             self._wakeup.wait(0.05)
             self._wakeup.clear()
+            if self.session is not None and self.session.is_closed():
+                log.error("zenoh session lost; reopening")
+                self._close_zenoh()
+            if self.session is None and self._retry.due(time.monotonic()):
+                self._open_zenoh()
             for arrived, obs in sorted(
                 (item for q in self.source.queues.values() for item in q.drain()),
                 key=lambda item: item[1].t,
             ):
+                self.monitor.frame(obs.camera, obs.t, self._wall() - (time.monotonic() - arrived))
+                if self.publisher is None:
+                    self.unpublished += 1
+                    continue
                 self.publisher.publish_observation(obs)
-                self.monitor.frame(obs.camera, obs.t, time.time() - (time.monotonic() - arrived))
                 self.published += 1
             now = time.monotonic()
             if now - last_watchdog >= self.notifier.watchdog_interval_s:
@@ -105,23 +150,24 @@ class CameraNode:
                 break
         self.notifier.notify("STOPPING=1")
         self.source.stop()
-        self._clock_q.undeclare()  # type: ignore[no-untyped-call]
-        self.publisher.close()
-        self.session.close()  # type: ignore[no-untyped-call]
+        self._close_zenoh()
         return 0
 
     def _status(self, uptime: float) -> None:
-        states = self.monitor.states(time.time(), self.source.link_states())
-        summary = self.monitor.summary(time.time())
+        states = self.monitor.states(self._wall(), self.source.link_states())
+        summary = self.monitor.summary(self._wall())
         cams = " ".join(f"{n}:{s}" for n, s in states.items())
-        line = f"node {self.name} up {uptime:6.1f} s  published {self.published}  cameras {cams}"
+        line = (f"node {self.name} up {uptime:6.1f} s  published {self.published}  "
+                f"zenoh {self.zenoh_state}  cameras {cams}")  # fmt: skip
         self.notifier.notify(f"STATUS={line}")
-        self.publisher.publish_status({
-            "t": round(time.time(), 6), "node": self.name, "uptime_s": round(uptime, 3),
-            "version": __version__, "published": self.published,
-            "cameras": {n: {"state": states[n], **summary[n]} for n in states},
-            "source": self.source.describe(),
-        })  # fmt: skip
+        if self.publisher is not None:
+            self.publisher.publish_status({
+                "t": round(self._wall(), 6), "node": self.name, "uptime_s": round(uptime, 3),
+                "version": __version__, "published": self.published,
+                "unpublished": self.unpublished, "zenoh": self.zenoh_state,
+                "cameras": {n: {"state": states[n], **summary[n]} for n in states},
+                "source": self.source.describe(),
+            })  # fmt: skip
         self._out.write(line + "\n")
         self._out.flush()
 

@@ -34,10 +34,14 @@ def _cmd_fuse(a: argparse.Namespace) -> int:
 
 
 def _cmd_check_config(a: argparse.Namespace) -> int:
-    from skelfuse.config import load_config
+    from skelfuse.config import config_digest, load_config
 
     cfg = load_config(a.file)
     print(f"{a.file}: valid; cell {cfg.name!r}, cameras {', '.join(c.name for c in cfg.cameras)}")
+    print(
+        f"  config digest 0x{config_digest(cfg):04x} (telegram bytes 26-27); cell bounds "
+        f"{list(cfg.bounds.min)}..{list(cfg.bounds.max)} m"
+    )
     sf = cfg.safety
     for zset in sf.sets():
         active = " (active at start)" if zset == sf.zone_set else ""
@@ -109,7 +113,18 @@ def _cmd_watch(a: argparse.Namespace) -> int:
 def _cmd_plc_monitor(a: argparse.Namespace) -> int:
     from skelfuse.plcmonitor import monitor
 
-    return monitor(a.port, a.baudrate, a.connection_id, a.watchdog_ms, a.max_age_ms, a.count)
+    return monitor(a.port, a.baudrate, a.connection_id, a.watchdog_ms, a.max_age_ms, a.count,
+                   zone_set=a.zone_set, config_digest=a.config_digest)  # fmt: skip
+
+
+def _hex16(text: str) -> int:
+    try:
+        value = int(text, 16)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected 0xHHHH (16-bit hex), got {text!r}") from None
+    if not 0 <= value <= 0xFFFF:
+        raise argparse.ArgumentTypeError(f"expected 0x0000..0xFFFF, got {text!r}")
+    return value
 
 
 def _stalls(items: list[str] | None) -> dict[str, float]:
@@ -287,6 +302,9 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--watchdog-ms", type=int, help="exit 3 when no good telegram comes this long")
     m.add_argument("--max-age-ms", type=int, default=200, help="data older than this is a fault")
     m.add_argument("--count", type=int, help="stop after this many good telegrams")
+    m.add_argument("--zone-set", type=int, help="expected zone set index (fault zone_set)")
+    m.add_argument("--config-digest", type=_hex16,
+                   help="expected config digest, 0xHHHH (fault config_digest)")  # fmt: skip
     m.set_defaults(func=_cmd_plc_monitor)
 
     return p

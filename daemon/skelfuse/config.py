@@ -7,7 +7,9 @@ Relative paths resolve from the config file's folder.
 
 from __future__ import annotations
 
+import binascii
 import glob as globmod
+import json
 import tomllib
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -25,7 +27,8 @@ from skelfuse.fusion.lengths import LengthCaptureParams
 from skelfuse.fusion.params import DEFAULT_MODE, MODES, FusionParams, preset
 from skelfuse.geometry import transforms
 from skelfuse.lifting import Intrinsics
-from skelfuse.safety.settings import SafetyConfig, parse_safety
+from skelfuse.safety.settings import Bounds, SafetyConfig, parse_safety
+from skelfuse.safety.zones import zone_corners
 
 F64 = NDArray[np.float64]
 
@@ -131,6 +134,8 @@ class CellConfig:
     """``[[zones]]``, ``[safety]``, ``[robot]``."""
     raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
     """The TOML document as parsed (the config digest and SIGHUP reload compare it)."""
+    bounds: Bounds = field(default_factory=Bounds)
+    """``[cell] bounds``: every joint and robot point must lie in this box (world, m)."""
 
     def camera_models(self) -> list[CameraModel]:
         return [c.model() for c in self.cameras]
@@ -139,7 +144,7 @@ class CellConfig:
 _TOP_KEYS = {
     "cell", "cameras", "fusion", "sim", "serial", "daemon", "zenoh", "zones", "safety", "robot",
 }  # fmt: skip
-_CELL_KEYS = {"name"}
+_CELL_KEYS = {"name", "bounds"}
 _CAMERA_KEYS = {
     "name", "to_world", "source", "intrinsics", "serial", "replay", "rate_hz", "nn_archive",
     "video", "frames", "distance_m",
@@ -422,12 +427,47 @@ def _daemon(raw: Any, problems: _Problems) -> DaemonConfig:
     return DaemonConfig(hb, float(si), float(st), float(mo), node)
 
 
+def _bounds(raw: Any, problems: _Problems) -> Bounds:
+    if raw is None:
+        return Bounds()
+    if not isinstance(raw, dict) or set(raw) != {"min", "max"}:
+        problems.add("cell.bounds", "{min = [x, y, z], max = [x, y, z]} (m)", raw)
+        return Bounds()
+    lo, hi = raw["min"], raw["max"]
+    ok = all(isinstance(v, list) and len(v) == 3 and all(_is_number(x) for x in v)
+             for v in (lo, hi))  # fmt: skip
+    if not ok or any(h <= m for m, h in zip(lo, hi, strict=True)):
+        problems.add("cell.bounds", "min and max as [x, y, z] with max above min", raw)
+        return Bounds()
+    return Bounds((float(lo[0]), float(lo[1]), float(lo[2])),
+                  (float(hi[0]), float(hi[1]), float(hi[2])))  # fmt: skip
+
+
+def _check_inside(
+    bounds: Bounds, cams: list[CameraConfig], safety: SafetyConfig, problems: _Problems
+) -> None:
+    """Cameras, zones and static robot points must lie inside ``[cell] bounds``."""
+    where = bounds.describe()
+    for c in cams:
+        if bounds.outside(c.to_world[:3, 3][None]).any():
+            problems.add(f"cameras ({c.name}).to_world", f"a position {where}",
+                         c.to_world[:3, 3].round(3).tolist())  # fmt: skip
+    for z in safety.zones:
+        corners = zone_corners(z.shape)
+        if bounds.outside(corners).any():
+            problems.add(f"zones ({z.name}, set {z.set})", f"a zone {where}", z.name)
+    pts = np.asarray(safety.robot.points, dtype=np.float64).reshape(-1, 3)
+    for i in np.flatnonzero(bounds.outside(pts)):
+        problems.add(f"robot.points[{i}]", f"a point {where}", pts[i].tolist())
+
+
 def parse_config(data: dict[str, Any], source: str, path: Path | None = None) -> CellConfig:
     """Validate a parsed TOML document; raises :class:`ConfigError` listing every problem."""
     problems = _Problems()
     problems.unknown("", data, _TOP_KEYS)
     cell = data.get("cell", {})
     name = "cell"
+    bounds = Bounds()
     if not isinstance(cell, dict):
         problems.add("cell", "a table", cell)
     else:
@@ -435,6 +475,7 @@ def parse_config(data: dict[str, Any], source: str, path: Path | None = None) ->
         name = cell.get("name", "cell")
         if not isinstance(name, str) or not name or "/" in name or "*" in name:
             problems.add("cell.name", "a non-empty string without '/' or '*'", name)
+        bounds = _bounds(cell.get("bounds"), problems)
     raw_cams = data.get("cameras")
     cams: list[CameraConfig] = []
     if not isinstance(raw_cams, list) or not raw_cams:
@@ -460,12 +501,22 @@ def parse_config(data: dict[str, Any], source: str, path: Path | None = None) ->
     daemon_cfg = _daemon(data.get("daemon", {}), problems)
     zenoh_cfg = _zenoh(data.get("zenoh", {}), problems, base)
     safety_cfg = parse_safety(data, problems, base)
+    _check_inside(bounds, cams, safety_cfg, problems)
     if problems.items:
         raise ConfigError(source, problems.items)
     return CellConfig(
         str(name), tuple(cams), fusion, path, dict(sim), serial_cfg, daemon_cfg, zenoh_cfg,
-        safety_cfg, data,
+        safety_cfg, data, bounds,
     )  # fmt: skip
+
+
+def config_digest(cfg: CellConfig) -> int:
+    """Low 16 bits of the CRC-32 of the config's canonical form (sorted-key JSON of the TOML):
+    the telegram's ``config_digest``, which a PLC compares with the one it was set up for."""
+    if not cfg.raw:
+        return 0
+    canonical = json.dumps(cfg.raw, sort_keys=True, separators=(",", ":"), default=str)
+    return binascii.crc32(canonical.encode()) & 0xFFFF
 
 
 def load_config(path: Path) -> CellConfig:

@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from skelfuse.errors import InputError
+from skelfuse.jsonin import OBSERVATION_LIMIT, PayloadError, load_json, quote
 from skelfuse.skeleton import JOINT_BY_KEY, N_JOINTS, Joint, Link
 
 F64 = NDArray[np.float64]
@@ -71,18 +72,21 @@ def _number(v: Any) -> TypeGuard[int | float]:
 
 
 def parse_observation(
-    text: str, source: str, line: int, cameras: Sequence[str] | None = None
+    text: str | bytes, source: str, line: int, cameras: Sequence[str] | None = None
 ) -> Observation:
     """Parse one observation line; ``cameras`` (if given) are the names the config knows."""
     try:
-        obj = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise InputError(source, f"not JSON ({e.msg} at column {e.colno})", line) from None
+        obj = load_json(text, "line", OBSERVATION_LIMIT)
+    except PayloadError as e:
+        raise InputError(source, str(e).removeprefix("line: "), line) from None
     if not isinstance(obj, dict):
         raise InputError(source, f"expected a JSON object, got {type(obj).__name__}", line)
 
     def bad(field: str, expected: str, got: Any) -> InputError:
-        return InputError(source, f"field {field!r}: expected {expected}, got {got!r}", line)
+        got_text = quote(got)
+        return InputError(
+            source, f"field {quote(field)}: expected {expected}, got {got_text}", line
+        )
 
     t = obj.get("t")
     if not _number(t) or not math.isfinite(t):

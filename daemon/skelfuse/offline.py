@@ -18,14 +18,15 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import IO, Any
 
+import numpy as np
+
 from skelfuse.config import CellConfig
 from skelfuse.errors import InputError
 from skelfuse.fusion.fuser import Fuser
 from skelfuse.fusion.params import Mode, preset
-from skelfuse.monitoring import CameraMonitor
-from skelfuse.observation import FusedFrame, Observation, fused_to_dict, read_observations
-from skelfuse.safety.judge import SafetyJudge, fastest_joint_speed, gather_facts
-from skelfuse.safety.robot import static_robot
+from skelfuse.observation import FusedFrame, fused_to_dict, read_observations
+from skelfuse.safety.chain import SafetyChain
+from skelfuse.skeleton import N_JOINTS, N_LINKS
 
 
 @dataclass(frozen=True, slots=True)
@@ -44,56 +45,61 @@ class FuseStats:
 def fuse_stream(
     cfg: CellConfig, src: IO[str], dst: IO[str], source_name: str, mode: Mode | None = None
 ) -> FuseStats:
-    """Fuse every observation of ``src`` (file order) and write one JSON line per input line."""
+    """Fuse every observation of ``src`` (file order) and write one JSON line per input line.
+
+    Every line goes through the daemon's :class:`~skelfuse.safety.chain.SafetyChain` on
+    recording time: a refused observation (a joint outside ``[cell] bounds``) gives a line
+    with ``"refused"`` (why) and the fused state unchanged.
+    """
     params = cfg.fusion if mode is None or mode == cfg.fusion.mode else preset(mode)
     if mode is not None and mode != cfg.fusion.mode:
         params = replace(params, lengths=cfg.fusion.lengths)
-    fuser = Fuser(cfg.camera_models(), params)
+    chain = SafetyChain(cfg, Fuser(cfg.camera_models(), params))
     names = [c.name for c in cfg.cameras]
     start = time.perf_counter()
     lines = valid = 0
     write = dst.write
     dumps = json.JSONEncoder(separators=(",", ":")).encode
-    zones = _OfflineZones(cfg, fuser) if cfg.safety.zones else None
+    zones = _OfflineZones(cfg, chain) if cfg.safety.zones else None
     for obs in read_observations(src, source_name, names):
         if zones is not None:
             for line in zones.heartbeats_until(obs.t):
                 write(dumps(line))
                 write("\n")
                 lines += 1
-        frame = fuser.push(obs)
-        out = fused_to_dict(frame)
+        frame = chain.observe(obs, obs.t)
+        if frame is None:
+            shown = chain.frame if chain.frame is not None else _NOTHING
+            out = {**fused_to_dict(replace(shown, t=obs.t)), "refused": chain.last_refusal}
+        else:
+            out = fused_to_dict(frame)
+            valid += frame.valid
         if zones is not None:
-            out["zones"] = zones.judge(obs, frame)
+            out["zones"] = zones.at(obs.t)
         write(dumps(out))
         write("\n")
         lines += 1
-        valid += frame.valid
     return FuseStats(lines, valid, time.perf_counter() - start)
 
 
-class _OfflineZones:
-    """The daemon's safety judgement replayed on recording time."""
+_NOTHING = FusedFrame(0.0, False, np.full((N_JOINTS, 3), np.nan), np.full((N_LINKS, 4), np.nan),
+                      np.full(N_LINKS, np.nan), ("",) * N_LINKS, "")  # fmt: skip
+"""The fused state before the first observation."""
 
-    def __init__(self, cfg: CellConfig, fuser: Fuser) -> None:
-        self.cfg, self.fuser = cfg, fuser
-        self.judge_ = SafetyJudge(cfg.safety)
-        self.monitor = CameraMonitor([c.name for c in cfg.cameras], cfg.fusion.staleness_s,
-                                     min_depth_valid=cfg.safety.min_depth_valid)  # fmt: skip
-        self.frame: FusedFrame | None = None
-        self.prev: tuple[float, Any] | None = None
-        self.speed = 0.0
+
+class _OfflineZones:
+    """The daemon's safety chain judged on recording time, with its 50 ms heartbeat."""
+
+    def __init__(self, cfg: CellConfig, chain: SafetyChain) -> None:
+        self.chain = chain
         self.seq = 0
         self.last_out = -math.inf
         self.heartbeat_s = cfg.daemon.heartbeat_ms / 1000.0
 
-    def _zones(self, now: float) -> dict[str, Any]:
-        robot = self.cfg.safety.robot
-        state = static_robot(robot, now) if robot.source == "static" else None
-        facts = gather_facts(now, self.fuser, self.frame, self.monitor.last_t(),
-                             self.cfg.fusion.staleness_s, state, self.speed,
-                             crowded=self.monitor.crowded(now))  # fmt: skip
-        body = {"seq": self.seq, "t": round(now, 6), **self.judge_.judge(facts).to_dict()}
+    def at(self, now: float) -> dict[str, Any]:
+        """The zones message of the verdict at ``now`` (both clocks: recording time)."""
+        report = self.chain.verdict(now, now).report
+        body = {"seq": self.seq, "t": round(now, 6), **report.to_dict()}
         self.seq += 1
         self.last_out = now
         return body
@@ -102,15 +108,7 @@ class _OfflineZones:
         """Heartbeat lines for the gap before an observation captured at ``t``."""
         while math.isfinite(self.last_out) and t - self.last_out > self.heartbeat_s:
             hb = self.last_out + self.heartbeat_s
-            yield {"t": round(hb, 6), "heartbeat": True, "zones": self._zones(hb)}
-
-    def judge(self, obs: Observation, frame: FusedFrame) -> dict[str, Any]:
-        self.frame = frame
-        self.monitor.frame(obs.camera, obs.t, obs.t, obs.joints, obs.depth_valid, obs.persons)
-        if frame.valid:
-            self.speed = fastest_joint_speed(self.prev, frame.t, frame.joints)
-            self.prev = (frame.t, frame.joints)
-        return self._zones(obs.t)
+            yield {"t": round(hb, 6), "heartbeat": True, "zones": self.at(hb)}
 
 
 def fuse_file(cfg: CellConfig, src: Path, dst: Path | None, mode: Mode | None) -> FuseStats:

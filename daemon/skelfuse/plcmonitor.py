@@ -41,9 +41,15 @@ def monitor(
     count: int | None,
     out: TextIO = sys.stdout,
     err: TextIO = sys.stderr,
+    zone_set: int | None = None,
+    config_digest: int | None = None,
 ) -> int:
-    """Run until ``count`` good telegrams (None: forever) or the watchdog expires."""
-    checker = TelegramChecker(connection_id, max_age_ms, watchdog_ms or 150)
+    """Run until ``count`` good telegrams (None: forever) or the watchdog expires.
+
+    ``zone_set`` and ``config_digest``: what the receiver expects (a telegram of another
+    zone set or config is a fault of that name, as it must be for a PLC)."""
+    checker = TelegramChecker(connection_id, max_age_ms, watchdog_ms or 150,
+                              zone_set=zone_set, config_digest=config_digest)  # fmt: skip
     started = time.monotonic()
     backoff, state = 0.25, ""
     link: serial.SerialBase | None = None

@@ -9,8 +9,7 @@ and on SIGTERM sends a last UNKNOWN telegram and exits within 2 s.
 
 from __future__ import annotations
 
-import binascii
-import json
+import contextlib
 import logging
 import os
 import signal
@@ -26,12 +25,13 @@ import numpy as np
 from systemd import daemon as systemd_daemon
 
 from skelfuse import __version__
-from skelfuse.config import CellConfig, load_config
+from skelfuse.config import CellConfig, config_digest, load_config
 from skelfuse.errors import ConfigError, FatalError
-from skelfuse.fusion.fuser import EXTRAPOLATED, Fuser
+from skelfuse.fusion.fuser import EXTRAPOLATED
+from skelfuse.jsonin import CONTROL_LIMIT, quote
 from skelfuse.logs import fields, setup_logging
-from skelfuse.monitoring import CameraMonitor, percentiles_ms
-from skelfuse.observation import FusedFrame, observation_to_json
+from skelfuse.monitoring import percentiles_ms
+from skelfuse.observation import FusedFrame, Observation, observation_to_json
 from skelfuse.outputs.serial_link import SerialLink
 from skelfuse.outputs.telegram import (
     NO_VALUE_U16,
@@ -41,16 +41,16 @@ from skelfuse.outputs.telegram import (
     pack_zone_states,
 )
 from skelfuse.outputs.zenoh_publisher import ZenohPublisher
-from skelfuse.safety.assessment import Assessment
-from skelfuse.safety.judge import SafetyJudge, SafetyReport, fastest_joint_speed, gather_facts
-from skelfuse.safety.reset import ResetVerifier, read_secret
-from skelfuse.safety.robot import RobotState, parse_robot_state, static_robot
+from skelfuse.safety.chain import SafetyChain, Verdict, reset_verifier
 from skelfuse.skeleton import Joint
 from skelfuse.sources.composite import CompositeSource, open_sources
-from skelfuse.sources.rgb import NOT_A_SAFETY_SOURCE
 from skelfuse.wire import open_session, reset_key, robot_state_key, zone_set_key
 
 log = logging.getLogger("skelfuse")
+
+INBOX_LIMIT = 256
+"""Control messages waiting for the loop at most; more in one loop turn are a flood."""
+CONTROL_SOURCES = {"zone-set": "zone set", "reset": "reset", "robot": "robot state"}
 
 
 class Notifier:
@@ -83,16 +83,48 @@ class Notifier:
             return False
 
 
-def config_digest(cfg: CellConfig) -> int:
-    """Low 16 bits of the CRC-32 of the config's canonical form (sorted-key JSON of the TOML)."""
-    if not cfg.raw:
-        return 0
-    canonical = json.dumps(cfg.raw, sort_keys=True, separators=(",", ":"), default=str)
-    return binascii.crc32(canonical.encode()) & 0xFFFF
-
-
 def _changed(old: CellConfig, new: CellConfig, *sections: str) -> bool:
     return any(old.raw.get(k) != new.raw.get(k) for k in sections)
+
+
+class SteadyWall:
+    """Unix seconds that never step: the wall time at start plus monotonic time since.
+
+    Local sources stamp their frames with it and the loop judges ages by it, so a step of
+    the box's wall clock (an NTP correction, an operator's ``date``) neither reorders
+    frames nor shortens a hold. Remote nodes' frames keep their own clocks and are judged
+    by the clock-offset rule (after a step here they count as stale until the offsets are
+    back within ``[daemon] max_clock_offset_ms``, i.e. until a restart; the unit starts
+    after ``time-sync.target`` so that boot-time corrections come first).
+    """
+
+    def __init__(
+        self, wall: Callable[[], float] = time.time, mono: Callable[[], float] = time.monotonic
+    ) -> None:
+        self._mono = mono
+        self._wall0, self._mono0 = wall(), mono()
+
+    def __call__(self) -> float:
+        return self._wall0 + (self._mono() - self._mono0)
+
+
+class Backoff:
+    """Retry times of a part that failed: 0.5 s, doubling to 10 s; reset once it works."""
+
+    def __init__(self, first_s: float = 0.5, most_s: float = 10.0) -> None:
+        self.first_s, self.most_s = first_s, most_s
+        self.delay_s = first_s
+        self.next_at = -np.inf
+
+    def due(self, now: float) -> bool:
+        return now >= self.next_at
+
+    def failed(self, now: float) -> None:
+        self.next_at = now + self.delay_s
+        self.delay_s = min(2.0 * self.delay_s, self.most_s)
+
+    def succeeded(self) -> None:
+        self.delay_s, self.next_at = self.first_s, -np.inf
 
 
 class Daemon:
@@ -105,12 +137,13 @@ class Daemon:
         speed: float = 1.0,
         status_out: IO[str] | None = None,
         clock: Callable[[], float] = time.monotonic,
-        wall: Callable[[], float] = time.time,
+        wall: Callable[[], float] | None = None,
         stall: dict[str, float] | None = None,
         exit_at_end: bool = False,
     ) -> None:
         self.cfg = cfg
-        self._clock, self._wall = clock, wall
+        self._clock = clock
+        self._wall = wall if wall is not None else SteadyWall(mono=clock)
         self._speed, self._stall = speed, stall
         self._wakeup = threading.Event()
         self._stop = threading.Event()
@@ -118,30 +151,28 @@ class Daemon:
         self.exit_at_end = exit_at_end
         self.session: Any = None
         self.zenoh: ZenohPublisher | None = None
+        self.zenoh_state = "closed"
+        """``open``, ``retrying (why)`` or ``closed``."""
+        self._zenoh_retry = Backoff()
         self._subscribers: list[Any] = []
-        self._robot_errors = 0
         self._derive(cfg)
+        self.chain = SafetyChain(cfg)
         self._open_zenoh()
-        self.source: CompositeSource = open_sources(cfg, self._wakeup, speed, wall, stall,
+        self.source: CompositeSource = open_sources(cfg, self._wakeup, speed, self._wall, stall,
                                                     self.session)  # fmt: skip
-        self.fuser = Fuser(cfg.camera_models(), cfg.fusion)
-        self.monitor = self._monitor(cfg)
         self.serial = SerialLink(cfg.serial.port, cfg.serial.baudrate, clock)
         self.notifier = Notifier()
+        self.record_path = record
+        self.record_state = "off" if record is None else "on"
         self._record: IO[str] | None = record.open("w") if record is not None else None
         self._status_out = status_out if status_out is not None else sys.stdout
         self._digest = config_digest(cfg)
-        self._frame: FusedFrame | None = None
-        self.judge = SafetyJudge(cfg.safety)
-        self._verdict: tuple[Assessment, SafetyReport] | None = None
-        self._resets = self._reset_verifier(cfg)
-        self._inbox: deque[tuple[str, str]] = deque(maxlen=1000)
+        self._verdict: Verdict | None = None
+        self._inbox: deque[tuple[str, bytes]] = deque()
         """Control messages from Zenoh's threads (zone set, reset, robot state), handled
-        by the loop, which owns all state."""
-        self._robot: RobotState | None = None
-        self._prev_fused: tuple[float, Any] | None = None
-        self._human_speed = 0.0
-        self._error: str | None = None
+        by the loop, which owns all state; at most ``INBOX_LIMIT`` wait (more are refused)."""
+        self._inbox_lock = threading.Lock()
+        self._inbox_refused: dict[str, int] = {}
         self._camera_states: dict[str, str] = {}
         self._dropped_seen: dict[str, int] = {}
         self.telegrams = 0
@@ -150,23 +181,28 @@ class Daemon:
         self.on_published: Callable[[float, float], None] | None = None
         """Called with (arrival, monotonic time the Zenoh put returned) (the latency bench)."""
         self._frames_at_status = 0
+        self._status_at = clock()
         self._started = clock()
 
     def _derive(self, cfg: CellConfig) -> None:
         """What the loop needs of the config on every frame, worked out once per config."""
         self._remote = {c.name for c in cfg.cameras if c.source == "zenoh"}
         """Cameras whose node publishes their frames (not published again here)."""
-        rgb_only = any(c.source in ("video", "frames") for c in cfg.cameras)
-        self._cannot_vouch = NOT_A_SAFETY_SOURCE if rgb_only else None
 
-    @staticmethod
-    def _monitor(cfg: CellConfig) -> CameraMonitor:
-        return CameraMonitor([c.name for c in cfg.cameras], cfg.fusion.staleness_s,
-                             min_depth_valid=cfg.safety.min_depth_valid)  # fmt: skip
+    # --- isolation -------------------------------------------------------------------------
+    def _guard(self, handler: str, fn: Callable[..., Any], *args: Any) -> Any:
+        """Run one handler; an exception makes every zone UNKNOWN for the hold time (the
+        chain's ``internal error: HANDLER``) and the loop goes on."""
+        try:
+            return fn(*args)
+        except Exception as e:
+            self.chain.failed(handler, self._clock(), e)
+            return None
 
     # --- parts that a reload may replace ----------------------------------------------------
-    def _open_zenoh(self, cfg: CellConfig | None = None) -> None:
-        """Open the session and publishers; on failure fusion and the PLC line go on."""
+    def _open_zenoh(self, cfg: CellConfig | None = None) -> bool:
+        """Open the session and publishers; on failure fusion and the PLC line go on and the
+        loop retries with back-off (0.5 s doubling to 10 s)."""
         cfg = cfg or self.cfg
         try:
             self.session = open_session(cfg.zenoh)
@@ -178,56 +214,76 @@ class Daemon:
                                   ("robot", robot_state_key(cfg.name)))
             ]  # fmt: skip
         except Exception as e:
-            log.error("zenoh session could not be opened (%s): no network output", e)
-            self.session, self.zenoh = None, None
+            why = quote(str(e))
+            if not self.zenoh_state.startswith("retrying"):
+                log.error("zenoh session could not be opened (%s): no network output; "
+                          "retrying with back-off", why)  # fmt: skip
+            self._close_zenoh()
+            self.zenoh_state = f"retrying ({why[:120]})"
+            self._zenoh_retry.failed(self._clock())
+            return False
+        if self.zenoh_state.startswith("retrying"):
+            log.warning("zenoh session open")
+        self.zenoh_state = "open"
+        self._zenoh_retry.succeeded()
+        return True
+
+    def _retry_zenoh(self) -> None:
+        """The loop's Zenoh timer: reopen a session that failed or closed."""
+        lost = self.session is not None and self.session.is_closed()
+        if lost:
+            log.error("zenoh session lost; reopening")
+            self._close_zenoh()
+            self.zenoh_state = "retrying (session closed)"
+        if self.session is not None or not self._zenoh_retry.due(self._clock()):
+            return
+        if self._open_zenoh() and self._remote:  # the zenoh cameras need the new session
+            self._restart_sources(self.cfg)
+
+    def _restart_sources(self, cfg: CellConfig) -> None:
+        self.source.stop()
+        self.source = open_sources(cfg, self._wakeup, self._speed, self._wall, self._stall,
+                                   self.session)  # fmt: skip
+        self.source.start()
 
     def _on_control(self, kind: str) -> Callable[[Any], None]:
         def on_sample(sample: Any) -> None:  # Zenoh's thread: hand over only
-            try:
-                self._inbox.append((kind, sample.payload.to_string()))
-            except UnicodeDecodeError:
-                self._inbox.append((kind, "\ufffd"))  # refused (not UTF-8) in the loop
+            payload = sample.payload.to_bytes()
+            with self._inbox_lock:
+                if len(self._inbox) >= INBOX_LIMIT:  # a flood: counted, never queued
+                    self._inbox_refused[kind] = self._inbox_refused.get(kind, 0) + 1
+                    return
+                self._inbox.append((kind, payload[: CONTROL_LIMIT + 1]))
             self._wakeup.set()
 
         return on_sample
 
-    @staticmethod
-    def _reset_verifier(cfg: CellConfig) -> ResetVerifier:
-        path = cfg.safety.reset_secret_file
-        if path is None:
-            return ResetVerifier(None)
-        try:
-            return ResetVerifier(read_secret(path))
-        except (OSError, ValueError) as e:
-            raise FatalError(f"safety.reset_secret_file: {e}") from e
-
     def _handle_inbox(self) -> None:
-        """Zone set switches, resets and robot states, in arrival order."""
-        while self._inbox:
-            kind, text = self._inbox.popleft()
-            if kind == "zone-set":
-                why = self.judge.set_zone_set(text.strip())
-                if why is None:
-                    log.warning("zone set is now %r (switched over Zenoh)", text.strip(),
-                                extra=fields(zone_set=text.strip()))  # fmt: skip
-                else:
-                    log.error("zone set switch refused: %s", why)
-            elif kind == "reset":
-                zone, why = self._resets.check(text, self._wall())
-                if why is None:
-                    why = self.judge.reset(zone)
-                if why is None:
-                    log.warning("zone %s: operator reset accepted (the daemon's latch only)",
-                                zone, extra=fields(zone=zone))  # fmt: skip
-                else:
-                    log.error("reset of zone %r refused: %s", zone, why, extra=fields(zone=zone))
-            elif kind == "robot":
-                try:
-                    self._robot = parse_robot_state(text, "robot state")
-                    self._robot_errors = 0
-                except ValueError as e:
-                    self._robot_errors += 1
-                    log.warning("%s (%d so far)", e, self._robot_errors)
+        """Zone set switches, resets and robot states, in arrival order, each isolated."""
+        with self._inbox_lock:
+            items = list(self._inbox)
+            self._inbox.clear()
+            flooded, self._inbox_refused = self._inbox_refused, {}
+        for kind, n in flooded.items():
+            self.chain.refused[(CONTROL_SOURCES[kind], "flood")] += n
+            log.warning("%s: %d messages refused (more than %d waiting)", CONTROL_SOURCES[kind],
+                        n, INBOX_LIMIT)  # fmt: skip
+        for kind, payload in items:
+            self._guard(f"control {kind}", self._control, kind, payload)
+
+    def _control(self, kind: str, payload: bytes) -> None:
+        if kind == "zone-set":
+            name, why = self.chain.zone_set_message(payload)
+            if why is None:
+                log.warning("zone set is now %r (switched over Zenoh)", name,
+                            extra=fields(zone_set=name))  # fmt: skip
+        elif kind == "reset":
+            zone, why = self.chain.reset_message(payload, self._wall())
+            if why is None:
+                log.warning("zone %s: operator reset accepted (the daemon's latch only)",
+                            zone, extra=fields(zone=zone))  # fmt: skip
+        elif kind == "robot":
+            self.chain.robot_message(payload, self._wall())
 
     def _close_zenoh(self) -> None:
         for sub in self._subscribers:
@@ -244,6 +300,7 @@ class Daemon:
             except Exception as e:
                 log.debug("zenoh close: %s", e)
         self.session, self.zenoh = None, None
+        self.zenoh_state = "closed"
 
     def request_stop(self, *_: Any) -> None:
         self._stop.set()
@@ -259,7 +316,9 @@ class Daemon:
         Only what changed is rebuilt. New cameras or fusion settings restart the sources
         and the fuser (the cameras must stream again before the outputs can vouch: UNKNOWN
         meanwhile); a new port or baud rate reopens the serial line; a new ``[zenoh]`` or
-        cell name reopens the session. The telegram's config digest follows at once.
+        cell name reopens the session. The safety memory (latches, people lost from view)
+        is the chain's and survives; a reload that would drop a latched zone is refused.
+        The telegram's config digest follows at once.
         """
         path = self.cfg.path
         if path is None:
@@ -267,7 +326,7 @@ class Daemon:
             return False
         try:
             new = load_config(path)
-            resets = self._reset_verifier(new)
+            reset_verifier(new)
         except (ConfigError, FatalError) as e:
             log.error("SIGHUP: %s; the running config stays (digest %04x)", e, self._digest)
             return False
@@ -278,6 +337,12 @@ class Daemon:
         if not changed:
             log.info("SIGHUP: %s unchanged", path)
             return True
+        refused = self.chain.judge.reconfigured(new.safety)
+        if isinstance(refused, str):
+            log.error("SIGHUP refused: %s; the running config stays (digest %04x)", refused,
+                      self._digest)  # fmt: skip
+            self.chain.refuse("reload", "refused", refused)
+            return False
         restart = _changed(old, new, "cameras", "fusion", "sim", "cell", "zenoh", "daemon")
         if restart:
             self.source.stop()
@@ -292,22 +357,17 @@ class Daemon:
                 if _changed(old, new, "zenoh", "cell"):
                     self._close_zenoh()
                     self._open_zenoh(old)
-                self.source = open_sources(old, self._wakeup, self._speed, self._wall,
-                                           self._stall, self.session)  # fmt: skip
-                self.source.start()
+                self._restart_sources(old)
                 return False
             self.source = source
-            self.fuser = Fuser(new.camera_models(), new.fusion)
-            self.monitor = self._monitor(new)
-            self._frame = None
             self._camera_states = {}
+            self._dropped_seen = {}
             self.source.start()
+        why = self.chain.reconfigure(new, restart_fusion=restart)
+        assert why is None, why  # checked above, before anything changed
         self.cfg = new
         self._derive(new)
-        if restart or _changed(old, new, "zones", "safety", "robot"):
-            self._resets = resets
-            self.judge = SafetyJudge(new.safety)
-            self._verdict = None
+        self._verdict = None
         if (old.serial.port, old.serial.baudrate) != (new.serial.port, new.serial.baudrate):
             self.serial.stop(last=self._telegram(self._last_verdict(), SafetyState.UNKNOWN))
             self.serial = SerialLink(new.serial.port, new.serial.baudrate, self._clock)
@@ -323,26 +383,16 @@ class Daemon:
         return True
 
     # --- one telegram ------------------------------------------------------------------
-    def _judge(self) -> tuple[Assessment, SafetyReport]:
+    def _judge(self) -> Verdict:
         """Assess and judge this instant afresh (advances the zone flags' clock)."""
-        now = self._wall()
-        robot = self.cfg.safety.robot
-        err = self._error or (repr(self.source.error) if self.source.error is not None else None)
-        facts = gather_facts(
-            now, self.fuser, self._frame, self.monitor.last_t(self.source.link_states()),
-            self.cfg.fusion.staleness_s,
-            static_robot(robot, now) if robot.source == "static" else self._robot,
-            self._human_speed, err, self.monitor.crowded(now),
-            self._cannot_vouch,
-        )  # fmt: skip
-        self._verdict = (facts.assessment, self.judge.judge(facts))
+        err = repr(self.source.error) if self.source.error is not None else None
+        self._verdict = self.chain.verdict(self._wall(), self._clock(), self.source.link_states(),
+                                           err)  # fmt: skip
         return self._verdict
 
-    def _telegram(
-        self, verdict: tuple[Assessment, SafetyReport], state: SafetyState | None = None
-    ) -> Telegram:
+    def _telegram(self, verdict: Verdict, state: SafetyState | None = None) -> Telegram:
         """A telegram computed afresh (the serial link stamps its sequence number)."""
-        a, r = verdict
+        a, r = verdict.assessment, verdict.report
         self.telegrams += 1
         status = a.status
         if r.latched:
@@ -369,20 +419,29 @@ class Daemon:
             config_digest=self._digest,
         )
 
-    def _last_verdict(self) -> tuple[Assessment, SafetyReport]:
+    def _last_verdict(self) -> Verdict:
         return self._verdict if self._verdict is not None else self._judge()
 
+    def _heartbeat(self) -> bool:
+        self.serial.offer(self._telegram(self._judge()))
+        return True
+
     # --- the loop ----------------------------------------------------------------------
-    def run(self) -> int:
+    def install_signals(self) -> None:
         signal.signal(signal.SIGTERM, self.request_stop)
         signal.signal(signal.SIGINT, self.request_stop)
         signal.signal(signal.SIGHUP, self.request_reload)
+
+    def run(self) -> int:
+        if threading.current_thread() is threading.main_thread():
+            self.install_signals()
         if self.serial.reader_path is not None:
             print(f"telegram on pseudo-terminal: {self.serial.reader_path}", file=self._status_out,
                   flush=True)  # fmt: skip
         self.serial.start()
         self.source.start()
         self._started = self._clock()
+        self._status_at = self._started
         last_telegram = last_status = last_watchdog = -np.inf
         ready = False
         while not self._stop.is_set():
@@ -394,28 +453,23 @@ class Daemon:
             self._handle_inbox()
             if self._reload.is_set():
                 self._reload.clear()
-                try:
-                    self.reload()
-                except Exception:  # a reload must never take the daemon down
-                    log.exception("SIGHUP reload")
-            try:
-                if self._fuse_arrived():
-                    last_telegram = self._clock()
-                self._error = None
-            except Exception as e:  # an internal error: say UNKNOWN, keep running
-                log.exception("fusion loop")
-                self._error = f"{type(e).__name__}: {e}"
+                self._guard("reload", self.reload)
+            if self._fuse_arrived():
+                last_telegram = self._clock()
             now = self._clock()
             if now - last_telegram >= heartbeat:  # heartbeat: assessed afresh
-                self.serial.offer(self._telegram(self._judge()))
+                if self._guard("heartbeat", self._heartbeat) is None:
+                    self._guard("heartbeat", self._heartbeat)  # the error is now in it
                 last_telegram = now
             if now - last_watchdog >= self.notifier.watchdog_interval_s:
                 self.notifier.notify("WATCHDOG=1")  # the loop runs: that is progress
                 last_watchdog = now
+            if self.session is None or self.zenoh_state != "open":
+                self._guard("zenoh", self._retry_zenoh)
             if not ready:
-                ready = self._maybe_ready(now)
+                ready = bool(self._guard("readiness", self._maybe_ready, now))
             if self._cameras_changed() or now - last_status >= d.status_interval_s:
-                self._status(now - self._started)
+                self._guard("status", self._status, now)
                 last_status = now
             done = self.exit_at_end and self.source.finished.is_set()
             if done and not any(q.size() for q in self.source.queues.values()):
@@ -425,35 +479,59 @@ class Daemon:
     def _fuse_arrived(self) -> bool:
         """Fuse everything queued, a telegram and a skeleton after each; True if any."""
         items = [item for q in self.source.queues.values() for item in q.drain()]
+        return self.handle_arrivals(items)
+
+    def handle_arrivals(self, items: list[tuple[float, Observation]]) -> bool:
+        """Frames that arrived (monotonic arrival time, observation), in capture order: each
+        through the chain, then a telegram, a skeleton and the zones; True if any."""
         items.sort(key=lambda item: item[1].t)  # capture order within what arrived together
+        sent = False
         for arrived, obs in items:
-            self._frame = f = self.fuser.push(obs)
-            self.fuser_frames += 1
-            if f.valid:
-                self._human_speed = fastest_joint_speed(self._prev_fused, f.t, f.joints)
-                self._prev_fused = (f.t, f.joints)
-            arrived_wall = self._wall() - (time.monotonic() - arrived)
-            self.monitor.frame(obs.camera, obs.t, arrived_wall, obs.joints, obs.depth_valid,
-                               obs.persons)  # fmt: skip
-            if self._record is not None:
-                self._record.write(observation_to_json(obs) + "\n")
-            verdict = self._judge()
-            self.serial.offer(self._telegram(verdict), tag=arrived)
-            if self.zenoh is not None:
-                a, report = verdict
-                age = None if a.data_age_ms == NO_VALUE_U16 else a.data_age_ms
-                self.zenoh.publish_skeleton(f, age, report.zone_set)
-                self.zenoh.publish_zones(self._wall(), report.to_dict())
-                if obs.camera not in self._remote:  # a remote camera's node publishes its own
-                    self.zenoh.publish_observation(obs)
-                if self.on_published is not None:
-                    self.on_published(arrived, time.monotonic())
-            self.monitor.processing.append(time.monotonic() - arrived)
-        return bool(items)
+            sent = bool(self._guard("fusion", self._arrival, arrived, obs)) or sent
+        return sent
+
+    def _arrival(self, arrived: float, obs: Observation) -> bool:
+        arrived_wall = self._wall() - (self._clock() - arrived)
+        frame = self.chain.observe(obs, self._wall(), arrived_wall)
+        self.fuser_frames += 1
+        if self._record is not None:
+            self._write_record(obs)
+        verdict = self._judge()
+        self.serial.offer(self._telegram(verdict), tag=arrived)
+        if self.zenoh is not None:
+            self._guard("zenoh output", self._publish, frame, obs, verdict, arrived)
+        self.chain.monitor.processing.append(self._clock() - arrived)
+        return True
+
+    def _publish(
+        self, frame: FusedFrame | None, obs: Observation, verdict: Verdict, arrived: float
+    ) -> None:
+        assert self.zenoh is not None
+        a, report = verdict.assessment, verdict.report
+        if frame is not None:
+            age = None if a.data_age_ms == NO_VALUE_U16 else a.data_age_ms
+            self.zenoh.publish_skeleton(frame, age, report.zone_set)
+        self.zenoh.publish_zones(self._wall(), report.to_dict())
+        if frame is not None and obs.camera not in self._remote:  # a node publishes its own
+            self.zenoh.publish_observation(obs)
+        if self.on_published is not None:
+            self.on_published(arrived, time.monotonic())
+
+    def _write_record(self, obs: Observation) -> None:
+        """One line of ``--record``; a failed write (disk full) stops recording, not fusion."""
+        assert self._record is not None
+        try:
+            self._record.write(observation_to_json(obs) + "\n")
+        except OSError as e:
+            log.error("--record %s: %s; recording stopped, fusion goes on", self.record_path, e)
+            self.record_state = f"stopped ({e.strerror or e})"
+            with contextlib.suppress(OSError):
+                self._record.close()
+            self._record = None
 
     def _maybe_ready(self, now: float) -> bool:
         """READY=1 once cameras stream, Zenoh is open and the line is open (or timed out)."""
-        states = self.monitor.states(self._wall(), self.source.link_states())
+        states = self.chain.monitor.states(self._wall(), self.source.link_states())
         streaming = all(s == "streaming" for s in states.values())
         parts_ok = self.serial.state == "open" and self.zenoh is not None
         timed_out = now - self._started > self.cfg.daemon.start_timeout_s
@@ -464,7 +542,7 @@ class Daemon:
         if missing:
             why.append("not streaming: " + ", ".join(missing))
         if self.zenoh is None:
-            why.append("no Zenoh session")
+            why.append(f"Zenoh {self.zenoh_state}")
         if self.serial.state != "open":
             why.append(f"serial {self.serial.state}")
         degraded = f" (degraded: {'; '.join(why)})" if why else ""
@@ -474,7 +552,7 @@ class Daemon:
 
     def _cameras_changed(self) -> bool:
         """Log every change of a camera's state; True when one changed (status goes out now)."""
-        states = self.monitor.states(self._wall(), self.source.link_states())
+        states = self.chain.monitor.states(self._wall(), self.source.link_states())
         if states == self._camera_states:
             return False
         for n, s in states.items():
@@ -485,14 +563,17 @@ class Daemon:
         self._camera_states = states
         return True
 
-    def _status(self, uptime: float) -> None:
-        a, report = self._last_verdict()
-        states = self._camera_states or self.monitor.states(self._wall())
+    def _status(self, now: float) -> None:
+        verdict = self._last_verdict()
+        report = verdict.report
+        uptime = now - self._started
+        states = self._camera_states or self.chain.monitor.states(self._wall())
         cams = " ".join(f"{n}:{s if s != 'streaming' else 'ok'}" for n, s in states.items())
-        f = self._frame
+        f = self.chain.frame
         fused = self.fuser_frames - self._frames_at_status
         self._frames_at_status = self.fuser_frames
-        rate = fused / max(self.cfg.daemon.status_interval_s, 1e-9)
+        rate = fused / max(now - self._status_at, 1e-3)  # over the real interval
+        self._status_at = now
         links = err = ""
         if f is not None and f.valid:
             # one letter per link (Link order): the first letter of its camera, x = extrapolated
@@ -502,10 +583,11 @@ class Daemon:
                 w = [Joint.LEFT_WRIST, Joint.RIGHT_WRIST]
                 e = np.linalg.norm(f.joints[w] - truth[w], axis=1) * 100
                 err = f"  wrist err (sim) L {e[0]:.1f} R {e[1]:.1f} cm"
+        refused = sum(self.chain.refused.values())
         line = (f"up {uptime:6.1f} s  {rate:5.1f} fused/s  state {report.state.name}  "
                 f"{report.reason}  "
-                f"cameras {cams}  serial {self.serial.state}  telegrams {self.telegrams}"
-                f"{links}{err}")  # fmt: skip
+                f"cameras {cams}  serial {self.serial.state}  telegrams {self.serial.sent}"
+                f"{f'  refused {refused}' if refused else ''}{links}{err}")  # fmt: skip
         self.notifier.notify(f"STATUS={line}")
         for n, q in self.source.queues.items():
             if q.dropped > self._dropped_seen.get(n, 0):
@@ -513,7 +595,7 @@ class Daemon:
                             n, q.dropped, extra=fields(camera=n))  # fmt: skip
                 self._dropped_seen[n] = q.dropped
         if self.zenoh is not None:
-            self.zenoh.publish_status(self.status_message(uptime, a, report, states))
+            self.zenoh.publish_status(self.status_message(uptime, verdict, states))
         out = self._status_out
         if out.isatty():
             out.write("\r" + line[:160].ljust(160))
@@ -522,10 +604,11 @@ class Daemon:
         out.flush()
 
     def status_message(
-        self, uptime: float, a: Assessment, report: SafetyReport, states: dict[str, str]
+        self, uptime: float, verdict: Verdict, states: dict[str, str]
     ) -> dict[str, Any]:
         """The ``skelfuse.status/1`` payload (``docs/schemas/status.json``)."""
-        summary = self.monitor.summary(self._wall())
+        report = verdict.report
+        summary = self.chain.monitor.summary(self._wall())
         cameras: dict[str, Any] = {}
         for n, q in self.source.queues.items():
             cameras[n] = {"state": states.get(n, "stale"), "dropped": q.dropped, **summary[n]}
@@ -535,18 +618,26 @@ class Daemon:
             "reason": report.reason, "zone_set": report.zone_set,
             "latched": list(report.latched),
             "serial": self.serial.state, "telegrams": self.serial.sent,
-            "processing_ms": percentiles_ms(self.monitor.processing),
+            "processing_ms": percentiles_ms(self.chain.monitor.processing),
             "cameras": cameras, "source": self.source.describe(), "reloads": self.reloads,
+            "zenoh": self.zenoh_state, "record": self.record_state,
+            "refused": self.chain.refused_by_source(),
+            "internal_errors": dict(self.chain.errors),
         }  # fmt: skip
 
     def _shutdown(self) -> int:
         self.notifier.notify("STOPPING=1")
-        last = self._telegram(self._last_verdict(), SafetyState.UNKNOWN)  # doubt is the last word
+        try:
+            last = self._telegram(self._last_verdict(), SafetyState.UNKNOWN)  # doubt: last word
+        except Exception as e:  # the last telegram must go out even so
+            log.error("last telegram: %s", e)
+            last = None
         self.serial.stop(last=last)
         self.source.stop()
         self._close_zenoh()
         if self._record is not None:
-            self._record.close()
+            with contextlib.suppress(OSError):
+                self._record.close()
         if self._status_out.isatty():
             self._status_out.write("\n")
         return 0

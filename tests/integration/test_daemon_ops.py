@@ -163,14 +163,21 @@ z_max = 2.0
 """
 
 
-def test_zones_in_the_telegram_and_on_zenoh_with_set_switches_and_refused_resets(tmp_path: Path):
+def _zone_cell(tmp_path: Path, port: int, interlock: bool = True) -> Path:
+    (tmp_path / "reset.key").write_text("a-secret-of-enough-bytes\n")
+    cfg = tmp_path / "cell.toml"
+    zones = ZONES if interlock else ZONES.replace("restart_interlock = true", "")
+    cfg.write_text(CONFIG.read_text() + zones + f'\n[zenoh]\nlisten = ["tcp/127.0.0.1:{port}"]\n')
+    return cfg
+
+
+def test_zones_in_the_telegram_and_on_zenoh_and_a_latch_refuses_switches_and_resets(
+    tmp_path: Path,
+):
     import jsonschema
 
     port = free_port()
-    (tmp_path / "reset.key").write_text("a-secret-of-enough-bytes\n")
-    cfg = tmp_path / "cell.toml"
-    cfg.write_text(CONFIG.read_text() + ZONES + f'\n[zenoh]\nlisten = ["tcp/127.0.0.1:{port}"]\n')
-    d = Daemon(tmp_path, config=cfg)
+    d = Daemon(tmp_path, config=_zone_cell(tmp_path, port))
     session = zenoh_peer(port)
     zones: list[dict[str, Any]] = []
     sub = session.declare_subscriber("skelfuse/sim/zones", zenoh.handlers.FifoChannel(100_000))
@@ -184,10 +191,9 @@ def test_zones_in_the_telegram_and_on_zenoh_with_set_switches_and_refused_resets
             d.pump(0.2)
             drain()
         in_run = len(d.telegrams)
-        session.put("skelfuse/sim/reset", json.dumps({"zone": "table", "t": 1.0, "mac": "00"}))
-        session.put("skelfuse/sim/zone-set", "idle")
-        d.pump(2.0)
-        in_idle = len(d.telegrams)
+        session.put("skelfuse/sim/reset", json.dumps({"zone": "table", "t": 1.0, "mac": "00" * 32}))
+        session.put("skelfuse/sim/zone-set", "idle")  # away from a latched set: refused
+        d.pump(1.0)
         session.put("skelfuse/sim/zone-set", "nope")
         d.pump(1.0)
     finally:
@@ -196,19 +202,16 @@ def test_zones_in_the_telegram_and_on_zenoh_with_set_switches_and_refused_resets
         sub.undeclare()
         session.close()
     assert code == 0
-    run, idle = d.telegrams[:in_run], d.telegrams[in_run + 5 : in_idle]
+    run, after = d.telegrams[:in_run], d.telegrams[in_run:-1]
     stops = [t for t in run if t.state is SafetyState.STOP]
     assert stops, "the person stands in the protective zone"
     assert all(t.zone_states == 0xFFFE for t in stops)  # slot 0 STOP (2), slots 1-7 unknown
-    assert all(t.zone_set == 0 for t in run)
+    assert all(t.zone_set == 0 for t in run + after)  # every switch refused
     assert StatusBit.LATCHED in stops[-1].status  # restart interlock
-    assert idle
-    assert all(t.zone_set == 1 for t in idle)
-    assert any(t.state is SafetyState.CLEAR and t.zone_states == 0xFFFC for t in idle)
-    assert all(t.zone_set == 1 for t in d.telegrams[in_idle:-1])  # the bad switch refused
-    assert "zone set switch refused: no zone set 'nope' (sets: run, idle)" in d.stderr
-    assert "reset of zone 'table' refused: wrong mac" in d.stderr
-    assert "zone set is now 'idle'" in d.stderr
+    assert all(StatusBit.LATCHED in t.status and t.state is not SafetyState.CLEAR for t in after)
+    assert "switch to 'idle': latched: zone set 'run' holds table" in d.stderr
+    assert "switch to 'nope': no zone set 'nope' (sets: run, idle)" in d.stderr
+    assert "zone 'table': wrong mac" in d.stderr
     schema = json.loads((ROOT / "docs" / "schemas" / "zones.json").read_text())
     got = zones
     assert len(got) > 100
@@ -220,6 +223,41 @@ def test_zones_in_the_telegram_and_on_zenoh_with_set_switches_and_refused_resets
     assert stop_msgs
     assert stop_msgs[-1]["zones"] == [{"name": "table", "state": "stop", "distance_m": 0.0}]
     assert stop_msgs[-1]["latched"] == ["table"]
+    assert {m["zone_set"] for m in got} == {"run"}
+
+
+def test_a_zone_set_switch_shows_in_every_telegram_and_the_new_set_starts_held(tmp_path: Path):
+    port = free_port()
+    d = Daemon(tmp_path, config=_zone_cell(tmp_path, port, interlock=False))
+    session = zenoh_peer(port)
+    marks = []
+    try:
+        d.pump(5.0)
+        for name in ("idle", "run"):
+            marks.append(len(d.telegrams))
+            session.put("skelfuse/sim/zone-set", name)
+            d.pump(2.0)
+        marks.append(len(d.telegrams))
+    finally:
+        code, _ = d.stop()
+        session.close()
+    assert code == 0
+    before, idle, run = (d.telegrams[a:b] for a, b in zip([0, *marks], marks, strict=False))
+    assert any(t.state is SafetyState.STOP for t in before)
+    assert all(t.zone_set == 0 for t in before)
+    first = next(i for i, t in enumerate(idle) if t.zone_set == 1)
+    assert all(t.zone_set == 1 for t in idle[first:])  # from the switch's telegram on
+    # the set switched in starts held: UNKNOWN for the hold (300 ms), then its own evidence
+    assert idle[first].state is SafetyState.UNKNOWN
+    assert idle[first].zone(0) is SafetyState.UNKNOWN
+    clear = next(i for i, t in enumerate(idle) if i > first and t.state is SafetyState.CLEAR)
+    assert 0.3 <= (idle[clear].timestamp_ms - idle[first].timestamp_ms) / 1000.0 < 1.0
+    assert idle[clear].zone_states == 0xFFFC
+    back = next(i for i, t in enumerate(run) if t.zone_set == 0)
+    assert run[back].state is SafetyState.UNKNOWN  # held again, not STOP-free nor CLEAR
+    assert all(t.state is not SafetyState.CLEAR for t in run[back:])
+    assert any(t.state is SafetyState.STOP for t in run[back:])
+    assert "zone set is now 'idle'" in d.stderr
 
 
 def test_separation_monitoring_from_a_zenoh_robot_state_and_its_loss(tmp_path: Path):

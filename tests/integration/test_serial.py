@@ -44,7 +44,7 @@ def wait_for(predicate, timeout: float = 5.0) -> bool:
 
 
 def test_a_reader_on_the_pty_decodes_every_telegram_in_order():
-    link = SerialLink(PTY, 115200, first_sequence=65530)
+    link = SerialLink(PTY, 115200, first_sequence=65530, stall_s=3600.0)
     assert link.reader_path
     assert link.reader_path.startswith("/dev/pts/")
     link.start()
@@ -83,7 +83,7 @@ def test_a_reader_on_the_pty_decodes_every_telegram_in_order():
 
 
 def test_never_queued_the_newest_replaces_the_waiting_one():
-    link = SerialLink(PTY, 9600)  # 32 bytes take 33 ms
+    link = SerialLink(PTY, 9600, stall_s=3600.0)  # 32 bytes take 33 ms; no stall telegrams
     link.start()
     checker = TelegramChecker()
     received: list[Telegram] = []
@@ -108,7 +108,7 @@ def test_never_queued_the_newest_replaces_the_waiting_one():
 
 
 def test_sigterm_style_stop_sends_unknown_last():
-    link = SerialLink(PTY, 115200)
+    link = SerialLink(PTY, 115200, stall_s=3600.0)
     link.start()
     checker = TelegramChecker()
     got: list[Telegram] = []
@@ -135,7 +135,7 @@ def make_pty_at(link_path: Path) -> int:
 def test_an_unplugged_port_is_retried_and_reopened(tmp_path: Path):
     dev = tmp_path / "ttyPLC"
     master = make_pty_at(dev)
-    link = SerialLink(str(dev), 115200, retry_initial_s=0.05, retry_max_s=0.1)
+    link = SerialLink(str(dev), 115200, retry_initial_s=0.05, retry_max_s=0.1, stall_s=3600.0)
     link.start()
     link.offer(telegram(1))
     assert wait_for(lambda: link.state == "open")
@@ -177,8 +177,8 @@ def plc_monitor(*args: str, timeout: float = 30.0) -> subprocess.CompletedProces
                           capture_output=True, text=True, timeout=timeout)  # fmt: skip
 
 
-def test_plc_monitor_prints_telegrams_and_its_watchdog_expires():
-    link = SerialLink(PTY, 115200)
+def test_plc_monitor_prints_telegrams_checks_set_and_digest_and_its_watchdog_expires():
+    link = SerialLink(PTY, 115200, stall_s=3600.0)  # a dead sender: no stall telegrams
     link.start()
     stop = threading.Event()
 
@@ -193,9 +193,14 @@ def test_plc_monitor_prints_telegrams_and_its_watchdog_expires():
     sender.start()
     try:
         r = plc_monitor(link.reader_path or "", "--count", "10", "--connection-id", "7")
+        wrong = plc_monitor(link.reader_path or "", "--count", "3", "--zone-set", "2",
+                            "--config-digest", "0xbeef", "--watchdog-ms", "1500")  # fmt: skip
     finally:
         stop.set()
         sender.join()
+    assert wrong.returncode in (1, 3), wrong.stderr  # none good: faults, then the watchdog
+    assert "zone_set" in wrong.stderr
+    assert "config_digest" in wrong.stderr
     assert r.returncode in (0, 1), r.stderr  # 1 only if it opened mid-telegram (garbage)
     lines = [x for x in r.stdout.splitlines() if x.startswith("seq")]
     assert len(lines) == 10

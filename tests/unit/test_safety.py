@@ -87,7 +87,8 @@ def test_body_capsules_reach_beyond_the_joints():
 # --- the flag state machine ------------------------------------------------------------
 def _flags(latching: frozenset[str] = frozenset()) -> ZoneFlags:
     f = ZoneFlags(["z"], hold_s=0.5, latching=latching)
-    assert f.update(0.0, {"z": Evidence(S.CLEAR)}, True) == {"z": S.CLEAR}  # fresh: taken
+    assert f.update(-1.0, {"z": Evidence(S.CLEAR)}, True) == {"z": S.UNKNOWN}  # starts held
+    assert f.update(-0.5, {"z": Evidence(S.CLEAR)}, True) == {"z": S.CLEAR}  # after the hold
     return f
 
 
@@ -97,8 +98,11 @@ def test_assert_at_once_and_release_only_after_the_hold():
     assert f.update(1.1, {"z": Evidence(S.CLEAR)}, True)["z"] is S.STOP  # hold starts
     assert f.update(1.3, {"z": Evidence(S.WARN, near=True)}, True)["z"] is S.STOP
     assert f.update(1.59, {"z": Evidence(S.CLEAR)}, True)["z"] is S.STOP
-    assert f.update(1.61, {"z": Evidence(S.CLEAR)}, True)["z"] is S.CLEAR  # 0.51 s better
-    assert f.update(1.62, {"z": Evidence(S.WARN)}, True)["z"] is S.WARN  # assert at once
+    # 0.51 s at WARN or better, but not at CLEAR (the WARN at 1.3): WARN, not CLEAR
+    assert f.update(1.61, {"z": Evidence(S.CLEAR)}, True)["z"] is S.WARN
+    assert f.update(2.08, {"z": Evidence(S.CLEAR)}, True)["z"] is S.WARN
+    assert f.update(2.1, {"z": Evidence(S.CLEAR)}, True)["z"] is S.CLEAR  # 0.51 s since 1.59
+    assert f.update(2.11, {"z": Evidence(S.WARN)}, True)["z"] is S.WARN  # assert at once
 
 
 def test_a_flicker_during_the_hold_restarts_it():
@@ -231,6 +235,8 @@ def _ok(cams_ok: int = 2, age_ms: int = 20) -> Assessment:
 def test_the_judge_flags_the_zone_the_body_enters():
     judge = SafetyJudge(_cfg())
     far = _joints(at=(5.0, 5.0))
+    r = judge.judge(FrameFacts(-1.0, _ok(), far, views={"a": far, "b": far}))
+    assert r.state is S.UNKNOWN  # every zone starts held
     r = judge.judge(FrameFacts(0.0, _ok(), far, views={"a": far, "b": far}))
     assert r.state is S.CLEAR
     assert [s for _, s, _ in r.zones] == [S.CLEAR, S.CLEAR]
@@ -283,6 +289,9 @@ def test_robot_state_loss_is_unknown_with_separation_monitoring():
     judge = SafetyJudge(_cfg(robot=robot))
     j = _joints(at=(5.0, 5.0))
     arm = RobotState(1.0, np.array([[5.0, 6.0, 0.8], [5.0, 6.0, 1.4]]), np.array([0.1]), 0.5)
+    earlier = RobotState(0.5, arm.points, arm.radii, 0.5)
+    r = judge.judge(FrameFacts(0.5, _ok(), j, views={"a": j}, robot=earlier))
+    assert r.state is S.UNKNOWN  # held at start, although the evidence is STOP
     r = judge.judge(FrameFacts(1.05, _ok(), j, views={"a": j}, robot=arm))
     assert r.separation_m is not None
     assert r.required_m is not None

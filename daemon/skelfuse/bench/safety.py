@@ -4,9 +4,9 @@ Scenarios: a person walks into a protective zone; reaches into one with an arm o
 hidden (no camera sees anyone) while inside; one camera and then all cameras fail while
 inside; the robot swings towards a standing person (separation monitoring); a person
 walks past outside every zone (false alarms). Each runs through the daemon's own chain:
-simulated cameras -> fuser -> :func:`~skelfuse.safety.judge.gather_facts` ->
-:class:`~skelfuse.safety.judge.SafetyJudge`, judged at each observation's arrival and on
-a 50 ms heartbeat where none arrives, exactly as the daemon does.
+simulated cameras -> :class:`~skelfuse.safety.chain.SafetyChain` (camera monitor,
+fuser, judge, flags: the object the daemon and ``skelfuse fuse`` run), judged at each
+observation's arrival and on a 50 ms heartbeat where none arrives, as the daemon does.
 
 Truth per frame: the simulated body's own capsules (true joints and radii) against each
 zone, and against the robot's capsules for S_p (with Z_d = 0 and ISO 13855 speeds). An
@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -27,11 +28,11 @@ from numpy.typing import NDArray
 
 from skelfuse.bench._report import table, write_json
 from skelfuse.config import CameraConfig, CellConfig
-from skelfuse.fusion.fuser import Fuser
 from skelfuse.fusion.params import preset
-from skelfuse.observation import FusedFrame, Observation
+from skelfuse.observation import Observation
 from skelfuse.outputs.telegram import SafetyState
-from skelfuse.safety.judge import SafetyJudge, fastest_joint_speed, gather_facts
+from skelfuse.safety.chain import SafetyChain
+from skelfuse.safety.judge import SafetyReport
 from skelfuse.safety.robot import RobotState
 from skelfuse.safety.separation import capsule_separation, protective_distance
 from skelfuse.safety.settings import RobotConfig, SafetyConfig, ZoneConfig
@@ -45,7 +46,6 @@ from skelfuse.skeleton import Joint
 F64 = NDArray[np.float64]
 S = SafetyState
 HEARTBEAT_S = 0.05
-STALENESS_S = 0.1
 FACING = -math.pi / 2  # the person faces -y, towards the robot
 
 ZONES = (
@@ -216,50 +216,56 @@ def _in(windows: list[tuple[float, float]], t: float) -> bool:
     return any(a <= t < b for a, b in windows)
 
 
+def chain_reports(
+    cfg: CellConfig,
+    events: list[tuple[float, Observation]],
+    robot_at: Callable[[float], RobotState] | None = None,
+) -> list[tuple[float, float, bool, SafetyReport]]:
+    """The daemon's chain over (arrival, observation) events: a verdict at each arrival and
+    on a 50 ms heartbeat where none arrives. Rows: (output time, capture time of the
+    newest data, is a fused frame, the report)."""
+    chain = SafetyChain(cfg)
+    rows: list[tuple[float, float, bool, SafetyReport]] = []
+
+    def judge_at(now: float, data_t: float, fused: bool) -> None:
+        if robot_at is not None:
+            chain.robot_state(robot_at(now), now)
+        rows.append((now, data_t, fused, chain.verdict(now, now).report))
+
+    last_out = newest_data = -math.inf
+    for arrival, obs in events:
+        while math.isfinite(last_out) and arrival - last_out > HEARTBEAT_S:
+            last_out += HEARTBEAT_S
+            judge_at(last_out, newest_data, False)
+        chain.observe(obs, arrival)
+        newest_data = max(newest_data, obs.t)
+        judge_at(arrival, obs.t, True)
+        last_out = arrival
+    return rows
+
+
 def run_scenario(sc: Scenario, seed: int) -> dict[str, Any]:
     cfg = _cell_config(sc.separation)
     cell = SimCell(cameras=tuple(default_cameras(2)))
     run = simulate(sc.motion, cell, ["mediapipe_2d"], ["improved"], seed=seed)[
         ("mediapipe_2d", "improved")]  # fmt: skip
     inside, sep = _truth(sc.motion, cell.shape, sc.separation)
-    judge = SafetyJudge(cfg.safety)
-    fuser = Fuser(cfg.camera_models(), cfg.fusion)
-    last_t = {c.name: -math.inf for c in cfg.cameras}
     s_p_true, _ = protective_distance(ROBOT, ROBOT.speed_m_s, 0.0)
-    frame: FusedFrame | None = None
-    prev: tuple[float, F64] | None = None
-    speed = 0.0
-    rows: list[tuple[float, float, bool, SafetyState]] = []
-    """(output time, capture time of the newest data, is a fused frame, the telegram state)"""
 
-    def judge_at(now: float, data_t: float, fused: bool) -> None:
-        robot_state = None
-        if sc.separation:
-            _, rj, _ = sc.motion.at(max(now - 0.01, 0.0))
-            robot_state = RobotState(now - 0.01, sim_robot.link_points(rj, ROBOT_BASE),
-                                     np.array(sim_robot.LINK_RADII_M), ROBOT.speed_m_s)  # fmt: skip
-        facts = gather_facts(now, fuser, frame, last_t, STALENESS_S, robot_state, speed)
-        r = judge.judge(facts)
-        rows.append((now, data_t, fused, r.state))
+    def robot_at(now: float) -> RobotState:
+        _, rj, _ = sc.motion.at(max(now - 0.01, 0.0))
+        return RobotState(now - 0.01, sim_robot.link_points(rj, ROBOT_BASE),
+                          np.array(sim_robot.LINK_RADII_M), ROBOT.speed_m_s)  # fmt: skip
 
-    last_out = -math.inf
-    newest_data = -math.inf
+    events = []
     for obs, arrival in zip(run.observations, run.arrival, strict=True):
-        while math.isfinite(last_out) and arrival - last_out > HEARTBEAT_S:
-            last_out += HEARTBEAT_S
-            judge_at(last_out, newest_data, False)
         if _in(sc.camera_down.get(obs.camera, []), obs.t):
             continue
         if _in(sc.hidden, obs.t):
             obs = Observation(obs.t, obs.camera, np.full_like(obs.joints, np.nan), None, None)
-        frame = fuser.push(obs)
-        last_t[obs.camera] = max(last_t[obs.camera], obs.t)
-        newest_data = max(newest_data, obs.t)
-        if frame.valid:
-            speed = fastest_joint_speed(prev, frame.t, frame.joints)
-            prev = (frame.t, frame.joints)
-        judge_at(arrival, obs.t, True)
-        last_out = arrival
+        events.append((arrival, obs))
+    reports = chain_reports(cfg, events, robot_at if sc.separation else None)
+    rows = [(now, data_t, fused, r.state) for now, data_t, fused, r in reports]
     return _score(sc, rows, inside, sep, s_p_true, run)
 
 

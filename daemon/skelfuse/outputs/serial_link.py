@@ -23,7 +23,7 @@ from typing import Protocol
 
 import serial
 
-from skelfuse.outputs.telegram import LENGTH, Telegram
+from skelfuse.outputs.telegram import LENGTH, NO_VALUE_U16, SafetyState, StatusBit, Telegram
 
 log = logging.getLogger("skelfuse.serial")
 
@@ -57,6 +57,16 @@ class _PtyPort:
                 os.close(fd)
 
 
+def fail_safe(telegram: Telegram, now_s: float) -> Telegram:
+    """``telegram`` turned into a fail-safe one: UNKNOWN, every zone UNKNOWN, no data age,
+    the fail-safe bit, stamped ``now_s`` (the sender's monotonic seconds)."""
+    return replace(
+        telegram, state=SafetyState.UNKNOWN, zone_states=0xFFFF, data_age_ms=NO_VALUE_U16,
+        status=telegram.status | StatusBit.FAIL_SAFE,
+        timestamp_ms=int(now_s * 1000.0) & 0xFFFFFFFF,
+    )  # fmt: skip
+
+
 def line_time_s(n_bytes: int, baudrate: int) -> float:
     """Seconds ``n_bytes`` occupy the line at ``baudrate`` with 8N1 framing (10 bits a byte)."""
     return n_bytes * 10.0 / baudrate
@@ -73,6 +83,8 @@ class SerialLink:
         retry_initial_s: float = 0.25,
         retry_max_s: float = 5.0,
         first_sequence: int = 0,
+        stall_s: float = 0.5,
+        stall_period_s: float = 0.05,
     ) -> None:
         if baudrate <= 0:
             raise ValueError(f"Not a valid baudrate: {baudrate!r}")
@@ -98,6 +110,12 @@ class SerialLink:
         self.sent = 0
         self.replaced = 0
         self.write_errors = 0
+        self.stall_s, self._stall_period = stall_s, stall_period_s
+        self._last_offer_at = clock()
+        self._last_offered: Telegram | None = None
+        self.stall_telegrams = 0
+        """UNKNOWN telegrams this thread sent itself because the loop stopped offering."""
+        self._stalled = False
         self._thread = threading.Thread(target=self._run, name="serial", daemon=True)
         if port == PTY:
             self._open()  # the path is known at once, so it can be printed before start
@@ -116,6 +134,10 @@ class SerialLink:
             if self._waiting is not None:
                 self.replaced += 1
             self._waiting, self._waiting_tag = telegram, tag
+            self._last_offered, self._last_offer_at = telegram, self._clock()
+            if self._stalled:
+                self._stalled = False
+                log.warning("serial %s: the fusion loop offers telegrams again", self.port_name)
             if self._port is not None and not self._stop and self._clock() >= self._free_at:
                 self._write_waiting()
             else:
@@ -182,12 +204,29 @@ class SerialLink:
             self._set_state(f"retrying ({e})")
             self._cond.notify()  # the writer thread reopens it
 
+    def _stall_telegram(self) -> None:
+        """The loop has offered nothing for ``stall_s`` (it is stuck): this thread, the
+        line's one owner, sends UNKNOWN itself (every zone UNKNOWN, no data age, the
+        fail-safe bit; the one sequence counter), once per ``stall_period_s``. The caller
+        holds the lock."""
+        last = self._last_offered
+        if last is None or self._clock() - self._last_offer_at < self.stall_s:
+            return
+        if not self._stalled:
+            self._stalled = True
+            log.error("serial %s: no telegram from the fusion loop for %.0f ms: sending "
+                      "UNKNOWN from the serial thread", self.port_name,
+                      (self._clock() - self._last_offer_at) * 1e3)  # fmt: skip
+        self._waiting = fail_safe(last, self._clock())
+        self.stall_telegrams += 1
+
     def _run(self) -> None:
         backoff = self._retry_initial
         while True:
             with self._cond:
                 while self._waiting is None and not self._stop:
-                    self._cond.wait()
+                    self._cond.wait(self._stall_period)
+                    self._stall_telegram()
                 stopping = self._stop
             if self._port is None:
                 if not self._open():

@@ -160,7 +160,8 @@ class TelegramChecker:
 
     Finds telegrams in the stream (resynchronising on the magic after garbage), checks each
     (magic, version, length, CRC, connection id), that the sequence advances by one
-    (wrapping at 65535), that the data age is under ``max_data_age_ms``, and that no more
+    (wrapping at 65535), that the data age is under ``max_data_age_ms``, that the zone set
+    and config digest are the expected ones (where given), and that no more
     than ``watchdog_ms`` pass between good telegrams. Any failure is a fault: the PLC
     must treat it as STOP.
     """
@@ -168,6 +169,11 @@ class TelegramChecker:
     connection_id: int | None = None
     max_data_age_ms: int = 200
     watchdog_ms: int = 150
+    zone_set: int | None = None
+    """The zone set index the receiver expects (None: any); another is a ``zone_set`` fault."""
+    config_digest: int | None = None
+    """The config digest the receiver expects (None: any); another is a ``config_digest``
+    fault (the daemon runs a config the PLC was not set up for)."""
     faults: Counter[str] = field(default_factory=Counter)
     good: int = 0
     last: Telegram | None = None
@@ -210,6 +216,12 @@ class TelegramChecker:
             ok = False
         if t.data_age_ms != NO_VALUE_U16 and t.data_age_ms > self.max_data_age_ms:
             self.faults["data_age"] += 1
+            ok = False
+        if self.zone_set is not None and t.zone_set != self.zone_set:
+            self.faults["zone_set"] += 1
+            ok = False
+        if self.config_digest is not None and t.config_digest != self.config_digest:
+            self.faults["config_digest"] += 1
             ok = False
         self.last = t
         if ok:

@@ -7,18 +7,22 @@ person is seen inside or near it. Then:
 
 - **assert**: a state worse than the held one is taken in the same frame;
 - **hold**: a better state is taken only once the evidence has stayed at it or better for
-  ``hold_s`` (default 0.5 s), so a flicker in the data never releases a zone;
+  ``hold_s`` (default 0.5 s), so a flicker in the data never releases a zone (a STOP, then
+  a WARN during the hold, then CLEAR: WARN once ``hold_s`` has passed since the STOP, CLEAR
+  once it has passed since the WARN);
 - **lost inside**: a person last seen inside or near a zone (within the warning margin)
   and then not seen at all leaves that zone UNKNOWN until the person is seen again (the
   evidence then says where), or an operator resets it;
-- **fresh**: a zone's first evidence is taken as it is (a zone set switched in has no
-  history; at start the first evidence is UNKNOWN anyway);
+- **start held**: a zone with no history (at start, a zone set switched in, a zone a
+  reload adds) starts UNKNOWN and is released like any other: not CLEAR until its own
+  evidence has been clear for ``hold_s``;
 - **latch** (restart interlock, per zone): a STOP stays STOP until a reset is accepted;
 - **reset**: accepted only for a zone that is latched or lost-inside *and* clear now.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from skelfuse.outputs.telegram import SafetyState
@@ -33,36 +37,77 @@ class Evidence:
     """A person seen inside the zone or within its warning margin."""
 
 
+_LEVELS = (SafetyState.CLEAR, SafetyState.WARN, SafetyState.STOP)
+
+
 @dataclass
 class _Zone:
     held: SafetyState = SafetyState.UNKNOWN
-    better_since: float | None = None
+    ok_since: dict[SafetyState, float | None] = field(
+        default_factory=lambda: dict.fromkeys(_LEVELS, None)
+    )
+    """Per level: since when (seconds, monotonic) every evidence has been at it or better."""
     latched: bool = False
     lost_inside: bool = False
     near: bool = False
     """Last time the person was seen: inside or near this zone."""
     evidence: SafetyState = SafetyState.UNKNOWN
-    fresh: bool = True
-    """Not updated yet: the first evidence is taken as it is (a zone set just switched in
-    has no history to hold)."""
+
+    def advance(self, now: float, state: SafetyState, hold_s: float) -> None:
+        """Assert at once; release to the best level the evidence has kept for ``hold_s``."""
+        for level in _LEVELS:
+            if state > level:
+                self.ok_since[level] = None
+            elif self.ok_since[level] is None:
+                self.ok_since[level] = now
+        held = SafetyState.UNKNOWN
+        for level in reversed(_LEVELS):
+            since = self.ok_since[level]
+            if since is None:
+                break
+            if level < self.held and now - since < hold_s:
+                break
+            held = level
+        self.held = held
 
 
 @dataclass
 class ZoneFlags:
-    """All zones of the active set. ``latching``: names of zones with a restart interlock."""
+    """All zones of the active set (and the separation flag). ``latching``: names of zones
+    with a restart interlock. Clocks are monotonic seconds."""
 
     names: list[str]
     hold_s: float = 0.5
     latching: frozenset[str] = frozenset()
     _zones: dict[str, _Zone] = field(default_factory=dict)
+    lost_unplaced: bool = False
+    """A person was lost from view near a zone that a reload removed: every zone stays
+    UNKNOWN until someone is seen again."""
 
     def __post_init__(self) -> None:
         self._zones = {n: _Zone() for n in self.names}
+
+    def carried(
+        self, names: list[str], hold_s: float, latching: frozenset[str], keep: set[str]
+    ) -> ZoneFlags:
+        """New flags for ``names`` where the zones named in ``keep`` keep their memory
+        (held state, hold, latch, lost-inside); the others start held. A person lost near a
+        zone that is not kept leaves every zone UNKNOWN until seen again."""
+        out = ZoneFlags(names, hold_s, latching)
+        out.lost_unplaced = self.lost_unplaced
+        for name, z in self._zones.items():
+            if name in keep and name in out._zones:
+                out._zones[name] = z
+            elif z.lost_inside:
+                out.lost_unplaced = True
+        return out
 
     def update(
         self, now: float, evidence: dict[str, Evidence], person_seen: bool
     ) -> dict[str, SafetyState]:
         """Advance every zone to ``now`` (seconds, monotonic); returns each zone's state."""
+        if person_seen:
+            self.lost_unplaced = False
         out = {}
         for name, z in self._zones.items():
             ev = evidence.get(name, Evidence(SafetyState.UNKNOWN))
@@ -72,15 +117,8 @@ class ZoneFlags:
             elif z.near:
                 z.lost_inside = True  # last seen in or near it, now not seen at all
             z.evidence = ev.state  # what the data says now (a reset needs it CLEAR)
-            state = max(ev.state, SafetyState.UNKNOWN) if z.lost_inside else ev.state
-            if state >= z.held or z.fresh:  # assert at once (and refresh)
-                z.fresh = False
-                z.held, z.better_since = state, None
-            else:
-                if z.better_since is None:
-                    z.better_since = now
-                if now - z.better_since >= self.hold_s:
-                    z.held, z.better_since = state, None
+            doubt = z.lost_inside or self.lost_unplaced
+            z.advance(now, max(ev.state, SafetyState.UNKNOWN) if doubt else ev.state, self.hold_s)
             if z.held is SafetyState.STOP and name in self.latching:
                 z.latched = True
             out[name] = max(z.held, SafetyState.STOP) if z.latched else z.held
@@ -103,5 +141,6 @@ class ZoneFlags:
             return (f"zone {name!r} is not clear now ({z.evidence.name}): a reset only "
                     "clears a zone that is clear")  # fmt: skip
         z.latched = z.lost_inside = z.near = False
-        z.held, z.better_since = SafetyState.CLEAR, None
+        z.held = SafetyState.CLEAR
+        z.ok_since = dict.fromkeys(_LEVELS, -math.inf)  # clear now, by the operator's word
         return None

@@ -93,6 +93,8 @@ class FrameFacts:
     """Measured speed of the person (fastest joint), m/s."""
     crowded: list[str] = field(default_factory=list)
     """Fresh cameras that see more than one person."""
+    mono: float | None = None
+    """Monotonic seconds for the holds and the flag machine (None: ``now``, offline)."""
 
 
 def gather_facts(
@@ -106,6 +108,7 @@ def gather_facts(
     internal_error: str | None = None,
     crowded: list[str] | None = None,
     cannot_vouch: str | None = None,
+    mono: float | None = None,
 ) -> FrameFacts:
     """The facts of one instant, the same way in the daemon and offline: ``camera_last_t``
     has -inf for cameras the source cannot vouch for."""
@@ -121,37 +124,86 @@ def gather_facts(
     joints = frame.joints if frame is not None and valid else None
     extrapolated = sum(s == EXTRAPOLATED for s in frame.sources) if frame and valid else 0
     return FrameFacts(now, a, joints, extrapolated, views, robot, human_speed_m_s,
-                      list(crowded or []))  # fmt: skip
+                      list(crowded or []), mono)  # fmt: skip
 
 
 class SafetyJudge:
-    """Zones of the active set, separation, flags; one :meth:`judge` per telegram."""
+    """Zones of the active set, separation, flags; one :meth:`judge` per telegram.
 
-    def __init__(self, safety: SafetyConfig) -> None:
+    The flags are the chain's safety memory (:class:`~skelfuse.safety.chain.SafetyChain`
+    carries them from one judge to the next on a reload); a zone-set switch that would
+    throw a latch or a lost person away is refused.
+    """
+
+    def __init__(
+        self, safety: SafetyConfig, zone_set: str | None = None, flags: ZoneFlags | None = None
+    ) -> None:
         self.cfg = safety
-        self.zone_set = safety.zone_set
-        self._new_flags()
+        self.zone_set = safety.zone_set if zone_set is None else zone_set
+        self.flags = flags if flags is not None else self._flags_for(self.zone_set, None)
 
-    def _new_flags(self) -> None:
-        zones = self.zones()
+    def _flags_for(
+        self, zone_set: str, old: ZoneFlags | None, keep: set[str] | None = None
+    ) -> ZoneFlags:
+        zones = self.cfg.zones_of(zone_set)
         names = [z.name for z in zones]
         if self.cfg.robot.enabled:
             names.append(SEPARATION)
         latching = frozenset(z.name for z in zones if z.restart_interlock)
-        self.flags = ZoneFlags(names, self.cfg.hold_s, latching)
+        if old is None:
+            return ZoneFlags(names, self.cfg.hold_s, latching)
+        return old.carried(names, self.cfg.hold_s, latching, keep or set())
 
     def zones(self) -> list[ZoneConfig]:
         return self.cfg.zones_of(self.zone_set)
 
+    def holding(self) -> tuple[str, str] | None:
+        """(reason, what) when the active set holds memory a switch would lose, else None:
+        ``latched`` (a restart interlock) or ``lost-person`` (lost from view near a zone)."""
+        if self.flags.latched():
+            return "latched", ", ".join(self.flags.latched())
+        lost = self.flags.lost_inside()
+        if lost or self.flags.lost_unplaced:
+            return "lost-person", ", ".join(lost) or "a zone a reload removed"
+        return None
+
     def set_zone_set(self, name: str) -> str | None:
-        """Switch the active set; None when done, else why it was refused."""
+        """Switch the active set; None when done, else why it was refused.
+
+        Refused while the active set holds a latch (``latched``) or a person lost from
+        view (``lost-person``); the set switched in starts held (UNKNOWN until its own
+        evidence has been clear for the hold time).
+        """
         sets = self.cfg.sets()
         if name not in sets:
             return f"no zone set {name!r} (sets: {', '.join(sets) or 'none configured'})"
-        if name != self.zone_set:
-            self.zone_set = name
-            self._new_flags()
+        if name == self.zone_set:
+            return None
+        held = self.holding()
+        if held is not None:
+            why, what = held
+            return f"{why}: zone set {self.zone_set!r} holds {what} (reset or see the person first)"
+        self.flags = self._flags_for(name, self.flags, keep={SEPARATION})
+        self.zone_set = name
         return None
+
+    def reconfigured(self, safety: SafetyConfig) -> SafetyJudge | str:
+        """A judge for a reloaded ``safety`` config that keeps this one's memory, or why the
+        reload must be refused (it drops or renames a latched zone, so that latch could
+        never be reset). The active set stays when the new config still has it."""
+        zone_set = self.zone_set if self.zone_set in safety.sets() else safety.zone_set
+        new_names = {z.name for z in safety.zones_of(zone_set)}
+        if zone_set != self.zone_set and self.holding() is not None:
+            why, what = self.holding() or ("", "")
+            return f"{why}: the reload drops zone set {self.zone_set!r}, which holds {what}"
+        dropped = [n for n in self.flags.latched() if n not in new_names]
+        if dropped:
+            return (f"latched: the reload drops or renames the latched zone(s) "
+                    f"{', '.join(dropped)} (reset them first)")  # fmt: skip
+        judge = SafetyJudge(safety, zone_set, self.flags)
+        keep = new_names | {SEPARATION} if zone_set == self.zone_set else {SEPARATION}
+        judge.flags = judge._flags_for(zone_set, self.flags, keep=keep)
+        return judge
 
     def reset(self, zone: str) -> str | None:
         return self.flags.reset(zone)
@@ -227,7 +279,7 @@ class SafetyJudge:
                 else:
                     state = SafetyState.CLEAR
                 evidence[SEPARATION] = Evidence(state)
-        states = self.flags.update(f.now, evidence, person)
+        states = self.flags.update(f.now if f.mono is None else f.mono, evidence, person)
         zone_rows = tuple((z.name, states[z.name], distances[z.name]) for z in zones)
         overall = max(states.values(), default=SafetyState.CLEAR)
         if doubt is not None:
@@ -238,6 +290,8 @@ class SafetyJudge:
                            and f.assessment.state is SafetyState.UNKNOWN else "ok")  # fmt: skip
         if doubt is None and self.flags.lost_inside():
             reason = "person lost from view in or near " + ", ".join(self.flags.lost_inside())
+        elif doubt is None and self.flags.lost_unplaced:
+            reason = "person lost from view near a zone the reload removed"
         return SafetyReport(overall, self.zone_set, index, zone_rows, separation, required,
                             tuple(self.flags.latched()), reason, doubt is not None)  # fmt: skip
 

@@ -12,9 +12,11 @@ from __future__ import annotations
 
 import hashlib
 import hmac
-import json
 from collections import deque
 from pathlib import Path
+
+from skelfuse.configcheck import is_number
+from skelfuse.jsonin import CONTROL_LIMIT, PayloadError, load_json, quote
 
 MAX_SKEW_S = 5.0
 
@@ -38,21 +40,21 @@ class ResetVerifier:
         self._secret = secret
         self._used: deque[tuple[str, str]] = deque(maxlen=10_000)
 
-    def check(self, payload: str, now: float) -> tuple[str, str | None]:
+    def check(self, payload: str | bytes, now: float) -> tuple[str, str | None]:
         """(zone, None) for a good request, else (zone or '', why it is refused)."""
         try:
-            msg = json.loads(payload)
-        except json.JSONDecodeError as e:
-            return "", f"not JSON ({e.msg})"
+            msg = load_json(payload, "reset", CONTROL_LIMIT)
+        except PayloadError as e:
+            return "", str(e).removeprefix("reset: ")
         if not isinstance(msg, dict):
             return "", "expected a JSON object with zone, t and mac"
         zone, t, mac = msg.get("zone"), msg.get("t"), msg.get("mac")
-        if not isinstance(zone, str) or not zone:
-            return "", f"field 'zone': expected a zone name, got {zone!r}"
-        if not isinstance(t, int | float) or isinstance(t, bool):
-            return zone, f"field 't': expected Unix seconds, got {t!r}"
-        if not isinstance(mac, str):
-            return zone, f"field 'mac': expected a hex HMAC-SHA256, got {mac!r}"
+        if not isinstance(zone, str) or not zone or len(zone) > 64:
+            return "", f"field 'zone': expected a zone name, got {quote(zone)}"
+        if not is_number(t):
+            return zone, f"field 't': expected Unix seconds, got {quote(t)}"
+        if not isinstance(mac, str) or len(mac) != 64:
+            return zone, f"field 'mac': expected a hex HMAC-SHA256 (64 digits), got {quote(mac)}"
         if self._secret is None:
             return zone, "no [safety] reset_secret_file is configured: resets are off"
         if not hmac.compare_digest(mac.lower(), reset_mac(self._secret, zone, float(t))):

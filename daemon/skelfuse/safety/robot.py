@@ -3,16 +3,19 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from skelfuse.configcheck import is_number
-from skelfuse.safety.settings import RobotConfig
+from skelfuse.jsonin import CONTROL_LIMIT, PayloadError, load_json, quote
+from skelfuse.safety.settings import MAX_RADIUS_M, MAX_ROBOT_SPEED_M_S, Bounds, RobotConfig
 
 F64 = NDArray[np.float64]
+
+MAX_ROBOT_POINTS = 64
+"""Link end points of one robot state at most (a 6-axis arm needs 7)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -34,37 +37,50 @@ def static_robot(robot: RobotConfig, now: float) -> RobotState:
                       np.asarray(robot.radii, dtype=np.float64))  # fmt: skip
 
 
-def parse_robot_state(payload: str, source: str) -> RobotState:
+def parse_robot_state(
+    payload: str | bytes, source: str, bounds: Bounds | None = None
+) -> RobotState:
     """A robot state message: ``{"t", "points": [[x, y, z], ...], "radii": [...], "speed"?}``.
 
-    Raises ValueError naming the source and the field on anything else.
+    Raises ValueError (a :class:`~skelfuse.jsonin.PayloadError`) naming the source and the
+    field on anything else: points outside ``bounds``, radii over 2 m, a speed over 10 m/s.
     """
-    try:
-        msg = json.loads(payload)
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{source}: not JSON ({e.msg})") from None
+    msg = load_json(payload, source, CONTROL_LIMIT)
     if not isinstance(msg, dict):
-        raise ValueError(f"{source}: expected a JSON object with t, points and radii")
+        raise PayloadError(f"{source}: expected a JSON object with t, points and radii")
     t, pts, radii, speed = msg.get("t"), msg.get("points"), msg.get("radii"), msg.get("speed")
     if not is_number(t):
-        raise ValueError(f"{source}: field 't': expected Unix seconds, got {t!r}")
+        raise PayloadError(f"{source}: field 't': expected Unix seconds, got {quote(t)}")
     if not (
         isinstance(pts, list)
-        and len(pts) >= 2
+        and 2 <= len(pts) <= MAX_ROBOT_POINTS
         and all(isinstance(p, list) and len(p) == 3 and all(is_number(v) for v in p) for p in pts)
     ):
-        raise ValueError(f"{source}: field 'points': expected at least 2 [x, y, z], got {pts!r}")
+        raise PayloadError(
+            f"{source}: field 'points': expected 2..{MAX_ROBOT_POINTS} [x, y, z], got {quote(pts)}"
+        )
     if not (
         isinstance(radii, list)
         and len(radii) == len(pts) - 1
-        and all(is_number(r) and r >= 0 for r in radii)
+        and all(is_number(r) and 0 <= r <= MAX_RADIUS_M for r in radii)
     ):
-        raise ValueError(
-            f"{source}: field 'radii': expected {len(pts) - 1} radii >= 0 "
-            f"(one per segment), got {radii!r}"
+        raise PayloadError(
+            f"{source}: field 'radii': expected {len(pts) - 1} radii 0..{MAX_RADIUS_M} m "
+            f"(one per segment), got {quote(radii)}"
         )
-    if speed is not None and not (is_number(speed) and speed >= 0):
-        raise ValueError(f"{source}: field 'speed': expected m/s >= 0, got {speed!r}")
+    if speed is not None and not (is_number(speed) and 0 <= speed <= MAX_ROBOT_SPEED_M_S):
+        raise PayloadError(
+            f"{source}: field 'speed': expected 0..{MAX_ROBOT_SPEED_M_S} m/s, got {quote(speed)}",
+            "out-of-bounds",
+        )
+    if bounds is not None:
+        out = bounds.outside(pts)
+        if out.any():
+            i = int(np.flatnonzero(out)[0])
+            raise PayloadError(
+                f"{source}: field 'points[{i}]': expected {bounds.describe()}, got {quote(pts[i])}",
+                "out-of-bounds",
+            )
     return RobotState(
         float(t),
         np.asarray(pts, dtype=np.float64),

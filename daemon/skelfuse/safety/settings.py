@@ -7,6 +7,8 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from skelfuse.configcheck import Problems, is_number, resolve
 from skelfuse.safety.body import BodyModel
 from skelfuse.safety.zones import LEVELS, Box, Cylinder, Prism, Shape, polygon_problem
@@ -23,6 +25,34 @@ _ZONE_KEYS = {"name", "set", "level", "shape", "restart_interlock"}
 _SAFETY_KEYS = {"zone_set", "hold_ms", "warning_margin_m", "reset_secret_file",
                 "disagreement_m", "body", "min_depth_valid"}  # fmt: skip
 _BODY_KEYS = {f.name for f in fields(BodyModel)}
+
+
+MAX_ROBOT_SPEED_M_S = 10.0
+"""A declared robot speed above this is not physical for a collaborative cell: refused."""
+MAX_RADIUS_M = 2.0
+"""A robot capsule radius above this is refused."""
+
+
+@dataclass(frozen=True, slots=True)
+class Bounds:
+    """``[cell] bounds``: the box (world frame, m) every joint and robot point must lie in.
+
+    Values from the network or a file outside it are refused: they are not physical in
+    this cell, and unbounded values would make every distance check unbounded in cost.
+    """
+
+    min: tuple[float, float, float] = (-10.0, -10.0, -10.0)
+    max: tuple[float, float, float] = (10.0, 10.0, 10.0)
+
+    def outside(self, points: Any) -> Any:
+        """Per point ``(N, 3)``: True where a finite point lies outside (NaN rows: False)."""
+        p = np.asarray(points, dtype=np.float64)
+        lo, hi = np.asarray(self.min), np.asarray(self.max)
+        with np.errstate(invalid="ignore"):
+            return np.isfinite(p).all(axis=1) & ((p < lo) | (p > hi)).any(axis=1)
+
+    def describe(self) -> str:
+        return f"inside the cell bounds {list(self.min)}..{list(self.max)} m"
 
 
 @dataclass(frozen=True, slots=True)

@@ -23,7 +23,9 @@ F64 = NDArray[np.float64]
 
 SEGMENT_STEP_M = 0.02
 """Largest spacing of the samples along a capsule's axis (the conservative error bound is
-half of it)."""
+half of it) for capsules up to ``(MAX_SAMPLES - 1) * SEGMENT_STEP_M`` = 2.54 m long."""
+MAX_SAMPLES = 128
+"""Samples per capsule at most: the cost of a zone check is bounded whatever the input."""
 
 Level = Literal["warning", "protective"]
 LEVELS: tuple[Level, ...] = ("warning", "protective")
@@ -110,28 +112,52 @@ class Zone:
     shape: Shape
 
 
-def capsule_samples(a: F64, b: F64, step: float = SEGMENT_STEP_M) -> tuple[F64, NDArray[np.int64]]:
+def zone_corners(shape: Shape) -> F64:
+    """Points whose bounding box contains the shape (for the cell-bounds check)."""
+    if isinstance(shape, Box):
+        lo, hi = np.asarray(shape.min), np.asarray(shape.max)
+        c, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        r = math.hypot(half[0], half[1])  # any yaw stays within this radius
+        return np.array([[c[0] - r, c[1] - r, lo[2]], [c[0] + r, c[1] + r, hi[2]]])
+    if isinstance(shape, Cylinder):
+        (x, y), r = shape.center, shape.radius
+        return np.array([[x - r, y - r, shape.z_min], [x + r, y + r, shape.z_max]])
+    poly = np.asarray(shape.polygon, dtype=np.float64)
+    return np.array([[*poly.min(axis=0), shape.z_min], [*poly.max(axis=0), shape.z_max]])
+
+
+def capsule_samples(
+    a: F64, b: F64, step: float = SEGMENT_STEP_M, max_samples: int = MAX_SAMPLES
+) -> tuple[F64, NDArray[np.int64], F64]:
     """Points along each capsule axis ``a[i] -> b[i]`` (``(C, 3)`` each) at most ``step``
-    apart, and the index of the capsule each belongs to."""
+    apart but at most ``max_samples`` per capsule, the index of the capsule each belongs
+    to, and each capsule's actual spacing (``(C,)``, larger than ``step`` where capped)."""
     lengths = np.linalg.norm(b - a, axis=1)
-    counts = np.maximum(np.ceil(lengths / step).astype(np.int64), 1) + 1
+    intervals = np.clip(np.ceil(lengths / step), 1, max_samples - 1).astype(np.int64)
+    counts = intervals + 1
     owner = np.repeat(np.arange(a.shape[0]), counts)
     starts = np.cumsum(counts) - counts
     s = (np.arange(owner.size) - starts[owner]) / (counts[owner] - 1)
     points: F64 = a[owner] + s[:, None] * (b - a)[owner]
-    return points, owner
+    spacing: F64 = lengths / intervals
+    return points, owner, spacing
 
 
 def capsules_to_zone(a: F64, b: F64, radius: F64, shape: Shape) -> float:
     """Smallest distance (m) from any capsule's surface to the zone; <= 0 means it enters.
 
-    Conservative: half the sampling step is subtracted (see the module docstring).
+    Conservative: half of each capsule's sample spacing is subtracted (see the module
+    docstring). The cost is bounded whatever the input: at most :data:`MAX_SAMPLES`
+    points per capsule (a capsule longer than that many steps gets a coarser spacing and
+    so a larger, still conservative, subtraction).
     """
     if a.shape[0] == 0:
         return math.inf
-    points, owner = capsule_samples(a, b)
-    d = shape.distance(points) - radius[owner]
-    return float(d.min()) - 0.5 * SEGMENT_STEP_M
+    if not (np.isfinite(a).all() and np.isfinite(b).all() and np.isfinite(radius).all()):
+        return -math.inf  # a capsule that is not a number is nowhere known: inside
+    points, owner, spacing = capsule_samples(a, b)
+    d = shape.distance(points) - radius[owner] - 0.5 * spacing[owner]
+    return float(d.min())
 
 
 def segments_cross(p1: F64, p2: F64, q1: F64, q2: F64) -> bool:

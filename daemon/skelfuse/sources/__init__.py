@@ -97,7 +97,8 @@ class ThreadPerCamera(SourceDefaults):
     def stop(self) -> None:
         self._stop.set()
         for t in self._threads:
-            t.join(2.0)
+            if t.is_alive():  # a source stopped before it started has nothing to join
+                t.join(2.0)
 
 
 class CameraSource(Protocol):

@@ -86,7 +86,7 @@ def open_sources(
         elif kind == "oak":
             from skelfuse.sources.oak import OakSource
 
-            parts[kind] = OakSource(sub, wakeup)
+            parts[kind] = OakSource(sub, wakeup, wall=wall)
         elif kind == "zenoh":
             from skelfuse.sources.zenoh_source import ZenohSource
 

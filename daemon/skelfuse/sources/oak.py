@@ -241,8 +241,11 @@ class OakSource(ThreadPerCamera):
         opener: Callable[[CameraConfig], DeviceStreams] = open_device,
         pose_factory: Callable[[], HostPose] | None = None,
         backoff_s: tuple[float, float] = (BACKOFF_INITIAL_S, BACKOFF_MAX_S),
+        wall: Callable[[], float] = time.time,
     ) -> None:
         self.cameras = [c for c in cfg.cameras if c.source == "oak"]
+        self._wall = wall
+        """The daemon's clock (SteadyWall): device times are mapped onto it."""
         host = [c.name for c in self.cameras if c.nn_archive is None]
         self.turn = DetectorTurn()  # shared: one detector run at a time across cameras
         factory = pose_factory or (lambda: host_blazepose(self.turn))
@@ -313,7 +316,7 @@ class OakSource(ThreadPerCamera):
                 continue  # nothing yet: the daemon's staleness check judges the silence
             try:
                 obs = observation_from_group(cam.name, group, streams.intrinsics, self.params,
-                                             self._poses[cam.name])  # fmt: skip
+                                             self._poses[cam.name], wall=self._wall)  # fmt: skip
             except TurnTakenError:
                 continue  # counted in self.turn.skipped; the next frame takes the turn
             except ValueError as e:  # one bad frame is logged and counted, never used

@@ -72,7 +72,8 @@ class ReplaySource(SourceDefaults):
 
     def stop(self) -> None:
         self._stop.set()
-        self._thread.join(2.0)
+        if self._thread.is_alive():
+            self._thread.join(2.0)
 
     def _run(self) -> None:
         try:

@@ -32,12 +32,11 @@ from skelfuse.logs import fields
 from skelfuse.observation import Observation
 from skelfuse.pose.blazepose import BlazePose, DetectorTurn, Pose
 from skelfuse.pose.images import read_rgb, video_frames
+from skelfuse.safety.chain import NOT_A_SAFETY_SOURCE
 from skelfuse.skeleton import N_JOINTS, TRACKED_JOINTS, derive_joints, from_blazepose
 from skelfuse.sources import FrameQueue, ThreadPerCamera
 
 log = logging.getLogger("skelfuse.source.rgb")
-
-NOT_A_SAFETY_SOURCE = "video/frames cameras are not a safety source (no depth)"
 
 
 def default_intrinsics(width: int, height: int, hfov_deg: float = 60.0) -> Intrinsics:

@@ -68,7 +68,8 @@ class SimSource(SourceDefaults):
 
     def stop(self) -> None:
         self._stop.set()
-        self._thread.join(2.0)
+        if self._thread.is_alive():
+            self._thread.join(2.0)
 
     def truth_near(self, t: float) -> NDArray[np.float64] | None:
         """The true joints of the frame captured nearest ``t`` (None before any)."""

@@ -16,7 +16,6 @@ is rejected: counted per camera and logged (the 1st, 10th and every 100th), neve
 
 from __future__ import annotations
 
-import json
 import logging
 import threading
 import time
@@ -27,7 +26,9 @@ from typing import Any
 import numpy as np
 
 from skelfuse.config import CellConfig
+from skelfuse.configcheck import is_number
 from skelfuse.errors import InputError
+from skelfuse.jsonin import CONTROL_LIMIT, PayloadError, load_json, quote
 from skelfuse.logs import fields, worth_logging
 from skelfuse.observation import parse_observation
 from skelfuse.sources import FrameQueue, SourceDefaults
@@ -60,6 +61,10 @@ class ZenohSource(SourceDefaults):
         self.cell = cfg.name
         self.session = session
         self.max_offset_s = cfg.daemon.max_clock_offset_ms / 1000.0
+        self.future_s = self.max_offset_s + 1.0 / cfg.fusion.tick_hz
+        """Frames stamped further ahead of this box's clock are refused (one tick more
+        than the clock offset allowed)."""
+        self.clock_refused = 0
         self._wall = wall
         self.queues = {c.name: FrameQueue(c.name, wakeup=wakeup) for c in cfg.cameras}
         self.rejected = dict.fromkeys(self.queues, 0)
@@ -112,14 +117,22 @@ class ZenohSource(SourceDefaults):
         camera = camera_of_observation_key(key)
         if camera not in self.queues:
             return  # another camera of the cell (not one this config receives)
-        node = sample.attachment.to_string() if sample.attachment is not None else ""
         try:
-            obs = parse_observation(sample.payload.to_string(), f"zenoh {key}", 1)
-        except (InputError, UnicodeDecodeError) as e:
+            node = sample.attachment.to_string()[:64] if sample.attachment is not None else ""
+        except UnicodeDecodeError:
+            node = ""
+        try:
+            obs = parse_observation(sample.payload.to_bytes(), f"zenoh {key}", 1)
+        except InputError as e:
             self._reject(camera, key, str(e))
             return
         if obs.camera != camera:
             self._reject(camera, key, f"field 'camera': expected {camera!r}, got {obs.camera!r}")
+            return
+        ahead = obs.t - self._wall()
+        if ahead > self.future_s:  # never let it move the "not after the last" check
+            self._reject(camera, key, f"field 't': {ahead:.3f} s ahead of this box's clock "
+                         f"(limit {self.future_s * 1e3:.0f} ms)")  # fmt: skip
             return
         with self._lock:
             last = self._last_t[camera]
@@ -152,9 +165,25 @@ class ZenohSource(SourceDefaults):
                 continue
             node = node_of_clock_key(str(reply.ok.key_expr))
             try:
-                t_node = float(json.loads(reply.ok.payload.to_string())["t"])
-            except (ValueError, KeyError, TypeError) as e:
-                log.warning("%s: clock reply rejected: %s", reply.ok.key_expr, e)
+                msg = load_json(reply.ok.payload.to_bytes(), "clock reply", CONTROL_LIMIT)
+                t_node = msg["t"] if isinstance(msg, dict) else None
+                if not is_number(t_node):
+                    raise PayloadError(f"clock reply: field 't': expected Unix seconds, "
+                                       f"got {quote(t_node)}")  # fmt: skip
+            except PayloadError as e:
+                self.clock_refused += 1
+                if worth_logging(self.clock_refused):
+                    log.warning("%s: clock reply refused: %s", reply.ok.key_expr, e)
+                continue
+            if abs(t_node - back) > self.max_offset_s + 1.0:  # absurd: refused, node off
+                self.clock_refused += 1
+                with self._lock:
+                    flipped = node not in self._clock_bad
+                    self._clock_bad.add(node)
+                if flipped or worth_logging(self.clock_refused):
+                    log.warning("camera node %s: clock reply %.3f s from this box's clock: "
+                                "refused; its cameras count as stale", node,
+                                t_node - back, extra=fields(node=node))  # fmt: skip
                 continue
             with self._lock:
                 q = self._clock.setdefault(node, deque(maxlen=CLOCK_SAMPLES))

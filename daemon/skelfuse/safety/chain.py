@@ -1,0 +1,277 @@
+"""The one safety chain: observations, robot states and operator commands in, the verdict out.
+
+The daemon, ``skelfuse fuse`` and ``skelfuse bench safety`` all call this and nothing else,
+so "zero false CLEAR" is a figure of the code that runs in the cell. It owns:
+
+- the **camera monitor** (stale, frozen, blind and crowded cameras), the **fuser**, the
+  **judge** with its flags (latches, lost-inside memory), the **reset verifier**, the
+  latest **robot state** and the person's measured speed;
+- the **not-a-safety-source** rule (a cell with RGB-only cameras is UNKNOWN throughout);
+- the **bounds on time and values**: a frame stamped further ahead of the fusion clock than
+  ``[daemon] max_clock_offset_ms`` plus one fusion tick is refused, as is a joint outside
+  ``[cell] bounds`` or a fused link length outside (0, 1.5) m; a refused input never
+  reaches the fuser or the monitor (so a camera that keeps sending them goes stale);
+- **internal errors**: a handler that raised makes every zone UNKNOWN for ``hold_ms``
+  after its last failure.
+
+Two clocks: ``now`` is the observations' clock (Unix seconds: ages and staleness) and
+``mono`` a monotonic one (holds and the flag machine). Offline both are recording time.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import Counter
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from skelfuse.config import CellConfig
+from skelfuse.errors import FatalError
+from skelfuse.fusion.fuser import Fuser
+from skelfuse.jsonin import PayloadError, quote
+from skelfuse.logs import fields, worth_logging
+from skelfuse.monitoring import CameraMonitor
+from skelfuse.observation import FusedFrame, Observation
+from skelfuse.safety.assessment import Assessment
+from skelfuse.safety.judge import SafetyJudge, SafetyReport, fastest_joint_speed, gather_facts
+from skelfuse.safety.reset import ResetVerifier, read_secret
+from skelfuse.safety.robot import RobotState, parse_robot_state, static_robot
+from skelfuse.skeleton import N_JOINTS, Joint
+
+log = logging.getLogger("skelfuse.safety")
+
+NOT_A_SAFETY_SOURCE = "video/frames cameras are not a safety source (no depth)"
+"""The reason of every verdict in a cell with RGB-only cameras (no depth to vouch with)."""
+MAX_LINK_LENGTH_M = 1.5
+"""A fused link longer than this is not a person's (every human link is shorter)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Verdict:
+    """What the outputs say about one instant."""
+
+    assessment: Assessment
+    report: SafetyReport
+
+
+def reset_verifier(cfg: CellConfig) -> ResetVerifier:
+    """The reset verifier of ``[safety] reset_secret_file`` (FatalError when unreadable)."""
+    path = cfg.safety.reset_secret_file
+    if path is None:
+        return ResetVerifier(None)
+    try:
+        return ResetVerifier(read_secret(path))
+    except (OSError, ValueError) as e:
+        raise FatalError(f"safety.reset_secret_file: {e}") from e
+
+
+class SafetyChain:
+    """One cell's safety chain; not thread-safe (the fusion loop owns it)."""
+
+    def __init__(self, cfg: CellConfig, fuser: Fuser | None = None) -> None:
+        self.cfg = cfg
+        self.fuser = fuser if fuser is not None else Fuser(cfg.camera_models(), cfg.fusion)
+        self.monitor = self._monitor(cfg)
+        self.judge = SafetyJudge(cfg.safety)
+        self.resets = reset_verifier(cfg)
+        self.robot: RobotState | None = None
+        self.frame: FusedFrame | None = None
+        self.refused: Counter[tuple[str, str]] = Counter()
+        """Refused inputs per (source, kind): ``future``, ``out-of-bounds``, ``malformed``,
+        ``too-large``, ``refused`` (a command that was understood but not allowed)."""
+        self.last_refusal = ""
+        """Why the latest refused input was refused."""
+        self.errors: Counter[str] = Counter()
+        """Exceptions per handler."""
+        self._error: tuple[str, float] | None = None
+        """(handler, monotonic time) of the last internal error."""
+        self._prev: tuple[float, Any] | None = None
+        self._human_speed = 0.0
+        self._derive(cfg)
+
+    def _derive(self, cfg: CellConfig) -> None:
+        rgb_only = any(c.source in ("video", "frames") for c in cfg.cameras)
+        self._cannot_vouch = NOT_A_SAFETY_SOURCE if rgb_only else None
+        self.future_s = cfg.daemon.max_clock_offset_ms / 1000.0 + self.fuser.dt
+        self._to_world = {c.name: c.to_world for c in cfg.cameras}
+
+    @staticmethod
+    def _monitor(cfg: CellConfig) -> CameraMonitor:
+        return CameraMonitor([c.name for c in cfg.cameras], cfg.fusion.staleness_s,
+                             min_depth_valid=cfg.safety.min_depth_valid)  # fmt: skip
+
+    # --- refusals and failures -----------------------------------------------------------
+    def refuse(self, source: str, kind: str, why: str) -> str:
+        """Count and log a refused input (each of the first ten per source and kind, then the
+        100th, 200th, ...; payloads quoted to at most 200 characters)."""
+        self.refused[(source, kind)] += 1
+        self.last_refusal = why
+        n = self.refused[(source, kind)]
+        if n <= 10 or worth_logging(n):  # every one of the first ten, then rate-limited
+            log.warning("%s refused (%s, %d so far): %s", source, kind, n, why[:400],
+                        extra=fields(source=source, refusal=kind))  # fmt: skip
+        return why
+
+    def failed(self, handler: str, mono: float, error: BaseException) -> None:
+        """A handler raised: every zone UNKNOWN (``internal error: HANDLER``) until
+        ``hold_ms`` after the last such failure."""
+        self.errors[handler] += 1
+        self._error = (handler, mono)
+        if worth_logging(self.errors[handler]):
+            log.error("internal error in %s (%d so far): %s", handler, self.errors[handler],
+                      quote(f"{type(error).__name__}: {error}"),
+                      exc_info=error)  # fmt: skip
+
+    def internal_error(self, mono: float) -> str | None:
+        if self._error is None:
+            return None
+        handler, at = self._error
+        if mono - at >= self.cfg.safety.hold_s and mono >= at:
+            self._error = None
+            return None
+        return handler
+
+    def refused_by_source(self) -> dict[str, dict[str, int]]:
+        out: dict[str, dict[str, int]] = {}
+        for (source, kind), n in sorted(self.refused.items()):
+            out.setdefault(source, {})[kind] = n
+        return out
+
+    # --- inputs --------------------------------------------------------------------------
+    def observe(
+        self, obs: Observation, now: float, arrived: float | None = None
+    ) -> FusedFrame | None:
+        """One camera frame: checked, fused and monitored; None when it was refused.
+
+        ``now`` is the fusion clock (Unix seconds) when the frame is handled, ``arrived``
+        (default ``now``) when it reached the box, for the latency figures.
+        """
+        camera = f"camera {obs.camera}"
+        if obs.camera not in self._to_world:
+            self.refuse(camera, "malformed", "field 'camera': not a camera of this cell")
+            return None
+        if obs.joints.shape != (N_JOINTS, 3) or not math.isfinite(obs.t):
+            self.refuse(camera, "malformed", f"joints of shape {obs.joints.shape} at t "
+                        f"{obs.t}: expected ({N_JOINTS}, 3) at a finite time")  # fmt: skip
+            return None
+        ahead = obs.t - now
+        if ahead > self.future_s:
+            self.refuse(camera, "future", f"field 't': {obs.t:.3f} is {ahead:.3f} s ahead of "
+                        f"the fusion clock (limit {self.future_s * 1e3:.0f} ms)")  # fmt: skip
+            return None
+        world = _to_world(self._to_world[obs.camera], obs.joints)
+        out = self.cfg.bounds.outside(world)
+        if out.any():
+            j = Joint(int(np.flatnonzero(out)[0]))
+            self.refuse(camera, "out-of-bounds", f"field 'joints.{j.key}': expected "
+                        f"{self.cfg.bounds.describe()}, got {world[j].round(3).tolist()} "
+                        "(world)")  # fmt: skip
+            return None
+        frame = self.fuser.push(obs)
+        if frame.valid and not _lengths_ok(frame.lengths):
+            self.refuse(
+                "fusion",
+                "out-of-bounds",
+                "fused link lengths outside (0, "
+                f"{MAX_LINK_LENGTH_M}) m: {quote(frame.lengths.round(3).tolist())}",
+            )
+            frame = replace(frame, valid=False)
+        self.frame = frame
+        if frame.valid:
+            self._human_speed = fastest_joint_speed(self._prev, frame.t, frame.joints)
+            self._prev = (frame.t, frame.joints)
+        self.monitor.frame(obs.camera, obs.t, now if arrived is None else arrived, obs.joints,
+                           obs.depth_valid, obs.persons)  # fmt: skip
+        return frame
+
+    def robot_message(self, payload: str | bytes, now: float) -> str | None:
+        """A ``robot/state`` message: None when taken, else why it was refused."""
+        try:
+            state = parse_robot_state(payload, "robot state", self.cfg.bounds)
+        except PayloadError as e:
+            return self.refuse("robot state", e.kind, str(e))
+        return self.robot_state(state, now)
+
+    def robot_state(self, state: RobotState, now: float) -> str | None:
+        """A parsed robot state (the bench's simulated robot too): time-checked, then taken."""
+        if state.t - now > self.future_s:
+            return self.refuse("robot state", "future", f"field 't': {state.t:.3f} is "
+                               f"{state.t - now:.3f} s ahead of the fusion clock")  # fmt: skip
+        self.robot = state
+        return None
+
+    def reset_message(self, payload: str | bytes, now: float) -> tuple[str, str | None]:
+        """An operator's signed reset: (zone, None) when accepted, else (zone, why not)."""
+        zone, why = self.resets.check(payload, now)
+        if why is None:
+            why = self.judge.reset(zone)
+        if why is not None:
+            self.refuse("reset", "refused", f"zone {quote(zone)}: {why}")
+        return zone, why
+
+    def zone_set_message(self, payload: str | bytes) -> tuple[str, str | None]:
+        """A zone-set switch (the set's name, UTF-8): (name, None) when done, else why not."""
+        if len(payload) > 256:
+            return "", self.refuse("zone set", "too-large", f"{len(payload)} bytes (limit 256)")
+        try:
+            name = payload.decode("utf-8") if isinstance(payload, bytes) else payload
+        except UnicodeDecodeError:
+            return "", self.refuse("zone set", "malformed", "not UTF-8")
+        name = name.strip()
+        why = self.judge.set_zone_set(name)
+        if why is not None:
+            self.refuse("zone set", "refused", f"switch to {quote(name)}: {why}")
+        return name, why
+
+    def reconfigure(self, new: CellConfig, restart_fusion: bool) -> str | None:
+        """Take a reloaded config, keeping the safety memory; None when done, else why the
+        reload is refused (nothing changed then). ``restart_fusion``: new cameras or
+        fusion settings, so the fuser and the camera monitor start again."""
+        judge = self.judge.reconfigured(new.safety)
+        if isinstance(judge, str):
+            return judge
+        resets = reset_verifier(new)
+        self.judge, self.resets, self.cfg = judge, resets, new
+        if restart_fusion:
+            self.fuser = Fuser(new.camera_models(), new.fusion)
+            self.monitor = self._monitor(new)
+            self.frame, self._prev, self._human_speed = None, None, 0.0
+        if not new.safety.robot.enabled:
+            self.robot = None
+        self._derive(new)
+        return None
+
+    # --- the verdict ---------------------------------------------------------------------
+    def verdict(
+        self, now: float, mono: float, unusable: dict[str, str] | None = None,
+        source_error: str | None = None,
+    ) -> Verdict:  # fmt: skip
+        """Assess and judge this instant afresh (advances the flags' clock to ``mono``).
+
+        ``unusable``: cameras the source itself cannot vouch for (lost, reconnecting, a
+        node whose clock is off); ``source_error``: a source's thread stopped.
+        """
+        robot_cfg = self.cfg.safety.robot
+        robot = static_robot(robot_cfg, now) if robot_cfg.source == "static" else self.robot
+        handler = self.internal_error(mono)
+        error = source_error or handler
+        facts = gather_facts(
+            now, self.fuser, self.frame, self.monitor.last_t(unusable),
+            self.cfg.fusion.staleness_s, robot, self._human_speed, error,
+            self.monitor.crowded(now), self._cannot_vouch, mono,
+        )  # fmt: skip
+        return Verdict(facts.assessment, self.judge.judge(facts))
+
+
+def _to_world(to_world: Any, joints: Any) -> Any:
+    return joints @ to_world[:3, :3].T + to_world[:3, 3]
+
+
+def _lengths_ok(lengths: Any) -> bool:
+    finite = lengths[np.isfinite(lengths)]
+    return bool(((finite > 0.0) & (finite < MAX_LINK_LENGTH_M)).all()) and math.isfinite(
+        float(np.sum(finite))
+    )
