@@ -92,6 +92,13 @@ def _cmd_bench(a: argparse.Namespace) -> int:
 
         data = safety.run(a.out, quick=a.quick, seed=a.seed, frames=a.frames or 100_000)
         return EXIT_OK if data["false_clear"] == 0 else EXIT_INTERNAL
+    if a.which == "soak":
+        from skelfuse.bench import soak
+
+        minutes = a.minutes if a.minutes is not None else (0.3 if a.quick else 30.0)
+        interval = a.interval_s or (4.0 if a.quick else 60.0)
+        data = soak.run(a.out, minutes, interval, reload_every_s=2.0 if a.quick else 10.0)
+        return EXIT_OK if data["flat"] or a.quick else EXIT_INTERNAL
     if a.which == "latency":
         from skelfuse.bench import latency
 
@@ -252,8 +259,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     k.set_defaults(func=_cmd_calibrate)
 
-    b = sub.add_parser("bench", help="benchmarks: accuracy (simulated tasks), speed, latency")
-    b.add_argument("which", choices=["accuracy", "speed", "latency", "safety", "pose"])
+    b = sub.add_parser("bench", help="benchmarks: accuracy, speed, latency, safety, pose, soak")
+    b.add_argument("which", choices=["accuracy", "speed", "latency", "safety", "pose", "soak"])
+    b.add_argument("--minutes", type=float, help="soak: how long (30)")
+    b.add_argument("--interval-s", type=float, help="soak: seconds between samples (60)")
     b.add_argument("--frames", type=int, help="latency: observations to time (10,000); "
                    "safety: fused frames at least (100,000)")  # fmt: skip
     b.add_argument("--out", type=Path, default=Path("bench-results"), help="folder for JSON/PNG")

@@ -453,7 +453,10 @@ class Daemon:
             self._handle_inbox()
             if self._reload.is_set():
                 self._reload.clear()
-                self._guard("reload", self.reload)
+                self._guard("heartbeat", self._heartbeat)  # the newest state before it
+                with self.serial.busy():  # UNKNOWN every 50 ms while parts restart
+                    self._guard("reload", self.reload)
+                last_telegram = -np.inf  # a fresh telegram right after
             if self._fuse_arrived():
                 last_telegram = self._clock()
             now = self._clock()

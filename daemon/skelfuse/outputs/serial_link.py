@@ -17,7 +17,7 @@ import os
 import threading
 import time
 import tty
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import replace
 from typing import Protocol
 
@@ -116,6 +116,7 @@ class SerialLink:
         self.stall_telegrams = 0
         """UNKNOWN telegrams this thread sent itself because the loop stopped offering."""
         self._stalled = False
+        self._busy = False
         self._thread = threading.Thread(target=self._run, name="serial", daemon=True)
         if port == PTY:
             self._open()  # the path is known at once, so it can be printed before start
@@ -142,6 +143,20 @@ class SerialLink:
                 self._write_waiting()
             else:
                 self._cond.notify()
+
+    @contextlib.contextmanager
+    def busy(self) -> Iterator[None]:
+        """While the loop does something long on purpose (a reload that restarts the
+        sources), this thread sends the fail-safe telegram every ``stall_period_s``: the
+        PLC sees UNKNOWN, never a gap."""
+        with self._cond:
+            self._busy = True
+            self._cond.notify()
+        try:
+            yield
+        finally:
+            with self._cond:
+                self._busy = False
 
     def stop(self, last: Telegram | None = None, timeout_s: float = 1.0) -> None:
         """Send ``last`` (if given) as the final telegram, then close the port."""
@@ -210,9 +225,9 @@ class SerialLink:
         fail-safe bit; the one sequence counter), once per ``stall_period_s``. The caller
         holds the lock."""
         last = self._last_offered
-        if last is None or self._clock() - self._last_offer_at < self.stall_s:
+        if last is None or (not self._busy and self._clock() - self._last_offer_at < self.stall_s):
             return
-        if not self._stalled:
+        if not self._stalled and not self._busy:
             self._stalled = True
             log.error("serial %s: no telegram from the fusion loop for %.0f ms: sending "
                       "UNKNOWN from the serial thread", self.port_name,

@@ -25,6 +25,7 @@ class CompositeSource:
         for p in parts.values():
             self.queues |= p.queues
         self.finished = threading.Event()
+        self._stopped = threading.Event()
         self._watch = threading.Thread(target=self._wait_all, name="sources", daemon=True)
 
     @property
@@ -33,7 +34,9 @@ class CompositeSource:
 
     def _wait_all(self) -> None:
         for p in self.parts.values():
-            p.finished.wait()
+            while not p.finished.wait(0.2):
+                if self._stopped.is_set():
+                    return  # stopped (a reload, shutdown): this thread must not linger
         self.finished.set()
 
     def start(self) -> None:
@@ -42,8 +45,11 @@ class CompositeSource:
         self._watch.start()
 
     def stop(self) -> None:
+        self._stopped.set()
         for p in self.parts.values():
             p.stop()
+        if self._watch.is_alive():
+            self._watch.join(1.0)
 
     def truth_near(self, t: float) -> NDArray[np.float64] | None:
         return next((x for p in self.parts.values() if (x := p.truth_near(t)) is not None), None)

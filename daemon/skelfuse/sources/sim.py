@@ -115,6 +115,12 @@ class SimSource(SourceDefaults):
         producer = threading.Thread(target=self._produce, args=(chunks,), name="sim-render",
                                     daemon=True)  # fmt: skip
         producer.start()
+        try:
+            self._deliver(chunks)
+        finally:
+            producer.join(1.0)  # it checks the stop flag between chunks
+
+    def _deliver(self, chunks: queue.Queue[SimRun]) -> None:
         start: float | None = None
         sim_clock = 0.0
         while not self._stop.is_set():

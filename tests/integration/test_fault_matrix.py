@@ -1,0 +1,248 @@
+"""The fault matrix: the daemon as a real process, a PLC reader on its pty, real Zenoh
+peers on loopback. Each fault with the telegram states it must give and a bound on the
+recovery; the telegram stream must never gap by 250 ms or more, and SIGTERM must end the
+process within 2 s whatever happened before.
+
+Also covered elsewhere: camera stall and all cameras stalled (test_daemon), bad config at
+start and on reload (test_daemon, test_daemon_ops), serial unplugged and back
+(test_serial), zone-set switch mid-latch (test_daemon_ops), frozen and blind cameras and a
+frame from the future (test_chain, in-process with injected clocks).
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import zenoh
+from daemon_process import CONFIG, ROOT, Daemon, zenoh_peer
+from test_daemon_ops import ZONES
+
+from skelfuse.bench.latency import free_port
+from skelfuse.outputs.telegram import SafetyState, StatusBit, Telegram
+
+S = SafetyState
+
+
+def _gaps_ms(telegrams: list[Telegram]) -> float:
+    """The largest gap between telegrams by the sender's own timestamps (ms)."""
+    ts = [t.timestamp_ms for t in telegrams]
+    return max((b - a for a, b in itertools.pairwise(ts)), default=0)
+
+
+def _status(session: zenoh.Session) -> dict:
+    replies = []
+    sub = session.declare_subscriber("skelfuse/sim/status", zenoh.handlers.FifoChannel(100))
+    deadline = time.monotonic() + 3.0
+    while time.monotonic() < deadline and not replies:
+        s = sub.try_recv()
+        if s is None:
+            time.sleep(0.05)
+            continue
+        replies.append(json.loads(s.payload.to_string()))
+    sub.undeclare()
+    assert replies, "no status within 3 s"
+    return replies[0]
+
+
+def _cell(tmp_path: Path, port: int, extra: str = "") -> Path:
+    cfg = tmp_path / "cell.toml"
+    cfg.write_text(CONFIG.read_text() + extra + f'\n[zenoh]\nlisten = ["tcp/127.0.0.1:{port}"]\n')
+    return cfg
+
+
+def test_hostile_control_messages_never_stop_the_loop_nor_change_the_verdict(tmp_path: Path):
+    port = free_port()
+    d = Daemon(tmp_path, config=_cell(tmp_path, port))
+    session = zenoh_peer(port)
+    try:
+        d.pump(5.0)
+        before = len(d.telegrams)
+        bad = [
+            ("robot/state", '{"t": ' + "9" * 5000 + "}"),  # over-long number
+            ("robot/state", "[" * 100_000 + "]" * 100_000),  # deep nesting, over 64 KiB
+            ("robot/state", '{"t": 1e999, "points": [], "radii": []}'),  # beyond a float
+            ("robot/state", '{"t": ' + "1" + "0" * 400 + ', "points": [[0,0,0],[0,0,1]]}'),
+            ("robot/state", "[" * 5000 + "]" * 5000),
+            ("zone-set", "x" * 100_000),
+            ("zone-set", "\udcff"),
+            ("reset", '{"zone": "' + "z" * 70_000 + '", "t": 1, "mac": "00"}'),
+            ("reset", '{"zone": {"a": [[[[[[[[[[[[[[[[[[[1]]]]]]]]]]]]]]]]]]]}}'),
+        ]
+        for key, payload in bad:
+            session.put(f"skelfuse/sim/{key}", payload.encode("utf-8", "surrogatepass"))
+        for k in range(2000):  # a flood
+            session.put("skelfuse/sim/zone-set", f"nope-{k}")
+        d.pump(3.0)
+        status = _status(session)
+        d.pump(0.5)
+    finally:
+        code, took = d.stop()
+        session.close()
+    assert code == 0
+    assert took < 2.0
+    after = d.telegrams[before:]
+    assert len(after) > 40  # the loop went on
+    assert _gaps_ms(d.telegrams) < 250
+    assert any(t.state is S.CLEAR for t in after[-20:])  # the verdict never changed by them
+    refused = status["refused"]
+    assert (
+        refused["robot state"].get("malformed", 0) + refused["robot state"].get("too-large", 0) >= 4
+    )
+    assert sum(refused["zone set"].values()) >= 100
+    assert status["internal_errors"] == {}
+    assert "Traceback" not in d.stderr
+    assert max(len(line) for line in d.stderr.splitlines()) < 1200  # never a whole payload
+
+
+def test_a_reload_mid_intrusion_keeps_the_latch_and_one_that_drops_it_is_refused(tmp_path: Path):
+    port = free_port()
+    (tmp_path / "reset.key").write_text("a-secret-of-enough-bytes\n")
+    cfg = _cell(tmp_path, port, ZONES)
+    d = Daemon(tmp_path, config=cfg)
+    try:
+        d.pump(6.0)
+        latched = [t for t in d.telegrams if StatusBit.LATCHED in t.status]
+        assert latched, "the person stands in the latching zone"
+        mark = len(d.telegrams)
+        # any [safety] change: before this issue a new judge was built and CLEAR followed
+        cfg.write_text(cfg.read_text().replace("hold_ms = 300", "hold_ms = 350"))
+        d.proc.send_signal(signal.SIGHUP)
+        d.pump(2.0)
+        mid = len(d.telegrams)
+        cfg.write_text(cfg.read_text().replace('name = "table"', 'name = "bench"'))
+        d.proc.send_signal(signal.SIGHUP)
+        d.pump(2.0)
+    finally:
+        code, took = d.stop()
+    assert code == 0
+    assert took < 2.0
+    after = d.telegrams[mark:-1]
+    assert all(StatusBit.LATCHED in t.status for t in after)
+    assert all(t.state in (S.STOP, S.UNKNOWN) for t in after)
+    assert d.telegrams[mid].config_digest != d.telegrams[mark - 1].config_digest  # reloaded
+    assert d.telegrams[-2].config_digest == d.telegrams[mid].config_digest  # the 2nd refused
+    assert "SIGHUP refused: latched: the reload drops or renames the latched zone(s) table" in (
+        d.stderr
+    )
+    assert _gaps_ms(d.telegrams) < 250
+
+
+def test_a_sighup_storm_and_sigterm_in_every_phase(tmp_path: Path):
+    cfg = _cell(tmp_path, free_port())
+    d = Daemon(tmp_path, config=cfg)
+    try:
+        d.pump(3.0)
+        for k in range(40):  # reloads that restart the sources (a new fusion mode), quickly
+            old, new = ('"improved"', '"paper"') if k % 2 == 0 else ('"paper"', '"improved"')
+            cfg.write_text(cfg.read_text().replace(f"mode = {old}", f"mode = {new}"))
+            d.proc.send_signal(signal.SIGHUP)
+            d.pump(0.02)
+        d.pump(4.0)
+    finally:
+        code, took = d.stop()
+    assert code == 0
+    assert took < 2.0
+    assert _gaps_ms(d.telegrams) < 250
+    assert d.telegrams[-1].state is S.UNKNOWN  # the last word
+    # SIGTERM during start: ends within 2 s
+    proc = subprocess.Popen([sys.executable, "-m", "skelfuse", "run", "--config",
+                             str(CONFIG)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            cwd=ROOT)  # fmt: skip
+    time.sleep(0.3)
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGTERM)
+    proc.communicate(timeout=10)
+    assert time.monotonic() - t0 < 2.0
+    assert proc.returncode in (0, -signal.SIGTERM)
+
+
+def test_disk_full_on_record_stops_recording_not_fusion(tmp_path: Path):
+    port = free_port()
+    d = Daemon(tmp_path, "--record", "/dev/full", config=_cell(tmp_path, port))
+    session = zenoh_peer(port)
+    try:
+        d.pump(4.0)
+        status = _status(session)
+    finally:
+        code, _ = d.stop()
+        session.close()
+    assert code == 0
+    assert status["record"].startswith("stopped")
+    assert d.stderr.count("recording stopped, fusion goes on") == 1
+    assert any(t.state is S.CLEAR for t in d.telegrams[-20:])
+    assert _gaps_ms(d.telegrams) < 250
+
+
+def test_zenoh_unreachable_at_start_is_retried_until_it_opens(tmp_path: Path):
+    port = free_port()
+    squatter = zenoh.Config()  # another session holds the daemon's port at start
+    squatter.insert_json5("scouting/multicast/enabled", "false")
+    squatter.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    holder = zenoh.open(squatter)
+    d = Daemon(tmp_path, config=_cell(tmp_path, port))
+    try:
+        d.pump(2.0)
+        holder.close()  # the port is free now: the daemon's retry takes it
+        time.sleep(0.2)
+        d.pump(4.0)  # back-off 0.5, 1, 2 s: open within about 3.5 s
+        session = zenoh_peer(port)
+        try:
+            status = _status(session)
+        finally:
+            session.close()
+    finally:
+        code, _ = d.stop()
+    assert code == 0
+    assert status["zenoh"] == "open"
+    assert "zenoh session could not be opened" in d.stderr
+    assert "zenoh session open" in d.stderr
+    assert _gaps_ms(d.telegrams) < 250
+
+
+def test_a_hundred_reloads_that_restart_the_sources_leave_nothing_behind(tmp_path: Path):
+    """In-process: threads, file descriptors and queues stay the same over 100 reloads."""
+    import os
+    import threading
+    from io import StringIO
+
+    import numpy as np
+
+    from skelfuse.config import load_config
+    from skelfuse.service import Daemon as InProcessDaemon
+
+    rec = tmp_path / "rec.jsonl"
+    rec.write_text("".join(
+        json.dumps({"t": k / 30, "camera": c, "joints": {"pelvis": [0.0, 0.0, 2.0]}}) + "\n"
+        for k in range(300) for c in ("a", "b")
+    ))  # fmt: skip
+    eye = np.eye(4).tolist()
+    cams = "".join(f'[[cameras]]\nname = "{c}"\nsource = "replay"\nreplay = "{rec}"\n'
+                   f"to_world = {eye}\n" for c in ("a", "b"))  # fmt: skip
+    port = free_port()
+    cfg = tmp_path / "cell.toml"
+
+    def write(mode: str) -> None:
+        cfg.write_text(f'[cell]\nname = "leak"\n[fusion]\nmode = "{mode}"\n[zenoh]\n'
+                       f'listen = ["tcp/127.0.0.1:{port}"]\n{cams}')  # fmt: skip
+
+    write("improved")
+    daemon = InProcessDaemon(load_config(cfg), status_out=StringIO())
+    daemon.serial.start()
+    daemon.source.start()
+    counts = []
+    try:
+        for k in range(100):
+            write("paper" if k % 2 == 0 else "improved")
+            assert daemon.reload()
+            counts.append((threading.active_count(), len(os.listdir("/proc/self/fd")),
+                           len(daemon.source.queues)))  # fmt: skip
+    finally:
+        daemon._shutdown()
+    assert daemon.reloads == 100
+    assert len(set(counts[2:])) == 1, counts[:5] + counts[-5:]
