@@ -273,8 +273,9 @@ class Daemon:
 
     def _control(self, kind: str, payload: bytes) -> None:
         if kind == "zone-set":
+            before = self.chain.judge.zone_set
             name, why = self.chain.zone_set_message(payload)
-            if why is None:
+            if why is None and name != before:
                 log.warning("zone set is now %r (switched over Zenoh)", name,
                             extra=fields(zone_set=name))  # fmt: skip
         elif kind == "reset":

@@ -9,6 +9,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import serial
@@ -76,6 +77,15 @@ class Daemon:
                     self.messages.append(self.sock.recv(4096).decode())
             except (TimeoutError, BlockingIOError):
                 pass
+
+    def pump_until(self, done: Callable[[], bool], timeout: float = 30.0) -> bool:
+        """Pump until ``done()`` holds (a state, not a wall-clock guess); False on timeout."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            self.pump(0.1)
+            if done():
+                return True
+        return False
 
     def stop(self) -> tuple[int, float]:
         t0 = time.monotonic()

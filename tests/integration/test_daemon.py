@@ -20,8 +20,11 @@ from skelfuse.outputs.telegram import SafetyState, StatusBit
 def test_daemon_sends_checked_telegrams_and_talks_to_systemd(tmp_path: Path):
     record = tmp_path / "rec.jsonl"
     d = Daemon(tmp_path, "--record", str(record))
-    d.pump(7.0)
+    ready = d.pump_until(lambda: any("READY=1" in m for m in d.messages)
+                         and any(t.state is SafetyState.CLEAR for t in d.telegrams))  # fmt: skip
+    d.pump(3.0)  # watchdog pets and a recording of some length
     code, took = d.stop()
+    assert ready, "READY=1 and a CLEAR telegram within 30 s"
     assert code == 0
     assert took < 2.5  # a clean exit within about 2 s of SIGTERM
     # telegrams with a good CRC and a sequence that advances by one

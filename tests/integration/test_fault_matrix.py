@@ -246,3 +246,67 @@ def test_a_hundred_reloads_that_restart_the_sources_leave_nothing_behind(tmp_pat
         daemon._shutdown()
     assert daemon.reloads == 100
     assert len(set(counts[2:])) == 1, counts[:5] + counts[-5:]
+
+
+def test_a_frame_from_the_future_over_zenoh_costs_one_frame_not_the_camera(tmp_path: Path):
+    """Before: one frame stamped a day ahead left its camera stale for a day (every later
+    frame was 'not after the last one'). Now it is refused and the camera goes on."""
+    import threading
+    from dataclasses import replace
+
+    from skelfuse.bench import safety as bench
+    from skelfuse.observation import observation_to_json
+    from skelfuse.sim.cell import SimCell, default_cameras, simulate
+
+    sc = next(s for s in bench.scenarios(seed=1, scale=1) if s.name == "walk_past")
+    cell = SimCell(cameras=tuple(default_cameras(2)))
+    run = simulate(sc.motion, cell, ["mediapipe_2d"], ["improved"], seed=1)[
+        ("mediapipe_2d", "improved")
+    ]
+    frames = sorted(run.observations, key=lambda o: o.t)
+    port = free_port()
+    cfg = tmp_path / "cell.toml"
+    cfg.write_text(CONFIG.read_text().replace('source = "sim"', 'source = "zenoh"')
+                   + f'\n[zenoh]\nlisten = ["tcp/127.0.0.1:{port}"]\n')  # fmt: skip
+    d = Daemon(tmp_path, config=cfg)
+    node = zenoh_peer(port)
+    stop = threading.Event()
+    sent_future = threading.Event()
+
+    span = frames[-1].t + 1 / 30
+
+    def publish() -> None:
+        start = time.time()
+        for k in range(4 * len(frames)):  # the clip over and over
+            obs = replace(frames[k % len(frames)], t=frames[k % len(frames)].t
+                          + (k // len(frames)) * span)  # fmt: skip
+            while not stop.is_set() and time.time() < start + obs.t:
+                time.sleep(0.002)
+            if stop.is_set():
+                return
+            t = start + obs.t
+            key = f"skelfuse/sim/camera/{obs.camera}/observation"
+            if obs.t > 4.0 and obs.camera == "left" and not sent_future.is_set():
+                node.put(key, observation_to_json(replace(obs, t=t + 86_400.0)))
+                sent_future.set()
+                continue
+            node.put(key, observation_to_json(replace(obs, t=t)))
+
+    publisher = threading.Thread(target=publish, daemon=True)
+    publisher.start()
+    try:
+        assert d.pump_until(sent_future.is_set, 20.0)
+        mark = len(d.telegrams)
+        d.pump(4.0)
+        status = _status(node)
+    finally:
+        stop.set()
+        publisher.join(2.0)
+        code, _ = d.stop()
+        node.close()
+    assert code == 0
+    after = d.telegrams[mark:]
+    assert any(t.state is S.CLEAR and t.cameras_ok == 2 for t in after[-40:])
+    assert status["cameras"]["left"]["state"] == "streaming"
+    assert status["source"]["zenoh"]["rejected"]["left"] >= 1
+    assert "ahead of this box's clock" in d.stderr
