@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import os
 import sys
 from collections.abc import Sequence
@@ -134,7 +135,12 @@ def _hex16(text: str) -> int:
     return value
 
 
-def _stalls(items: list[str] | None) -> dict[str, float]:
+SIM_FAULTS = ("stall", "freeze", "blind")
+
+
+def _stalls(items: list[str] | None, faults: list[str] | None = None) -> dict[str, float]:
+    """``--sim-stall CAMERA:SECONDS`` and ``--sim-fault CAMERA:KIND:SECONDS`` as the sim
+    source's drill table (``CAMERA`` for a stall, ``CAMERA@KIND`` for the others)."""
     stall: dict[str, float] = {}
     for item in items or []:
         name, _, seconds = item.partition(":")
@@ -142,6 +148,17 @@ def _stalls(items: list[str] | None) -> dict[str, float]:
             stall[name] = float(seconds)
         except ValueError:
             raise FatalError(f"--sim-stall: expected CAMERA:SECONDS, got {item!r}") from None
+    for item in faults or []:
+        parts = item.split(":")
+        try:
+            after_s = float(parts[2]) if len(parts) == 3 else math.nan
+        except ValueError:
+            after_s = math.nan
+        name, kind = (parts[0], parts[1]) if len(parts) == 3 else ("", "")
+        if not name or kind not in SIM_FAULTS or not math.isfinite(after_s):
+            raise FatalError(f"--sim-fault: expected CAMERA:{'|'.join(SIM_FAULTS)}:SECONDS, "
+                             f"got {item!r}")  # fmt: skip
+        stall[name if kind == "stall" else f"{name}@{kind}"] = after_s
     return stall
 
 
@@ -182,7 +199,8 @@ def _cmd_run(a: argparse.Namespace) -> int:
     from skelfuse.service import run_daemon
 
     cfg = load_config(a.config)
-    return _exit_now(run_daemon(cfg, a.record, a.speed, _stalls(a.sim_stall), a.exit_at_end))
+    drills = _stalls(a.sim_stall, a.sim_fault)
+    return _exit_now(run_daemon(cfg, a.record, a.speed, drills, a.exit_at_end))
 
 
 def _cmd_camera_node(a: argparse.Namespace) -> int:
@@ -190,7 +208,8 @@ def _cmd_camera_node(a: argparse.Namespace) -> int:
     from skelfuse.config import load_config
 
     cfg = load_config(a.config)
-    return _exit_now(run_camera_node(cfg, a.speed, _stalls(a.sim_stall), a.exit_at_end))
+    drills = _stalls(a.sim_stall, a.sim_fault)
+    return _exit_now(run_camera_node(cfg, a.speed, drills, a.exit_at_end))
 
 
 def _source_options(r: argparse.ArgumentParser) -> None:
@@ -202,6 +221,13 @@ def _source_options(r: argparse.ArgumentParser) -> None:
         action="append",
         metavar="CAMERA:SECONDS",
         help="sim source: this camera stops delivering after SECONDS (fault drills)",
+    )
+    r.add_argument(
+        "--sim-fault",
+        action="append",
+        metavar="CAMERA:KIND:SECONDS",
+        help="sim source: from SECONDS on this camera stalls, freezes (repeats one frame) "
+        "or goes blind (empty depth) (fault drills)",
     )
 
 

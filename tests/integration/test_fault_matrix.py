@@ -310,3 +310,32 @@ def test_a_frame_from_the_future_over_zenoh_costs_one_frame_not_the_camera(tmp_p
     assert status["cameras"]["left"]["state"] == "streaming"
     assert status["source"]["zenoh"]["rejected"]["left"] >= 1
     assert "ahead of this box's clock" in d.stderr
+
+
+def test_a_frozen_then_a_blind_camera_count_as_stale(tmp_path: Path):
+    """right repeats one frame from 4 s on (streams, does not see), left's depth goes
+    empty from 7 s on: degraded (one camera counted), then UNKNOWN; never CLEAR on them."""
+    port = free_port()
+    d = Daemon(tmp_path, "--sim-fault", "right:freeze:4", "--sim-fault", "left:blind:7",
+               config=_cell(tmp_path, port))  # fmt: skip
+    session = zenoh_peer(port)
+    try:
+        assert d.pump_until(lambda: any(t.state is S.CLEAR and t.cameras_ok == 2
+                                        for t in d.telegrams), 20.0)  # fmt: skip
+        assert d.pump_until(lambda: d.telegrams[-1].cameras_ok == 1, 10.0)  # right frozen
+        one = len(d.telegrams)
+        status_one = _status(session)
+        assert d.pump_until(lambda: d.telegrams[-1].cameras_ok == 0, 10.0)  # left blind
+        none = len(d.telegrams)
+        d.pump(1.0)
+    finally:
+        code, _ = d.stop()
+        session.close()
+    assert code == 0
+    assert StatusBit.DEGRADED in d.telegrams[one].status
+    assert status_one["cameras"]["right"]["state"] == "stale"
+    assert all(t.state is S.UNKNOWN for t in d.telegrams[none:])
+    assert StatusBit.FAIL_SAFE in d.telegrams[none].status
+    assert "camera right: streaming -> stale" in d.stderr
+    assert "camera left: streaming -> stale" in d.stderr
+    assert _gaps_ms(d.telegrams) < 250

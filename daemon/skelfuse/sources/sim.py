@@ -54,7 +54,9 @@ class SimSource(SourceDefaults):
         self.speed = speed
         self._wall = wall
         self.stall = dict(stall or {})
-        """Camera name -> seconds after start at which it stops delivering (fault tests)."""
+        """Fault drills: ``CAMERA`` -> seconds after start at which it stops delivering;
+        ``CAMERA@freeze`` -> from then on it repeats one frame's joints bit for bit (streams
+        but does not see); ``CAMERA@blind`` -> from then on its depth is mostly empty."""
         self.queues = {c.name: FrameQueue(c.name, wakeup=wakeup) for c in self.cell.cameras}
         self._truth: deque[tuple[float, NDArray[np.float64]]] = deque(maxlen=300)
         self._stop = threading.Event()
@@ -121,6 +123,7 @@ class SimSource(SourceDefaults):
             producer.join(1.0)  # it checks the stop flag between chunks
 
     def _deliver(self, chunks: queue.Queue[SimRun]) -> None:
+        frozen: dict[str, NDArray[np.float64]] = {}
         start: float | None = None
         sim_clock = 0.0
         while not self._stop.is_set():
@@ -140,9 +143,14 @@ class SimSource(SourceDefaults):
                     self._stop.wait(min(delay, 0.05))
                 if self._stop.is_set():
                     return
+                since = self._wall() - start
                 stalled_at = self.stall.get(obs.camera)
-                if stalled_at is not None and self._wall() - start >= stalled_at:
+                if stalled_at is not None and since >= stalled_at:
                     continue
+                if since >= self.stall.get(f"{obs.camera}@freeze", np.inf):
+                    obs = replace(obs, joints=frozen.setdefault(obs.camera, obs.joints))
+                if since >= self.stall.get(f"{obs.camera}@blind", np.inf):
+                    obs = replace(obs, depth_valid=0.05)
                 t_wall = start + (sim_clock + obs.t) / self.speed
                 self._truth.append((t_wall, truth))
                 self.queues[obs.camera].put(replace(obs, t=t_wall))
