@@ -74,9 +74,10 @@ def test_hostile_control_messages_never_stop_the_loop_nor_change_the_verdict(tmp
             ("reset", '{"zone": "' + "z" * 70_000 + '", "t": 1, "mac": "00"}'),
             ("reset", '{"zone": {"a": [[[[[[[[[[[[[[[[[[[1]]]]]]]]]]]]]]]]]]]}}'),
         ]
-        for key, payload in bad:
-            session.put(f"skelfuse/sim/{key}", payload.encode("utf-8", "surrogatepass"))
-        for k in range(2000):  # a flood
+        for key, payload in bad:  # blocking puts: a loaded machine must not drop them
+            session.put(f"skelfuse/sim/{key}", payload.encode("utf-8", "surrogatepass"),
+                        congestion_control=zenoh.CongestionControl.BLOCK)  # fmt: skip
+        for k in range(2000):  # a flood (Zenoh may drop some of it: they count as sent)
             session.put("skelfuse/sim/zone-set", f"nope-{k}")
         d.pump(3.0)
         status = _status(session)
