@@ -340,3 +340,44 @@ def test_a_frozen_then_a_blind_camera_count_as_stale(tmp_path: Path):
     assert "camera right: streaming -> stale" in d.stderr
     assert "camera left: streaming -> stale" in d.stderr
     assert _gaps_ms(d.telegrams) < 250
+
+
+def test_a_camera_node_retries_its_zenoh_session_until_it_opens(tmp_path: Path):
+    port = free_port()
+    squatter = zenoh.Config()
+    squatter.insert_json5("scouting/multicast/enabled", "false")
+    squatter.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    holder = zenoh.open(squatter)
+    cfg = _cell(tmp_path, port, '\n[daemon]\nnode = "box1"\n')
+    node = subprocess.Popen([sys.executable, "-m", "skelfuse", "camera-node", "--config",
+                             str(cfg)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            text=True)  # fmt: skip
+    got = 0
+    try:
+        time.sleep(3.0)
+        assert node.poll() is None, "the node gave up instead of retrying"
+        holder.close()
+        deadline = time.monotonic() + 15.0
+        while time.monotonic() < deadline and not got:
+            try:
+                peer = zenoh_peer(port)
+            except zenoh.ZError:
+                time.sleep(0.5)
+                continue
+            sub = peer.declare_subscriber("skelfuse/sim/camera/*/observation",
+                                          zenoh.handlers.FifoChannel(1000))  # fmt: skip
+            time.sleep(1.0)
+            while sub.try_recv() is not None:
+                got += 1
+            sub.undeclare()
+            peer.close()
+    finally:
+        t0 = time.monotonic()
+        node.terminate()
+        _, err = node.communicate(timeout=10)
+        took = time.monotonic() - t0
+    assert got > 10, err
+    assert "zenoh session could not be opened" in err
+    assert "zenoh session open" in err
+    assert took < 2.0
+    assert node.returncode == 0
