@@ -115,7 +115,12 @@ def _cmd_watch(a: argparse.Namespace) -> int:
     from skelfuse.config import load_config
     from skelfuse.watch import watch
 
-    return watch(load_config(a.config), a.seconds)
+    cfg = load_config(a.config)
+    if a.zenoh_config is not None:
+        from skelfuse.config import with_zenoh_file
+
+        cfg = with_zenoh_file(cfg, a.zenoh_config)
+    return watch(cfg, a.seconds)
 
 
 def _cmd_plc_monitor(a: argparse.Namespace) -> int:
@@ -200,7 +205,7 @@ def _cmd_run(a: argparse.Namespace) -> int:
 
     cfg = load_config(a.config)
     drills = _stalls(a.sim_stall, a.sim_fault)
-    return _exit_now(run_daemon(cfg, a.record, a.speed, drills, a.exit_at_end))
+    return _exit_now(run_daemon(cfg, a.record, a.speed, drills, a.exit_at_end, a.zenoh_config))
 
 
 def _cmd_camera_node(a: argparse.Namespace) -> int:
@@ -208,12 +213,23 @@ def _cmd_camera_node(a: argparse.Namespace) -> int:
     from skelfuse.config import load_config
 
     cfg = load_config(a.config)
+    if a.zenoh_config is not None:
+        from skelfuse.config import with_zenoh_file
+
+        cfg = with_zenoh_file(cfg, a.zenoh_config)
     drills = _stalls(a.sim_stall, a.sim_fault)
     return _exit_now(run_camera_node(cfg, a.speed, drills, a.exit_at_end))
 
 
+def _zenoh_option(r: argparse.ArgumentParser) -> None:
+    r.add_argument("--zenoh-config", type=Path, metavar="FILE",
+                   help="a Zenoh JSON5 file for this process's session, used as written "
+                   "(replaces the cell config's [zenoh]: this tool's own identity)")  # fmt: skip
+
+
 def _source_options(r: argparse.ArgumentParser) -> None:
     r.add_argument("--config", type=Path, required=True, help="cell config (TOML)")
+    _zenoh_option(r)
     r.add_argument("--speed", type=float, default=1.0, help="sim/replay: playback speed")
     r.add_argument("--exit-at-end", action="store_true", help="replay: exit when it ends")
     r.add_argument(
@@ -328,6 +344,7 @@ def build_parser() -> argparse.ArgumentParser:
     w = sub.add_parser("watch", help="show a cell's Zenoh messages live with their rates")
     w.add_argument("--config", type=Path, default=Path("config/skelfuse.toml"))
     w.add_argument("--seconds", type=float, default=0.0, help="stop after this long (0 = never)")
+    _zenoh_option(w)
     w.set_defaults(func=_cmd_watch)
 
     m = sub.add_parser("plc-monitor", help="receive and check safety telegrams as a PLC would")

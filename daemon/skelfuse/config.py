@@ -389,13 +389,41 @@ def _zenoh(raw: Any, problems: _Problems, base: Path | None) -> ZenohConfig:
     conf: Path | None = None
     if "config" in raw:
         c = raw["config"]
+        own = sorted(k for k in ("mode", "listen", "connect") if k in raw)
+        if own:
+            problems.add("zenoh.config", "no zenoh." + "/".join(own) + " beside it (the JSON5 "
+                         "file is used as written: put them in the file)",
+                         f"zenoh.config and zenoh.{', zenoh.'.join(own)}")  # fmt: skip
         if not isinstance(c, str) or not c:
             problems.add("zenoh.config", "a path to a Zenoh JSON5 file", c)
         else:
             conf = _resolve(c, base)
-            if not conf.is_file():
-                problems.add("zenoh.config", "an existing Zenoh JSON5 file", str(conf))
+            why = zenoh_file_problem(conf)
+            if why is not None:
+                problems.add("zenoh.config", why, str(conf))
     return ZenohConfig(str(mode), lists["listen"], lists["connect"], conf)
+
+
+def zenoh_file_problem(path: Path) -> str | None:
+    """Why ``path`` is not a Zenoh JSON5 config file Zenoh accepts, or None."""
+    if not path.is_file():
+        return "an existing Zenoh JSON5 file"
+    import zenoh
+
+    try:
+        zenoh.Config.from_file(str(path))
+    except Exception as e:  # zenoh raises its own ZError with the key and the reason
+        return f"a Zenoh JSON5 file Zenoh accepts ({str(e)[:300]})"
+    return None
+
+
+def with_zenoh_file(cfg: CellConfig, path: Path) -> CellConfig:
+    """``--zenoh-config FILE``: this process's Zenoh session from FILE, as written (the
+    cell config's ``[zenoh]`` is not used): how a tool uses its own identity."""
+    why = zenoh_file_problem(path)
+    if why is not None:
+        raise ConfigError(str(path), [f"--zenoh-config: expected {why}"])
+    return replace(cfg, zenoh=ZenohConfig(config=path))
 
 
 def _daemon(raw: Any, problems: _Problems) -> DaemonConfig:

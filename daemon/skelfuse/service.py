@@ -25,7 +25,7 @@ import numpy as np
 from systemd import daemon as systemd_daemon
 
 from skelfuse import __version__
-from skelfuse.config import CellConfig, config_digest, load_config
+from skelfuse.config import CellConfig, config_digest, load_config, with_zenoh_file
 from skelfuse.errors import ConfigError, FatalError
 from skelfuse.fusion.fuser import EXTRAPOLATED
 from skelfuse.jsonin import CONTROL_LIMIT, quote
@@ -140,8 +140,14 @@ class Daemon:
         wall: Callable[[], float] | None = None,
         stall: dict[str, float] | None = None,
         exit_at_end: bool = False,
+        zenoh_file: Path | None = None,
     ) -> None:
+        self._zenoh_file = zenoh_file
+        """``--zenoh-config``: replaces the config's ``[zenoh]``, reloads included."""
+        if zenoh_file is not None:
+            cfg = with_zenoh_file(cfg, zenoh_file)
         self.cfg = cfg
+        self._zenoh_text = _zenoh_text(cfg)
         self._clock = clock
         self._wall = wall if wall is not None else SteadyWall(mono=clock)
         self._speed, self._stall = speed, stall
@@ -327,6 +333,8 @@ class Daemon:
             return False
         try:
             new = load_config(path)
+            if self._zenoh_file is not None:
+                new = with_zenoh_file(new, self._zenoh_file)
             reset_verifier(new)
         except (ConfigError, FatalError) as e:
             log.error("SIGHUP: %s; the running config stays (digest %04x)", e, self._digest)
@@ -335,6 +343,10 @@ class Daemon:
         changed = [
             k for k in sorted(set(old.raw) | set(new.raw)) if old.raw.get(k) != new.raw.get(k)
         ]
+        zenoh_text = _zenoh_text(new)
+        if zenoh_text != self._zenoh_text and "zenoh" not in changed:
+            changed.append("zenoh (the JSON5 file)")
+        zenoh_changed = _changed(old, new, "zenoh", "cell") or zenoh_text != self._zenoh_text
         if not changed:
             log.info("SIGHUP: %s unchanged", path)
             return True
@@ -344,10 +356,10 @@ class Daemon:
                       self._digest)  # fmt: skip
             self.chain.refuse("reload", "refused", refused)
             return False
-        restart = _changed(old, new, "cameras", "fusion", "sim", "cell", "zenoh", "daemon")
+        restart = zenoh_changed or _changed(old, new, "cameras", "fusion", "sim", "daemon")
         if restart:
             self.source.stop()
-            if _changed(old, new, "zenoh", "cell"):  # a zenoh source holds the session
+            if zenoh_changed:  # a zenoh source holds the session
                 self._close_zenoh()
                 self._open_zenoh(new)
             try:
@@ -355,7 +367,7 @@ class Daemon:
                                       self.session)  # fmt: skip
             except FatalError as e:  # e.g. an OAK camera this build cannot run
                 log.error("SIGHUP: %s; the running config stays (digest %04x)", e, self._digest)
-                if _changed(old, new, "zenoh", "cell"):
+                if zenoh_changed:
                     self._close_zenoh()
                     self._open_zenoh(old)
                 self._restart_sources(old)
@@ -367,6 +379,7 @@ class Daemon:
         why = self.chain.reconfigure(new, restart_fusion=restart)
         assert why is None, why  # checked above, before anything changed
         self.cfg = new
+        self._zenoh_text = zenoh_text
         self._derive(new)
         self._verdict = None
         if (old.serial.port, old.serial.baudrate) != (new.serial.port, new.serial.baudrate):
@@ -647,14 +660,27 @@ class Daemon:
         return 0
 
 
+def _zenoh_text(cfg: CellConfig) -> bytes:
+    """The Zenoh JSON5 file's bytes (empty without one): a reload reopens the session
+    when they change."""
+    if cfg.zenoh.config is None:
+        return b""
+    try:
+        return cfg.zenoh.config.read_bytes()
+    except OSError:
+        return b""
+
+
 def run_daemon(
     cfg: CellConfig,
     record: Path | None,
     speed: float,
     stall: dict[str, float] | None = None,
     exit_at_end: bool = False,
+    zenoh_file: Path | None = None,
 ) -> int:
     """``skelfuse run``."""
     where = setup_logging()
     log.info("skelfuse %s starting (%s, logging to %s)", __version__, cfg.path, where)
-    return Daemon(cfg, record, speed, stall=stall, exit_at_end=exit_at_end).run()
+    return Daemon(cfg, record, speed, stall=stall, exit_at_end=exit_at_end,
+                  zenoh_file=zenoh_file).run()  # fmt: skip

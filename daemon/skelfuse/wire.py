@@ -83,22 +83,25 @@ def json_encoding(schema: str) -> zenoh.Encoding:
 
 
 def session_config(z: ZenohConfig, listen: bool = True) -> zenoh.Config:
-    """The Zenoh config: the JSON5 file if given, then mode, endpoints, scouting off.
+    """The Zenoh config: the JSON5 file as written when given (TLS, access control, its own
+    mode and endpoints: nothing here overrides it), else mode and endpoints from
+    ``[zenoh]`` with scouting off.
 
     ``listen=False`` (a watcher) connects to the configured endpoints instead of
     listening on them.
     """
-    conf = zenoh.Config.from_file(str(z.config)) if z.config is not None else zenoh.Config()
+    if z.config is not None:
+        return zenoh.Config.from_file(str(z.config))
+    conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(z.mode))
-    if z.config is None:  # a deliberate file may turn scouting on; by default it is off
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        conf.insert_json5("scouting/gossip/enabled", "false")
-        # Room for bursts (16 batches instead of 2) and up to 5 ms before a put on a full
-        # queue drops, so a briefly starved machine does not lose skeletons; a put never
-        # waits longer, and an absent peer has no queue to wait on.
-        conf.insert_json5("transport/link/tx/queue/size/data", "16")
-        conf.insert_json5("transport/link/tx/queue/congestion_control/drop/wait_before_drop",
-                          "5000")  # fmt: skip
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("scouting/gossip/enabled", "false")
+    # Room for bursts (16 batches instead of 2) and up to 5 ms before a put on a full
+    # queue drops, so a briefly starved machine does not lose skeletons; a put never
+    # waits longer, and an absent peer has no queue to wait on.
+    conf.insert_json5("transport/link/tx/queue/size/data", "16")
+    conf.insert_json5("transport/link/tx/queue/congestion_control/drop/wait_before_drop",
+                      "5000")  # fmt: skip
     listen_at = z.listen if listen else ()
     connect_to = z.connect if listen else (z.connect or z.listen)
     if listen_at:
