@@ -34,6 +34,30 @@ def _cmd_fuse(a: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _nodes(items: list[str] | None) -> dict[str, list[str]]:
+    out: dict[str, list[str]] = {}
+    for item in items or []:
+        name, eq, cams = item.partition("=")
+        if not eq or not name or not cams:
+            raise FatalError(f"--node: expected NAME=CAM[,CAM...], got {item!r}")
+        out[name] = [c for c in cams.split(",") if c]
+    return out
+
+
+def _cmd_keys(a: argparse.Namespace) -> int:
+    from skelfuse import keys
+
+    if a.keys_command == "init":
+        written = keys.init(a.cell, a.out, a.listen, a.connect, a.host, _nodes(a.node), a.days)
+    else:
+        cams = [c for c in (a.cameras or "").split(",") if c]
+        written = keys.add(a.ca, a.name, a.role, cams, a.days)
+    for path in written:
+        print(path)
+    print(f"{len(written)} files; keep ca.key offline (it makes more identities)", file=sys.stderr)
+    return EXIT_OK
+
+
 def _cmd_check_config(a: argparse.Namespace) -> int:
     from skelfuse.config import config_digest, load_config
 
@@ -254,6 +278,26 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--version", action="version", version=f"skelfuse {__version__}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    k = sub.add_parser("keys", help="a cell's CA, certificates, Zenoh configs and secrets")
+    ks = k.add_subparsers(dest="keys_command", required=True, metavar="init|add")
+    ki = ks.add_parser("init", help="everything a cell needs, in a new folder")
+    ki.add_argument("--cell", required=True, help="[cell] name")
+    ki.add_argument("--out", type=Path, required=True, help="a new or empty folder")
+    ki.add_argument("--listen", default="tls/0.0.0.0:7447", help="the fusion box's endpoint")
+    ki.add_argument("--connect", help="where clients dial (default tls/<first IP --host>:PORT)")
+    ki.add_argument("--host", action="append", help="a name or address of the fusion box "
+                    "(SAN; repeat; default localhost and 127.0.0.1)")  # fmt: skip
+    ki.add_argument("--node", action="append", metavar="NAME=CAM[,CAM...]",
+                    help="a camera node and its cameras (repeat)")  # fmt: skip
+    ki.add_argument("--days", type=int, default=3650, help="certificate validity (3650)")
+    ka = ks.add_parser("add", help="one more identity; fusion.json5's ACL is rewritten")
+    ka.add_argument("name")
+    ka.add_argument("--ca", type=Path, required=True, help="the folder of keys init")
+    ka.add_argument("--role", required=True, choices=["node", "operator", "robot", "viewer"])
+    ka.add_argument("--cameras", help="--role node: CAM[,CAM...]")
+    ka.add_argument("--days", type=int, default=3650)
+    k.set_defaults(func=_cmd_keys)
 
     r = sub.add_parser("run", help="the daemon: cameras -> fusion -> telegram, until SIGTERM")
     _source_options(r)
