@@ -58,6 +58,16 @@ def _cmd_keys(a: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_command(a: argparse.Namespace) -> int:
+    from skelfuse.command import send
+    from skelfuse.config import load_config, with_zenoh_file
+
+    cfg = load_config(a.config)
+    if a.zenoh_config is not None:
+        cfg = with_zenoh_file(cfg, a.zenoh_config)
+    return send(cfg, a.kind, a.name, a.secret_file)
+
+
 def _cmd_check_config(a: argparse.Namespace) -> int:
     from skelfuse.config import config_digest, load_config
 
@@ -74,6 +84,14 @@ def _cmd_check_config(a: argparse.Namespace) -> int:
         print(f"  zone set {zset!r}{active}: {zones}")
     if sf.robot.enabled:
         print(f"  separation monitoring: robot from {sf.robot.source}")
+    if sf.secret_file is None and (len(sf.sets()) > 1 or any(z.restart_interlock
+                                                             for z in sf.zones)):  # fmt: skip
+        print("  warning: no [safety] command_secret_file: zone-set switches and resets are "
+              "refused (make one with `skelfuse keys init`, or any 32 random hex characters)",
+              file=sys.stderr)  # fmt: skip
+    if sf.zone_set_switch == "unsigned":
+        print("  warning: [safety] zone_set_switch = \"unsigned\": any peer can switch the "
+              "zone set", file=sys.stderr)  # fmt: skip
     return EXIT_OK
 
 
@@ -278,6 +296,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--version", action="version", version=f"skelfuse {__version__}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    c = sub.add_parser("command", help="the operator's signed zone-set switch or reset")
+    c.add_argument("kind", choices=["zone-set", "reset"])
+    c.add_argument("name", help="the zone set (zone-set) or the zone (reset)")
+    c.add_argument("--config", type=Path, required=True, help="cell config (TOML)")
+    c.add_argument("--secret-file", type=Path, help="default: [safety] command_secret_file")
+    _zenoh_option(c)
+    c.set_defaults(func=_cmd_command)
 
     k = sub.add_parser("keys", help="a cell's CA, certificates, Zenoh configs and secrets")
     ks = k.add_subparsers(dest="keys_command", required=True, metavar="init|add")

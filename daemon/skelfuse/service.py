@@ -178,6 +178,8 @@ class Daemon:
         """Control messages from Zenoh's threads (zone set, reset, robot state), handled
         by the loop, which owns all state; at most ``INBOX_LIMIT`` wait (more are refused)."""
         self._inbox_lock = threading.Lock()
+        self._command_done = False
+        """A command was handled: the status (with ``last_command``) goes out at once."""
         self._inbox_refused: dict[str, int] = {}
         self._camera_states: dict[str, str] = {}
         self._dropped_seen: dict[str, int] = {}
@@ -280,15 +282,17 @@ class Daemon:
     def _control(self, kind: str, payload: bytes) -> None:
         if kind == "zone-set":
             before = self.chain.judge.zone_set
-            name, why = self.chain.zone_set_message(payload)
-            if why is None and name != before:
-                log.warning("zone set is now %r (switched over Zenoh)", name,
-                            extra=fields(zone_set=name))  # fmt: skip
+            out = self.chain.zone_set_message(payload, self._wall())
+            if out.accepted and out.name != before:
+                log.warning("zone set is now %r (switched over Zenoh)", out.name,
+                            extra=fields(zone_set=out.name))  # fmt: skip
+            self._command_done = True
         elif kind == "reset":
-            zone, why = self.chain.reset_message(payload, self._wall())
-            if why is None:
+            out = self.chain.reset_message(payload, self._wall())
+            if out.accepted:
                 log.warning("zone %s: operator reset accepted (the daemon's latch only)",
-                            zone, extra=fields(zone=zone))  # fmt: skip
+                            out.name, extra=fields(zone=out.name))  # fmt: skip
+            self._command_done = True
         elif kind == "robot":
             self.chain.robot_message(payload, self._wall())
 
@@ -485,7 +489,9 @@ class Daemon:
                 self._guard("zenoh", self._retry_zenoh)
             if not ready:
                 ready = bool(self._guard("readiness", self._maybe_ready, now))
-            if self._cameras_changed() or now - last_status >= d.status_interval_s:
+            due = now - last_status >= d.status_interval_s or self._command_done
+            if self._cameras_changed() or due:
+                self._command_done = False
                 self._guard("status", self._status, now)
                 last_status = now
             done = self.exit_at_end and self.source.finished.is_set()
@@ -640,6 +646,8 @@ class Daemon:
             "zenoh": self.zenoh_state, "record": self.record_state,
             "refused": self.chain.refused_by_source(),
             "internal_errors": dict(self.chain.errors),
+            "last_command": None if self.chain.last_command is None
+            else self.chain.last_command.to_dict(),
         }  # fmt: skip
 
     def _shutdown(self) -> int:

@@ -18,6 +18,7 @@ from daemon_process import CONFIG, ROOT, Daemon, zenoh_peer
 
 from skelfuse.bench.latency import free_port
 from skelfuse.outputs.telegram import SafetyState, StatusBit
+from skelfuse.safety.commands import signed_command
 
 
 def _watch_status(port: int) -> tuple[zenoh.Session, list[dict[str, Any]], Any]:
@@ -163,6 +164,14 @@ z_max = 2.0
 """
 
 
+SECRET = b"a-secret-of-enough-bytes"
+
+
+def _signed(zone_set: str) -> str:
+    """A signed zone-set switch of cell ``sim`` (the secret of ``_zone_cell``)."""
+    return json.dumps(signed_command(SECRET, "zone-set", "sim", zone_set, time.time()))
+
+
 def _zone_cell(tmp_path: Path, port: int, interlock: bool = True) -> Path:
     (tmp_path / "reset.key").write_text("a-secret-of-enough-bytes\n")
     cfg = tmp_path / "cell.toml"
@@ -192,9 +201,10 @@ def test_zones_in_the_telegram_and_on_zenoh_and_a_latch_refuses_switches_and_res
             drain()
         in_run = len(d.telegrams)
         session.put("skelfuse/sim/reset", json.dumps({"zone": "table", "t": 1.0, "mac": "00" * 32}))
-        session.put("skelfuse/sim/zone-set", "idle")  # away from a latched set: refused
+        session.put("skelfuse/sim/zone-set", "idle")  # a plain name: refused (unsigned)
+        session.put("skelfuse/sim/zone-set", _signed("idle"))  # away from a latched set
         d.pump(1.0)
-        session.put("skelfuse/sim/zone-set", "nope")
+        session.put("skelfuse/sim/zone-set", _signed("nope"))
         d.pump(1.0)
     finally:
         code, _ = d.stop()
@@ -209,9 +219,10 @@ def test_zones_in_the_telegram_and_on_zenoh_and_a_latch_refuses_switches_and_res
     assert all(t.zone_set == 0 for t in run + after)  # every switch refused
     assert StatusBit.LATCHED in stops[-1].status  # restart interlock
     assert all(StatusBit.LATCHED in t.status and t.state is not SafetyState.CLEAR for t in after)
-    assert "switch to 'idle': latched: zone set 'run' holds table" in d.stderr
-    assert "switch to 'nope': no zone set 'nope' (sets: run, idle)" in d.stderr
-    assert "zone 'table': wrong mac" in d.stderr
+    assert "switch to 'idle': unsigned:" in d.stderr
+    assert "switch to 'idle': latched: latched: zone set 'run' holds table" in d.stderr
+    assert "switch to 'nope': unknown-set: no zone set 'nope' (sets: run, idle)" in d.stderr
+    assert "zone 'table': wrong-mac" in d.stderr
     schema = json.loads((ROOT / "docs" / "schemas" / "zones.json").read_text())
     got = zones
     assert len(got) > 100
@@ -235,7 +246,7 @@ def test_a_zone_set_switch_shows_in_every_telegram_and_the_new_set_starts_held(t
         d.pump(5.0)
         for name in ("idle", "run"):
             marks.append(len(d.telegrams))
-            session.put("skelfuse/sim/zone-set", name)
+            session.put("skelfuse/sim/zone-set", _signed(name))
             d.pump(2.0)
         marks.append(len(d.telegrams))
     finally:

@@ -36,7 +36,9 @@ def _zone(name: str, zset: str, x: float, latch: bool = True) -> dict[str, Any]:
 def _cfg(zones: list[dict[str, Any]], **extra: Any):
     return parse_config({"cameras": [{"name": "a", "to_world": EYE},
                                      {"name": "b", "to_world": EYE}],
-                         "zones": zones, "safety": {"hold_ms": 300}, **extra}, "test")  # fmt: skip
+                         "zones": zones,
+                         "safety": {"hold_ms": 300, "zone_set_switch": "unsigned"},
+                         **extra}, "test")  # fmt: skip
 
 
 class Person:
@@ -122,23 +124,27 @@ def test_switches_are_refused_while_latched_or_lost_and_a_set_switched_in_starts
              _zone("plain", "setup", 0.0, latch=False)]  # fmt: skip
     chain, person = SafetyChain(_cfg(zones)), Person()
     t = _placed(chain, person, 0.0)
-    _, why = chain.zone_set_message(b"idle")
-    assert (why or "").startswith("latched:")
+    out = chain.zone_set_message(b"idle")
+    assert out.reason == "latched"
+    assert out.detail.startswith("latched:")
     assert chain.verdict(t, t).report.zone_set_index == 0
     assert chain.refused[("zone set", "refused")] == 1
     # a set without latches: a person lost from view in it refuses the switch
     chain, person = (
-        SafetyChain(_cfg(zones, **{"safety": {"hold_ms": 300, "zone_set": "setup"}})),
+        SafetyChain(
+            _cfg(zones, safety={"hold_ms": 300, "zone_set": "setup", "zone_set_switch": "unsigned"})
+        ),
         Person(),
     )
     t = _placed(chain, person, 0.0)
     _feed(chain, person, None, t, t + 2.0, seen=False)
-    _, why = chain.zone_set_message("idle")
-    assert (why or "").startswith("lost-person:")
-    assert "plain" in (why or "")
+    out = chain.zone_set_message("idle")
+    assert out.reason == "lost-person"
+    assert "plain" in out.detail
     # seen again outside: the switch is taken and the new set starts held
     _feed(chain, person, 2.5, t + 2.0, t + 3.0)
-    assert chain.zone_set_message("idle") == ("idle", None)
+    out = chain.zone_set_message("idle")
+    assert (out.name, out.accepted, out.reason) == ("idle", True, "ok")
     v = chain.verdict(t + 3.0, t + 3.0)
     assert v.report.zone_set == "idle"
     assert v.report.zone_set_index == 1

@@ -20,7 +20,7 @@ from skelfuse.jsonin import MAX_DEPTH, QUOTE_CHARS, PayloadError, load_json
 from skelfuse.observation import parse_observation
 from skelfuse.outputs.telegram import LENGTH, SafetyState, StatusBit, Telegram, TelegramChecker
 from skelfuse.safety.chain import SafetyChain
-from skelfuse.safety.reset import ResetVerifier
+from skelfuse.safety.commands import CommandVerifier
 from skelfuse.safety.robot import parse_robot_state
 from skelfuse.safety.settings import Bounds
 from skelfuse.skeleton import Joint
@@ -135,9 +135,10 @@ reset_like = st.fixed_dictionaries(
 @SETTINGS
 @given(_text_payloads(reset_like))
 def test_resets_are_refused_with_a_reason_never_raised(payload: str | bytes):
-    zone, why = ResetVerifier(b"0123456789abcdef-cell").check(payload, 1_800_000_000.0)
-    assert isinstance(zone, str)
-    assert why is not None  # none of these carries a good mac
+    for kind in ("reset", "zone-set"):
+        checked = CommandVerifier(b"0123456789abcdef-cell", "c").check(kind, payload, 1.8e9)
+        assert isinstance(checked.name, str)
+        assert checked.reason != "ok"  # none of these carries a good mac
 
 
 def _chain() -> SafetyChain:
@@ -157,6 +158,7 @@ def _chain() -> SafetyChain:
                 }
             ],
             "robot": {"source": "zenoh"},
+            "safety": {"zone_set_switch": "unsigned"},
         },
         "test",
     )
@@ -170,9 +172,9 @@ def test_the_chain_refuses_bad_control_messages_without_changing_its_verdict(
 ):
     chain = _chain()
     before = chain.verdict(10.0, 10.0).report
-    name, why = chain.zone_set_message(zone_set)
-    if why is None:
-        assert name == "a"
+    outcome = chain.zone_set_message(zone_set, 10.0)
+    if outcome.accepted:
+        assert outcome.name == "a"
     chain.robot_message(robot, 10.0)
     after = chain.verdict(10.0, 10.0).report
     assert after.state is before.state is SafetyState.UNKNOWN  # no camera: never CLEAR

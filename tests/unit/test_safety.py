@@ -3,6 +3,8 @@ injected clock), separation distance, the judge's doubt rules, resets, bad zone 
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import json
 import math
 
@@ -14,9 +16,9 @@ from skelfuse.errors import ConfigError
 from skelfuse.outputs.telegram import NO_VALUE_U16, SafetyState, StatusBit
 from skelfuse.safety.assessment import Assessment
 from skelfuse.safety.body import BodyModel, person_capsules, uncertainty_margin
+from skelfuse.safety.commands import NAME_FIELD, CommandVerifier, command_mac
 from skelfuse.safety.flags import Evidence, ZoneFlags
 from skelfuse.safety.judge import FrameFacts, SafetyJudge
-from skelfuse.safety.reset import ResetVerifier, reset_mac
 from skelfuse.safety.robot import RobotState, parse_robot_state
 from skelfuse.safety.separation import protective_distance, segment_distances
 from skelfuse.safety.settings import RobotConfig
@@ -317,21 +319,39 @@ def test_zone_set_switch_and_refusal():
 
 
 # --- resets and robot messages ----------------------------------------------------------
-def test_reset_requests_are_checked():
+def test_signed_commands_are_checked():
     secret = b"0123456789abcdef-cell7"
-    v = ResetVerifier(secret)
+    v = CommandVerifier(secret, "cell7")
     now = 1_800_000_000.0
 
-    def req(zone: str, t: float, key: bytes = secret) -> str:
-        return json.dumps({"zone": zone, "t": t, "mac": reset_mac(key, zone, t)})
+    def req(kind: str, name: str, t: float, key: bytes = secret, cell: str = "cell7",
+            signed_as: str | None = None) -> str:  # fmt: skip
+        mac = command_mac(key, signed_as or kind, cell, name, t)
+        return json.dumps({NAME_FIELD[kind]: name, "t": t, "mac": mac})
 
-    assert v.check(req("cell", now - 1.0), now) == ("cell", None)
-    assert v.check(req("cell", now - 1.0), now)[1] == "this reset was used before (a replay)"
-    assert v.check(req("cell", now, b"wrong-secret-0123"), now)[1] == "wrong mac"
-    assert "from the daemon's clock" in (v.check(req("cell", now - 9.0), now)[1] or "")
-    assert "not JSON" in (v.check("{", now)[1] or "")
-    assert "field 'zone'" in (v.check('{"t": 1}', now)[1] or "")
-    assert "resets are off" in (ResetVerifier(None).check(req("cell", now), now)[1] or "")
+    assert v.check("reset", req("reset", "cell", now - 1.0), now).reason == "ok"
+    assert v.check("reset", req("reset", "cell", now - 1.0), now).reason == "replay"
+    assert v.check("zone-set", req("zone-set", "setup", now), now).reason == "ok"
+    # the mac covers the kind and the cell: a reset's mac is no switch, another cell's no use
+    as_reset = req("zone-set", "setup", now + 0.5, signed_as="reset")
+    assert v.check("zone-set", as_reset, now).reason == "wrong-mac"
+    assert v.check("reset", req("reset", "cell", now, cell="cell8"), now).reason == "wrong-mac"
+    other = json.loads(req("reset", "cell", now + 0.2))
+    other["cell"] = "cell8"
+    assert v.check("reset", json.dumps(other), now).reason == "other-cell"
+    assert v.check("reset", req("reset", "cell", now, b"wrong-secret-0123"), now).reason == (
+        "wrong-mac"
+    )
+    old = hmac.new(secret, f"cell\n{now:.3f}".encode(), hashlib.sha256).hexdigest()
+    assert v.check("reset", json.dumps({"zone": "cell", "t": now, "mac": old}), now).reason == (
+        "old mac format"
+    )
+    assert v.check("reset", req("reset", "cell", now - 9.0), now).reason == "stale"
+    assert v.check("reset", "{", now).reason == "malformed"
+    assert "field 'zone'" in v.check("reset", '{"t": 1}', now).detail
+    assert CommandVerifier(None, "cell7").check("reset", req("reset", "c", now), now).reason == (
+        "off"
+    )
 
 
 def test_robot_state_messages_are_parsed_strictly():

@@ -32,6 +32,7 @@ ROOT = Path(__file__).resolve().parents[3]
 ZONES = """
 [safety]
 hold_ms = {hold}
+zone_set_switch = "unsigned"  # a bench on loopback; never in a cell on a shared network
 
 [[zones]]
 name = "table"

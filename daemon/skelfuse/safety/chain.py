@@ -36,8 +36,8 @@ from skelfuse.logs import fields, worth_logging
 from skelfuse.monitoring import CameraMonitor
 from skelfuse.observation import FusedFrame, Observation
 from skelfuse.safety.assessment import Assessment
+from skelfuse.safety.commands import CommandVerifier, read_secret
 from skelfuse.safety.judge import SafetyJudge, SafetyReport, fastest_joint_speed, gather_facts
-from skelfuse.safety.reset import ResetVerifier, read_secret
 from skelfuse.safety.robot import RobotState, parse_robot_state, static_robot
 from skelfuse.skeleton import N_JOINTS, Joint
 
@@ -57,15 +57,57 @@ class Verdict:
     report: SafetyReport
 
 
-def reset_verifier(cfg: CellConfig) -> ResetVerifier:
-    """The reset verifier of ``[safety] reset_secret_file`` (FatalError when unreadable)."""
-    path = cfg.safety.reset_secret_file
+@dataclass(frozen=True, slots=True)
+class CommandOutcome:
+    """What became of an operator's command (``last_command`` in the status)."""
+
+    kind: str
+    name: str
+    t: float | None
+    accepted: bool
+    reason: str
+    """``ok`` or one of :data:`skelfuse.safety.commands.REASONS`."""
+    detail: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": self.kind, "name": self.name, "t": self.t, "accepted": self.accepted,
+                "reason": self.reason}  # fmt: skip
+
+
+def reset_verifier(cfg: CellConfig) -> CommandVerifier:
+    """The verifier of ``[safety] command_secret_file`` (FatalError when unreadable, or when
+    group- or world-readable: a secret others can read is no secret). The deprecated
+    ``reset_secret_file`` is still read and only warned about."""
+    path = cfg.safety.secret_file
     if path is None:
-        return ResetVerifier(None)
+        return CommandVerifier(None, cfg.name)
+    legacy = cfg.safety.command_secret_file is None
+    key = "reset_secret_file" if legacy else "command_secret_file"
     try:
-        return ResetVerifier(read_secret(path))
+        mode = path.stat().st_mode & 0o077
+        secret = read_secret(path)
     except (OSError, ValueError) as e:
-        raise FatalError(f"safety.reset_secret_file: {e}") from e
+        raise FatalError(f"safety.{key}: {e}") from e
+    if mode and not legacy:
+        raise FatalError(
+            f"safety.{key}: {path} is readable by others (mode "
+            f"{path.stat().st_mode & 0o777:o}); expected 0600 (chmod 600)"
+        )
+    if legacy:
+        log.warning("safety.reset_secret_file is deprecated: name it command_secret_file "
+                    "(it signs zone-set switches too)%s",
+                    f"; {path} is readable by others" if mode else "")  # fmt: skip
+    return CommandVerifier(secret, cfg.name)
+
+
+def _reason(why: str) -> str:
+    """The reason code of a refusal by the judge or the flags."""
+    for prefix, code in (("latched", "latched"), ("lost-person", "lost-person"),
+                         ("no zone set", "unknown-set"), ("no zone", "unknown-zone"),
+                         ("zone", "not-clear")):  # fmt: skip
+        if why.startswith(prefix):
+            return "not-held" if "neither latched" in why else code
+    return "refused"
 
 
 class SafetyChain:
@@ -84,6 +126,7 @@ class SafetyChain:
         ``too-large``, ``refused`` (a command that was understood but not allowed)."""
         self.last_refusal = ""
         """Why the latest refused input was refused."""
+        self.last_command: CommandOutcome | None = None
         self.errors: Counter[str] = Counter()
         """Exceptions per handler."""
         self._error: tuple[str, float] | None = None
@@ -203,28 +246,53 @@ class SafetyChain:
         self.robot = state
         return None
 
-    def reset_message(self, payload: str | bytes, now: float) -> tuple[str, str | None]:
-        """An operator's signed reset: (zone, None) when accepted, else (zone, why not)."""
-        zone, why = self.resets.check(payload, now)
-        if why is None:
-            why = self.judge.reset(zone)
-        if why is not None:
-            self.refuse("reset", "refused", f"zone {quote(zone)}: {why}")
-        return zone, why
+    def _outcome(self, kind: str, name: str, t: float | None, reason: str,
+                 detail: str = "") -> CommandOutcome:  # fmt: skip
+        out = CommandOutcome(kind, name, t, reason == "ok", reason, detail)
+        self.last_command = out
+        if not out.accepted:
+            source = "reset" if kind == "reset" else "zone set"
+            what = f"zone {quote(name)}" if kind == "reset" else f"switch to {quote(name)}"
+            self.refuse(source, "refused", f"{what}: {reason}: {detail}")
+        return out
 
-    def zone_set_message(self, payload: str | bytes) -> tuple[str, str | None]:
-        """A zone-set switch (the set's name, UTF-8): (name, None) when done, else why not."""
-        if len(payload) > 256:
-            return "", self.refuse("zone set", "too-large", f"{len(payload)} bytes (limit 256)")
-        try:
-            name = payload.decode("utf-8") if isinstance(payload, bytes) else payload
-        except UnicodeDecodeError:
-            return "", self.refuse("zone set", "malformed", "not UTF-8")
-        name = name.strip()
+    def reset_message(self, payload: str | bytes, now: float) -> CommandOutcome:
+        """An operator's signed reset of a latched or lost-inside zone."""
+        c = self.resets.check("reset", payload, now)
+        if c.reason != "ok":
+            return self._outcome("reset", c.name, c.t, c.reason, c.detail)
+        why = self.judge.reset(c.name)
+        if why is not None:
+            return self._outcome("reset", c.name, c.t, _reason(why), why)
+        return self._outcome("reset", c.name, c.t, "ok")
+
+    def zone_set_message(self, payload: str | bytes, now: float = 0.0) -> CommandOutcome:
+        """A zone-set switch: a signed command (``[safety] zone_set_switch = "signed"``, the
+        default), a plain name (``"unsigned"``: unsafe) or none at all (``"off"``)."""
+        mode = self.cfg.safety.zone_set_switch
+        signed = payload[:1] in (b"{", "{")
+        if mode == "off":
+            return self._outcome("zone-set", _plain_name(payload) if not signed else "", None,
+                                 "off", "[safety] zone_set_switch = \"off\"")  # fmt: skip
+        if signed:
+            c = self.resets.check("zone-set", payload, now)
+            if c.reason != "ok":
+                return self._outcome("zone-set", c.name, c.t, c.reason, c.detail)
+            name, t = c.name, c.t
+        elif mode == "signed":
+            return self._outcome(
+                "zone-set",
+                _plain_name(payload),
+                None,
+                "unsigned",
+                "a plain name; this cell takes signed switches only",
+            )
+        else:
+            name, t = _plain_name(payload), None
         why = self.judge.set_zone_set(name)
         if why is not None:
-            self.refuse("zone set", "refused", f"switch to {quote(name)}: {why}")
-        return name, why
+            return self._outcome("zone-set", name, t, _reason(why), why)
+        return self._outcome("zone-set", name, t, "ok")
 
     def reconfigure(self, new: CellConfig, restart_fusion: bool) -> str | None:
         """Take a reloaded config, keeping the safety memory; None when done, else why the
@@ -264,6 +332,13 @@ class SafetyChain:
             self.monitor.crowded(now), self._cannot_vouch, mono,
         )  # fmt: skip
         return Verdict(facts.assessment, self.judge.judge(facts))
+
+
+def _plain_name(payload: str | bytes) -> str:
+    """A plain-text zone-set name (at most 64 characters shown, never raised)."""
+    if isinstance(payload, bytes):
+        payload = payload[:256].decode("utf-8", "replace")
+    return payload.strip()[:64]
 
 
 def _to_world(to_world: Any, joints: Any) -> Any:

@@ -23,6 +23,7 @@ _SHAPE_KEYS = {
 }
 _ZONE_KEYS = {"name", "set", "level", "shape", "restart_interlock"}
 _SAFETY_KEYS = {"zone_set", "hold_ms", "warning_margin_m", "reset_secret_file",
+                "command_secret_file", "zone_set_switch",
                 "disagreement_m", "body", "min_depth_valid"}  # fmt: skip
 _BODY_KEYS = {f.name for f in fields(BodyModel)}
 
@@ -108,6 +109,7 @@ class SafetyConfig:
     warning_margin_m: float = 0.3
     """A person this near a zone counts as near it (lost-inside memory)."""
     reset_secret_file: Path | None = None
+    """Deprecated name of ``command_secret_file`` (still read, with a warning)."""
     disagreement_m: float = 0.5
     """Cameras whose views of the person's pelvis are further apart than this disagree
     (two people, or a moved camera): UNKNOWN."""
@@ -115,6 +117,16 @@ class SafetyConfig:
     robot: RobotConfig = field(default_factory=RobotConfig)
     min_depth_valid: float = 0.2
     """A camera whose depth image has a smaller share of valid pixels is blind (stale)."""
+    command_secret_file: Path | None = None
+    """The HMAC secret of signed commands (zone-set switches and resets)."""
+    zone_set_switch: str = "signed"
+    """``signed`` (a signed command), ``unsigned`` (a plain name: UNSAFE on a shared
+    network) or ``off`` (no switches over the network)."""
+
+    @property
+    def secret_file(self) -> Path | None:
+        """The command secret's file (the deprecated key as a fallback)."""
+        return self.command_secret_file or self.reset_secret_file
 
     def sets(self) -> list[str]:
         """Zone set names in config order."""
@@ -267,15 +279,22 @@ def parse_safety(data: dict[str, Any], p: Problems, base: Path | None) -> Safety
                         "a distance 0.05..10 m")  # fmt: skip
     depth_valid = p.number("safety.min_depth_valid", t.get("min_depth_valid"), 0.2, 0.0, 1.0,
                            "a share 0..1")  # fmt: skip
-    secret: Path | None = None
-    if "reset_secret_file" in t:
-        raw = t["reset_secret_file"]
+    files: dict[str, Path | None] = {}
+    for key in ("reset_secret_file", "command_secret_file"):
+        files[key] = None
+        if key not in t:
+            continue
+        raw = t[key]
         if not isinstance(raw, str) or not raw:
-            p.add("safety.reset_secret_file", "the path of a file holding the reset secret", raw)
+            p.add(f"safety.{key}", "the path of a file holding the command secret", raw)
         else:
-            secret = resolve(raw, base)
-            if not secret.is_file():
-                p.add("safety.reset_secret_file", "an existing file", str(secret))
+            files[key] = resolve(raw, base)
+            if not files[key].is_file():  # type: ignore[union-attr]
+                p.add(f"safety.{key}", "an existing file", str(files[key]))
+    switch = t.get("zone_set_switch", "signed")
+    if switch not in ("signed", "unsigned", "off"):
+        p.add("safety.zone_set_switch", "'signed', 'unsigned' (unsafe) or 'off'", switch)
+        switch = "signed"
     bt = p.table("safety.body", t.get("body", {}))
     p.unknown("safety.body.", bt, _BODY_KEYS)
     body_vals = {
@@ -284,5 +303,6 @@ def parse_safety(data: dict[str, Any], p: Problems, base: Path | None) -> Safety
     }  # fmt: skip
     robot = _robot(p, data.get("robot", {}))
     return SafetyConfig(tuple(zones), str(zone_set) if isinstance(zone_set, str) else "",
-                        hold / 1000.0, margin, secret, disagree, BodyModel(**body_vals),
-                        robot, depth_valid)  # fmt: skip
+                        hold / 1000.0, margin, files["reset_secret_file"], disagree,
+                        BodyModel(**body_vals), robot, depth_valid,
+                        files["command_secret_file"], str(switch))  # fmt: skip
