@@ -47,6 +47,18 @@ def test_latency_quick_writes_json(tmp_path: Path):
     assert "line time of a telegram" in r.stdout
 
 
+def test_soak_quick_samples_memory_threads_and_reloads(tmp_path: Path):
+    r = bench("soak", "--quick", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    data = json.loads((tmp_path / "soak.json").read_text())
+    assert len(data["samples"]) >= 3
+    assert data["samples"][-1]["reloads"] >= 4  # reloads went through (every 2 s)
+    assert data["telegram_faults"] == {}
+    assert data["max_gap_ms"] < 250
+    assert data["threads_range"][1] - data["threads_range"][0] <= 1
+    assert (tmp_path / "soak.png").stat().st_size > 10_000
+
+
 def test_safety_quick_has_no_false_clear_and_stops_within_a_frame(tmp_path: Path):
     r = bench("safety", "--quick", "--out", str(tmp_path))
     assert r.returncode == 0, r.stdout + r.stderr  # exit 1 would mean a false CLEAR
