@@ -551,10 +551,19 @@ def load_config(path: Path) -> CellConfig:
     """Read and validate a cell config file."""
     try:
         text = path.read_text()
-    except OSError as e:
-        raise ConfigError(str(path), [f"cannot read the file: {e.strerror}"]) from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(str(path), [f"cannot read the file: {e}"]) from None
+    return loads_config(text, str(path), path)
+
+
+def loads_config(text: str, source: str, path: Path | None = None) -> CellConfig:
+    """Validate the TOML text of a cell config; raises :class:`ConfigError`."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
-        raise ConfigError(str(path), [f"not valid TOML: {e}"]) from None
-    return parse_config(data, str(path), path)
+        raise ConfigError(source, [f"not valid TOML: {e}"]) from None
+    except RecursionError:
+        raise ConfigError(source, ["not valid TOML: nested too deeply"]) from None
+    except ValueError as e:  # an integer of over 4300 digits: Python refuses to convert it
+        raise ConfigError(source, [f"not valid TOML: {str(e)[:200]}"]) from None
+    return parse_config(data, source, path)

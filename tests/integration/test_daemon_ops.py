@@ -269,6 +269,9 @@ def test_a_zone_set_switch_shows_in_every_telegram_and_the_new_set_starts_held(t
     assert all(t.state is not SafetyState.CLEAR for t in run[back:])
     assert any(t.state is SafetyState.STOP for t in run[back:])
     assert "zone set is now 'idle'" in d.stderr
+    assert (
+        len({t.config_digest for t in d.telegrams}) == 1
+    )  # the digest is the file's, not the set's
 
 
 def test_separation_monitoring_from_a_zenoh_robot_state_and_its_loss(tmp_path: Path):

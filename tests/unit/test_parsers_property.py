@@ -14,7 +14,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from skelfuse.config import parse_config
+from skelfuse.config import loads_config, parse_config
 from skelfuse.errors import ConfigError, InputError
 from skelfuse.jsonin import MAX_DEPTH, QUOTE_CHARS, PayloadError, load_json
 from skelfuse.observation import parse_observation
@@ -219,6 +219,25 @@ def test_config_documents_raise_only_config_errors(doc: dict[str, Any], tables: 
     if isinstance(e, ConfigError):
         assert e.problems
         assert all(isinstance(p, str) and p for p in e.problems)
+
+
+toml_lines = st.lists(st.one_of(
+    st.sampled_from(["[cell]", "[[cameras]]", "[fusion]", "[[zones]]", "[safety]", "[robot]",
+                     "[daemon]", "[zenoh]", 'name = "a"', "to_world = [[1,0,0,0]]",
+                     "mode = 'paper'", "bounds = {min = [0,0,0], max = [1,1,1]}",
+                     "hold_ms = -1", "x = 1e999", "y = " + "9" * 5000, "z = [[[[[[[[[[[]]]]]]]]]]]",
+                     "= broken"]),
+    st.text(max_size=40),
+), max_size=12)  # fmt: skip
+
+
+@SETTINGS
+@given(toml_lines)
+def test_config_text_raises_only_config_errors(lines: list[str]):
+    _, e = _outcome(loads_config, "\n".join(lines), "cell.toml", error=ConfigError)
+    if isinstance(e, ConfigError):
+        assert e.problems
+        assert str(e).startswith("cell.toml: ")
 
 
 good = Telegram(1, 0, 0, 20, SafetyState.CLEAR, StatusBit.CALIBRATED, 0xFFFC).pack()
