@@ -7,6 +7,8 @@ import math
 from pathlib import Path
 from typing import Any, TypeGuard
 
+from skelfuse.jsonin import quote
+
 
 class Problems:
     """Every mistake of one file, collected before anything is raised."""
@@ -15,7 +17,7 @@ class Problems:
         self.items: list[str] = []
 
     def add(self, key: str, expected: str, got: Any) -> None:
-        self.items.append(f"{key}: expected {expected}, got {got!r}")
+        self.items.append(f"{key}: expected {expected}, got {quote(got)}")
 
     def unknown(self, prefix: str, table: dict[str, Any], known: set[str]) -> None:
         for k in table:
@@ -45,7 +47,13 @@ class Problems:
 
 
 def is_number(v: Any) -> TypeGuard[int | float]:
-    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+    """A finite int or float (not a bool); an integer too large for a float is not one."""
+    if not isinstance(v, int | float) or isinstance(v, bool):
+        return False
+    try:
+        return math.isfinite(v)
+    except OverflowError:
+        return False
 
 
 def resolve(raw: str, base: Path | None) -> Path:

@@ -35,7 +35,10 @@ class PayloadError(ValueError):
 
 def quote(value: Any) -> str:
     """``repr(value)`` cut to :data:`QUOTE_CHARS` characters (marked when cut)."""
-    text = repr(value)
+    try:
+        text = repr(value)
+    except ValueError:  # an integer of over 4300 digits cannot even be written
+        return f"<an {type(value).__name__} too large to show>"
     if len(text) <= QUOTE_CHARS:
         return text
     return f"{text[:QUOTE_CHARS]}... ({len(text)} chars)"

@@ -59,6 +59,7 @@ def test_the_operator_tool_switches_and_learns_why_a_command_is_refused(tmp_path
         session.put("skelfuse/sim/zone-set", replay)
         d.pump(0.5)
         session.put("skelfuse/sim/zone-set", replay)  # the same again: a replay
+        d.pump(0.5)
         session.put("skelfuse/sim/zone-set", "idle")  # a plain name: unsigned
         d.pump(1.5)
         last = []
@@ -74,9 +75,10 @@ def test_the_operator_tool_switches_and_learns_why_a_command_is_refused(tmp_path
     assert "refused (unknown-set)" in unknown.stdout
     assert reset.returncode == 1
     assert "refused (not-held)" in reset.stdout
+    assert "switch to 'run': replay: this command was used before" in d.stderr
+    assert "switch to 'idle': unsigned: a plain name" in d.stderr
     reasons = [c["reason"] for c in last if c is not None]
-    assert "replay" in reasons
-    assert "unsigned" in reasons
+    assert reasons[-1] == "unsigned"  # the status says the latest outcome
     assert any(t.zone_set == 1 for t in d.telegrams)  # the tool's switch took effect
     assert d.telegrams[-2].zone_set == 0  # the signed switch back to run, before the replay
 
