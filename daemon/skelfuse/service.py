@@ -41,7 +41,7 @@ from skelfuse.outputs.telegram import (
     pack_zone_states,
 )
 from skelfuse.outputs.zenoh_publisher import ZenohPublisher
-from skelfuse.safety.chain import SafetyChain, Verdict, reset_verifier
+from skelfuse.safety.chain import SafetyChain, Verdict, reset_verifier, robot_secret
 from skelfuse.skeleton import Joint
 from skelfuse.sources.composite import CompositeSource, open_sources
 from skelfuse.wire import open_session, reset_key, robot_state_key, zone_set_key
@@ -340,6 +340,7 @@ class Daemon:
             if self._zenoh_file is not None:
                 new = with_zenoh_file(new, self._zenoh_file)
             reset_verifier(new)
+            robot_secret(new)
         except (ConfigError, FatalError) as e:
             log.error("SIGHUP: %s; the running config stays (digest %04x)", e, self._digest)
             return False

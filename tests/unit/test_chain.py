@@ -261,3 +261,39 @@ def test_the_serial_thread_sends_unknown_itself_when_the_loop_stalls():
     assert not checker.faults  # the one sequence counter, no gap
     assert link.stall_telegrams >= len(unknown)
     assert replace(unknown[0], sequence=0).connection_id == 1
+
+
+def test_signed_robot_states_unsigned_replayed_and_future_ones_are_refused(tmp_path):
+    import json as _json
+
+    from skelfuse.errors import FatalError
+    from skelfuse.safety.robot import robot_mac
+
+    secret = tmp_path / "robot.key"
+    secret.write_text("fedcba9876543210fedcba9876543210\n")
+    os.chmod(secret, 0o600)
+    cfg = _cfg([_zone("far", "run", 5.0, False)],
+               robot={"source": "zenoh", "secret_file": str(secret)})  # fmt: skip
+    chain = SafetyChain(cfg)
+    key = b"fedcba9876543210fedcba9876543210"
+
+    def state(t: float, sign: bool = True, key: bytes = key) -> str:
+        body: dict[str, Any] = {"t": t, "points": [[5.0, 5.0, 0.0], [5.0, 5.0, 1.0]],
+                                "radii": [0.1]}  # fmt: skip
+        if sign:
+            body["mac"] = robot_mac(key, "cell", body)
+        return _json.dumps(body)
+
+    assert chain.robot_message(state(10.0), 10.0) is None
+    assert chain.robot is not None
+    assert chain.robot.t == 10.0
+    assert "got none" in (chain.robot_message(state(10.1, sign=False), 10.1) or "")
+    assert "wrong mac" in (chain.robot_message(state(10.2, key=b"x" * 32), 10.2) or "")
+    assert "not after" in (chain.robot_message(state(10.0), 10.3) or "")  # a replay
+    assert "ahead of the fusion clock" in (chain.robot_message(state(99.0), 10.4) or "")
+    assert chain.robot.t == 10.0  # none of them refreshed the state: it goes stale
+    refused = chain.refused_by_source()["robot state"]
+    assert refused == {"unsigned": 1, "wrong-mac": 1, "replay": 1, "future": 1}
+    os.chmod(secret, 0o644)
+    with pytest.raises(FatalError, match="readable by others"):
+        SafetyChain(cfg)

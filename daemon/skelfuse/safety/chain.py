@@ -100,6 +100,23 @@ def reset_verifier(cfg: CellConfig) -> CommandVerifier:
     return CommandVerifier(secret, cfg.name)
 
 
+def robot_secret(cfg: CellConfig) -> tuple[bytes, str] | None:
+    """(secret, cell) of ``[robot] secret_file``: FatalError when unreadable, short, or
+    readable by others."""
+    path = cfg.safety.robot.secret_file
+    if path is None:
+        return None
+    try:
+        mode = path.stat().st_mode & 0o777
+        secret = read_secret(path)
+    except (OSError, ValueError) as e:
+        raise FatalError(f"robot.secret_file: {e}") from e
+    if mode & 0o077:
+        raise FatalError(f"robot.secret_file: {path} is readable by others (mode {mode:o}); "
+                         "expected 0600 (chmod 600)")  # fmt: skip
+    return secret, cfg.name
+
+
 def _reason(why: str) -> str:
     """The reason code of a refusal by the judge or the flags."""
     for prefix, code in (("latched", "latched"), ("lost-person", "lost-person"),
@@ -136,6 +153,7 @@ class SafetyChain:
         self._derive(cfg)
 
     def _derive(self, cfg: CellConfig) -> None:
+        self._robot_secret = robot_secret(cfg)
         rgb_only = any(c.source in ("video", "frames") for c in cfg.cameras)
         self._cannot_vouch = NOT_A_SAFETY_SOURCE if rgb_only else None
         self.future_s = cfg.daemon.max_clock_offset_ms / 1000.0 + self.fuser.dt
@@ -233,9 +251,13 @@ class SafetyChain:
     def robot_message(self, payload: str | bytes, now: float) -> str | None:
         """A ``robot/state`` message: None when taken, else why it was refused."""
         try:
-            state = parse_robot_state(payload, "robot state", self.cfg.bounds)
+            state = parse_robot_state(payload, "robot state", self.cfg.bounds,
+                                      self._robot_secret)  # fmt: skip
         except PayloadError as e:
             return self.refuse("robot state", e.kind, str(e))
+        if self._robot_secret is not None and self.robot is not None and state.t <= self.robot.t:
+            return self.refuse("robot state", "replay", f"field 't': {state.t:.3f} is not "
+                               f"after the last accepted state's {self.robot.t:.3f}")  # fmt: skip
         return self.robot_state(state, now)
 
     def robot_state(self, state: RobotState, now: float) -> str | None:

@@ -3,6 +3,9 @@
 
 from __future__ import annotations
 
+import hashlib
+import hmac
+import json
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,9 +40,17 @@ def static_robot(robot: RobotConfig, now: float) -> RobotState:
                       np.asarray(robot.radii, dtype=np.float64))  # fmt: skip
 
 
+def robot_mac(secret: bytes, cell: str, body: dict[str, object]) -> str:
+    """HMAC-SHA256 over ``robot\n<cell>\n`` + the state without ``mac`` as sorted compact JSON."""
+    text = json.dumps({k: v for k, v in body.items() if k != "mac"}, sort_keys=True,
+                      separators=(",", ":"))  # fmt: skip
+    return hmac.new(secret, f"robot\n{cell}\n{text}".encode(), hashlib.sha256).hexdigest()
+
+
 def parse_robot_state(
-    payload: str | bytes, source: str, bounds: Bounds | None = None
-) -> RobotState:
+    payload: str | bytes, source: str, bounds: Bounds | None = None,
+    signed_by: tuple[bytes, str] | None = None,
+) -> RobotState:  # fmt: skip
     """A robot state message: ``{"t", "points": [[x, y, z], ...], "radii": [...], "speed"?}``.
 
     Raises ValueError (a :class:`~skelfuse.jsonin.PayloadError`) naming the source and the
@@ -48,6 +59,14 @@ def parse_robot_state(
     msg = load_json(payload, source, CONTROL_LIMIT)
     if not isinstance(msg, dict):
         raise PayloadError(f"{source}: expected a JSON object with t, points and radii")
+    if signed_by is not None:
+        secret, cell = signed_by
+        mac = msg.get("mac")
+        if not isinstance(mac, str):
+            raise PayloadError(f"{source}: field 'mac': expected the state's HMAC "
+                               "([robot] secret_file is set), got none", "unsigned")  # fmt: skip
+        if not hmac.compare_digest(mac.lower(), robot_mac(secret, cell, msg)):
+            raise PayloadError(f"{source}: field 'mac': wrong mac", "wrong-mac")
     t, pts, radii, speed = msg.get("t"), msg.get("points"), msg.get("radii"), msg.get("speed")
     if not is_number(t):
         raise PayloadError(f"{source}: field 't': expected Unix seconds, got {quote(t)}")

@@ -94,6 +94,8 @@ class RobotConfig:
     """WARN while the separation is under S_p plus this."""
     staleness_ms: float = 100.0
     """Robot state older than this counts as unknown."""
+    secret_file: Path | None = None
+    """When set, every robot state must carry its HMAC (``docs/safety.md``)."""
 
     @property
     def enabled(self) -> bool:
@@ -227,7 +229,7 @@ def _zones(p: Problems, raw: Any) -> list[ZoneConfig]:
     return out
 
 
-def _robot(p: Problems, raw: Any) -> RobotConfig:
+def _robot(p: Problems, raw: Any, base: Path | None) -> RobotConfig:
     t = p.table("robot", raw)
     known = {f.name for f in fields(RobotConfig)}
     p.unknown("robot.", t, known)
@@ -237,7 +239,7 @@ def _robot(p: Problems, raw: Any) -> RobotConfig:
         source = "none"
     vals: dict[str, Any] = {}
     for f in fields(RobotConfig):
-        if f.name in ("source", "points", "radii") or f.name not in t:
+        if f.name in ("source", "points", "radii", "secret_file") or f.name not in t:
             continue
         vals[f.name] = p.number(f"robot.{f.name}", t[f.name], f.default, 0.0, 1e4,  # type: ignore[arg-type]
                                 "a non-negative number")  # fmt: skip
@@ -256,7 +258,17 @@ def _robot(p: Problems, raw: Any) -> RobotConfig:
         elif pts and all(q is not None for q in pts):
             points = tuple((q[0], q[1], q[2]) for q in pts if q is not None)
             radii = tuple(float(r) for r in raw_r)
-    return RobotConfig(str(source), points, radii, **vals)
+    secret: Path | None = None
+    if "secret_file" in t:
+        raw_secret = t["secret_file"]
+        if not isinstance(raw_secret, str) or not raw_secret:
+            p.add("robot.secret_file", "the path of a file holding the robot state secret",
+                  raw_secret)  # fmt: skip
+        else:
+            secret = resolve(raw_secret, base)
+            if not secret.is_file():
+                p.add("robot.secret_file", "an existing file", str(secret))
+    return RobotConfig(str(source), points, radii, **vals, secret_file=secret)
 
 
 def parse_safety(data: dict[str, Any], p: Problems, base: Path | None) -> SafetyConfig:
@@ -301,7 +313,7 @@ def parse_safety(data: dict[str, Any], p: Problems, base: Path | None) -> Safety
         k: p.number(f"safety.body.{k}", bt[k], 0.0, 0.0, 10.0, "a non-negative number")
         for k in _BODY_KEYS if k in bt
     }  # fmt: skip
-    robot = _robot(p, data.get("robot", {}))
+    robot = _robot(p, data.get("robot", {}), base)
     return SafetyConfig(tuple(zones), str(zone_set) if isinstance(zone_set, str) else "",
                         hold / 1000.0, margin, files["reset_secret_file"], disagree,
                         BodyModel(**body_vals), robot, depth_valid,
