@@ -13,6 +13,7 @@ import contextlib
 import logging
 import os
 import signal
+import socket
 import sys
 import threading
 import time
@@ -22,7 +23,6 @@ from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
-from systemd import daemon as systemd_daemon
 
 from skelfuse import __version__
 from skelfuse.config import CellConfig, config_digest, load_config, with_zenoh_file
@@ -54,28 +54,40 @@ CONTROL_SOURCES = {"zone-set": "zone set", "reset": "reset", "robot": "robot sta
 
 
 class Notifier:
-    """sd_notify(3) through systemd-python (``systemd.daemon.notify``).
+    """sd_notify(3), non-blocking: one datagram per message to ``NOTIFY_SOCKET``.
 
-    Without ``NOTIFY_SOCKET`` (not under systemd) every call is a no-op returning False; a
-    socket that fails is logged once per change, never raised into the loop.
+    Written here rather than through systemd-python's ``notify``, which blocks when the
+    socket's reader is slow (seen in a test whose reader paused): the fusion loop must never
+    wait on it. A message that does not fit is dropped and counted (``dropped``); a socket
+    that fails is logged once per change, never raised into the loop. Without
+    ``NOTIFY_SOCKET`` (not under systemd) every call is a no-op returning False.
     """
 
     def __init__(self, env: dict[str, str] | None = None) -> None:
         env = dict(os.environ) if env is None else env
-        self.enabled = bool(env.get("NOTIFY_SOCKET"))
+        path = env.get("NOTIFY_SOCKET", "")
+        self.enabled = bool(path)
+        self._addr = "\0" + path[1:] if path.startswith("@") else path
         usec = env.get("WATCHDOG_USEC")
         pid = env.get("WATCHDOG_PID")
         mine = pid is None or pid == str(os.getpid())
         self.watchdog_interval_s = int(usec) / 2e6 if usec and usec.isdigit() and mine else 1.0
         self._failed = False
+        self.dropped = 0
+        self._sock: socket.socket | None = None
 
     def notify(self, message: str) -> bool:
         if not self.enabled:
             return False
         try:
-            ok = bool(systemd_daemon.notify(message))
+            if self._sock is None:
+                self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+            self._sock.sendto(message.encode(), socket.MSG_DONTWAIT, self._addr)
             self._failed = False
-            return ok
+            return True
+        except BlockingIOError:
+            self.dropped += 1  # the reader is behind: never wait for it
+            return False
         except OSError as e:
             if not self._failed:  # logged once per change
                 log.warning("NOTIFY_SOCKET: %s", e)

@@ -73,9 +73,14 @@ def test_zenoh_config_option_gives_the_daemon_and_watch_their_own_session(tmp_pa
             got = sub.try_recv()
             d.pump(0.1)
         peer.close()
-        w = subprocess.run([sys.executable, "-m", "skelfuse", "watch", "--config", str(cfg),
-                            "--zenoh-config", str(viewer), "--seconds", "2.5"],
-                           capture_output=True, text=True, timeout=30)  # fmt: skip
+        proc = subprocess.Popen([sys.executable, "-m", "skelfuse", "watch", "--config",
+                                 str(cfg), "--zenoh-config", str(viewer), "--seconds", "2.5"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True)  # fmt: skip
+        while proc.poll() is None:
+            d.pump(0.05)
+        out, err = proc.communicate(timeout=30)
+        w = subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
     finally:
         code, _ = d.stop()
     assert code == 0
