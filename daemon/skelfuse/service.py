@@ -49,7 +49,8 @@ from skelfuse.wire import open_session, reset_key, robot_state_key, zone_set_key
 log = logging.getLogger("skelfuse")
 
 INBOX_LIMIT = 256
-"""Control messages waiting for the loop at most; more in one loop turn are a flood."""
+"""Control messages of one kind waiting for the loop at most; more in one loop turn are a
+flood (refused and counted), and never crowd out the other kinds."""
 CONTROL_SOURCES = {"zone-set": "zone set", "reset": "reset", "robot": "robot state"}
 
 
@@ -190,6 +191,8 @@ class Daemon:
         """Control messages from Zenoh's threads (zone set, reset, robot state), handled
         by the loop, which owns all state; at most ``INBOX_LIMIT`` wait (more are refused)."""
         self._inbox_lock = threading.Lock()
+        self._inbox_count: dict[str, int] = {}
+        """Waiting messages per kind: a flood of one kind never pushes out another."""
         self._command_done = False
         """A command was handled: the status (with ``last_command``) goes out at once."""
         self._inbox_refused: dict[str, int] = {}
@@ -270,9 +273,11 @@ class Daemon:
         def on_sample(sample: Any) -> None:  # Zenoh's thread: hand over only
             payload = sample.payload.to_bytes()
             with self._inbox_lock:
-                if len(self._inbox) >= INBOX_LIMIT:  # a flood: counted, never queued
+                waiting = self._inbox_count.get(kind, 0)
+                if waiting >= INBOX_LIMIT:  # a flood of this kind: counted, never queued
                     self._inbox_refused[kind] = self._inbox_refused.get(kind, 0) + 1
                     return
+                self._inbox_count[kind] = waiting + 1
                 self._inbox.append((kind, payload[: CONTROL_LIMIT + 1]))
             self._wakeup.set()
 
@@ -283,6 +288,7 @@ class Daemon:
         with self._inbox_lock:
             items = list(self._inbox)
             self._inbox.clear()
+            self._inbox_count.clear()
             flooded, self._inbox_refused = self._inbox_refused, {}
         for kind, n in flooded.items():
             self.chain.refused[(CONTROL_SOURCES[kind], "flood")] += n

@@ -92,9 +92,9 @@ def test_hostile_control_messages_never_stop_the_loop_nor_change_the_verdict(tmp
     assert _gaps_ms(d.telegrams) < 250
     assert any(t.state is S.CLEAR for t in after[-20:])  # the verdict never changed by them
     refused = status["refused"]
-    assert (
-        refused["robot state"].get("malformed", 0) + refused["robot state"].get("too-large", 0) >= 4
-    )
+    assert sum(refused["robot state"].values()) == 5  # a zone-set flood crowds none out
+    assert refused["robot state"].get("flood", 0) == 0
+    assert sum(refused["reset"].values()) == 2
     assert sum(refused["zone set"].values()) >= 100
     assert status["internal_errors"] == {}
     assert "Traceback" not in d.stderr
