@@ -137,6 +137,12 @@ class CellConfig:
     bounds: Bounds = field(default_factory=Bounds)
     """``[cell] bounds``: every joint and robot point must lie in this box (world, m)."""
 
+    @property
+    def future_limit_s(self) -> float:
+        """A time from the network further ahead of this box's clock than this is refused:
+        the clock offset allowed plus one fusion tick."""
+        return self.daemon.max_clock_offset_ms / 1000.0 + 1.0 / self.fusion.tick_hz
+
     def camera_models(self) -> list[CameraModel]:
         return [c.model() for c in self.cameras]
 

@@ -156,7 +156,7 @@ class SafetyChain:
         self._robot_secret = robot_secret(cfg)
         rgb_only = any(c.source in ("video", "frames") for c in cfg.cameras)
         self._cannot_vouch = NOT_A_SAFETY_SOURCE if rgb_only else None
-        self.future_s = cfg.daemon.max_clock_offset_ms / 1000.0 + self.fuser.dt
+        self.future_s = cfg.future_limit_s
         self._to_world = {c.name: c.to_world for c in cfg.cameras}
 
     @staticmethod

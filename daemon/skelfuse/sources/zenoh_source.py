@@ -61,9 +61,8 @@ class ZenohSource(SourceDefaults):
         self.cell = cfg.name
         self.session = session
         self.max_offset_s = cfg.daemon.max_clock_offset_ms / 1000.0
-        self.future_s = self.max_offset_s + 1.0 / cfg.fusion.tick_hz
-        """Frames stamped further ahead of this box's clock are refused (one tick more
-        than the clock offset allowed)."""
+        self.future_s = cfg.future_limit_s
+        """Frames stamped further ahead of this box's clock are refused."""
         self.clock_refused = 0
         self._wall = wall
         self.queues = {c.name: FrameQueue(c.name, wakeup=wakeup) for c in cfg.cameras}
