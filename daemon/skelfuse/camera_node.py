@@ -62,6 +62,9 @@ class CameraNode:
         self.zenoh_state = "closed"
         self._retry = Backoff()
         self.unpublished = 0
+        self._frame_counts: dict[str, int] = {}
+        """Per camera, the ``seq`` of its next frame: from 0 at node start, kept across a
+        reopened session (a reset without a gap would look like a second writer)."""
         """Frames that came while no Zenoh session was open (counted, not queued: a live
         camera's old frames are worth nothing to fusion)."""
         self._open_zenoh()
@@ -77,7 +80,8 @@ class CameraNode:
         doubling to 10 s) by the loop while it fails (a port taken, no interface yet)."""
         try:
             self.session = open_session(self.cfg.zenoh)
-            self.publisher = ZenohPublisher(self.cfg.name, self.session, node=self.name)
+            self.publisher = ZenohPublisher(self.cfg.name, self.session, node=self.name,
+                                            frame_counts=self._frame_counts)  # fmt: skip
             self._clock_q = self.session.declare_queryable(
                 clock_key(self.cfg.name, self.name), self._on_clock
             )

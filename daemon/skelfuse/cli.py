@@ -92,6 +92,10 @@ def _cmd_check_config(a: argparse.Namespace) -> int:
     if sf.zone_set_switch == "unsigned":
         print("  warning: [safety] zone_set_switch = \"unsigned\": any peer can switch the "
               "zone set", file=sys.stderr)  # fmt: skip
+    unbound = [c.name for c in cfg.cameras if c.source == "zenoh" and c.node is None]
+    if unbound:
+        print(f"  warning: zenoh cameras {', '.join(unbound)} have no node: frames from any "
+              "one writer are taken (set [[cameras]] node)", file=sys.stderr)  # fmt: skip
     return EXIT_OK
 
 

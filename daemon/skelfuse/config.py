@@ -62,6 +62,9 @@ class CameraConfig:
     distance_m: float = 2.0
     """``video``/``frames``: how far from the camera the person's hips are placed (RGB only:
     the model's own 3D landmarks are placed at this distance)."""
+    node: str | None = None
+    """``source = "zenoh"``: the camera node whose frames these are (its name travels as each
+    put's attachment); frames from any other writer are refused. None = any one writer."""
 
     def model(self) -> CameraModel:
         return CameraModel(self.name, self.to_world)
@@ -153,7 +156,7 @@ _TOP_KEYS = {
 _CELL_KEYS = {"name", "bounds"}
 _CAMERA_KEYS = {
     "name", "to_world", "source", "intrinsics", "serial", "replay", "rate_hz", "nn_archive",
-    "video", "frames", "distance_m",
+    "video", "frames", "distance_m", "node",
 }  # fmt: skip
 _SOURCES = ("sim", "oak", "replay", "zenoh", "video", "frames")
 _INTRINSICS_KEYS = {"width", "height", "fx", "fy", "cx", "cy"}
@@ -273,11 +276,17 @@ def _camera(i: int, table: Any, problems: _Problems, base: Path | None) -> Camer
     if not _is_number(dist) or not 0.3 <= dist <= 20.0:
         problems.add(f"{key}.distance_m", "a distance 0.3..20 (m)", dist)
         dist = 2.0
+    node = table.get("node")
+    if node is not None and (not isinstance(node, str) or not 0 < len(node) <= 64):
+        problems.add(f"{key}.node", "the camera node's name (1..64 characters)", node)
+        node = None
+    elif node is not None and source != "zenoh":
+        problems.add(f"{key}.node", "absent: only a 'zenoh' camera comes from a node", node)
     if not isinstance(name, str) or not name or T is None or source not in _SOURCES:
         return None
     serial_number = mxid if isinstance(mxid, str) else None
     return CameraConfig(name, T, str(source), intr, replay, serial_number, float(rate), archive,
-                        video, frames, float(dist))  # fmt: skip
+                        video, frames, float(dist), node)  # fmt: skip
 
 
 def _fusion(raw: Any, problems: _Problems) -> FusionParams:

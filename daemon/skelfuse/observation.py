@@ -41,6 +41,9 @@ class Observation:
     few); None = unknown."""
     persons: int | None = None
     """People the tracker found in the frame (the joints are of one of them); None = unknown."""
+    seq: int | None = None
+    """Frames published before this one for this camera since its writer started (the camera
+    node counts from 0, +1 per frame); None = not published (a recording, a local camera)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -62,6 +65,9 @@ class FusedFrame:
     root_source: str
     """The camera whose pelvis placed the chain, ``joints`` (all cameras), or ``extrapolated``."""
 
+
+MAX_SEQ = 2**53
+"""A frame count stays an exact JSON number (below 2**53: 9.5e6 years at 30 Hz)."""
 
 _JOINT_KEYS = tuple(j.key for j in Joint)
 _LINK_KEYS = tuple(link.key for link in Link)
@@ -139,6 +145,12 @@ def parse_observation(
         not isinstance(persons, int) or isinstance(persons, bool) or persons < 0
     ):
         raise bad("persons", "a count of people >= 0 or absent", persons)
+    seq = obj.get("seq")
+    if seq is not None and (
+        not isinstance(seq, int) or isinstance(seq, bool) or not 0 <= seq < MAX_SEQ
+    ):
+        raise bad("seq", f"the writer's frame count, a whole number 0..{MAX_SEQ - 1}, or absent",
+                  seq)  # fmt: skip
     return Observation(
         t=float(t),
         camera=cam,
@@ -147,6 +159,7 @@ def parse_observation(
         confidence=confidence,
         depth_valid=None if depth_valid is None else float(depth_valid),
         persons=persons,
+        seq=seq,
     )
 
 
@@ -175,6 +188,8 @@ def observation_to_json(obs: Observation) -> str:
         obj["depth_valid"] = obs.depth_valid
     if obs.persons is not None:
         obj["persons"] = obs.persons
+    if obs.seq is not None:
+        obj["seq"] = obs.seq
     return json.dumps(obj, separators=(",", ":"))
 
 

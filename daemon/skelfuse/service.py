@@ -170,6 +170,8 @@ class Daemon:
         self.exit_at_end = exit_at_end
         self.session: Any = None
         self.zenoh: ZenohPublisher | None = None
+        self._frame_counts: dict[str, int] = {}
+        """``seq`` per local camera published (kept across a reopened session)."""
         self.zenoh_state = "closed"
         """``open``, ``retrying (why)`` or ``closed``."""
         self._zenoh_retry = Backoff()
@@ -229,7 +231,7 @@ class Daemon:
         cfg = cfg or self.cfg
         try:
             self.session = open_session(cfg.zenoh)
-            self.zenoh = ZenohPublisher(cfg.name, self.session)
+            self.zenoh = ZenohPublisher(cfg.name, self.session, frame_counts=self._frame_counts)
             self._subscribers = [
                 self.session.declare_subscriber(key, self._on_control(kind))
                 for kind, key in (("zone-set", zone_set_key(cfg.name)),
@@ -424,7 +426,7 @@ class Daemon:
         """Assess and judge this instant afresh (advances the zone flags' clock)."""
         err = repr(self.source.error) if self.source.error is not None else None
         self._verdict = self.chain.verdict(self._wall(), self._clock(), self.source.link_states(),
-                                           err)  # fmt: skip
+                                           err, self.source.doubts())  # fmt: skip
         return self._verdict
 
     def _telegram(self, verdict: Verdict, state: SafetyState | None = None) -> Telegram:
@@ -652,8 +654,11 @@ class Daemon:
         report = verdict.report
         summary = self.chain.monitor.summary(self._wall())
         cameras: dict[str, Any] = {}
+        doubts = self.source.doubts()
         for n, q in self.source.queues.items():
             cameras[n] = {"state": states.get(n, "stale"), "dropped": q.dropped, **summary[n]}
+            if n in doubts:
+                cameras[n]["doubt"] = doubts[n]
         return {
             "t": round(self._wall(), 6), "uptime_s": round(uptime, 3), "version": __version__,
             "config_digest": self._digest, "state": report.state.name.lower(),

@@ -278,6 +278,7 @@ def test_a_frame_from_the_future_over_zenoh_costs_one_frame_not_the_camera(tmp_p
 
     def publish() -> None:
         start = time.time()
+        seq: dict[str, int] = {}
         for k in range(4 * len(frames)):  # the clip over and over
             obs = replace(frames[k % len(frames)], t=frames[k % len(frames)].t
                           + (k // len(frames)) * span)  # fmt: skip
@@ -287,11 +288,12 @@ def test_a_frame_from_the_future_over_zenoh_costs_one_frame_not_the_camera(tmp_p
                 return
             t = start + obs.t
             key = f"skelfuse/sim/camera/{obs.camera}/observation"
+            seq[obs.camera] = n = seq.get(obs.camera, -1) + 1  # a camera node numbers its frames
             if obs.t > 4.0 and obs.camera == "left" and not sent_future.is_set():
-                node.put(key, observation_to_json(replace(obs, t=t + 86_400.0)))
+                node.put(key, observation_to_json(replace(obs, t=t + 86_400.0, seq=n)))
                 sent_future.set()
                 continue
-            node.put(key, observation_to_json(replace(obs, t=t)))
+            node.put(key, observation_to_json(replace(obs, t=t, seq=n)))
 
     publisher = threading.Thread(target=publish, daemon=True)
     publisher.start()

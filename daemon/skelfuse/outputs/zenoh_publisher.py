@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import logging
+from dataclasses import replace
 from typing import Any
 
 import zenoh
@@ -46,7 +47,10 @@ def skeleton_message(
 class ZenohPublisher:
     """The publishers of one cell on an open session, and its liveliness token."""
 
-    def __init__(self, cell: str, session: zenoh.Session, node: str | None = None) -> None:
+    def __init__(
+        self, cell: str, session: zenoh.Session, node: str | None = None,
+        frame_counts: dict[str, int] | None = None,
+    ) -> None:  # fmt: skip
         """``node`` (a camera node): observations only, each put carrying the node's name as
         its attachment; status and liveliness under ``skelfuse/<cell>/node/<node>/``."""
         self.cell = cell
@@ -72,6 +76,9 @@ class ZenohPublisher:
             )  # fmt: skip
         self._zones_seq = 0
         self._observations: dict[str, Any] = {}
+        self.observation_seq: dict[str, int] = {} if frame_counts is None else frame_counts
+        """Per camera, frames published by this writer (the ``seq`` of the next one); the
+        owner passes its own so that a reopened session goes on counting."""
         alive = alive_key(cell) if node is None else node_key(cell, node, "alive")
         self._token = session.liveliness().declare_token(alive)
         self.seq = 0
@@ -102,7 +109,9 @@ class ZenohPublisher:
             self._zones_seq += 1
 
     def publish_observation(self, obs: Observation) -> None:
-        """One camera frame, in the observation format (one JSON line, no newline)."""
+        """One camera frame, in the observation format (one JSON line, no newline), with
+        ``seq`` counting this writer's frames of the camera from 0 (the receiver tells two
+        writers of one camera apart by it)."""
         pub = self._observations.get(obs.camera)
         if pub is None:
             pub = self.session.declare_publisher(
@@ -110,7 +119,9 @@ class ZenohPublisher:
                 congestion_control=self._drop, express=True,
             )  # fmt: skip
             self._observations[obs.camera] = pub
-        self._put(pub, observation_to_json(obs), self._attachment)
+        seq = self.observation_seq.get(obs.camera, 0)
+        self.observation_seq[obs.camera] = seq + 1
+        self._put(pub, observation_to_json(replace(obs, seq=seq)), self._attachment)
 
     def publish_status(self, status: dict[str, Any]) -> None:
         self._put(self._status, self._json(status))

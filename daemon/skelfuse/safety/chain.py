@@ -337,12 +337,13 @@ class SafetyChain:
     # --- the verdict ---------------------------------------------------------------------
     def verdict(
         self, now: float, mono: float, unusable: dict[str, str] | None = None,
-        source_error: str | None = None,
+        source_error: str | None = None, doubts: dict[str, str] | None = None,
     ) -> Verdict:  # fmt: skip
         """Assess and judge this instant afresh (advances the flags' clock to ``mono``).
 
         ``unusable``: cameras the source itself cannot vouch for (lost, reconnecting, a
-        node whose clock is off); ``source_error``: a source's thread stopped.
+        node whose clock is off); ``source_error``: a source's thread stopped; ``doubts``:
+        cameras the source distrusts (two writers), which make the whole cell UNKNOWN.
         """
         robot_cfg = self.cfg.safety.robot
         robot = static_robot(robot_cfg, now) if robot_cfg.source == "static" else self.robot
@@ -351,9 +352,16 @@ class SafetyChain:
         facts = gather_facts(
             now, self.fuser, self.frame, self.monitor.last_t(unusable),
             self.cfg.fusion.staleness_s, robot, self._human_speed, error,
-            self.monitor.crowded(now), self._cannot_vouch, mono,
+            self.monitor.crowded(now), self._cannot_vouch or _doubt(doubts), mono,
         )  # fmt: skip
         return Verdict(facts.assessment, self.judge.judge(facts))
+
+
+def _doubt(doubts: dict[str, str] | None) -> str | None:
+    """The reason to say UNKNOWN for the distrusted cameras (None: none)."""
+    if not doubts:
+        return None
+    return "; ".join(f"camera {c}: {why}" for c, why in sorted(doubts.items()))
 
 
 def _plain_name(payload: str | bytes) -> str:

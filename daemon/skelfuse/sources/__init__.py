@@ -70,6 +70,9 @@ class SourceDefaults:
     def link_states(self) -> dict[str, str]:
         return {}
 
+    def doubts(self) -> dict[str, str]:
+        return {}
+
     def describe(self) -> dict[str, Any]:
         return {}
 
@@ -120,6 +123,11 @@ class CameraSource(Protocol):
     def link_states(self) -> dict[str, str]:
         """The source's own view of cameras that are ``lost`` or ``reconnecting`` (a device
         being reopened); cameras not named are judged by their frames' age."""
+        ...
+
+    def doubts(self) -> dict[str, str]:
+        """Cameras whose frames the source has reason to distrust (two writers of one camera):
+        camera -> why; while any is named, the cell cannot vouch (UNKNOWN)."""
         ...
 
     def describe(self) -> dict[str, Any]:

@@ -60,6 +60,12 @@ class CompositeSource:
             out |= p.link_states()
         return out
 
+    def doubts(self) -> dict[str, str]:
+        out: dict[str, str] = {}
+        for p in self.parts.values():
+            out |= p.doubts()
+        return out
+
     def describe(self) -> dict[str, Any]:
         return {kind: d for kind, p in self.parts.items() if (d := p.describe())}
 

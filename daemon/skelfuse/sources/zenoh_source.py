@@ -10,20 +10,28 @@ it, and a node whose offset is over ``[daemon] max_clock_offset_ms`` is logged a
 cameras count as stale until it is back within (fail-safe). Frames are not shifted by the
 estimate: a synchronised clock is the contract; the estimate checks it.
 
-A message that does not parse, names a camera other than its key, or goes back in time
-is rejected: counted per camera and logged (the 1st, 10th and every 100th), never used.
+A message that does not parse, names a camera other than its key, comes from another
+writer than the camera's ``node``, or goes back in time is rejected: counted per camera and
+reason, logged (the 1st, 10th and every 100th), never used.
+
+One writer per camera (:class:`WriterCheck`): a camera whose frames come from two writers at
+once (two attachments, or ``seq``/``t`` that go back without the gap of a restart) counts as
+stale, and the cell UNKNOWN, with the reason "two writers" until one of them has been quiet
+for the staleness window; meanwhile no frame of that camera is used. So a faster impostor
+stream, even one that knows the node's name, can stop the cell but never push the real
+stream out.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any
-
-import numpy as np
 
 from skelfuse.config import CellConfig
 from skelfuse.configcheck import is_number
@@ -39,6 +47,57 @@ log = logging.getLogger("skelfuse.source.zenoh")
 CLOCK_PERIOD_S = 1.0
 CLOCK_SAMPLES = 8
 """Round trips kept per node; the shortest gives the offset (least queueing in it)."""
+
+
+@dataclass
+class WriterCheck:
+    """One zenoh camera's stream: is it one writer? (numbers in, a refusal reason out).
+
+    A writer numbers its frames of the camera (``seq``, +1 per frame, from 0 at its start)
+    and stamps them in order (``t``). Frames in order move forward in both; frames may be
+    lost on the way (a gap in ``seq``). A stream that goes back in either, without the gap
+    of a restart (no frame for the staleness window: then any ``seq`` starts it again), or
+    frames with two attachments within the window, are two writers interleaved.
+    """
+
+    window_s: float
+    """The staleness window: how long one writer must be quiet before the doubt ends."""
+    node: str | None = None
+    """The configured node (the only attachment taken); None: any one writer."""
+    prev: tuple[int, float, float] | None = None
+    """(seq, t, arrival) of the last frame received (taken or not)."""
+    attachments: dict[str, float] = field(default_factory=dict)
+    """Attachment -> arrival of its last frame."""
+    doubt_until: float = -math.inf
+    """Arrival time until which the camera has two writers."""
+    last_taken_t: float = -math.inf
+
+    def doubted(self, now: float) -> bool:
+        return now < self.doubt_until
+
+    def check(self, seq: int, t: float, attachment: str, arrival: float) -> str | None:
+        """The reason to refuse this frame (None: take it); records it either way."""
+        if self.node is not None and attachment != self.node:
+            return "wrong node"  # never a writer of this camera: does not touch the stream
+        self.attachments[attachment] = arrival
+        for a, seen in list(self.attachments.items()):
+            if arrival - seen >= self.window_s:
+                del self.attachments[a]
+        interleaved = len(self.attachments) > 1
+        if self.prev is not None:
+            p_seq, p_t, p_arrival = self.prev
+            restart = arrival - p_arrival >= self.window_s
+            if not restart and (seq <= p_seq or t <= p_t):
+                interleaved = True
+        self.prev = (seq, t, arrival)
+        if interleaved:
+            self.doubt_until = arrival + self.window_s
+        if self.doubted(arrival):
+            return "two writers"
+        if t <= self.last_taken_t:
+            return "not after the last"
+        self.last_taken_t = t
+        return None
 
 
 def clock_offset(samples: list[tuple[float, float, float]]) -> tuple[float, float]:
@@ -67,7 +126,9 @@ class ZenohSource(SourceDefaults):
         self._wall = wall
         self.queues = {c.name: FrameQueue(c.name, wakeup=wakeup) for c in cfg.cameras}
         self.rejected = dict.fromkeys(self.queues, 0)
-        self._last_t = dict.fromkeys(self.queues, -np.inf)
+        self.refused_by: Counter[tuple[str, str]] = Counter()
+        """Rejected frames by (camera, reason)."""
+        self._writers = {c.name: WriterCheck(cfg.fusion.staleness_s, c.node) for c in cfg.cameras}
         self._lock = threading.Lock()
         self._clock: dict[str, deque[tuple[float, float, float]]] = {}
         self._node_of: dict[str, str] = {}
@@ -98,14 +159,25 @@ class ZenohSource(SourceDefaults):
 
     def link_states(self) -> dict[str, str]:
         """Cameras of a node whose clock is off by more than the limit count as stale: their
-        capture times cannot be compared with the others' nor aged (fail-safe)."""
+        capture times cannot be compared with the others' nor aged (fail-safe); so do the
+        cameras with two writers."""
         with self._lock:
-            return {c: "stale" for c, n in self._node_of.items() if n in self._clock_bad}
+            out = {c: "stale" for c, n in self._node_of.items() if n in self._clock_bad}
+        return out | dict.fromkeys(self.doubts(), "stale")
+
+    def doubts(self) -> dict[str, str]:
+        """Cameras with two writers now: the cell cannot vouch for what it is sent."""
+        with self._lock:
+            return self._doubts(self._wall())
+
+    def _doubts(self, now: float) -> dict[str, str]:
+        return {c: "two writers" for c, w in self._writers.items() if w.doubted(now)}
 
     # --- observations ------------------------------------------------------------------
-    def _reject(self, camera: str, key: str, why: str) -> None:
+    def _reject(self, camera: str, key: str, why: str, reason: str = "malformed") -> None:
         with self._lock:
             self.rejected[camera] = n = self.rejected[camera] + 1
+            self.refused_by[camera, reason] += 1
         if worth_logging(n):
             log.warning("%s: message rejected (%d so far): %s", key, n, why,
                         extra=fields(camera=camera))  # fmt: skip
@@ -128,24 +200,37 @@ class ZenohSource(SourceDefaults):
         if obs.camera != camera:
             self._reject(camera, key, f"field 'camera': expected {camera!r}, got {obs.camera!r}")
             return
-        ahead = obs.t - self._wall()
+        now = self._wall()
+        ahead = obs.t - now
         if ahead > self.future_s:  # never let it move the "not after the last" check
             self._reject(camera, key, f"field 't': {ahead:.3f} s ahead of this box's clock "
-                         f"(limit {self.future_s * 1e3:.0f} ms)")  # fmt: skip
+                         f"(limit {self.future_s * 1e3:.0f} ms)", "future")  # fmt: skip
+            return
+        if obs.seq is None:
+            self._reject(camera, key, "field 'seq': expected the writer's frame count (a "
+                         "camera node numbers its frames), got nothing")  # fmt: skip
             return
         with self._lock:
-            last = self._last_t[camera]
-            if obs.t <= last:
-                ok = False
-            else:
-                ok = True
-                self._last_t[camera] = obs.t
-                if node:
-                    self._node_of[camera] = node
-        if not ok:
-            self._reject(camera, key, f"field 't': {obs.t} is not after the last frame's {last}")
-            return
-        self.queues[camera].put(obs)
+            w = self._writers[camera]
+            last, was_doubted = w.last_taken_t, w.doubted(now)
+            why = w.check(obs.seq, obs.t, node, now)
+            if why is None and node:
+                self._node_of[camera] = node
+        if why == "wrong node":
+            self._reject(camera, key, f"attachment {quote(node)}: expected the camera's node "
+                         f"{quote(w.node)}", why)  # fmt: skip
+        elif why == "two writers":
+            if not was_doubted:
+                log.error("%s: frames from two writers (seq %d, t %.3f, attachment %s): the "
+                          "camera counts as stale and the cell UNKNOWN until one stops", key,
+                          obs.seq, obs.t, quote(node), extra=fields(camera=camera))  # fmt: skip
+            self._reject(camera, key, f"seq {obs.seq}, t {obs.t:.3f}, attachment {quote(node)}",
+                         why)  # fmt: skip
+        elif why is not None:
+            self._reject(camera, key, f"field 't': {obs.t} is not after the last frame's {last}",
+                         why)  # fmt: skip
+        else:
+            self.queues[camera].put(obs)
 
     # --- the nodes' clocks -------------------------------------------------------------
     def _clock_loop(self) -> None:
@@ -211,4 +296,8 @@ class ZenohSource(SourceDefaults):
                     "clock_ok": abs(offset) <= self.max_offset_s,
                     "cameras": sorted(c for c, n in self._node_of.items() if n == node),
                 }
-            return {"nodes": nodes, "rejected": dict(self.rejected)}
+            refused_by: dict[str, dict[str, int]] = {}
+            for (camera, reason), n in sorted(self.refused_by.items()):
+                refused_by.setdefault(camera, {})[reason] = n
+            return {"nodes": nodes, "rejected": dict(self.rejected), "refused_by": refused_by,
+                    "two_writers": sorted(self._doubts(self._wall()))}  # fmt: skip
