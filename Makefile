@@ -58,7 +58,7 @@ bench: setup
 	$(BIN)/skelfuse bench pose --out bench-results
 
 install:
-	DESTDIR=$(DESTDIR) bash deploy/install.sh
+	DESTDIR=$(DESTDIR) KEYS=$(KEYS) IDENTITY=$(IDENTITY) bash deploy/install.sh
 
 uninstall:
 	DESTDIR=$(DESTDIR) bash deploy/uninstall.sh

@@ -2,6 +2,8 @@
 # Install skelfuse under $DESTDIR (default /): the venv in /opt/skelfuse, the config in
 # /etc/skelfuse (a changed one is never overwritten), the unit, udev rule and sysusers entry.
 # Enables the unit only when installing into the running system (DESTDIR empty or /).
+# KEYS=DIR (a folder of `skelfuse keys init`): also IDENTITY's keys (default fusion) into
+# /etc/skelfuse/keys, root's and 0600, and a unit drop-in that hands them to the service.
 set -euo pipefail
 here="$(cd "$(dirname "$0")/.." && pwd)"
 dest="${DESTDIR:-}"
@@ -29,6 +31,11 @@ if ls "$here"/models/build/*.onnx >/dev/null 2>&1; then
   echo "[install]     pose models in $prefix/share/models"
 else
   echo "[install]     no built pose models (make models): host pose will not start"
+fi
+if [ -n "${KEYS:-}" ]; then
+  echo "[install]     keys of ${IDENTITY:-fusion} from $KEYS"
+  "$prefix/bin/skelfuse" keys install "$KEYS" --identity "${IDENTITY:-fusion}" \
+    --to /etc/skelfuse/keys --root "${dest:-/}"
 fi
 if [ -z "$dest" ] || [ "$dest" = "/" ]; then
   echo "[install] 4/5 user and udev"

@@ -5,6 +5,7 @@ dest="${DESTDIR:-}"
 if [ -z "$dest" ] || [ "$dest" = "/" ]; then
   systemctl disable --now skelfuse.service || true
 fi
+rm -rf "$dest/etc/systemd/system/skelfuse.service.d"
 rm -f "$dest/etc/systemd/system/skelfuse.service" "$dest/etc/udev/rules.d/99-skelfuse-oak.rules" \
       "$dest/usr/lib/sysusers.d/skelfuse.conf"
 rm -rf "$dest/opt/skelfuse"

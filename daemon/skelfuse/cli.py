@@ -49,6 +49,18 @@ def _cmd_keys(a: argparse.Namespace) -> int:
 
     if a.keys_command == "init":
         written = keys.init(a.cell, a.out, a.listen, a.connect, a.host, _nodes(a.node), a.days)
+    elif a.keys_command == "install":
+        written = keys.install(a.folder, a.identity, a.to, a.root)
+        for path in written:
+            print(path)
+        to = a.to
+        print(
+            f"installed identity {a.identity!r}; in the cell config: [zenoh] config = "
+            f'"{to / (a.identity + ".json5")}" and [safety] command_secret_file = '
+            f'"{to / "command.key"}"; then systemctl daemon-reload',
+            file=sys.stderr,
+        )
+        return EXIT_OK
     else:
         cams = [c for c in (a.cameras or "").split(",") if c]
         written = keys.add(a.ca, a.name, a.role, cams, a.days)
@@ -60,11 +72,10 @@ def _cmd_keys(a: argparse.Namespace) -> int:
 
 def _cmd_command(a: argparse.Namespace) -> int:
     from skelfuse.command import send
-    from skelfuse.config import load_config, with_zenoh_file
+    from skelfuse.config import tool_config
 
-    cfg = load_config(a.config)
-    if a.zenoh_config is not None:
-        cfg = with_zenoh_file(cfg, a.zenoh_config)
+    ignore = ("safety.command_secret_file", "safety.reset_secret_file") if a.secret_file else ()
+    cfg = tool_config(a.config, a.zenoh_config, ignore)
     return send(cfg, a.kind, a.name, a.secret_file)
 
 
@@ -158,15 +169,10 @@ def _cmd_bench(a: argparse.Namespace) -> int:
 
 
 def _cmd_watch(a: argparse.Namespace) -> int:
-    from skelfuse.config import load_config
+    from skelfuse.config import tool_config
     from skelfuse.watch import watch
 
-    cfg = load_config(a.config)
-    if a.zenoh_config is not None:
-        from skelfuse.config import with_zenoh_file
-
-        cfg = with_zenoh_file(cfg, a.zenoh_config)
-    return watch(cfg, a.seconds)
+    return watch(tool_config(a.config, a.zenoh_config), a.seconds)
 
 
 def _cmd_plc_monitor(a: argparse.Namespace) -> int:
@@ -256,13 +262,9 @@ def _cmd_run(a: argparse.Namespace) -> int:
 
 def _cmd_camera_node(a: argparse.Namespace) -> int:
     from skelfuse.camera_node import run_camera_node
-    from skelfuse.config import load_config
+    from skelfuse.config import tool_config
 
-    cfg = load_config(a.config)
-    if a.zenoh_config is not None:
-        from skelfuse.config import with_zenoh_file
-
-        cfg = with_zenoh_file(cfg, a.zenoh_config)
+    cfg = tool_config(a.config, a.zenoh_config)
     drills = _stalls(a.sim_stall, a.sim_fault)
     return _exit_now(run_camera_node(cfg, a.speed, drills, a.exit_at_end))
 
@@ -310,7 +312,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(func=_cmd_command)
 
     k = sub.add_parser("keys", help="a cell's CA, certificates, Zenoh configs and secrets")
-    ks = k.add_subparsers(dest="keys_command", required=True, metavar="init|add")
+    ks = k.add_subparsers(dest="keys_command", required=True, metavar="init|add|install")
     ki = ks.add_parser("init", help="everything a cell needs, in a new folder")
     ki.add_argument("--cell", required=True, help="[cell] name")
     ki.add_argument("--out", type=Path, required=True, help="a new or empty folder")
@@ -327,6 +329,13 @@ def build_parser() -> argparse.ArgumentParser:
     ka.add_argument("--role", required=True, choices=["node", "operator", "robot", "viewer"])
     ka.add_argument("--cameras", help="--role node: CAM[,CAM...]")
     ka.add_argument("--days", type=int, default=3650)
+    kn = ks.add_parser("install", help="one identity's keys onto this box, with the "
+                       "unit drop-in that hands them over (make install KEYS=DIR)")  # fmt: skip
+    kn.add_argument("folder", type=Path, help="the folder of keys init")
+    kn.add_argument("--identity", default="fusion", help="whose keys (default fusion)")
+    kn.add_argument("--to", type=Path, default=Path("/etc/skelfuse/keys"),
+                    help="where they go (default /etc/skelfuse/keys)")  # fmt: skip
+    kn.add_argument("--root", type=Path, help="a scratch root to install under (DESTDIR)")
     k.set_defaults(func=_cmd_keys)
 
     r = sub.add_parser("run", help="the daemon: cameras -> fusion -> telegram, until SIGTERM")

@@ -17,9 +17,10 @@ from typing import Any, TextIO
 import zenoh
 
 from skelfuse.config import CellConfig
+from skelfuse.credentials import read_secret_file
 from skelfuse.errors import FatalError
 from skelfuse.jsonin import PayloadError, load_json
-from skelfuse.safety.commands import read_secret, signed_command
+from skelfuse.safety.commands import signed_command
 from skelfuse.wire import reset_key, session_config, status_key, zone_set_key
 
 EXIT_TAKEN, EXIT_REFUSED, EXIT_NO_ANSWER = 0, 1, 3
@@ -33,10 +34,8 @@ def send(
     path = secret_file or cfg.safety.secret_file
     if path is None:
         raise FatalError("no [safety] command_secret_file in the config and no --secret-file")
-    try:
-        secret = read_secret(path)
-    except (OSError, ValueError) as e:
-        raise FatalError(f"{path}: {e}") from None
+    key = "--secret-file" if secret_file else "safety.command_secret_file"
+    secret = read_secret_file(path, key)[0]
     payload = signed_command(secret, kind, cfg.name, name, time.time())
     key = zone_set_key(cfg.name) if kind == "zone-set" else reset_key(cfg.name)
     with zenoh.open(session_config(cfg.zenoh, listen=False)) as session:

@@ -425,11 +425,14 @@ def zenoh_file_problem(path: Path) -> str | None:
         return "an existing Zenoh JSON5 file"
     import zenoh
 
+    from skelfuse.credentials import zenoh_keys_problem
+
     try:
-        zenoh.Config.from_file(str(path))
+        conf = zenoh.Config.from_file(str(path))
     except Exception as e:  # zenoh raises its own ZError with the key and the reason
         return f"a Zenoh JSON5 file Zenoh accepts ({str(e)[:300]})"
-    return None
+    why = zenoh_keys_problem(conf, path)
+    return None if why is None else f"private keys only their owner reads ({why})"
 
 
 def with_zenoh_file(cfg: CellConfig, path: Path) -> CellConfig:
@@ -564,15 +567,32 @@ def config_digest(cfg: CellConfig) -> int:
 
 def load_config(path: Path) -> CellConfig:
     """Read and validate a cell config file."""
+    return loads_config(_read(path), str(path), path)
+
+
+def tool_config(path: Path, zenoh_file: Path | None, ignore: tuple[str, ...] = ()) -> CellConfig:
+    """The cell config as a tool that brings its own parts reads it (``camera-node``,
+    ``watch``, ``command`` on another box than the fusion box): with ``--zenoh-config`` the
+    file's ``[zenoh]`` is replaced and not checked, nor are the ``ignore`` keys (dotted,
+    e.g. ``safety.command_secret_file`` when the tool has ``--secret-file``): the files
+    they name are the fusion box's, not this box's."""
+    skip = (*ignore, "zenoh") if zenoh_file is not None else ignore
+    cfg = loads_config(_read(path), str(path), path, skip)
+    return cfg if zenoh_file is None else with_zenoh_file(cfg, zenoh_file)
+
+
+def _read(path: Path) -> str:
     try:
-        text = path.read_text()
+        return path.read_text()
     except (OSError, UnicodeDecodeError) as e:
         raise ConfigError(str(path), [f"cannot read the file: {e}"]) from None
-    return loads_config(text, str(path), path)
 
 
-def loads_config(text: str, source: str, path: Path | None = None) -> CellConfig:
-    """Validate the TOML text of a cell config; raises :class:`ConfigError`."""
+def loads_config(
+    text: str, source: str, path: Path | None = None, ignore: tuple[str, ...] = ()
+) -> CellConfig:
+    """Validate the TOML text of a cell config (less the dotted ``ignore`` keys); raises
+    :class:`ConfigError`."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
@@ -581,4 +601,11 @@ def loads_config(text: str, source: str, path: Path | None = None) -> CellConfig
         raise ConfigError(source, ["not valid TOML: nested too deeply"]) from None
     except ValueError as e:  # an integer of over 4300 digits: Python refuses to convert it
         raise ConfigError(source, [f"not valid TOML: {str(e)[:200]}"]) from None
+    for dotted in ignore:
+        *tables, key = dotted.split(".")
+        table: Any = data
+        for t in tables:
+            table = table.get(t, {}) if isinstance(table, dict) else {}
+        if isinstance(table, dict):
+            table.pop(key, None)
     return parse_config(data, source, path)

@@ -355,3 +355,67 @@ def add(folder: Path, name: str, role: str, cameras: list[str] | None = None,
     _write_config(keys, folder, "fusion")  # the ACL now knows the new identity
     _save(keys, folder)
     return [*written, folder / f"{name}.json5", folder / "fusion.json5", folder / MANIFEST]
+
+
+# --- install -----------------------------------------------------------------------------
+DROP_IN = Path("etc/systemd/system/skelfuse.service.d/keys.conf")
+"""The unit drop-in ``keys install`` writes (relative to the root)."""
+
+
+def _place(src: bytes, dest: Path, mode: int) -> None:
+    """Write ``dest`` with ``mode`` from the start (a key is never readable by others, not
+    even for an instant), owned by root when installing as root."""
+    tmp = dest.with_name(f".{dest.name}.new")
+    tmp.unlink(missing_ok=True)
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, mode)
+    with os.fdopen(fd, "wb") as f:
+        f.write(src)
+    os.chmod(tmp, mode)
+    if os.geteuid() == 0:
+        os.chown(tmp, 0, 0)
+    tmp.replace(dest)
+
+
+def install(folder: Path, name: str, to: Path, root: Path | None = None) -> list[Path]:
+    """``skelfuse keys install`` (``make install KEYS=DIR``): identity ``name``'s files from
+    the key folder into ``to`` (under ``root``, a scratch root, when given), its Zenoh
+    config rewritten for ``to``, and a unit drop-in with ``LoadCredential=`` for each
+    secret: the keys stay root's (0600), systemd hands the service its own copies.
+
+    Installed: ``ca.pem``, ``NAME.pem``, ``NAME.key``, ``NAME.json5`` and, for the fusion
+    box and operators, ``command.key``. Never ``ca.key``, nor anyone else's key.
+    """
+    keys = load(folder)
+    role = keys.identities.get(name)
+    if role is None:
+        raise FatalError(f"--identity {name!r}: not in {folder / MANIFEST} (one of "
+                         f"{', '.join(sorted(keys.identities))})")  # fmt: skip
+    if not to.is_absolute():
+        raise FatalError(f"--to {to}: expected an absolute path (the configs name it)")
+    base = root if root is not None else Path("/")
+    target = base / to.relative_to("/")
+    target.mkdir(parents=True, exist_ok=True)
+    os.chmod(target, 0o755)
+    public = ["ca.pem", f"{name}.pem"]
+    secret = [f"{name}.key"] + (["command.key"] if role in ("fusion", "operator") else [])
+    written = []
+    for file in [*public, *secret]:
+        try:
+            data = (folder / file).read_bytes()
+        except OSError as e:
+            raise FatalError(f"{folder / file}: {e.strerror or e}") from None
+        _place(data, target / file, 0o600 if file in secret else 0o644)
+        written.append(target / file)
+    header = (f"// skelfuse cell {keys.cell}: the Zenoh config of {name!r} ({role}), "
+              f"installed by skelfuse keys install\n")  # fmt: skip
+    config = header + json.dumps(zenoh_config(keys, to, name), indent=2) + "\n"
+    _place(config.encode(), target / f"{name}.json5", 0o644)
+    written.append(target / f"{name}.json5")
+    drop_in = base / DROP_IN
+    drop_in.parent.mkdir(parents=True, exist_ok=True)
+    lines = [f"LoadCredential={file}:{to / file}" for file in secret]
+    text = ("# written by skelfuse keys install: the secrets of identity "
+            f"{name!r}, handed to the service\n# by systemd (they stay root's, mode 0600).\n"
+            "[Service]\n" + "\n".join(lines) + "\n")  # fmt: skip
+    _place(text.encode(), drop_in, 0o644)
+    return [*written, drop_in]

@@ -91,7 +91,9 @@ def session_config(z: ZenohConfig, listen: bool = True) -> zenoh.Config:
     listening on them.
     """
     if z.config is not None:
-        return zenoh.Config.from_file(str(z.config))
+        from skelfuse.credentials import load_zenoh_config
+
+        return load_zenoh_config(z.config)
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(z.mode))
     conf.insert_json5("scouting/multicast/enabled", "false")

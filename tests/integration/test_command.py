@@ -93,4 +93,4 @@ def test_no_daemon_is_exit_3_and_a_readable_secret_is_refused_at_start(tmp_path:
     run = subprocess.run([sys.executable, "-m", "skelfuse", "run", "--config", str(cfg)],
                          capture_output=True, text=True, timeout=30)  # fmt: skip
     assert run.returncode == 2
-    assert "readable by others (mode 644)" in run.stderr
+    assert "readable by others (mode 0644)" in run.stderr

@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import shutil
+import stat
 import subprocess
 from pathlib import Path
 
 import pytest
+
+from skelfuse import keys
 
 ROOT = Path(__file__).resolve().parents[2]
 UNIT = ROOT / "deploy" / "skelfuse.service"
@@ -42,12 +45,42 @@ def test_unit_verifies_and_is_hardened(tmp_path: Path):
     assert "DeviceAllow=char-usb_device rw" in text
 
 
+def test_the_keys_drop_in_verifies_and_keeps_the_unit_hardened(tmp_path: Path):
+    """``keys install`` (what ``make install KEYS=DIR`` runs): the unit with its drop-in
+    still verifies and scores <= 2.0; the unit without it still starts without keys."""
+    folder = tmp_path / "keys"
+    keys.init("sim", folder, nodes={"box1": ["left"]})
+    root = tmp_path / "root"
+    keys.install(folder, "fusion", Path("/etc/skelfuse/keys"), root)
+    drop_in = (root / keys.DROP_IN).read_text()
+    assert drop_in.count("LoadCredential=") == 2
+    unit = unit_with_existing_binary(tmp_path)
+    merged = tmp_path / "merged" / "skelfuse.service"  # a drop-in is more lines of the unit
+    merged.parent.mkdir()
+    merged.write_text(unit.read_text() + "\n" + drop_in)
+    r = analyze("verify", str(merged))
+    assert r.returncode == 0, r.stderr
+    assert "skelfuse.service" not in r.stderr
+    r = analyze("security", "--offline=true", "--threshold=20", str(merged))
+    level = float(r.stdout.split("Overall exposure level for skelfuse.service:")[1].split()[0])
+    assert level <= 2.0
+    assert "LoadCredential" not in UNIT.read_text()  # the shipped unit needs no keys
+
+
 @pytest.mark.slow
 def test_install_and_uninstall_into_a_scratch_root(tmp_path: Path):
     root = tmp_path / "root"
-    r = subprocess.run(["make", "-s", "install", f"DESTDIR={root}"], cwd=ROOT,
+    folder = tmp_path / "keys"
+    keys.init("sim", folder)
+    r = subprocess.run(["make", "-s", "install", f"DESTDIR={root}", f"KEYS={folder}"], cwd=ROOT,
                        capture_output=True, text=True, timeout=600)  # fmt: skip
     assert r.returncode == 0, r.stdout + r.stderr
+    installed = root / "etc/skelfuse/keys"
+    assert sorted(p.name for p in installed.iterdir()) == [
+        "ca.pem", "command.key", "fusion.json5", "fusion.key", "fusion.pem"]  # fmt: skip
+    assert stat.S_IMODE((installed / "fusion.key").stat().st_mode) == 0o600
+    assert (installed / "fusion.key").stat().st_uid == 0
+    assert (root / keys.DROP_IN).is_file()
     assert "[install] 5/5" not in r.stdout or "skipped" in r.stdout
     exe = root / "opt/skelfuse/bin/skelfuse"
     assert exe.exists()
@@ -81,4 +114,6 @@ def test_install_and_uninstall_into_a_scratch_root(tmp_path: Path):
     assert r.returncode == 0, r.stderr
     assert not exe.exists()
     assert not (root / "etc/systemd/system/skelfuse.service").exists()
+    assert not (root / keys.DROP_IN).exists()
+    assert (installed / "fusion.key").exists()  # the keys stay, as the config does
     assert cfg.exists()  # the integrator's config stays

@@ -4,6 +4,7 @@ The fusion box is the router, every other identity a client through it."""
 from __future__ import annotations
 
 import json
+import os
 import stat
 import subprocess
 import sys
@@ -12,6 +13,8 @@ from pathlib import Path
 import zenoh
 from cryptography import x509
 from daemon_process import CONFIG, Daemon
+from test_command import _command
+from test_daemon_ops import ZONES
 
 from skelfuse import keys
 from skelfuse.bench.latency import free_port
@@ -113,3 +116,67 @@ def test_a_tls_cell_routes_through_the_fusion_box_and_its_acl_decides(tmp_path: 
     assert got["bare"] == []
     assert "switch to 'from-the-operator'" in d.stderr
     assert "from-the-viewer" not in d.stderr
+
+
+def test_a_tls_cell_from_keys_init_to_an_operator_command_under_systemd_credentials(
+    tmp_path: Path,
+):
+    """docs/security.md's walk-through: keys init, keys install (secrets then handed over
+    as systemd does: only in $CREDENTIALS_DIRECTORY), the daemon, a camera node, a signed
+    zone-set switch by the operator; then a private key left readable is refused at start."""
+    port = free_port()
+    folder = tmp_path / "keys"
+    r = _skelfuse("keys", "init", "--cell", "sim", "--out", str(folder), "--listen",
+                  f"tls/127.0.0.1:{port}", "--node", "box1=left,right")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    root = tmp_path / "root"  # a scratch root: the configs name /etc/skelfuse/keys
+    r = _skelfuse("keys", "install", str(folder), "--root", str(root))
+    assert r.returncode == 0, r.stderr
+    etc = root / "etc/skelfuse/keys"
+    assert stat.S_IMODE((etc / "fusion.key").stat().st_mode) == 0o600
+    assert stat.S_IMODE((etc / "fusion.pem").stat().st_mode) == 0o644
+    assert not (etc / "ca.key").exists()
+    assert not (etc / "operator.key").exists()
+    drop_in = (root / keys.DROP_IN).read_text()
+    assert "LoadCredential=fusion.key:/etc/skelfuse/keys/fusion.key" in drop_in
+    assert "LoadCredential=command.key:/etc/skelfuse/keys/command.key" in drop_in
+    assert '"/etc/skelfuse/keys/fusion.key"' in (etc / "fusion.json5").read_text()
+    creds = tmp_path / "credentials"  # what systemd makes of the drop-in (and more: the
+    creds.mkdir()  # scratch root's files are not where the configs say)
+    for name in ("fusion.key", "command.key", "fusion.pem", "ca.pem"):
+        (etc / name).rename(creds / name)
+        os.chmod(creds / name, 0o400)
+    zones = ZONES.replace('reset_secret_file = "reset.key"',
+                          'command_secret_file = "/etc/skelfuse/keys/command.key"')  # fmt: skip
+    zones = zones.replace("restart_interlock = true", "")
+    fusion_cfg = tmp_path / "fusion.toml"
+    fusion_cfg.write_text(CONFIG.read_text().replace('source = "sim"', 'source = "zenoh"\n'
+                          'node = "box1"') + zones
+                          + f'\n[zenoh]\nconfig = "{etc / "fusion.json5"}"\n')  # fmt: skip
+    node_cfg = tmp_path / "node.toml"
+    node_cfg.write_text(CONFIG.read_text() + '\n[daemon]\nnode = "box1"\n')
+    env = dict(os.environ, CREDENTIALS_DIRECTORY=str(creds))
+    d = Daemon(tmp_path, config=fusion_cfg, env=env)
+    node = subprocess.Popen([sys.executable, "-m", "skelfuse", "camera-node", "--config",
+                             str(node_cfg), "--zenoh-config", str(folder / "box1.json5")],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            text=True)  # fmt: skip
+    try:
+        assert d.pump_until(lambda: any(t.cameras_ok == 2 for t in d.telegrams), 30)
+        ok = _command(fusion_cfg, "zone-set", "idle", "--zenoh-config",
+                      str(folder / "operator.json5"), "--secret-file",
+                      str(folder / "command.key"), d=d)  # fmt: skip
+        d.pump(1.0)
+    finally:
+        node.terminate()
+        node.communicate(timeout=10)
+        code, _ = d.stop()
+    assert code == 0
+    assert ok.returncode == 0, ok.stdout + ok.stderr
+    assert d.telegrams[-5].zone_set == 1
+    # a private key its group or others may read: refused at start, exit 2, file and mode
+    os.chmod(creds / "fusion.key", 0o644)
+    run = subprocess.run([sys.executable, "-m", "skelfuse", "run", "--config", str(fusion_cfg)],
+                         capture_output=True, text=True, timeout=30, env=env)  # fmt: skip
+    assert run.returncode == 2
+    assert f"{creds / 'fusion.key'} is readable by others (mode 0644)" in run.stderr

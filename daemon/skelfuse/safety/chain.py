@@ -29,14 +29,14 @@ from typing import Any
 import numpy as np
 
 from skelfuse.config import CellConfig
-from skelfuse.errors import FatalError
+from skelfuse.credentials import read_secret_file
 from skelfuse.fusion.fuser import Fuser
 from skelfuse.jsonin import PayloadError, quote
 from skelfuse.logs import fields, worth_logging
 from skelfuse.monitoring import CameraMonitor
 from skelfuse.observation import FusedFrame, Observation
 from skelfuse.safety.assessment import Assessment
-from skelfuse.safety.commands import CommandVerifier, read_secret
+from skelfuse.safety.commands import CommandVerifier
 from skelfuse.safety.judge import SafetyJudge, SafetyReport, fastest_joint_speed, gather_facts
 from skelfuse.safety.robot import RobotState, parse_robot_state, static_robot
 from skelfuse.skeleton import N_JOINTS, Joint
@@ -83,20 +83,11 @@ def reset_verifier(cfg: CellConfig) -> CommandVerifier:
         return CommandVerifier(None, cfg.name)
     legacy = cfg.safety.command_secret_file is None
     key = "reset_secret_file" if legacy else "command_secret_file"
-    try:
-        mode = path.stat().st_mode & 0o077
-        secret = read_secret(path)
-    except (OSError, ValueError) as e:
-        raise FatalError(f"safety.{key}: {e}") from e
-    if mode and not legacy:
-        raise FatalError(
-            f"safety.{key}: {path} is readable by others (mode "
-            f"{path.stat().st_mode & 0o777:o}); expected 0600 (chmod 600)"
-        )
+    secret, readable = read_secret_file(path, f"safety.{key}", strict=not legacy)
     if legacy:
         log.warning("safety.reset_secret_file is deprecated: name it command_secret_file "
                     "(it signs zone-set switches too)%s",
-                    f"; {path} is readable by others" if mode else "")  # fmt: skip
+                    f"; {readable}" if readable else "")  # fmt: skip
     return CommandVerifier(secret, cfg.name)
 
 
@@ -106,15 +97,7 @@ def robot_secret(cfg: CellConfig) -> tuple[bytes, str] | None:
     path = cfg.safety.robot.secret_file
     if path is None:
         return None
-    try:
-        mode = path.stat().st_mode & 0o777
-        secret = read_secret(path)
-    except (OSError, ValueError) as e:
-        raise FatalError(f"robot.secret_file: {e}") from e
-    if mode & 0o077:
-        raise FatalError(f"robot.secret_file: {path} is readable by others (mode {mode:o}); "
-                         "expected 0600 (chmod 600)")  # fmt: skip
-    return secret, cfg.name
+    return read_secret_file(path, "robot.secret_file")[0], cfg.name
 
 
 def _reason(why: str) -> str:

@@ -18,7 +18,6 @@ import hashlib
 import hmac
 from collections import deque
 from dataclasses import dataclass
-from pathlib import Path
 
 from skelfuse.configcheck import is_number
 from skelfuse.jsonin import CONTROL_LIMIT, PayloadError, load_json, quote
@@ -46,13 +45,6 @@ def signed_command(secret: bytes, kind: str, cell: str, name: str, t: float) -> 
 
 def _old_reset_mac(secret: bytes, zone: str, t: float) -> str:
     return hmac.new(secret, f"{zone}\n{t:.3f}".encode(), hashlib.sha256).hexdigest()
-
-
-def read_secret(path: Path) -> bytes:
-    secret = path.read_bytes().strip()
-    if len(secret) < 16:
-        raise ValueError(f"{path}: the command secret must be at least 16 bytes, got {len(secret)}")
-    return secret
 
 
 @dataclass(frozen=True, slots=True)

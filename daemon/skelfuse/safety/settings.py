@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from skelfuse.configcheck import Problems, is_number, resolve
+from skelfuse.credentials import located
 from skelfuse.safety.body import BodyModel
 from skelfuse.safety.zones import LEVELS, Box, Cylinder, Prism, Shape, polygon_problem
 
@@ -266,7 +267,7 @@ def _robot(p: Problems, raw: Any, base: Path | None) -> RobotConfig:
                   raw_secret)  # fmt: skip
         else:
             secret = resolve(raw_secret, base)
-            if not secret.is_file():
+            if not located(secret).is_file():
                 p.add("robot.secret_file", "an existing file", str(secret))
     return RobotConfig(str(source), points, radii, **vals, secret_file=secret)
 
@@ -301,7 +302,7 @@ def parse_safety(data: dict[str, Any], p: Problems, base: Path | None) -> Safety
             p.add(f"safety.{key}", "the path of a file holding the command secret", raw)
         else:
             files[key] = resolve(raw, base)
-            if not files[key].is_file():  # type: ignore[union-attr]
+            if not located(files[key]).is_file():  # type: ignore[arg-type]
                 p.add(f"safety.{key}", "an existing file", str(files[key]))
     switch = t.get("zone_set_switch", "signed")
     if switch not in ("signed", "unsigned", "off"):
