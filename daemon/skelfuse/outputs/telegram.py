@@ -13,6 +13,11 @@ from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum, IntFlag
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # the safety chain imports this module: types only
+    from skelfuse.safety.assessment import Assessment
+    from skelfuse.safety.judge import SafetyReport
 
 MAGIC = b"SF"
 VERSION = 1
@@ -152,6 +157,38 @@ def pack_zone_states(states: Sequence[SafetyState]) -> int:
         s = states[slot] if slot < len(states) else SafetyState.UNKNOWN
         value |= int(s) << (2 * slot)
     return value
+
+
+def telegram_of(
+    assessment: Assessment, report: SafetyReport, connection_id: int, now_s: float,
+    digest: int, state: SafetyState | None = None,
+) -> Telegram:  # fmt: skip
+    """The telegram of one verdict at monotonic ``now_s`` (the serial link stamps its
+    sequence number); ``state`` overrides the judged state (UNKNOWN on the way out)."""
+    status = assessment.status
+    if report.latched:
+        status |= StatusBit.LATCHED
+    if report.fail_safe:
+        status |= StatusBit.FAIL_SAFE
+
+    def mm(m: float | None) -> int:
+        return NO_VALUE_U16 if m is None else min(int(m * 1000.0), NO_VALUE_U16 - 1)
+
+    return Telegram(
+        connection_id=connection_id,
+        sequence=0,
+        timestamp_ms=int(now_s * 1000.0) & 0xFFFFFFFF,
+        data_age_ms=assessment.data_age_ms,
+        state=report.state if state is None else state,
+        status=status,
+        zone_states=pack_zone_states([s for _, s, _ in report.zones]),
+        min_separation_mm=mm(report.separation_m),
+        required_separation_mm=mm(report.required_m),
+        cameras_ok=assessment.cameras_ok,
+        cameras_configured=assessment.cameras_configured,
+        zone_set=report.zone_set_index,
+        config_digest=digest,
+    )
 
 
 @dataclass(slots=True)

@@ -13,10 +13,7 @@ import time
 from collections import deque
 from typing import Any, Protocol
 
-import numpy as np
-from numpy.typing import NDArray
-
-from skelfuse.observation import Observation
+from skelfuse.observation import FusedFrame, Observation
 
 
 class FrameQueue:
@@ -64,8 +61,8 @@ class SourceDefaults:
     """What a source says when it has nothing to say: no ground truth, no camera state
     of its own (cameras judged by their frames' age), no status details."""
 
-    def truth_near(self, t: float) -> NDArray[np.float64] | None:
-        return None
+    def note(self, frame: FusedFrame | None) -> str:
+        return ""
 
     def link_states(self) -> dict[str, str]:
         return {}
@@ -116,8 +113,9 @@ class CameraSource(Protocol):
 
     def start(self) -> None: ...
     def stop(self) -> None: ...
-    def truth_near(self, t: float) -> NDArray[np.float64] | None:
-        """Ground truth near ``t`` where the source knows it (the simulator), else None."""
+    def note(self, frame: FusedFrame | None) -> str:
+        """What the status line should add about the source for the newest fused frame
+        (the simulator: its wrist error against ground truth); empty if nothing."""
         ...
 
     def link_states(self) -> dict[str, str]:

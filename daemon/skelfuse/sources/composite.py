@@ -9,10 +9,8 @@ from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
 
-import numpy as np
-from numpy.typing import NDArray
-
 from skelfuse.config import CellConfig
+from skelfuse.observation import FusedFrame
 from skelfuse.sources import CameraSource, FrameQueue
 
 
@@ -51,8 +49,8 @@ class CompositeSource:
         if self._watch.is_alive():
             self._watch.join(1.0)
 
-    def truth_near(self, t: float) -> NDArray[np.float64] | None:
-        return next((x for p in self.parts.values() if (x := p.truth_near(t)) is not None), None)
+    def note(self, frame: FusedFrame | None) -> str:
+        return "  ".join(n for p in self.parts.values() if (n := p.note(frame)))
 
     def link_states(self) -> dict[str, str]:
         out: dict[str, str] = {}

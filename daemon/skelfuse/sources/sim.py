@@ -3,7 +3,7 @@
 A driver thread simulates the dynamic task a few seconds ahead, chunk by chunk, and hands
 each observation to its camera's queue at its arrival time (capture time + the tracker's
 latency), with capture times on the wall clock (Unix seconds), as a real camera would.
-Ground truth stays available for the status line (``truth_near``).
+Ground truth stays available for the status line (``note``: the wrist error).
 """
 
 from __future__ import annotations
@@ -19,8 +19,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from skelfuse.config import CellConfig
+from skelfuse.observation import FusedFrame
 from skelfuse.sim.cell import SimCamera, SimCell, SimRun, simulate
 from skelfuse.sim.tasks import RATE_HZ, dynamic_task
+from skelfuse.skeleton import Joint
 from skelfuse.sources import FrameQueue, SourceDefaults
 
 CHUNK_S = 4.0
@@ -72,6 +74,15 @@ class SimSource(SourceDefaults):
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(2.0)
+
+    def note(self, frame: FusedFrame | None) -> str:
+        """The fused wrists' error against the truth nearest the frame (cm)."""
+        truth = None if frame is None or not frame.valid else self.truth_near(frame.t)
+        if frame is None or truth is None:
+            return ""
+        w = [Joint.LEFT_WRIST, Joint.RIGHT_WRIST]
+        e = np.linalg.norm(frame.joints[w] - truth[w], axis=1) * 100
+        return f"wrist err (sim) L {e[0]:.1f} R {e[1]:.1f} cm"
 
     def truth_near(self, t: float) -> NDArray[np.float64] | None:
         """The true joints of the frame captured nearest ``t`` (None before any)."""

@@ -1,0 +1,16 @@
+"""The daemon (``skelfuse run``) in parts, one file each:
+
+- ``daemon.py``: the loop and what it owns (sources, chain, line, network), start to stop;
+- ``control.py``: control messages handed over from Zenoh's threads to the loop;
+- ``network.py``: the Zenoh session, its publishers and subscribers, reopened with back-off;
+- ``reload.py``: what a SIGHUP rebuilds (a pure plan);
+- ``status.py``: the status line and message;
+- ``clocks.py``: the steady wall clock, back-off and the loop's timers;
+- ``systemd.py``: sd_notify (shared with ``skelfuse camera-node``).
+"""
+
+from skelfuse.service.clocks import Backoff, Every, SteadyWall
+from skelfuse.service.daemon import Daemon, run_daemon
+from skelfuse.service.systemd import Notifier
+
+__all__ = ["Backoff", "Daemon", "Every", "Notifier", "SteadyWall", "run_daemon"]

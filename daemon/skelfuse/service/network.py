@@ -1,0 +1,82 @@
+"""The daemon's Zenoh session: its publishers, the control subscribers, and reopening it
+with back-off when it cannot open or is lost (fusion and the PLC line never wait on it)."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from typing import Any
+
+from skelfuse.config import CellConfig
+from skelfuse.jsonin import quote
+from skelfuse.outputs.zenoh_publisher import ZenohPublisher
+from skelfuse.service.clocks import Backoff
+from skelfuse.service.control import ControlInbox, control_keys
+from skelfuse.wire import open_session
+
+log = logging.getLogger("skelfuse")
+
+
+class Network:
+    """One Zenoh session at a time; ``state`` is ``open``, ``retrying (why)`` or ``closed``."""
+
+    def __init__(self, inbox: ControlInbox, clock: Callable[[], float]) -> None:
+        self._inbox = inbox
+        self._clock = clock
+        self.session: Any = None
+        self.publisher: ZenohPublisher | None = None
+        self.state = "closed"
+        self._retry = Backoff()
+        self._subscribers: list[Any] = []
+        self._frame_counts: dict[str, int] = {}
+        """``seq`` per local camera published (kept across a reopened session)."""
+
+    def open(self, cfg: CellConfig) -> bool:
+        """Open the session, publishers and control subscribers; False (logged once, retried
+        by :meth:`due`) when it cannot."""
+        try:
+            self.session = open_session(cfg.zenoh)
+            self.publisher = ZenohPublisher(cfg.name, self.session,
+                                            frame_counts=self._frame_counts)  # fmt: skip
+            self._subscribers = [self.session.declare_subscriber(key, self._inbox.receiver(kind))
+                                 for kind, key in control_keys(cfg.name)]  # fmt: skip
+        except Exception as e:
+            why = quote(str(e))
+            if not self.state.startswith("retrying"):
+                log.error("zenoh session could not be opened (%s): no network output; "
+                          "retrying with back-off", why)  # fmt: skip
+            self.close()
+            self.state = f"retrying ({why[:120]})"
+            self._retry.failed(self._clock())
+            return False
+        if self.state.startswith("retrying"):
+            log.warning("zenoh session open")
+        self.state = "open"
+        self._retry.succeeded()
+        return True
+
+    def due(self) -> bool:
+        """The loop's Zenoh timer: True when a session should be opened now (none is open,
+        or the open one was lost: then it is closed first, logged)."""
+        if self.session is not None and self.session.is_closed():
+            log.error("zenoh session lost; reopening")
+            self.close()
+            self.state = "retrying (session closed)"
+        return self.session is None and self._retry.due(self._clock())
+
+    def close(self) -> None:
+        for sub in self._subscribers:
+            try:
+                sub.undeclare()
+            except Exception as e:
+                log.debug("zenoh undeclare: %s", e)
+        self._subscribers = []
+        if self.publisher is not None:
+            self.publisher.close()
+        if self.session is not None:
+            try:
+                self.session.close()
+            except Exception as e:
+                log.debug("zenoh close: %s", e)
+        self.session, self.publisher = None, None
+        self.state = "closed"

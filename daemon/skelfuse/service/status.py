@@ -1,0 +1,75 @@
+"""The daemon's status: the one-line summary (stdout, systemd's STATUS=) and the
+``skelfuse.status/1`` message (``docs/schemas/status.json``), built from numbers the loop
+hands over; the fusion rate is measured over the real interval between two statuses."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from skelfuse import __version__
+from skelfuse.fusion.fuser import EXTRAPOLATED
+from skelfuse.observation import FusedFrame
+from skelfuse.safety.chain import Verdict
+
+
+@dataclass
+class RateMeter:
+    """Events per second between two readings, over the real interval between them."""
+
+    count: int = 0
+    _at_count: int = 0
+    _at: float | None = None
+
+    def rate(self, now: float) -> float:
+        if self._at is None:
+            self._at, self._at_count = now, self.count
+            return 0.0
+        n, span = self.count - self._at_count, now - self._at
+        self._at, self._at_count = now, self.count
+        return n / span if span > 1e-3 else 0.0
+
+
+def link_letters(frame: FusedFrame | None) -> str:
+    """One letter per link (Link order): its camera's first letter, x = extrapolated."""
+    if frame is None or not frame.valid:
+        return ""
+    return "".join("x" if s == EXTRAPOLATED else s[:1] for s in frame.sources)
+
+
+def status_line(
+    uptime: float, rate: float, verdict: Verdict, states: dict[str, str], serial: str,
+    sent: int, refused: int, frame: FusedFrame | None, note: str = "",
+) -> str:  # fmt: skip
+    """The one-line summary; ``note``: what the source adds (the simulator's error)."""
+    report = verdict.report
+    cams = " ".join(f"{n}:{s if s != 'streaming' else 'ok'}" for n, s in states.items())
+    links = link_letters(frame)
+    return (f"up {uptime:6.1f} s  {rate:5.1f} fused/s  state {report.state.name}  "
+            f"{report.reason}  cameras {cams}  serial {serial}  telegrams {sent}"
+            f"{f'  refused {refused}' if refused else ''}{f'  links {links}' if links else ''}"
+            f"{f'  {note}' if note else ''}")  # fmt: skip
+
+
+def camera_entries(
+    states: dict[str, str], summary: dict[str, dict[str, object]], dropped: dict[str, int],
+    doubts: dict[str, str],
+) -> dict[str, Any]:  # fmt: skip
+    """The status's ``cameras``: state, drops, rates and latency, and any doubt."""
+    out: dict[str, Any] = {}
+    for n, d in dropped.items():
+        out[n] = {"state": states.get(n, "stale"), "dropped": d, **summary[n]}
+        if n in doubts:
+            out[n]["doubt"] = doubts[n]
+    return out
+
+
+def status_message(t: float, uptime: float, digest: int, verdict: Verdict,
+                   **parts: Any) -> dict[str, Any]:  # fmt: skip
+    """The ``skelfuse.status/1`` payload; ``parts`` are its other fields as they are."""
+    report = verdict.report
+    return {
+        "t": round(t, 6), "uptime_s": round(uptime, 3), "version": __version__,
+        "config_digest": digest, "state": report.state.name.lower(), "reason": report.reason,
+        "zone_set": report.zone_set, "latched": list(report.latched), **parts,
+    }  # fmt: skip

@@ -1,0 +1,204 @@
+"""The daemon's loop in-process, on injected monotonic and wall clocks: heartbeat, status,
+watchdog, readiness, a frame's telegram, shutdown; the reload plan. No wall-clock sleeps:
+the test steps the clock and the loop. Real parts where they run here: a real
+``NOTIFY_SOCKET`` listener, the real pty line, a real Zenoh session on loopback."""
+
+from __future__ import annotations
+
+import io
+import socket
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from skelfuse.bench import safety as bench
+from skelfuse.bench.latency import free_port
+from skelfuse.config import ZenohConfig, loads_config
+from skelfuse.observation import Observation
+from skelfuse.outputs.telegram import SafetyState, Telegram
+from skelfuse.service import Daemon, Every, Notifier
+from skelfuse.service.control import ControlInbox
+from skelfuse.service.reload import plan
+from skelfuse.skeleton import N_JOINTS
+
+
+class Clock:
+    """Seconds set by the test."""
+
+    def __init__(self, t: float = 0.0) -> None:
+        self.t = t
+
+    def __call__(self) -> float:
+        return self.t
+
+
+class Loop:
+    """A daemon with injected clocks, its telegrams recorded as offered to the line, its
+    notify socket read as systemd would."""
+
+    def __init__(self, tmp_path: Path, heartbeat_ms: int = 50) -> None:
+        self.mono, self.wall = Clock(100.0), Clock(1_800_000_000.0)
+        cfg = bench._cell_config(separation=False)
+        cfg = replace(cfg, zenoh=ZenohConfig(listen=(f"tcp/127.0.0.1:{free_port()}",)),
+                      daemon=replace(cfg.daemon, heartbeat_ms=heartbeat_ms))  # fmt: skip
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.sock.bind(str(tmp_path / "notify.sock"))
+        self.sock.setblocking(False)
+        env = {"NOTIFY_SOCKET": str(tmp_path / "notify.sock"), "WATCHDOG_USEC": "400000"}
+        self.out = io.StringIO()
+        self.d = Daemon(cfg, status_out=self.out, clock=self.mono, wall=self.wall,
+                        notifier=Notifier(env))  # fmt: skip
+        self.telegrams: list[Telegram] = []
+        offer = self.d.serial.offer
+
+        def record(t: Telegram, tag: float | None = None) -> None:
+            self.telegrams.append(t)
+            offer(t, tag=tag)
+
+        self.d.serial.offer = record  # type: ignore[method-assign]
+        self.d.start(sources=False)
+        self.messages: list[str] = []
+
+    def at(self, dt: float) -> None:
+        """Advance both clocks by ``dt`` and run one turn of the loop."""
+        self.mono.t += dt
+        self.wall.t += dt
+        assert self.d.step()
+        self.read()
+
+    def read(self) -> None:
+        while True:
+            try:
+                self.messages.append(self.sock.recv(4096).decode())
+            except BlockingIOError:
+                return
+
+    def close(self) -> None:
+        self.d._shutdown()
+        self.read()
+        self.sock.close()
+
+
+@pytest.fixture
+def loop(tmp_path: Path):
+    lp = Loop(tmp_path)
+    yield lp
+    if lp.sock.fileno() != -1:
+        lp.close()
+
+
+def test_heartbeat_status_and_watchdog_follow_the_injected_clock(loop: Loop):
+    loop.at(0.0)
+    assert len(loop.telegrams) == 1  # a heartbeat at once
+    assert loop.out.getvalue().count("\n") == 2  # the pty line, then the first status
+    for _ in range(4):
+        loop.at(0.01)  # 40 ms: under the 50 ms heartbeat
+    assert len(loop.telegrams) == 1
+    loop.at(0.01)
+    assert len(loop.telegrams) == 2  # 50 ms after the first
+    for _ in range(95):  # to 1.0 s after the start, in 10 ms turns
+        loop.at(0.01)
+    assert 20 <= len(loop.telegrams) <= 21  # every 50 ms, however the turns fall
+    assert loop.out.getvalue().count("\n") == 3  # the status once a second
+    watchdogs = [m for m in loop.messages if m == "WATCHDOG=1"]
+    assert len(watchdogs) == 6  # every 0.2 s (half of WATCHDOG_USEC): 0, 0.2, ... 1.0
+    assert all(t.state is SafetyState.UNKNOWN for t in loop.telegrams)  # nothing seen yet
+
+
+def test_readiness_waits_for_the_cameras_then_the_start_timeout(loop: Loop):
+    loop.at(0.0)
+    loop.at(5.0)
+    assert not any(m.startswith("READY=1") for m in loop.messages)
+    loop.at(5.1)  # past start_timeout_s (10 s): ready, degraded, and says why
+    ready = [m for m in loop.messages if m.startswith("READY=1")]
+    assert len(ready) == 1
+    assert "degraded: not streaming: left, right" in ready[0]
+    loop.close()
+    assert loop.messages[-1] == "STOPPING=1"
+
+
+def test_a_frame_gets_its_telegram_and_defers_the_heartbeat(loop: Loop):
+    loop.at(0.0)
+    joints = np.full((N_JOINTS, 3), np.nan)
+    joints[0] = [0.0, 0.0, 2.0]
+    loop.mono.t += 0.03
+    loop.wall.t += 0.03
+    assert loop.d.handle_arrivals([(loop.mono.t, Observation(loop.wall.t, "left", joints))])
+    assert len(loop.telegrams) == 2  # the frame's own
+    assert loop.d.fuser_frames == 1
+    loop.d._heartbeat.last = loop.mono.t  # as step() does after a fused frame
+    loop.at(0.04)  # 40 ms after the frame: no heartbeat yet
+    assert len(loop.telegrams) == 2
+    loop.at(0.01)
+    assert len(loop.telegrams) == 3
+
+
+def test_shutdown_sends_a_last_unknown_telegram(loop: Loop):
+    loop.at(0.0)
+    loop.close()
+    assert loop.d.serial.state == "closed"
+    assert loop.telegrams[-1].state is SafetyState.UNKNOWN
+
+
+def test_every_is_due_once_per_period_and_reset_makes_it_due_now():
+    e = Every(0.05)
+    assert e.due(10.0)
+    assert not e.due(10.049)
+    assert e.left(10.049) == pytest.approx(0.001)
+    assert e.due(10.05)
+    e.reset()
+    assert e.due(10.06)
+
+
+def test_the_control_inbox_refuses_a_flood_of_one_kind_only():
+    import threading
+
+    inbox = ControlInbox(threading.Event(), limit=3)
+    for k in range(10):
+        inbox.put("zone-set", f"set{k}".encode())
+    inbox.put("robot", b"{}")
+    items, flooded = inbox.take()
+    assert [k for k, _ in items] == ["zone-set"] * 3 + ["robot"]
+    assert flooded == {"zone-set": 7}
+    assert inbox.take() == ([], {})
+    inbox.put("reset", b"x" * 100_000)
+    ((_, payload),) = inbox.take()[0]
+    assert 65536 < len(payload) < 100_000  # cut, one byte over the limit: still "too long"
+
+
+CELL = """
+[cell]
+name = "c"
+[[cameras]]
+name = "a"
+source = "sim"
+to_world = [[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]
+"""
+
+
+def test_the_reload_plan_rebuilds_only_what_changed():
+    base = loads_config(CELL, "base")
+    same = plan(base, loads_config(CELL, "same"), b"", b"")
+    assert same.nothing
+    zones = (
+        CELL + '[[zones]]\nname = "z"\nlevel = "warning"\nshape = "box"\n'
+        "min = [0, 0, 0]\nmax = [1, 1, 1]\n"
+    )
+    p = plan(base, loads_config(zones, "zones"), b"", b"")
+    assert p.changed == ("zones",)
+    assert not (p.sources)
+    assert not (p.zenoh)
+    assert not (p.serial)
+    p = plan(base, loads_config(CELL + '[serial]\nport = "/dev/ttyUSB0"\n', "serial"), b"", b"")
+    assert (p.serial, p.sources, p.zenoh) == (True, False, False)
+    p = plan(base, loads_config(CELL.replace('"c"', '"d"'), "cell"), b"", b"")
+    assert p.zenoh
+    assert p.sources
+    p = plan(base, base, b"{a: 1}", b"{a: 2}")
+    assert p.changed == ("zenoh (the JSON5 file)",)
+    assert p.zenoh
+    assert p.sources
+    p = plan(base, loads_config(CELL + '[fusion]\nmode = "paper"\n', "fusion"), b"", b"")
+    assert (p.sources, p.zenoh) == (True, False)
