@@ -119,6 +119,9 @@ def calibrate_recording(
         for row in T:
             arr.append([round(float(x), 9) for x in row])
         table["to_world"] = arr
+        fitted = results.get(str(table["name"]))
+        if fitted is not None:  # the record the daemon's CALIBRATED bit is judged by
+            table["calibration_residual_m"] = round(float(fitted.residual_rms_m), 4)
     out.write_text(tomlkit.dumps(doc))
     print(f"wrote {out}", file=sys.stderr)
     return results

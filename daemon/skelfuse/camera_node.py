@@ -80,8 +80,9 @@ class CameraNode:
         doubling to 10 s) by the loop while it fails (a port taken, no interface yet)."""
         try:
             self.session = open_session(self.cfg.zenoh)
-            self.publisher = ZenohPublisher(self.cfg.name, self.session, node=self.name,
-                                            frame_counts=self._frame_counts)  # fmt: skip
+            self.publisher = ZenohPublisher(
+                self.cfg.name, self.session, node=self.name, frame_counts=self._frame_counts
+            )
             self._clock_q = self.session.declare_queryable(
                 clock_key(self.cfg.name, self.name), self._on_clock
             )
@@ -111,8 +112,11 @@ class CameraNode:
 
     def _on_clock(self, query: Any) -> None:
         """Reply with this node's clock (the fusion box times the round trip)."""
-        query.reply(clock_key(self.cfg.name, self.name), json.dumps({"t": self._wall()}),
-                    encoding=json_encoding(CLOCK_SCHEMA))  # fmt: skip
+        query.reply(
+            clock_key(self.cfg.name, self.name),
+            json.dumps({"t": self._wall()}),
+            encoding=json_encoding(CLOCK_SCHEMA),
+        )
 
     def request_stop(self, *_: Any) -> None:
         self._stop.set()
@@ -161,17 +165,25 @@ class CameraNode:
         states = self.monitor.states(self._wall(), self.source.link_states())
         summary = self.monitor.summary(self._wall())
         cams = " ".join(f"{n}:{s}" for n, s in states.items())
-        line = (f"node {self.name} up {uptime:6.1f} s  published {self.published}  "
-                f"zenoh {self.zenoh_state}  cameras {cams}")  # fmt: skip
+        line = (
+            f"node {self.name} up {uptime:6.1f} s  published {self.published}  "
+            f"zenoh {self.zenoh_state}  cameras {cams}"
+        )
         self.notifier.notify(f"STATUS={line}")
         if self.publisher is not None:
-            self.publisher.publish_status({
-                "t": round(self._wall(), 6), "node": self.name, "uptime_s": round(uptime, 3),
-                "version": __version__, "published": self.published,
-                "unpublished": self.unpublished, "zenoh": self.zenoh_state,
-                "cameras": {n: {"state": states[n], **summary[n]} for n in states},
-                "source": self.source.describe(),
-            })  # fmt: skip
+            self.publisher.publish_status(
+                {
+                    "t": round(self._wall(), 6),
+                    "node": self.name,
+                    "uptime_s": round(uptime, 3),
+                    "version": __version__,
+                    "published": self.published,
+                    "unpublished": self.unpublished,
+                    "zenoh": self.zenoh_state,
+                    "cameras": {n: {"state": states[n], **summary[n]} for n in states},
+                    "source": self.source.describe(),
+                }
+            )
         self._out.write(line + "\n")
         self._out.flush()
 

@@ -95,18 +95,26 @@ def _cmd_check_config(a: argparse.Namespace) -> int:
         print(f"  zone set {zset!r}{active}: {zones}")
     if sf.robot.enabled:
         print(f"  separation monitoring: robot from {sf.robot.source}")
-    if sf.secret_file is None and (len(sf.sets()) > 1 or any(z.restart_interlock
-                                                             for z in sf.zones)):  # fmt: skip
-        print("  warning: no [safety] command_secret_file: zone-set switches and resets are "
-              "refused (make one with `skelfuse keys init`, or any 32 random hex characters)",
-              file=sys.stderr)  # fmt: skip
+    if sf.secret_file is None and (
+        len(sf.sets()) > 1 or any(z.restart_interlock for z in sf.zones)
+    ):
+        print(
+            "  warning: no [safety] command_secret_file: zone-set switches and resets are "
+            "refused (make one with `skelfuse keys init`, or any 32 random hex characters)",
+            file=sys.stderr,
+        )
     if sf.zone_set_switch == "unsigned":
-        print("  warning: [safety] zone_set_switch = \"unsigned\": any peer can switch the "
-              "zone set", file=sys.stderr)  # fmt: skip
+        print(
+            '  warning: [safety] zone_set_switch = "unsigned": any peer can switch the zone set',
+            file=sys.stderr,
+        )
     unbound = [c.name for c in cfg.cameras if c.source == "zenoh" and c.node is None]
     if unbound:
-        print(f"  warning: zenoh cameras {', '.join(unbound)} have no node: frames from any "
-              "one writer are taken (set [[cameras]] node)", file=sys.stderr)  # fmt: skip
+        print(
+            f"  warning: zenoh cameras {', '.join(unbound)} have no node: frames from any "
+            "one writer are taken (set [[cameras]] node)",
+            file=sys.stderr,
+        )
     return EXIT_OK
 
 
@@ -130,9 +138,15 @@ def _cmd_bench(a: argparse.Namespace) -> int:
 
         mocap = None if a.no_mocap else (a.mocap or accuracy.DEFAULT_MOCAP)
         data = accuracy.run(
-            a.out, quick=a.quick, touches=a.touches, cycles=(a.cycles_131, a.cycles_14631),
-            mocap=mocap, seed=a.seed, cameras=a.cameras, ablation=a.ablation,
-        )  # fmt: skip
+            a.out,
+            quick=a.quick,
+            touches=a.touches,
+            cycles=(a.cycles_131, a.cycles_14631),
+            mocap=mocap,
+            seed=a.seed,
+            cameras=a.cameras,
+            ablation=a.ablation,
+        )
         ok = all(
             r["improved_no_worse_than_paper"]
             for task, per in data["summary"].items()
@@ -178,8 +192,16 @@ def _cmd_watch(a: argparse.Namespace) -> int:
 def _cmd_plc_monitor(a: argparse.Namespace) -> int:
     from skelfuse.plcmonitor import monitor
 
-    return monitor(a.port, a.baudrate, a.connection_id, a.watchdog_ms, a.max_age_ms, a.count,
-                   zone_set=a.zone_set, config_digest=a.config_digest)  # fmt: skip
+    return monitor(
+        a.port,
+        a.baudrate,
+        a.connection_id,
+        a.watchdog_ms,
+        a.max_age_ms,
+        a.count,
+        zone_set=a.zone_set,
+        config_digest=a.config_digest,
+    )
 
 
 def _hex16(text: str) -> int:
@@ -213,8 +235,9 @@ def _stalls(items: list[str] | None, faults: list[str] | None = None) -> dict[st
             after_s = math.nan
         name, kind = (parts[0], parts[1]) if len(parts) == 3 else ("", "")
         if not name or kind not in SIM_FAULTS or not math.isfinite(after_s):
-            raise FatalError(f"--sim-fault: expected CAMERA:{'|'.join(SIM_FAULTS)}:SECONDS, "
-                             f"got {item!r}")  # fmt: skip
+            raise FatalError(
+                f"--sim-fault: expected CAMERA:{'|'.join(SIM_FAULTS)}:SECONDS, got {item!r}"
+            )
         stall[name if kind == "stall" else f"{name}@{kind}"] = after_s
     return stall
 
@@ -270,9 +293,13 @@ def _cmd_camera_node(a: argparse.Namespace) -> int:
 
 
 def _zenoh_option(r: argparse.ArgumentParser) -> None:
-    r.add_argument("--zenoh-config", type=Path, metavar="FILE",
-                   help="a Zenoh JSON5 file for this process's session, used as written "
-                   "(replaces the cell config's [zenoh]: this tool's own identity)")  # fmt: skip
+    r.add_argument(
+        "--zenoh-config",
+        type=Path,
+        metavar="FILE",
+        help="a Zenoh JSON5 file for this process's session, used as written "
+        "(replaces the cell config's [zenoh]: this tool's own identity)",
+    )
 
 
 def _source_options(r: argparse.ArgumentParser) -> None:
@@ -318,10 +345,17 @@ def build_parser() -> argparse.ArgumentParser:
     ki.add_argument("--out", type=Path, required=True, help="a new or empty folder")
     ki.add_argument("--listen", default="tls/0.0.0.0:7447", help="the fusion box's endpoint")
     ki.add_argument("--connect", help="where clients dial (default tls/<first IP --host>:PORT)")
-    ki.add_argument("--host", action="append", help="a name or address of the fusion box "
-                    "(SAN; repeat; default localhost and 127.0.0.1)")  # fmt: skip
-    ki.add_argument("--node", action="append", metavar="NAME=CAM[,CAM...]",
-                    help="a camera node and its cameras (repeat)")  # fmt: skip
+    ki.add_argument(
+        "--host",
+        action="append",
+        help="a name or address of the fusion box (SAN; repeat; default localhost and 127.0.0.1)",
+    )
+    ki.add_argument(
+        "--node",
+        action="append",
+        metavar="NAME=CAM[,CAM...]",
+        help="a camera node and its cameras (repeat)",
+    )
     ki.add_argument("--days", type=int, default=3650, help="certificate validity (3650)")
     ka = ks.add_parser("add", help="one more identity; fusion.json5's ACL is rewritten")
     ka.add_argument("name")
@@ -329,12 +363,19 @@ def build_parser() -> argparse.ArgumentParser:
     ka.add_argument("--role", required=True, choices=["node", "operator", "robot", "viewer"])
     ka.add_argument("--cameras", help="--role node: CAM[,CAM...]")
     ka.add_argument("--days", type=int, default=3650)
-    kn = ks.add_parser("install", help="one identity's keys onto this box, with the "
-                       "unit drop-in that hands them over (make install KEYS=DIR)")  # fmt: skip
+    kn = ks.add_parser(
+        "install",
+        help="one identity's keys onto this box, with the "
+        "unit drop-in that hands them over (make install KEYS=DIR)",
+    )
     kn.add_argument("folder", type=Path, help="the folder of keys init")
     kn.add_argument("--identity", default="fusion", help="whose keys (default fusion)")
-    kn.add_argument("--to", type=Path, default=Path("/etc/skelfuse/keys"),
-                    help="where they go (default /etc/skelfuse/keys)")  # fmt: skip
+    kn.add_argument(
+        "--to",
+        type=Path,
+        default=Path("/etc/skelfuse/keys"),
+        help="where they go (default /etc/skelfuse/keys)",
+    )
     kn.add_argument("--root", type=Path, help="a scratch root to install under (DESTDIR)")
     k.set_defaults(func=_cmd_keys)
 
@@ -362,8 +403,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", type=Path, required=True, help="observations (JSONL)")
     s.add_argument("--truth", type=Path, help="ground truth per observation (JSONL)")
     s.add_argument("--task", default="static", help="static, dynamic or a BVH file")
-    s.add_argument("--tracker", default="mediapipe_2d",
-                   choices=["mediapipe_2d", "mediapipe_3d", "openpose"])  # fmt: skip
+    s.add_argument(
+        "--tracker", default="mediapipe_2d", choices=["mediapipe_2d", "mediapipe_3d", "openpose"]
+    )
     s.add_argument("--lifting", default="improved", choices=["paper", "improved"])
     s.add_argument("--touches", type=int, default=2, help="static task: touches per wrist")
     s.add_argument("--cameras", type=int, default=2, help="number of cameras (1-8)")
@@ -388,8 +430,11 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("which", choices=["accuracy", "speed", "latency", "safety", "pose", "soak"])
     b.add_argument("--minutes", type=float, help="soak: how long (30)")
     b.add_argument("--interval-s", type=float, help="soak: seconds between samples (60)")
-    b.add_argument("--frames", type=int, help="latency: observations to time (10,000); "
-                   "safety: fused frames at least (100,000)")  # fmt: skip
+    b.add_argument(
+        "--frames",
+        type=int,
+        help="latency: observations to time (10,000); safety: fused frames at least (100,000)",
+    )
     b.add_argument("--out", type=Path, default=Path("bench-results"), help="folder for JSON/PNG")
     b.add_argument("--quick", action="store_true", help="a small smoke run")
     b.add_argument(
@@ -438,8 +483,9 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--max-age-ms", type=int, default=200, help="data older than this is a fault")
     m.add_argument("--count", type=int, help="stop after this many good telegrams")
     m.add_argument("--zone-set", type=int, help="expected zone set index (fault zone_set)")
-    m.add_argument("--config-digest", type=_hex16,
-                   help="expected config digest, 0xHHHH (fault config_digest)")  # fmt: skip
+    m.add_argument(
+        "--config-digest", type=_hex16, help="expected config digest, 0xHHHH (fault config_digest)"
+    )
     m.set_defaults(func=_cmd_plc_monitor)
 
     return p

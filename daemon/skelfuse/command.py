@@ -28,9 +28,13 @@ WAIT_S = 3.0
 
 
 def send(
-    cfg: CellConfig, kind: str, name: str, secret_file: Path | None = None,
-    wait_s: float = WAIT_S, out: TextIO = sys.stdout,
-) -> int:  # fmt: skip
+    cfg: CellConfig,
+    kind: str,
+    name: str,
+    secret_file: Path | None = None,
+    wait_s: float = WAIT_S,
+    out: TextIO = sys.stdout,
+) -> int:
     path = secret_file or cfg.safety.secret_file
     if path is None:
         raise FatalError("no [safety] command_secret_file in the config and no --secret-file")

@@ -65,6 +65,9 @@ class CameraConfig:
     node: str | None = None
     """``source = "zenoh"``: the camera node whose frames these are (its name travels as each
     put's attachment); frames from any other writer are refused. None = any one writer."""
+    calibration_residual_m: float | None = None
+    """The RMS residual ``skelfuse calibrate`` recorded when it fitted ``to_world``; None =
+    no record (extrinsics the integrator measured and vouches for)."""
 
     def model(self) -> CameraModel:
         return CameraModel(self.name, self.to_world)
@@ -151,13 +154,33 @@ class CellConfig:
 
 
 _TOP_KEYS = {
-    "cell", "cameras", "fusion", "sim", "serial", "daemon", "zenoh", "zones", "safety", "robot",
-}  # fmt: skip
+    "cell",
+    "cameras",
+    "fusion",
+    "sim",
+    "serial",
+    "daemon",
+    "zenoh",
+    "zones",
+    "safety",
+    "robot",
+}
 _CELL_KEYS = {"name", "bounds"}
 _CAMERA_KEYS = {
-    "name", "to_world", "source", "intrinsics", "serial", "replay", "rate_hz", "nn_archive",
-    "video", "frames", "distance_m", "node",
-}  # fmt: skip
+    "name",
+    "to_world",
+    "source",
+    "intrinsics",
+    "serial",
+    "replay",
+    "rate_hz",
+    "nn_archive",
+    "video",
+    "frames",
+    "distance_m",
+    "node",
+    "calibration_residual_m",
+}
 _SOURCES = ("sim", "oak", "replay", "zenoh", "video", "frames")
 _INTRINSICS_KEYS = {"width", "height", "fx", "fy", "cx", "cy"}
 _FUSION_FIELDS = {f.name for f in fields(FusionParams)} - {"lengths"}
@@ -221,9 +244,13 @@ def _camera(i: int, table: Any, problems: _Problems, base: Path | None) -> Camer
                     vals[k] = v
             if len(vals) == len(_INTRINSICS_KEYS):
                 intr = Intrinsics(
-                    int(vals["width"]), int(vals["height"]),
-                    float(vals["fx"]), float(vals["fy"]), float(vals["cx"]), float(vals["cy"]),
-                )  # fmt: skip
+                    int(vals["width"]),
+                    int(vals["height"]),
+                    float(vals["fx"]),
+                    float(vals["fy"]),
+                    float(vals["cx"]),
+                    float(vals["cy"]),
+                )
     replay: Path | None = None
     if source == "replay" or "replay" in table:
         raw_path = table.get("replay")
@@ -282,11 +309,32 @@ def _camera(i: int, table: Any, problems: _Problems, base: Path | None) -> Camer
         node = None
     elif node is not None and source != "zenoh":
         problems.add(f"{key}.node", "absent: only a 'zenoh' camera comes from a node", node)
+    residual = table.get("calibration_residual_m")
+    if residual is not None and (not _is_number(residual) or not 0.0 <= residual <= 10.0):
+        problems.add(
+            f"{key}.calibration_residual_m",
+            "the calibration's RMS residual 0..10 (m), as skelfuse calibrate writes it",
+            residual,
+        )
+        residual = None
     if not isinstance(name, str) or not name or T is None or source not in _SOURCES:
         return None
     serial_number = mxid if isinstance(mxid, str) else None
-    return CameraConfig(name, T, str(source), intr, replay, serial_number, float(rate), archive,
-                        video, frames, float(dist), node)  # fmt: skip
+    return CameraConfig(
+        name,
+        T,
+        str(source),
+        intr,
+        replay,
+        serial_number,
+        float(rate),
+        archive,
+        video,
+        frames,
+        float(dist),
+        node,
+        None if residual is None else float(residual),
+    )
 
 
 def _fusion(raw: Any, problems: _Problems) -> FusionParams:
@@ -406,9 +454,12 @@ def _zenoh(raw: Any, problems: _Problems, base: Path | None) -> ZenohConfig:
         c = raw["config"]
         own = sorted(k for k in ("mode", "listen", "connect") if k in raw)
         if own:
-            problems.add("zenoh.config", "no zenoh." + "/".join(own) + " beside it (the JSON5 "
-                         "file is used as written: put them in the file)",
-                         f"zenoh.config and zenoh.{', zenoh.'.join(own)}")  # fmt: skip
+            problems.add(
+                "zenoh.config",
+                "no zenoh." + "/".join(own) + " beside it (the JSON5 "
+                "file is used as written: put them in the file)",
+                f"zenoh.config and zenoh.{', zenoh.'.join(own)}",
+            )
         if not isinstance(c, str) or not c:
             problems.add("zenoh.config", "a path to a Zenoh JSON5 file", c)
         else:
@@ -448,8 +499,11 @@ def _daemon(raw: Any, problems: _Problems) -> DaemonConfig:
     if not isinstance(raw, dict):
         problems.add("daemon", "a table", raw)
         return DaemonConfig()
-    problems.unknown("daemon.", raw, {"heartbeat_ms", "status_interval_s", "start_timeout_s",
-                                      "max_clock_offset_ms", "node"})  # fmt: skip
+    problems.unknown(
+        "daemon.",
+        raw,
+        {"heartbeat_ms", "status_interval_s", "start_timeout_s", "max_clock_offset_ms", "node"},
+    )
     hb = raw.get("heartbeat_ms", 50)
     if not isinstance(hb, int) or isinstance(hb, bool) or not 5 <= hb <= 1000:
         problems.add("daemon.heartbeat_ms", "an integer 5..1000", hb)
@@ -480,13 +534,15 @@ def _bounds(raw: Any, problems: _Problems) -> Bounds:
         problems.add("cell.bounds", "{min = [x, y, z], max = [x, y, z]} (m)", raw)
         return Bounds()
     lo, hi = raw["min"], raw["max"]
-    ok = all(isinstance(v, list) and len(v) == 3 and all(_is_number(x) for x in v)
-             for v in (lo, hi))  # fmt: skip
+    ok = all(
+        isinstance(v, list) and len(v) == 3 and all(_is_number(x) for x in v) for v in (lo, hi)
+    )
     if not ok or any(h <= m for m, h in zip(lo, hi, strict=True)):
         problems.add("cell.bounds", "min and max as [x, y, z] with max above min", raw)
         return Bounds()
-    return Bounds((float(lo[0]), float(lo[1]), float(lo[2])),
-                  (float(hi[0]), float(hi[1]), float(hi[2])))  # fmt: skip
+    return Bounds(
+        (float(lo[0]), float(lo[1]), float(lo[2])), (float(hi[0]), float(hi[1]), float(hi[2]))
+    )
 
 
 def _check_inside(
@@ -496,8 +552,11 @@ def _check_inside(
     where = bounds.describe()
     for c in cams:
         if bounds.outside(c.to_world[:3, 3][None]).any():
-            problems.add(f"cameras ({c.name}).to_world", f"a position {where}",
-                         c.to_world[:3, 3].round(3).tolist())  # fmt: skip
+            problems.add(
+                f"cameras ({c.name}).to_world",
+                f"a position {where}",
+                c.to_world[:3, 3].round(3).tolist(),
+            )
     for z in safety.zones:
         corners = zone_corners(z.shape)
         if bounds.outside(corners).any():
@@ -551,9 +610,18 @@ def parse_config(data: dict[str, Any], source: str, path: Path | None = None) ->
     if problems.items:
         raise ConfigError(source, problems.items)
     return CellConfig(
-        str(name), tuple(cams), fusion, path, dict(sim), serial_cfg, daemon_cfg, zenoh_cfg,
-        safety_cfg, data, bounds,
-    )  # fmt: skip
+        str(name),
+        tuple(cams),
+        fusion,
+        path,
+        dict(sim),
+        serial_cfg,
+        daemon_cfg,
+        zenoh_cfg,
+        safety_cfg,
+        data,
+        bounds,
+    )
 
 
 def config_digest(cfg: CellConfig) -> int:

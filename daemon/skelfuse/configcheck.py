@@ -34,9 +34,14 @@ class Problems:
         return {}
 
     def number(
-        self, key: str, raw: Any, default: float, lo: float = -math.inf, hi: float = math.inf,
+        self,
+        key: str,
+        raw: Any,
+        default: float,
+        lo: float = -math.inf,
+        hi: float = math.inf,
         what: str = "a number",
-    ) -> float:  # fmt: skip
+    ) -> float:
         """A finite number in [lo, hi], else a problem and ``default``."""
         if raw is None:
             return default

@@ -21,9 +21,12 @@ import zenoh
 CREDENTIALS_ENV = "CREDENTIALS_DIRECTORY"
 TLS_KEY_FIELDS = ("transport/link/tls/listen_private_key", "transport/link/tls/connect_private_key")
 """The Zenoh config's private keys (checked for their mode)."""
-TLS_FILE_FIELDS = (*TLS_KEY_FIELDS, "transport/link/tls/root_ca_certificate",
-                   "transport/link/tls/listen_certificate",
-                   "transport/link/tls/connect_certificate")  # fmt: skip
+TLS_FILE_FIELDS = (
+    *TLS_KEY_FIELDS,
+    "transport/link/tls/root_ca_certificate",
+    "transport/link/tls/listen_certificate",
+    "transport/link/tls/connect_certificate",
+)
 """Every file the Zenoh config names (each may be a credential too)."""
 
 
@@ -46,8 +49,7 @@ def private_problem(path: Path) -> str | None:
     except OSError as e:
         return f"{path}: cannot be read ({e.strerror or e})"
     if mode & 0o077:
-        return (f"{path} is readable by others (mode {mode:04o}); expected 0600 "
-                f"(chmod 600 {path})")  # fmt: skip
+        return f"{path} is readable by others (mode {mode:04o}); expected 0600 (chmod 600 {path})"
     return None
 
 
@@ -64,8 +66,7 @@ def read_secret_file(path: Path, key: str, strict: bool = True) -> tuple[bytes, 
     except OSError as e:
         raise FatalError(f"{key}: {where}: {e.strerror or e}") from None
     if len(secret) < 16:
-        raise FatalError(f"{key}: {where}: the secret must be at least 16 bytes, "
-                         f"got {len(secret)}")  # fmt: skip
+        raise FatalError(f"{key}: {where}: the secret must be at least 16 bytes, got {len(secret)}")
     readable = private_problem(where)
     if readable is not None and strict:
         raise FatalError(f"{key}: {readable}")

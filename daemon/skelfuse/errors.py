@@ -1,4 +1,4 @@
-"""One base exception for the project, split into fatal (exit 2) and recoverable errors."""
+"""One base exception for the project, fatal ones (exit 2) the user must fix."""
 
 
 class SkelfuseError(Exception):
@@ -27,7 +27,3 @@ class ConfigError(FatalError):
         super().__init__(f"{source}: {len(problems)} problem(s) in the config:\n{lines}")
         self.source = source
         self.problems = problems
-
-
-class RecoverableError(SkelfuseError):
-    """Something that may go away by itself (a device lost): retry, keep running."""

@@ -80,8 +80,9 @@ def _is_ip(host: str) -> bool:
 
 # --- files -------------------------------------------------------------------------------
 def _write_key(path: Path, key: ec.EllipticCurvePrivateKey) -> None:
-    data = key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
-                             serialization.NoEncryption())  # fmt: skip
+    data = key.private_bytes(
+        serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()
+    )
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
     with os.fdopen(fd, "wb") as f:
         f.write(data)
@@ -116,26 +117,41 @@ def make_ca(cell: str, days: int) -> tuple[x509.Certificate, ec.EllipticCurvePri
     name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, f"skelfuse cell {cell} CA")])
     now = _now()
     cert = (
-        x509.CertificateBuilder().subject_name(name).issuer_name(name)
-        .public_key(key.public_key()).serial_number(x509.random_serial_number())
+        x509.CertificateBuilder()
+        .subject_name(name)
+        .issuer_name(name)
+        .public_key(key.public_key())
+        .serial_number(x509.random_serial_number())
         .not_valid_before(now - datetime.timedelta(minutes=5))
         .not_valid_after(now + datetime.timedelta(days=days))
         .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
-        .add_extension(x509.KeyUsage(digital_signature=True, content_commitment=False,
-                                     key_encipherment=False, data_encipherment=False,
-                                     key_agreement=False, key_cert_sign=True, crl_sign=True,
-                                     encipher_only=False, decipher_only=False), critical=True)
-        .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()),
-                       critical=False)
+        .add_extension(
+            x509.KeyUsage(
+                digital_signature=True,
+                content_commitment=False,
+                key_encipherment=False,
+                data_encipherment=False,
+                key_agreement=False,
+                key_cert_sign=True,
+                crl_sign=True,
+                encipher_only=False,
+                decipher_only=False,
+            ),
+            critical=True,
+        )
+        .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
         .sign(key, hashes.SHA256())
-    )  # fmt: skip
+    )
     return cert, key
 
 
 def make_identity(
-    name: str, ca: x509.Certificate, ca_key: ec.EllipticCurvePrivateKey, days: int,
+    name: str,
+    ca: x509.Certificate,
+    ca_key: ec.EllipticCurvePrivateKey,
+    days: int,
     hosts: list[str] | None = None,
-) -> tuple[x509.Certificate, ec.EllipticCurvePrivateKey]:  # fmt: skip
+) -> tuple[x509.Certificate, ec.EllipticCurvePrivateKey]:
     """A certificate with CN ``name`` signed by the cell CA; ``hosts`` as SANs (the fusion
     box: the names and addresses clients dial), else the name itself."""
     key = ec.generate_private_key(ec.SECP256R1())
@@ -149,22 +165,38 @@ def make_identity(
     cert = (
         x509.CertificateBuilder()
         .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, name)]))
-        .issuer_name(ca.subject).public_key(key.public_key())
+        .issuer_name(ca.subject)
+        .public_key(key.public_key())
         .serial_number(x509.random_serial_number())
         .not_valid_before(now - datetime.timedelta(minutes=5))
         .not_valid_after(now + datetime.timedelta(days=days))
         .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-        .add_extension(x509.KeyUsage(digital_signature=True, content_commitment=False,
-                                     key_encipherment=False, data_encipherment=False,
-                                     key_agreement=False, key_cert_sign=False, crl_sign=False,
-                                     encipher_only=False, decipher_only=False), critical=True)
-        .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH,
-                                              ExtendedKeyUsageOID.CLIENT_AUTH]), critical=False)
+        .add_extension(
+            x509.KeyUsage(
+                digital_signature=True,
+                content_commitment=False,
+                key_encipherment=False,
+                data_encipherment=False,
+                key_agreement=False,
+                key_cert_sign=False,
+                crl_sign=False,
+                encipher_only=False,
+                decipher_only=False,
+            ),
+            critical=True,
+        )
+        .add_extension(
+            x509.ExtendedKeyUsage(
+                [ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]
+            ),
+            critical=False,
+        )
         .add_extension(x509.SubjectAlternativeName(sans), critical=False)
-        .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()),
-                       critical=False)
+        .add_extension(
+            x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()), critical=False
+        )
         .sign(ca_key, hashes.SHA256())
-    )  # fmt: skip
+    )
     return cert, key
 
 
@@ -185,46 +217,75 @@ def _tls(folder: Path, name: str, listen: bool) -> dict[str, Any]:
 
 _SCOUTING_OFF = {"multicast": {"enabled": False}, "gossip": {"enabled": False}}
 _RECEIVE = ["put", "delete", "reply"]
-_SUBSCRIBE = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query",
-              "query"]  # fmt: skip
+_SUBSCRIBE = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query", "query"]
 
 
 def access_control(keys: CellKeys) -> dict[str, Any]:
     """The fusion router's ACL, default deny (see the module docstring)."""
     base = f"skelfuse/{keys.cell}"
     rules: list[dict[str, Any]] = [
-        {"id": "subscribe", "messages": _SUBSCRIBE, "flows": ["ingress"],
-         "permission": "allow", "key_exprs": [f"{base}/**"]},
+        {
+            "id": "subscribe",
+            "messages": _SUBSCRIBE,
+            "flows": ["ingress"],
+            "permission": "allow",
+            "key_exprs": [f"{base}/**"],
+        },
         # egress declare_subscriber too: a client's publisher sends only while it knows of a
         # matching subscriber (write-side filtering), so the router must tell it of its own
-        {"id": "receive", "messages": [*_RECEIVE, "liveliness_token", "declare_subscriber"],
-         "flows": ["egress"], "permission": "allow", "key_exprs": [f"{base}/**"]},
-        {"id": "operator-put", "messages": ["put"], "flows": ["ingress"], "permission": "allow",
-         "key_exprs": [f"{base}/zone-set", f"{base}/reset"]},
-        {"id": "robot-put", "messages": ["put"], "flows": ["ingress"], "permission": "allow",
-         "key_exprs": [f"{base}/robot/state"]},
-    ]  # fmt: skip
+        {
+            "id": "receive",
+            "messages": [*_RECEIVE, "liveliness_token", "declare_subscriber"],
+            "flows": ["egress"],
+            "permission": "allow",
+            "key_exprs": [f"{base}/**"],
+        },
+        {
+            "id": "operator-put",
+            "messages": ["put"],
+            "flows": ["ingress"],
+            "permission": "allow",
+            "key_exprs": [f"{base}/zone-set", f"{base}/reset"],
+        },
+        {
+            "id": "robot-put",
+            "messages": ["put"],
+            "flows": ["ingress"],
+            "permission": "allow",
+            "key_exprs": [f"{base}/robot/state"],
+        },
+    ]
     subjects: list[dict[str, Any]] = [
-        {"id": name, "cert_common_names": [name]} for name in sorted(keys.identities)
+        {"id": name, "cert_common_names": [name]}
+        for name in sorted(keys.identities)
         if name != "fusion"
-    ]  # fmt: skip
+    ]
     everyone = [s["id"] for s in subjects]
     policies: list[dict[str, Any]] = [
         {"id": "everyone-subscribes", "rules": ["subscribe", "receive"], "subjects": everyone},
-        {"id": "operator", "rules": ["operator-put"],
-         "subjects": [n for n, r in keys.identities.items() if r == "operator"]},
-        {"id": "robot", "rules": ["robot-put"],
-         "subjects": [n for n, r in keys.identities.items() if r == "robot"]},
-    ]  # fmt: skip
+        {
+            "id": "operator",
+            "rules": ["operator-put"],
+            "subjects": [n for n, r in keys.identities.items() if r == "operator"],
+        },
+        {
+            "id": "robot",
+            "rules": ["robot-put"],
+            "subjects": [n for n, r in keys.identities.items() if r == "robot"],
+        },
+    ]
     for node in sorted(n for n, r in keys.identities.items() if r == "node"):
         cams = keys.cameras.get(node, [])
-        rules.append({
-            "id": f"node-{node}", "messages": ["put", "declare_queryable", "reply",
-                                               "liveliness_token"],
-            "flows": ["ingress"], "permission": "allow",
-            "key_exprs": [f"{base}/camera/{c}/observation" for c in cams]
-            + [f"{base}/node/{node}/**"],
-        })  # fmt: skip
+        rules.append(
+            {
+                "id": f"node-{node}",
+                "messages": ["put", "declare_queryable", "reply", "liveliness_token"],
+                "flows": ["ingress"],
+                "permission": "allow",
+                "key_exprs": [f"{base}/camera/{c}/observation" for c in cams]
+                + [f"{base}/node/{node}/**"],
+            }
+        )
         rules.append(
             {
                 "id": f"node-{node}-clock",
@@ -234,11 +295,21 @@ def access_control(keys: CellKeys) -> dict[str, Any]:
                 "key_exprs": [f"{base}/node/{node}/clock"],
             }
         )
-        policies.append({"id": f"node-{node}", "rules": [f"node-{node}", f"node-{node}-clock"],
-                         "subjects": [node]})  # fmt: skip
+        policies.append(
+            {
+                "id": f"node-{node}",
+                "rules": [f"node-{node}", f"node-{node}-clock"],
+                "subjects": [node],
+            }
+        )
     policies = [p for p in policies if p["subjects"]]
-    return {"enabled": True, "default_permission": "deny", "rules": rules,
-            "subjects": subjects, "policies": policies}  # fmt: skip
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }
 
 
 def zenoh_config(keys: CellKeys, folder: Path, name: str) -> dict[str, Any]:
@@ -260,22 +331,35 @@ def zenoh_config(keys: CellKeys, folder: Path, name: str) -> dict[str, Any]:
 
 
 def _write_config(keys: CellKeys, folder: Path, name: str) -> None:
-    header = (f"// skelfuse cell {keys.cell}: the Zenoh config of {name!r} "
-              f"({keys.identities[name]}), written by skelfuse keys\n")  # fmt: skip
+    header = (
+        f"// skelfuse cell {keys.cell}: the Zenoh config of {name!r} "
+        f"({keys.identities[name]}), written by skelfuse keys\n"
+    )
     text = header + json.dumps(zenoh_config(keys, folder, name), indent=2) + "\n"
     (folder / f"{name}.json5").write_text(text)
 
 
 def _save(keys: CellKeys, folder: Path) -> None:
     data = {
-        "cell": keys.cell, "listen": keys.listen, "connect": keys.connect, "hosts": keys.hosts,
-        "identities": keys.identities, "cameras": keys.cameras,
-    }  # fmt: skip
+        "cell": keys.cell,
+        "listen": keys.listen,
+        "connect": keys.connect,
+        "hosts": keys.hosts,
+        "identities": keys.identities,
+        "cameras": keys.cameras,
+    }
     (folder / MANIFEST).write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
 
 
-def _identity(keys: CellKeys, folder: Path, name: str, role: str, ca: x509.Certificate,
-              ca_key: ec.EllipticCurvePrivateKey, days: int) -> list[Path]:  # fmt: skip
+def _identity(
+    keys: CellKeys,
+    folder: Path,
+    name: str,
+    role: str,
+    ca: x509.Certificate,
+    ca_key: ec.EllipticCurvePrivateKey,
+    days: int,
+) -> list[Path]:
     keys.identities[name] = role
     cert, key = make_identity(name, ca, ca_key, days, keys.hosts if role == "fusion" else None)
     (folder / f"{name}.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
@@ -286,15 +370,21 @@ def _identity(keys: CellKeys, folder: Path, name: str, role: str, ca: x509.Certi
 def _check_name(name: str) -> None:
     ok = name and all(c.isalnum() or c in "-_" for c in name) and len(name) <= 64
     if not ok or name in ("ca", "command", "cell"):
-        raise FatalError(f"identity {name!r}: expected letters, digits, '-' or '_' (at most 64),"
-                         " and not 'ca', 'command' or 'cell'")  # fmt: skip
+        raise FatalError(
+            f"identity {name!r}: expected letters, digits, '-' or '_' (at most 64),"
+            " and not 'ca', 'command' or 'cell'"
+        )
 
 
 def init(
-    cell: str, out: Path, listen: str = DEFAULT_LISTEN, connect: str | None = None,
-    hosts: list[str] | None = None, nodes: dict[str, list[str]] | None = None,
+    cell: str,
+    out: Path,
+    listen: str = DEFAULT_LISTEN,
+    connect: str | None = None,
+    hosts: list[str] | None = None,
+    nodes: dict[str, list[str]] | None = None,
     days: int = DEFAULT_DAYS,
-) -> list[Path]:  # fmt: skip
+) -> list[Path]:
     """``skelfuse keys init``: every file a cell needs, in a new (or empty) folder ``out``."""
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise FatalError(f"{out}: exists and is not empty; keys init never touches it")
@@ -308,8 +398,13 @@ def init(
     if clash:
         raise FatalError(f"--node {', '.join(sorted(clash))}: a node may not take a role's name")
     out.mkdir(parents=True, exist_ok=True)
-    keys = CellKeys(cell, listen, connect or default_connect(listen, hosts), hosts,
-                    cameras={n: list(c) for n, c in nodes.items()})  # fmt: skip
+    keys = CellKeys(
+        cell,
+        listen,
+        connect or default_connect(listen, hosts),
+        hosts,
+        cameras={n: list(c) for n, c in nodes.items()},
+    )
     ca, ca_key = make_ca(cell, days)
     (out / "ca.pem").write_bytes(ca.public_bytes(serialization.Encoding.PEM))
     _write_key(out / "ca.key", ca_key)
@@ -329,15 +424,21 @@ def init(
 def load(folder: Path) -> CellKeys:
     try:
         data = json.loads((folder / MANIFEST).read_text())
-        return CellKeys(str(data["cell"]), str(data["listen"]), str(data["connect"]),
-                        list(data["hosts"]), dict(data["identities"]),
-                        {k: list(v) for k, v in data.get("cameras", {}).items()})  # fmt: skip
+        return CellKeys(
+            str(data["cell"]),
+            str(data["listen"]),
+            str(data["connect"]),
+            list(data["hosts"]),
+            dict(data["identities"]),
+            {k: list(v) for k, v in data.get("cameras", {}).items()},
+        )
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise FatalError(f"{folder / MANIFEST}: not a skelfuse key folder ({e})") from None
 
 
-def add(folder: Path, name: str, role: str, cameras: list[str] | None = None,
-        days: int = DEFAULT_DAYS) -> list[Path]:  # fmt: skip
+def add(
+    folder: Path, name: str, role: str, cameras: list[str] | None = None, days: int = DEFAULT_DAYS
+) -> list[Path]:
     """``skelfuse keys add``: one more identity, and ``fusion.json5``'s ACL rewritten."""
     if role not in ROLES:
         raise FatalError(f"--role: expected one of {', '.join(ROLES)}, got {role!r}")
@@ -388,8 +489,10 @@ def install(folder: Path, name: str, to: Path, root: Path | None = None) -> list
     keys = load(folder)
     role = keys.identities.get(name)
     if role is None:
-        raise FatalError(f"--identity {name!r}: not in {folder / MANIFEST} (one of "
-                         f"{', '.join(sorted(keys.identities))})")  # fmt: skip
+        raise FatalError(
+            f"--identity {name!r}: not in {folder / MANIFEST} (one of "
+            f"{', '.join(sorted(keys.identities))})"
+        )
     if not to.is_absolute():
         raise FatalError(f"--to {to}: expected an absolute path (the configs name it)")
     base = root if root is not None else Path("/")
@@ -406,16 +509,20 @@ def install(folder: Path, name: str, to: Path, root: Path | None = None) -> list
             raise FatalError(f"{folder / file}: {e.strerror or e}") from None
         _place(data, target / file, 0o600 if file in secret else 0o644)
         written.append(target / file)
-    header = (f"// skelfuse cell {keys.cell}: the Zenoh config of {name!r} ({role}), "
-              f"installed by skelfuse keys install\n")  # fmt: skip
+    header = (
+        f"// skelfuse cell {keys.cell}: the Zenoh config of {name!r} ({role}), "
+        f"installed by skelfuse keys install\n"
+    )
     config = header + json.dumps(zenoh_config(keys, to, name), indent=2) + "\n"
     _place(config.encode(), target / f"{name}.json5", 0o644)
     written.append(target / f"{name}.json5")
     drop_in = base / DROP_IN
     drop_in.parent.mkdir(parents=True, exist_ok=True)
     lines = [f"LoadCredential={file}:{to / file}" for file in secret]
-    text = ("# written by skelfuse keys install: the secrets of identity "
-            f"{name!r}, handed to the service\n# by systemd (they stay root's, mode 0600).\n"
-            "[Service]\n" + "\n".join(lines) + "\n")  # fmt: skip
+    text = (
+        "# written by skelfuse keys install: the secrets of identity "
+        f"{name!r}, handed to the service\n# by systemd (they stay root's, mode 0600).\n"
+        "[Service]\n" + "\n".join(lines) + "\n"
+    )
     _place(text.encode(), drop_in, 0o644)
     return [*written, drop_in]

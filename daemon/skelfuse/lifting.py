@@ -100,11 +100,15 @@ class LiftingParams:
 
 
 _JOINT_RADIUS_M = {
-    Joint.LEFT_SHOULDER: 0.05, Joint.RIGHT_SHOULDER: 0.05,
-    Joint.LEFT_ELBOW: 0.04, Joint.RIGHT_ELBOW: 0.04,
-    Joint.LEFT_WRIST: 0.031, Joint.RIGHT_WRIST: 0.031,
-    Joint.LEFT_HIP: 0.09, Joint.RIGHT_HIP: 0.09,
-}  # fmt: skip
+    Joint.LEFT_SHOULDER: 0.05,
+    Joint.RIGHT_SHOULDER: 0.05,
+    Joint.LEFT_ELBOW: 0.04,
+    Joint.RIGHT_ELBOW: 0.04,
+    Joint.LEFT_WRIST: 0.031,
+    Joint.RIGHT_WRIST: 0.031,
+    Joint.LEFT_HIP: 0.09,
+    Joint.RIGHT_HIP: 0.09,
+}
 JOINT_SURFACE_DEPTH_M: F64 = np.array([_JOINT_RADIUS_M.get(Joint(j), 0.0) for j in range(N_JOINTS)])
 """Per joint: how far behind the visible surface its centre lies (anthropometric radii;
 the wrist is 6.2 cm thick, Sec. 3). Hips sit inside the pelvis, behind the belly."""

@@ -11,10 +11,22 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 import numpy as np
 
-CAMERA_STATES = ("streaming", "stale", "lost", "reconnecting")
+
+class CameraState(StrEnum):
+    """A camera's state in the status and the logs (its value is what they print)."""
+
+    STREAMING = "streaming"
+    """Its newest frame is younger than the staleness window, and it sees."""
+    STALE = "stale"
+    """No fresh frame, or frozen, blind, from a node whose clock is off, from two writers."""
+    LOST = "lost"
+    """The device is gone (the source says so)."""
+    RECONNECTING = "reconnecting"
+    """The source is reopening the device."""
 
 
 def percentiles_ms(samples: deque[float] | list[float]) -> dict[str, float] | None:
@@ -45,9 +57,13 @@ class CameraMonitor:
     """Tracks every configured camera; the fusion loop feeds it, status reads it."""
 
     def __init__(
-        self, names: list[str], staleness_s: float, window_s: float = 2.0, frozen_s: float = 0.5,
+        self,
+        names: list[str],
+        staleness_s: float,
+        window_s: float = 2.0,
+        frozen_s: float = 0.5,
         min_depth_valid: float = 0.2,
-    ) -> None:  # fmt: skip
+    ) -> None:
         self.staleness_s = staleness_s
         self.min_depth_valid = min_depth_valid
         self.frozen_s = frozen_s
@@ -64,26 +80,35 @@ class CameraMonitor:
         """Cameras that stream but cannot see: their seen joints have not changed for
         ``frozen_s``, or their newest depth image is mostly empty (covered, blinded)."""
         return [
-            n for n, c in self._cams.items()
+            n
+            for n, c in self._cams.items()
             if c.last_t - c.same_since >= self.frozen_s
             or (c.depth_valid is not None and c.depth_valid < self.min_depth_valid)
-        ]  # fmt: skip
+        ]
 
     def crowded(self, now: float) -> list[str]:
         """Fresh cameras whose newest frame shows more than one person."""
-        return [n for n, c in self._cams.items()
-                if (c.persons or 0) > 1 and 0.0 <= now - c.last_t < self.staleness_s]  # fmt: skip
+        return [
+            n
+            for n, c in self._cams.items()
+            if (c.persons or 0) > 1 and 0.0 <= now - c.last_t < self.staleness_s
+        ]
 
-    def last_t(self, unusable: dict[str, str] | None = None) -> dict[str, float]:
+    def last_t(self, unusable: dict[str, CameraState] | None = None) -> dict[str, float]:
         """Newest capture time per camera; -inf (never fresh) for the ``unusable`` ones and
         the frozen ones."""
         bad = set(unusable or {}) | set(self.frozen())
         return {n: -np.inf if n in bad else c.last_t for n, c in self._cams.items()}
 
     def frame(
-        self, camera: str, t: float, arrived_wall: float, joints: np.ndarray | None = None,
-        depth_valid: float | None = None, persons: int | None = None,
-    ) -> None:  # fmt: skip
+        self,
+        camera: str,
+        t: float,
+        arrived_wall: float,
+        joints: np.ndarray | None = None,
+        depth_valid: float | None = None,
+        persons: int | None = None,
+    ) -> None:
         """One frame of ``camera`` captured at ``t`` reached the loop at ``arrived_wall``."""
         c = self._cams[camera]
         c.depth_valid, c.persons = depth_valid, persons
@@ -103,17 +128,20 @@ class CameraMonitor:
             while c.arrivals and c.arrivals[0][0] < now - self.window_s:
                 c.arrivals.popleft()
 
-    def states(self, now: float, reported: dict[str, str] | None = None) -> dict[str, str]:
+    def states(
+        self, now: float, reported: dict[str, CameraState] | None = None
+    ) -> dict[str, CameraState]:
         """Each camera's state at ``now`` (wall clock); ``reported`` is the source's own view."""
         reported = dict(reported or {})
-        reported |= dict.fromkeys(self.frozen(), "stale")
-        out = {}
+        reported |= dict.fromkeys(self.frozen(), CameraState.STALE)
+        out: dict[str, CameraState] = {}
         for n, c in self._cams.items():
             said = reported.get(n)
-            if said in ("lost", "reconnecting", "stale"):
+            if said is not None and said != CameraState.STREAMING:
                 out[n] = said
             else:
-                out[n] = "streaming" if 0.0 <= now - c.last_t < self.staleness_s else "stale"
+                fresh = 0.0 <= now - c.last_t < self.staleness_s
+                out[n] = CameraState.STREAMING if fresh else CameraState.STALE
         return out
 
     def summary(self, now: float) -> dict[str, dict[str, object]]:

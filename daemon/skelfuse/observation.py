@@ -149,8 +149,9 @@ def parse_observation(
     if seq is not None and (
         not isinstance(seq, int) or isinstance(seq, bool) or not 0 <= seq < MAX_SEQ
     ):
-        raise bad("seq", f"the writer's frame count, a whole number 0..{MAX_SEQ - 1}, or absent",
-                  seq)  # fmt: skip
+        raise bad(
+            "seq", f"the writer's frame count, a whole number 0..{MAX_SEQ - 1}, or absent", seq
+        )
     return Observation(
         t=float(t),
         camera=cam,

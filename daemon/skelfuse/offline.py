@@ -82,8 +82,15 @@ def fuse_stream(
     return FuseStats(lines, valid, time.perf_counter() - start)
 
 
-_NOTHING = FusedFrame(0.0, False, np.full((N_JOINTS, 3), np.nan), np.full((N_LINKS, 4), np.nan),
-                      np.full(N_LINKS, np.nan), ("",) * N_LINKS, "")  # fmt: skip
+_NOTHING = FusedFrame(
+    0.0,
+    False,
+    np.full((N_JOINTS, 3), np.nan),
+    np.full((N_LINKS, 4), np.nan),
+    np.full(N_LINKS, np.nan),
+    ("",) * N_LINKS,
+    "",
+)
 """The fused state before the first observation."""
 
 

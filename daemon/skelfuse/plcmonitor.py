@@ -15,7 +15,8 @@ from typing import TextIO
 
 import serial
 
-from skelfuse.outputs.telegram import SafetyState, StatusBit, Telegram, TelegramChecker
+from skelfuse.outputs.telegram import Telegram, TelegramChecker
+from skelfuse.safety.states import SafetyState, StatusBit
 
 EXIT_FAULTS, EXIT_WATCHDOG = 1, 3
 
@@ -48,8 +49,13 @@ def monitor(
 
     ``zone_set`` and ``config_digest``: what the receiver expects (a telegram of another
     zone set or config is a fault of that name, as it must be for a PLC)."""
-    checker = TelegramChecker(connection_id, max_age_ms, watchdog_ms or 150,
-                              zone_set=zone_set, config_digest=config_digest)  # fmt: skip
+    checker = TelegramChecker(
+        connection_id,
+        max_age_ms,
+        watchdog_ms or 150,
+        zone_set=zone_set,
+        config_digest=config_digest,
+    )
     started = time.monotonic()
     backoff, state = 0.25, ""
     link: serial.SerialBase | None = None

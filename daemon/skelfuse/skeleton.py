@@ -69,15 +69,31 @@ N_LINKS = len(Link)
 JOINT_BY_KEY = {j.key: j for j in Joint}
 
 LINK_PROXIMAL = np.array(
-    [Joint.PELVIS, Joint.SPINE, Joint.SHOULDER_MID, Joint.SHOULDER_MID,
-     Joint.LEFT_SHOULDER, Joint.LEFT_ELBOW, Joint.RIGHT_SHOULDER, Joint.RIGHT_ELBOW],
+    [
+        Joint.PELVIS,
+        Joint.SPINE,
+        Joint.SHOULDER_MID,
+        Joint.SHOULDER_MID,
+        Joint.LEFT_SHOULDER,
+        Joint.LEFT_ELBOW,
+        Joint.RIGHT_SHOULDER,
+        Joint.RIGHT_ELBOW,
+    ],
     dtype=np.intp,
-)  # fmt: skip
+)
 LINK_DISTAL = np.array(
-    [Joint.SPINE, Joint.SHOULDER_MID, Joint.LEFT_SHOULDER, Joint.RIGHT_SHOULDER,
-     Joint.LEFT_ELBOW, Joint.LEFT_WRIST, Joint.RIGHT_ELBOW, Joint.RIGHT_WRIST],
+    [
+        Joint.SPINE,
+        Joint.SHOULDER_MID,
+        Joint.LEFT_SHOULDER,
+        Joint.RIGHT_SHOULDER,
+        Joint.LEFT_ELBOW,
+        Joint.LEFT_WRIST,
+        Joint.RIGHT_ELBOW,
+        Joint.RIGHT_WRIST,
+    ],
     dtype=np.intp,
-)  # fmt: skip
+)
 
 UP = np.array([0.0, 0.0, 1.0])
 DOWN = np.array([0.0, 0.0, -1.0])
@@ -96,29 +112,47 @@ CHAIN_ORDER = tuple(Link)
 """Forward kinematics order: every link's proximal joint is placed before it (Eq. 19)."""
 
 MIRROR_JOINT = {
-    Joint.LEFT_SHOULDER: Joint.RIGHT_SHOULDER, Joint.LEFT_ELBOW: Joint.RIGHT_ELBOW,
-    Joint.LEFT_WRIST: Joint.RIGHT_WRIST, Joint.LEFT_HIP: Joint.RIGHT_HIP,
-}  # fmt: skip
+    Joint.LEFT_SHOULDER: Joint.RIGHT_SHOULDER,
+    Joint.LEFT_ELBOW: Joint.RIGHT_ELBOW,
+    Joint.LEFT_WRIST: Joint.RIGHT_WRIST,
+    Joint.LEFT_HIP: Joint.RIGHT_HIP,
+}
 MIRROR_JOINT |= {v: k for k, v in MIRROR_JOINT.items()}
 
 TRACKED_JOINTS = (
-    Joint.LEFT_SHOULDER, Joint.RIGHT_SHOULDER, Joint.LEFT_ELBOW, Joint.RIGHT_ELBOW,
-    Joint.LEFT_WRIST, Joint.RIGHT_WRIST, Joint.LEFT_HIP, Joint.RIGHT_HIP,
-)  # fmt: skip
+    Joint.LEFT_SHOULDER,
+    Joint.RIGHT_SHOULDER,
+    Joint.LEFT_ELBOW,
+    Joint.RIGHT_ELBOW,
+    Joint.LEFT_WRIST,
+    Joint.RIGHT_WRIST,
+    Joint.LEFT_HIP,
+    Joint.RIGHT_HIP,
+)
 """The joints a keypoint tracker gives; pelvis, spine and shoulder midpoint are derived."""
 
 BLAZEPOSE_INDEX = {
-    Joint.LEFT_SHOULDER: 11, Joint.RIGHT_SHOULDER: 12, Joint.LEFT_ELBOW: 13,
-    Joint.RIGHT_ELBOW: 14, Joint.LEFT_WRIST: 15, Joint.RIGHT_WRIST: 16,
-    Joint.LEFT_HIP: 23, Joint.RIGHT_HIP: 24,
-}  # fmt: skip
+    Joint.LEFT_SHOULDER: 11,
+    Joint.RIGHT_SHOULDER: 12,
+    Joint.LEFT_ELBOW: 13,
+    Joint.RIGHT_ELBOW: 14,
+    Joint.LEFT_WRIST: 15,
+    Joint.RIGHT_WRIST: 16,
+    Joint.LEFT_HIP: 23,
+    Joint.RIGHT_HIP: 24,
+}
 """BlazePose's 33-landmark topology: index of each tracked joint."""
 
 COCO_INDEX = {
-    Joint.LEFT_SHOULDER: 5, Joint.RIGHT_SHOULDER: 6, Joint.LEFT_ELBOW: 7,
-    Joint.RIGHT_ELBOW: 8, Joint.LEFT_WRIST: 9, Joint.RIGHT_WRIST: 10,
-    Joint.LEFT_HIP: 11, Joint.RIGHT_HIP: 12,
-}  # fmt: skip
+    Joint.LEFT_SHOULDER: 5,
+    Joint.RIGHT_SHOULDER: 6,
+    Joint.LEFT_ELBOW: 7,
+    Joint.RIGHT_ELBOW: 8,
+    Joint.LEFT_WRIST: 9,
+    Joint.RIGHT_WRIST: 10,
+    Joint.LEFT_HIP: 11,
+    Joint.RIGHT_HIP: 12,
+}
 """COCO's 17-keypoint topology: index of each tracked joint."""
 
 

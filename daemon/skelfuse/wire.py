@@ -102,8 +102,7 @@ def session_config(z: ZenohConfig, listen: bool = True) -> zenoh.Config:
     # queue drops, so a briefly starved machine does not lose skeletons; a put never
     # waits longer, and an absent peer has no queue to wait on.
     conf.insert_json5("transport/link/tx/queue/size/data", "16")
-    conf.insert_json5("transport/link/tx/queue/congestion_control/drop/wait_before_drop",
-                      "5000")  # fmt: skip
+    conf.insert_json5("transport/link/tx/queue/congestion_control/drop/wait_before_drop", "5000")
     listen_at = z.listen if listen else ()
     connect_to = z.connect if listen else (z.connect or z.listen)
     if listen_at:

@@ -46,14 +46,19 @@ class Daemon:
         self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
         self.sock.bind(str(self.notify_path))
         self.sock.settimeout(0.05)
-        env = dict(os.environ if env is None else env, NOTIFY_SOCKET=str(self.notify_path),
-                   WATCHDOG_USEC="400000")  # fmt: skip
+        env = dict(
+            os.environ if env is None else env,
+            NOTIFY_SOCKET=str(self.notify_path),
+            WATCHDOG_USEC="400000",
+        )
         self._err_file = stderr_path.open("a") if stderr_path is not None else None
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "skelfuse", "run", "--config", str(config), *args],
-            stdout=subprocess.PIPE, text=True, env=env,
+            stdout=subprocess.PIPE,
+            text=True,
+            env=env,
             stderr=subprocess.PIPE if self._err_file is None else self._err_file,
-        )  # fmt: skip
+        )
         self.stderr_path = stderr_path
         assert self.proc.stdout is not None
         first = self.proc.stdout.readline()

@@ -9,8 +9,12 @@ from pathlib import Path
 
 
 def bench(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "skelfuse", "bench", *args],
-                          capture_output=True, text=True, timeout=600)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-m", "skelfuse", "bench", *args],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
 
 
 def test_accuracy_quick_writes_tables_json_and_plot(tmp_path: Path):
@@ -65,8 +69,14 @@ def test_safety_quick_has_no_false_clear_and_stops_within_a_frame(tmp_path: Path
     assert "[safety] round 1 walk_in" in r.stderr  # progress
     data = json.loads((tmp_path / "safety.json").read_text())
     summary = data["summary"]
-    assert set(summary) == {"walk_in", "reach_in", "hidden_inside", "camera_faults",
-                            "robot_approach", "walk_past"}  # fmt: skip
+    assert set(summary) == {
+        "walk_in",
+        "reach_in",
+        "hidden_inside",
+        "camera_faults",
+        "robot_approach",
+        "walk_past",
+    }
     assert data["false_clear"] == 0
     assert data["total_fused_frames"] > 3000
     for name in ("walk_in", "reach_in", "robot_approach"):

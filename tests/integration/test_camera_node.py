@@ -14,7 +14,7 @@ from typing import Any
 from daemon_process import CONFIG, Daemon, zenoh_peer
 
 from skelfuse.bench.latency import free_port
-from skelfuse.outputs.telegram import SafetyState, StatusBit
+from skelfuse.safety.states import SafetyState, StatusBit
 
 
 def test_fusion_from_a_camera_node_over_zenoh(tmp_path: Path):
@@ -29,11 +29,13 @@ def test_fusion_from_a_camera_node_over_zenoh(tmp_path: Path):
         base.replace('source = "sim"', 'source = "zenoh"')
         + f'\n[zenoh]\nlisten = ["tcp/127.0.0.1:{fusion_port}"]\n'
         f'connect = ["tcp/127.0.0.1:{node_port}"]\n'
-    )  # fmt: skip
+    )
     node = subprocess.Popen(
         [sys.executable, "-m", "skelfuse", "camera-node", "--config", str(node_cfg)],
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     statuses: list[dict[str, Any]] = []
     lock = threading.Lock()
 
@@ -84,7 +86,11 @@ def test_fusion_from_a_camera_node_over_zenoh(tmp_path: Path):
 def test_camera_node_refuses_zenoh_cameras(tmp_path: Path):
     cfg = tmp_path / "node.toml"
     cfg.write_text(CONFIG.read_text().replace('source = "sim"', 'source = "zenoh"'))
-    r = subprocess.run([sys.executable, "-m", "skelfuse", "camera-node", "--config", str(cfg)],
-                       capture_output=True, text=True, timeout=60)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-m", "skelfuse", "camera-node", "--config", str(cfg)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 2
     assert "a camera node runs its own cameras" in r.stderr

@@ -99,16 +99,32 @@ def test_calibrate_recovers_the_extrinsics_from_a_noisy_recording(tmp_path):
     start.write_text(text)
     truth = {c.name: c.to_world for c in default_cameras(2)}
     errs = {}
+    residuals: dict[str, float | None] = {}
     for method in ("least-squares", "three-point"):
         out = tmp_path / f"{method}.toml"
-        r = skelfuse("calibrate", "--config", str(start), "--in", str(obs), "--out", str(out),
-                     "--method", method)  # fmt: skip
+        r = skelfuse(
+            "calibrate",
+            "--config",
+            str(start),
+            "--in",
+            str(obs),
+            "--out",
+            str(out),
+            "--method",
+            method,
+        )
         assert r.returncode == 0, r.stderr
         assert "residual RMS" in r.stderr
         assert "matched frames" in r.stderr
         cal = load_config(out)
         errs[method] = transform_error(cal.cameras[1].to_world, truth["right"])
+        assert cal.cameras[0].calibration_residual_m is None  # the reference: not fitted
+        residuals[method] = cal.cameras[1].calibration_residual_m
         assert "# The built-in simulated work cell" in out.read_text()  # comments kept
+    # the record the CALIBRATED bit is judged by: the paper's three-point fit on noisy
+    # tracker joints is over the 0.05 m limit (the daemon would say UNKNOWN), ours within
+    assert 0.0 < (residuals["least-squares"] or 0.0) < 0.05
+    assert (residuals["three-point"] or 0.0) > 0.05
     rot, trans = errs["least-squares"]
     assert rot < 1.0, errs
     assert trans < 0.02, errs
@@ -128,8 +144,17 @@ def test_calibrate_reference_camera_from_three_robot_points(tmp_path):
     obs = tmp_path / "obs.jsonl"
     assert skelfuse("sim", "--task", "dynamic", "--out", str(obs)).returncode == 0
     out = tmp_path / "out.toml"
-    r = skelfuse("calibrate", "--config", str(CONFIG), "--in", str(obs), "--out", str(out),
-                 "--robot-points", str(points))  # fmt: skip
+    r = skelfuse(
+        "calibrate",
+        "--config",
+        str(CONFIG),
+        "--in",
+        str(obs),
+        "--out",
+        str(out),
+        "--robot-points",
+        str(points),
+    )
     assert r.returncode == 0, r.stderr
     assert "left -> world (robot-three-point)" in r.stderr
     rot, trans = transform_error(load_config(out).cameras[0].to_world, left)
@@ -137,7 +162,16 @@ def test_calibrate_reference_camera_from_three_robot_points(tmp_path):
     assert trans < 1e-6
     bad = tmp_path / "bad.json"
     bad.write_text('{"world": [[0, 0, 0]], "camera": []}')
-    r = skelfuse("calibrate", "--config", str(CONFIG), "--in", str(obs), "--out", str(out),
-                 "--robot-points", str(bad))  # fmt: skip
+    r = skelfuse(
+        "calibrate",
+        "--config",
+        str(CONFIG),
+        "--in",
+        str(obs),
+        "--out",
+        str(out),
+        "--robot-points",
+        str(bad),
+    )
     assert r.returncode == 2
     assert "3 points each" in r.stderr

@@ -34,9 +34,12 @@ def _cell(tmp_path: Path, port: int) -> Path:
 def _command(cfg: Path, *args: str, d: Daemon | None = None) -> subprocess.CompletedProcess[str]:
     """``skelfuse command``; with ``d``, its pty and notify socket are read meanwhile (a
     notify socket nobody reads would block the daemon's sd_notify)."""
-    proc = subprocess.Popen([sys.executable, "-m", "skelfuse", "command", *args, "--config",
-                             str(cfg)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "skelfuse", "command", *args, "--config", str(cfg)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     while d is not None and proc.poll() is None:
         d.pump(0.05)
     out, err = proc.communicate(timeout=30)
@@ -90,7 +93,11 @@ def test_no_daemon_is_exit_3_and_a_readable_secret_is_refused_at_start(tmp_path:
     assert r.returncode == 3
     assert "no answer" in r.stdout
     os.chmod(tmp_path / "command.key", 0o644)
-    run = subprocess.run([sys.executable, "-m", "skelfuse", "run", "--config", str(cfg)],
-                         capture_output=True, text=True, timeout=30)  # fmt: skip
+    run = subprocess.run(
+        [sys.executable, "-m", "skelfuse", "run", "--config", str(cfg)],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
     assert run.returncode == 2
     assert "readable by others (mode 0644)" in run.stderr

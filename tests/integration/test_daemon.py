@@ -14,14 +14,18 @@ from daemon_process import CONFIG, ROOT, Daemon, zenoh_peer
 
 from skelfuse.bench.latency import free_port
 from skelfuse.observation import parse_observation
-from skelfuse.outputs.telegram import SafetyState, StatusBit
+from skelfuse.safety.states import SafetyState, StatusBit
 
 
 def test_daemon_sends_checked_telegrams_and_talks_to_systemd(tmp_path: Path):
     record = tmp_path / "rec.jsonl"
     d = Daemon(tmp_path, "--record", str(record))
-    ready = d.pump_until(lambda: any("READY=1" in m for m in d.messages)
-                         and any(t.state is SafetyState.CLEAR for t in d.telegrams))  # fmt: skip
+    ready = d.pump_until(
+        lambda: (
+            any("READY=1" in m for m in d.messages)
+            and any(t.state is SafetyState.CLEAR for t in d.telegrams)
+        )
+    )
     d.pump(3.0)  # watchdog pets and a recording of some length
     code, took = d.stop()
     assert ready, "READY=1 and a CLEAR telegram within 30 s"
@@ -80,31 +84,50 @@ def test_a_stalled_camera_degrades_and_all_stalled_is_unknown(tmp_path: Path):
     ("old", "new", "message"),
     [
         ("", "[serial]\nbaudrate = 12\n", "serial.baudrate: expected an integer baud rate"),
-        ("", "[serial]\nconnection_id = 70000\n",
-         "serial.connection_id: expected an integer 0..65535"),
+        (
+            "",
+            "[serial]\nconnection_id = 70000\n",
+            "serial.connection_id: expected an integer 0..65535",
+        ),
         ("", "[serial]\nprot = 'pty'\n", "serial.prot: unknown key (did you mean 'port'?)"),
         ("", "[daemon]\nheartbeat_ms = 0\n", "daemon.heartbeat_ms: expected an integer 5..1000"),
         ("", "[zenoh]\nmode = 'router'\n", "zenoh.mode: expected 'peer' or 'client'"),
         ("", "[zenoh]\nlisten = ['7447']\n", "zenoh.listen: expected a list of endpoints"),
-        ("", "[zenoh]\nconfig = 'missing.json5'\n",
-         "zenoh.config: expected an existing Zenoh JSON5 file"),
-        ('source = "sim"', 'source = "oak"',
-         "cameras[0].serial: expected the OAK device's serial number (MXID)"),
-        ('source = "sim"', 'source = "replay"',
-         "cameras[0].replay: expected the path of a recording"),
+        (
+            "",
+            "[zenoh]\nconfig = 'missing.json5'\n",
+            "zenoh.config: expected an existing Zenoh JSON5 file",
+        ),
+        (
+            'source = "sim"',
+            'source = "oak"',
+            "cameras[0].serial: expected the OAK device's serial number (MXID)",
+        ),
+        (
+            'source = "sim"',
+            'source = "replay"',
+            "cameras[0].replay: expected the path of a recording",
+        ),
         ('name = "right"', 'name = "left"', "cameras: expected unique camera names, got 'left'"),
         ('mode = "improved"', 'mode = "fast"', "fusion.mode: expected one of paper, improved"),
         ('name = "sim"', 'name = "a/b"', "cell.name: expected a non-empty string without '/'"),
-        ("0.926092360, -0.099838974", "2.0, -0.099838974",
-         "cameras[0].to_world: expected a rigid transform"),
+        (
+            "0.926092360, -0.099838974",
+            "2.0, -0.099838974",
+            "cameras[0].to_world: expected a rigid transform",
+        ),
     ],
-)  # fmt: skip
+)
 def test_run_with_a_bad_config_exits_2(tmp_path: Path, old: str, new: str, message: str):
     cfg = tmp_path / "cell.toml"
     text = CONFIG.read_text()
     cfg.write_text(text.replace(old, new, 1) if old else text + "\n" + new)
-    r = subprocess.run([sys.executable, "-m", "skelfuse", "run", "--config", str(cfg)],
-                       capture_output=True, text=True, timeout=60)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-m", "skelfuse", "run", "--config", str(cfg)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 2
     assert message in r.stderr
 
@@ -180,8 +203,10 @@ def test_watch_shows_the_cell_live_with_rates(tmp_path: Path):
     d = Daemon(tmp_path, config=cfg)
     watcher = subprocess.Popen(
         [sys.executable, "-m", "skelfuse", "watch", "--config", str(cfg), "--seconds", "6"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     d.pump(7.0)
     out, err = watcher.communicate(timeout=20)
     d.stop()
@@ -210,8 +235,12 @@ def test_an_unreachable_zenoh_peer_never_stops_the_plc_line(tmp_path: Path):
 
 def test_replay_source_plays_a_recording_and_exits_at_its_end(tmp_path: Path):
     obs = tmp_path / "obs.jsonl"
-    r = subprocess.run([sys.executable, "-m", "skelfuse", "sim", "--task", "dynamic", "--out",
-                        str(obs)], capture_output=True, text=True, timeout=120)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-m", "skelfuse", "sim", "--task", "dynamic", "--out", str(obs)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr
     cfg = tmp_path / "cell.toml"
     text = CONFIG.read_text().replace('source = "sim"', 'source = "replay"\nreplay = "obs.jsonl"')
@@ -241,7 +270,11 @@ def test_a_missing_replay_file_is_a_config_error(tmp_path: Path):
     cfg.write_text(
         CONFIG.read_text().replace('source = "sim"', 'source = "replay"\nreplay = "gone.jsonl"')
     )
-    r = subprocess.run([sys.executable, "-m", "skelfuse", "run", "--config", str(cfg)],
-                       capture_output=True, text=True, timeout=60)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-m", "skelfuse", "run", "--config", str(cfg)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 2
     assert "cameras[0].replay: expected an existing recording file" in r.stderr

@@ -17,8 +17,8 @@ import zenoh
 from daemon_process import CONFIG, ROOT, Daemon, zenoh_peer
 
 from skelfuse.bench.latency import free_port
-from skelfuse.outputs.telegram import SafetyState, StatusBit
 from skelfuse.safety.commands import signed_command
+from skelfuse.safety.states import SafetyState, StatusBit
 
 
 def _watch_status(port: int) -> tuple[zenoh.Session, list[dict[str, Any]], Any]:
@@ -46,8 +46,11 @@ def test_status_goes_out_at_once_when_a_camera_goes_stale(tmp_path: Path):
         sub.undeclare()
         session.close()
     states = [(s["cameras"]["right"]["state"], s) for s in got]
-    first_stale = next(i for i, (st, _) in enumerate(states) if st == "stale" and i > 0
-                       and states[i - 1][0] == "streaming")  # fmt: skip
+    first_stale = next(
+        i
+        for i, (st, _) in enumerate(states)
+        if st == "stale" and i > 0 and states[i - 1][0] == "streaming"
+    )
     status = states[first_stale][1]
     # published on the change (not at the next 1 s tick): within 100 ms of the last frame
     assert status["cameras"]["right"]["age_ms"] < 100 + 60
@@ -115,8 +118,7 @@ def test_under_systemd_it_logs_to_journald_with_camera_fields(tmp_path: Path):
         env = dict(os.environ, JOURNAL_STREAM=f"{st.st_dev}:{st.st_ino}")
         cfg = tmp_path / "cell.toml"
         cfg.write_text(CONFIG.read_text() + "\n[zenoh]\nlisten = []\n")
-        d = Daemon(tmp_path, "--sim-stall", "right:2", config=cfg, env=env,
-                   stderr_path=err_file)  # fmt: skip
+        d = Daemon(tmp_path, "--sim-stall", "right:2", config=cfg, env=env, stderr_path=err_file)
         entries: list[dict[str, str]] = []
         for _ in range(50):
             d.pump(0.1)
@@ -277,15 +279,21 @@ def test_a_zone_set_switch_shows_in_every_telegram_and_the_new_set_starts_held(t
 def test_separation_monitoring_from_a_zenoh_robot_state_and_its_loss(tmp_path: Path):
     port = free_port()
     cfg = tmp_path / "cell.toml"
-    robot = ('\n[robot]\nsource = "zenoh"\nreaction_time_s = 0.1\nstopping_time_s = 0.1\n'
-             'stopping_distance_m = 0.05\nstaleness_ms = 150\n')  # fmt: skip
+    robot = (
+        '\n[robot]\nsource = "zenoh"\nreaction_time_s = 0.1\nstopping_time_s = 0.1\n'
+        "stopping_distance_m = 0.05\nstaleness_ms = 150\n"
+    )
     cfg.write_text(CONFIG.read_text() + robot + f'\n[zenoh]\nlisten = ["tcp/127.0.0.1:{port}"]\n')
     d = Daemon(tmp_path, config=cfg)
     session = zenoh_peer(port)
 
     def put_robot(y: float) -> None:
-        state = {"t": time.time(), "points": [[0.0, y, 0.0], [0.0, y, 2.0]], "radii": [0.1],
-                 "speed": 0.5}  # fmt: skip
+        state = {
+            "t": time.time(),
+            "points": [[0.0, y, 0.0], [0.0, y, 2.0]],
+            "radii": [0.1],
+            "speed": 0.5,
+        }
         session.put("skelfuse/sim/robot/state", json.dumps(state))
 
     try:

@@ -72,12 +72,22 @@ def test_install_and_uninstall_into_a_scratch_root(tmp_path: Path):
     root = tmp_path / "root"
     folder = tmp_path / "keys"
     keys.init("sim", folder)
-    r = subprocess.run(["make", "-s", "install", f"DESTDIR={root}", f"KEYS={folder}"], cwd=ROOT,
-                       capture_output=True, text=True, timeout=600)  # fmt: skip
+    r = subprocess.run(
+        ["make", "-s", "install", f"DESTDIR={root}", f"KEYS={folder}"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert r.returncode == 0, r.stdout + r.stderr
     installed = root / "etc/skelfuse/keys"
     assert sorted(p.name for p in installed.iterdir()) == [
-        "ca.pem", "command.key", "fusion.json5", "fusion.key", "fusion.pem"]  # fmt: skip
+        "ca.pem",
+        "command.key",
+        "fusion.json5",
+        "fusion.key",
+        "fusion.pem",
+    ]
     assert stat.S_IMODE((installed / "fusion.key").stat().st_mode) == 0o600
     assert (installed / "fusion.key").stat().st_uid == 0
     assert (root / keys.DROP_IN).is_file()
@@ -98,19 +108,33 @@ def test_install_and_uninstall_into_a_scratch_root(tmp_path: Path):
     assert (models / "pose_detection.onnx").is_file()
     unit = (root / "etc/systemd/system/skelfuse.service").read_text()
     assert "Environment=SKELFUSE_MODELS=/opt/skelfuse/share/models" in unit
-    r = subprocess.run([str(exe), "check-config", str(root / "etc/skelfuse/skelfuse.toml")],
-                       capture_output=True, text=True, timeout=60)  # fmt: skip
+    r = subprocess.run(
+        [str(exe), "check-config", str(root / "etc/skelfuse/skelfuse.toml")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 0, r.stderr
     # a changed config is never overwritten
     cfg = root / "etc/skelfuse/skelfuse.toml"
     cfg.write_text(cfg.read_text() + "\n# changed by the integrator\n")
-    r = subprocess.run(["make", "-s", "install", f"DESTDIR={root}"], cwd=ROOT,
-                       capture_output=True, text=True, timeout=600)  # fmt: skip
+    r = subprocess.run(
+        ["make", "-s", "install", f"DESTDIR={root}"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert r.returncode == 0
     assert "changed by the integrator" in cfg.read_text()
     assert (root / "etc/skelfuse/skelfuse.toml.new").exists()
-    r = subprocess.run(["make", "-s", "uninstall", f"DESTDIR={root}"], cwd=ROOT,
-                       capture_output=True, text=True, timeout=60)  # fmt: skip
+    r = subprocess.run(
+        ["make", "-s", "uninstall", f"DESTDIR={root}"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 0, r.stderr
     assert not exe.exists()
     assert not (root / "etc/systemd/system/skelfuse.service").exists()

@@ -24,7 +24,8 @@ from daemon_process import CONFIG, ROOT, Daemon, zenoh_peer
 from test_daemon_ops import ZONES
 
 from skelfuse.bench.latency import free_port
-from skelfuse.outputs.telegram import SafetyState, StatusBit, Telegram
+from skelfuse.outputs.telegram import Telegram
+from skelfuse.safety.states import SafetyState, StatusBit
 
 S = SafetyState
 
@@ -75,8 +76,11 @@ def test_hostile_control_messages_never_stop_the_loop_nor_change_the_verdict(tmp
             ("reset", '{"zone": {"a": [[[[[[[[[[[[[[[[[[[1]]]]]]]]]]]]]]]]]]]}}'),
         ]
         for key, payload in bad:  # blocking puts: a loaded machine must not drop them
-            session.put(f"skelfuse/sim/{key}", payload.encode("utf-8", "surrogatepass"),
-                        congestion_control=zenoh.CongestionControl.BLOCK)  # fmt: skip
+            session.put(
+                f"skelfuse/sim/{key}",
+                payload.encode("utf-8", "surrogatepass"),
+                congestion_control=zenoh.CongestionControl.BLOCK,
+            )
         for k in range(2000):  # a flood (Zenoh may drop some of it: they count as sent)
             session.put("skelfuse/sim/zone-set", f"nope-{k}")
         d.pump(3.0)
@@ -152,9 +156,12 @@ def test_a_sighup_storm_and_sigterm_in_every_phase(tmp_path: Path):
     assert _gaps_ms(d.telegrams) < 250
     assert d.telegrams[-1].state is S.UNKNOWN  # the last word
     # SIGTERM during start: ends within 2 s
-    proc = subprocess.Popen([sys.executable, "-m", "skelfuse", "run", "--config",
-                             str(CONFIG)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            cwd=ROOT)  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "skelfuse", "run", "--config", str(CONFIG)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        cwd=ROOT,
+    )
     time.sleep(0.3)
     t0 = time.monotonic()
     proc.send_signal(signal.SIGTERM)
@@ -218,19 +225,26 @@ def test_a_hundred_reloads_that_restart_the_sources_leave_nothing_behind(tmp_pat
     from skelfuse.service import Daemon as InProcessDaemon
 
     rec = tmp_path / "rec.jsonl"
-    rec.write_text("".join(
-        json.dumps({"t": k / 30, "camera": c, "joints": {"pelvis": [0.0, 0.0, 2.0]}}) + "\n"
-        for k in range(300) for c in ("a", "b")
-    ))  # fmt: skip
+    rec.write_text(
+        "".join(
+            json.dumps({"t": k / 30, "camera": c, "joints": {"pelvis": [0.0, 0.0, 2.0]}}) + "\n"
+            for k in range(300)
+            for c in ("a", "b")
+        )
+    )
     eye = np.eye(4).tolist()
-    cams = "".join(f'[[cameras]]\nname = "{c}"\nsource = "replay"\nreplay = "{rec}"\n'
-                   f"to_world = {eye}\n" for c in ("a", "b"))  # fmt: skip
+    cams = "".join(
+        f'[[cameras]]\nname = "{c}"\nsource = "replay"\nreplay = "{rec}"\nto_world = {eye}\n'
+        for c in ("a", "b")
+    )
     port = free_port()
     cfg = tmp_path / "cell.toml"
 
     def write(mode: str) -> None:
-        cfg.write_text(f'[cell]\nname = "leak"\n[fusion]\nmode = "{mode}"\n[zenoh]\n'
-                       f'listen = ["tcp/127.0.0.1:{port}"]\n{cams}')  # fmt: skip
+        cfg.write_text(
+            f'[cell]\nname = "leak"\n[fusion]\nmode = "{mode}"\n[zenoh]\n'
+            f'listen = ["tcp/127.0.0.1:{port}"]\n{cams}'
+        )
 
     write("improved")
     daemon = InProcessDaemon(load_config(cfg), status_out=StringIO())
@@ -241,8 +255,13 @@ def test_a_hundred_reloads_that_restart_the_sources_leave_nothing_behind(tmp_pat
         for k in range(100):
             write("paper" if k % 2 == 0 else "improved")
             assert daemon.reload()
-            counts.append((threading.active_count(), len(os.listdir("/proc/self/fd")),
-                           len(daemon.source.queues)))  # fmt: skip
+            counts.append(
+                (
+                    threading.active_count(),
+                    len(os.listdir("/proc/self/fd")),
+                    len(daemon.source.queues),
+                )
+            )
     finally:
         daemon._shutdown()
     assert daemon.reloads == 100
@@ -267,8 +286,10 @@ def test_a_frame_from_the_future_over_zenoh_costs_one_frame_not_the_camera(tmp_p
     frames = sorted(run.observations, key=lambda o: o.t)
     port = free_port()
     cfg = tmp_path / "cell.toml"
-    cfg.write_text(CONFIG.read_text().replace('source = "sim"', 'source = "zenoh"')
-                   + f'\n[zenoh]\nlisten = ["tcp/127.0.0.1:{port}"]\n')  # fmt: skip
+    cfg.write_text(
+        CONFIG.read_text().replace('source = "sim"', 'source = "zenoh"')
+        + f'\n[zenoh]\nlisten = ["tcp/127.0.0.1:{port}"]\n'
+    )
     d = Daemon(tmp_path, config=cfg)
     node = zenoh_peer(port)
     stop = threading.Event()
@@ -280,8 +301,9 @@ def test_a_frame_from_the_future_over_zenoh_costs_one_frame_not_the_camera(tmp_p
         start = time.time()
         seq: dict[str, int] = {}
         for k in range(4 * len(frames)):  # the clip over and over
-            obs = replace(frames[k % len(frames)], t=frames[k % len(frames)].t
-                          + (k // len(frames)) * span)  # fmt: skip
+            obs = replace(
+                frames[k % len(frames)], t=frames[k % len(frames)].t + (k // len(frames)) * span
+            )
             while not stop.is_set() and time.time() < start + obs.t:
                 time.sleep(0.002)
             if stop.is_set():
@@ -319,12 +341,19 @@ def test_a_frozen_then_a_blind_camera_count_as_stale(tmp_path: Path):
     """right repeats one frame from 4 s on (streams, does not see), left's depth goes
     empty from 7 s on: degraded (one camera counted), then UNKNOWN; never CLEAR on them."""
     port = free_port()
-    d = Daemon(tmp_path, "--sim-fault", "right:freeze:4", "--sim-fault", "left:blind:7",
-               config=_cell(tmp_path, port))  # fmt: skip
+    d = Daemon(
+        tmp_path,
+        "--sim-fault",
+        "right:freeze:4",
+        "--sim-fault",
+        "left:blind:7",
+        config=_cell(tmp_path, port),
+    )
     session = zenoh_peer(port)
     try:
-        assert d.pump_until(lambda: any(t.state is S.CLEAR and t.cameras_ok == 2
-                                        for t in d.telegrams), 20.0)  # fmt: skip
+        assert d.pump_until(
+            lambda: any(t.state is S.CLEAR and t.cameras_ok == 2 for t in d.telegrams), 20.0
+        )
         assert d.pump_until(lambda: d.telegrams[-1].cameras_ok == 1, 10.0)  # right frozen
         one = len(d.telegrams)
         status_one = _status(session)
@@ -351,9 +380,12 @@ def test_a_camera_node_retries_its_zenoh_session_until_it_opens(tmp_path: Path):
     squatter.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
     holder = zenoh.open(squatter)
     cfg = _cell(tmp_path, port, '\n[daemon]\nnode = "box1"\n')
-    node = subprocess.Popen([sys.executable, "-m", "skelfuse", "camera-node", "--config",
-                             str(cfg)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            text=True)  # fmt: skip
+    node = subprocess.Popen(
+        [sys.executable, "-m", "skelfuse", "camera-node", "--config", str(cfg)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     got = 0
     try:
         time.sleep(3.0)
@@ -366,8 +398,9 @@ def test_a_camera_node_retries_its_zenoh_session_until_it_opens(tmp_path: Path):
             except zenoh.ZError:
                 time.sleep(0.5)
                 continue
-            sub = peer.declare_subscriber("skelfuse/sim/camera/*/observation",
-                                          zenoh.handlers.FifoChannel(1000))  # fmt: skip
+            sub = peer.declare_subscriber(
+                "skelfuse/sim/camera/*/observation", zenoh.handlers.FifoChannel(1000)
+            )
             time.sleep(1.0)
             while sub.try_recv() is not None:
                 got += 1

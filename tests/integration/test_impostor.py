@@ -24,7 +24,7 @@ from daemon_process import CONFIG, Daemon
 from skelfuse import keys
 from skelfuse.bench.latency import free_port
 from skelfuse.observation import observation_to_json, parse_observation
-from skelfuse.outputs.telegram import SafetyState as S
+from skelfuse.safety.states import SafetyState as S
 
 ZONE = """
 [safety]
@@ -70,10 +70,18 @@ class Impostor:
             moved = real.joints.copy()
             moved[:, 2] += 3.0  # 3 m further from the camera: out of the zone
             for j in range(3):
-                fake = replace(real, t=real.t + 0.001 * (j + 1), joints=moved,
-                               seq=real.seq + 1 + j, depth_step=MARK)  # fmt: skip
-                self.session.put("skelfuse/sim/camera/left/observation",
-                                 observation_to_json(fake), attachment=b"box1")  # fmt: skip
+                fake = replace(
+                    real,
+                    t=real.t + 0.001 * (j + 1),
+                    joints=moved,
+                    seq=real.seq + 1 + j,
+                    depth_step=MARK,
+                )
+                self.session.put(
+                    "skelfuse/sim/camera/left/observation",
+                    observation_to_json(fake),
+                    attachment=b"box1",
+                )
                 self.sent += 1
 
     def close(self) -> None:
@@ -83,9 +91,12 @@ class Impostor:
 
 
 def _node(node_cfg: Path, *zenoh_args: str) -> subprocess.Popen[str]:
-    return subprocess.Popen([sys.executable, "-m", "skelfuse", "camera-node", "--config",
-                             str(node_cfg), *zenoh_args], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+    return subprocess.Popen(
+        [sys.executable, "-m", "skelfuse", "camera-node", "--config", str(node_cfg), *zenoh_args],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def _status(session: zenoh.Session, d: Daemon) -> dict[str, Any]:
@@ -113,12 +124,22 @@ def _cells(tmp_path: Path, zenoh_fusion: str = "", zenoh_node: str = "") -> tupl
 def test_with_tls_an_impostor_without_the_nodes_certificate_changes_nothing(tmp_path: Path):
     port = free_port()
     out = tmp_path / "keys"
-    keys.init("sim", out, listen=f"tls/127.0.0.1:{port}",
-              nodes={"box1": ["left", "right"], "box2": ["far"]})  # fmt: skip
+    keys.init(
+        "sim",
+        out,
+        listen=f"tls/127.0.0.1:{port}",
+        nodes={"box1": ["left", "right"], "box2": ["far"]},
+    )
     fusion_cfg, node_cfg = _cells(tmp_path)
     record = tmp_path / "taken.jsonl"
-    d = Daemon(tmp_path, "--zenoh-config", str(out / "fusion.json5"), "--record", str(record),
-               config=fusion_cfg)  # fmt: skip
+    d = Daemon(
+        tmp_path,
+        "--zenoh-config",
+        str(out / "fusion.json5"),
+        "--record",
+        str(record),
+        config=fusion_cfg,
+    )
     node = _node(node_cfg, "--zenoh-config", str(out / "box1.json5"))
     # another node of the cell: a certificate, but not for left's key
     session = zenoh.open(zenoh.Config.from_file(str(out / "box2.json5")))

@@ -18,18 +18,31 @@ from test_daemon_ops import ZONES
 
 from skelfuse import keys
 from skelfuse.bench.latency import free_port
-from skelfuse.outputs.telegram import SafetyState
+from skelfuse.safety.states import SafetyState
 
 
 def _skelfuse(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "skelfuse", *args], capture_output=True,
-                          text=True, timeout=60)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-m", "skelfuse", *args], capture_output=True, text=True, timeout=60
+    )
 
 
 def test_keys_init_writes_a_cell_and_keys_add_extends_it(tmp_path: Path):
     out = tmp_path / "keys"
-    r = _skelfuse("keys", "init", "--cell", "c7", "--out", str(out), "--listen",
-                  "tls/0.0.0.0:7500", "--node", "box1=left,right", "--days", "30")  # fmt: skip
+    r = _skelfuse(
+        "keys",
+        "init",
+        "--cell",
+        "c7",
+        "--out",
+        str(out),
+        "--listen",
+        "tls/0.0.0.0:7500",
+        "--node",
+        "box1=left,right",
+        "--days",
+        "30",
+    )
     assert r.returncode == 0, r.stderr
     names = {"fusion", "box1", "operator", "robot", "viewer"}
     for n in names:
@@ -72,10 +85,21 @@ def test_a_tls_cell_routes_through_the_fusion_box_and_its_acl_decides(tmp_path: 
     node_cfg = tmp_path / "node.toml"
     node_cfg.write_text(CONFIG.read_text() + '\n[daemon]\nnode = "box1"\n')
     d = Daemon(tmp_path, "--zenoh-config", str(out / "fusion.json5"), config=fusion_cfg)
-    node = subprocess.Popen([sys.executable, "-m", "skelfuse", "camera-node", "--config",
-                             str(node_cfg), "--zenoh-config", str(out / "box1.json5")],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            text=True)  # fmt: skip
+    node = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "skelfuse",
+            "camera-node",
+            "--config",
+            str(node_cfg),
+            "--zenoh-config",
+            str(out / "box1.json5"),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     bare = zenoh.Config()  # TLS to the right CA, but no certificate of its own
     bare.insert_json5("mode", '"client"')
     bare.insert_json5("connect/endpoints", json.dumps([f"tls/127.0.0.1:{port}"]))
@@ -91,8 +115,9 @@ def test_a_tls_cell_routes_through_the_fusion_box_and_its_acl_decides(tmp_path: 
         try:
             stranger = zenoh.open(bare)
             sessions.append(stranger)
-            sub_bare = stranger.declare_subscriber("skelfuse/sim/**",
-                                                   zenoh.handlers.FifoChannel(10_000))  # fmt: skip
+            sub_bare = stranger.declare_subscriber(
+                "skelfuse/sim/**", zenoh.handlers.FifoChannel(10_000)
+            )
         except zenoh.ZError:
             sub_bare = None  # refused at open: receives nothing either
         sub = viewer.declare_subscriber("skelfuse/sim/**", zenoh.handlers.FifoChannel(10_000))
@@ -126,8 +151,18 @@ def test_a_tls_cell_from_keys_init_to_an_operator_command_under_systemd_credenti
     zone-set switch by the operator; then a private key left readable is refused at start."""
     port = free_port()
     folder = tmp_path / "keys"
-    r = _skelfuse("keys", "init", "--cell", "sim", "--out", str(folder), "--listen",
-                  f"tls/127.0.0.1:{port}", "--node", "box1=left,right")  # fmt: skip
+    r = _skelfuse(
+        "keys",
+        "init",
+        "--cell",
+        "sim",
+        "--out",
+        str(folder),
+        "--listen",
+        f"tls/127.0.0.1:{port}",
+        "--node",
+        "box1=left,right",
+    )
     assert r.returncode == 0, r.stderr
     root = tmp_path / "root"  # a scratch root: the configs name /etc/skelfuse/keys
     r = _skelfuse("keys", "install", str(folder), "--root", str(root))
@@ -146,26 +181,47 @@ def test_a_tls_cell_from_keys_init_to_an_operator_command_under_systemd_credenti
     for name in ("fusion.key", "command.key", "fusion.pem", "ca.pem"):
         (etc / name).rename(creds / name)
         os.chmod(creds / name, 0o400)
-    zones = ZONES.replace('reset_secret_file = "reset.key"',
-                          'command_secret_file = "/etc/skelfuse/keys/command.key"')  # fmt: skip
+    zones = ZONES.replace(
+        'reset_secret_file = "reset.key"', 'command_secret_file = "/etc/skelfuse/keys/command.key"'
+    )
     zones = zones.replace("restart_interlock = true", "")
     fusion_cfg = tmp_path / "fusion.toml"
-    fusion_cfg.write_text(CONFIG.read_text().replace('source = "sim"', 'source = "zenoh"\n'
-                          'node = "box1"') + zones
-                          + f'\n[zenoh]\nconfig = "{etc / "fusion.json5"}"\n')  # fmt: skip
+    fusion_cfg.write_text(
+        CONFIG.read_text().replace('source = "sim"', 'source = "zenoh"\nnode = "box1"')
+        + zones
+        + f'\n[zenoh]\nconfig = "{etc / "fusion.json5"}"\n'
+    )
     node_cfg = tmp_path / "node.toml"
     node_cfg.write_text(CONFIG.read_text() + '\n[daemon]\nnode = "box1"\n')
     env = dict(os.environ, CREDENTIALS_DIRECTORY=str(creds))
     d = Daemon(tmp_path, config=fusion_cfg, env=env)
-    node = subprocess.Popen([sys.executable, "-m", "skelfuse", "camera-node", "--config",
-                             str(node_cfg), "--zenoh-config", str(folder / "box1.json5")],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            text=True)  # fmt: skip
+    node = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "skelfuse",
+            "camera-node",
+            "--config",
+            str(node_cfg),
+            "--zenoh-config",
+            str(folder / "box1.json5"),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert d.pump_until(lambda: any(t.cameras_ok == 2 for t in d.telegrams), 30)
-        ok = _command(fusion_cfg, "zone-set", "idle", "--zenoh-config",
-                      str(folder / "operator.json5"), "--secret-file",
-                      str(folder / "command.key"), d=d)  # fmt: skip
+        ok = _command(
+            fusion_cfg,
+            "zone-set",
+            "idle",
+            "--zenoh-config",
+            str(folder / "operator.json5"),
+            "--secret-file",
+            str(folder / "command.key"),
+            d=d,
+        )
         d.pump(1.0)
     finally:
         node.terminate()
@@ -176,7 +232,12 @@ def test_a_tls_cell_from_keys_init_to_an_operator_command_under_systemd_credenti
     assert d.telegrams[-5].zone_set == 1
     # a private key its group or others may read: refused at start, exit 2, file and mode
     os.chmod(creds / "fusion.key", 0o644)
-    run = subprocess.run([sys.executable, "-m", "skelfuse", "run", "--config", str(fusion_cfg)],
-                         capture_output=True, text=True, timeout=30, env=env)  # fmt: skip
+    run = subprocess.run(
+        [sys.executable, "-m", "skelfuse", "run", "--config", str(fusion_cfg)],
+        capture_output=True,
+        text=True,
+        timeout=30,
+        env=env,
+    )
     assert run.returncode == 2
     assert f"{creds / 'fusion.key'} is readable by others (mode 0644)" in run.stderr

@@ -33,8 +33,9 @@ z_max = 2.0
 
 
 def _run(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "skelfuse", *args], capture_output=True,
-                          text=True, timeout=300)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-m", "skelfuse", *args], capture_output=True, text=True, timeout=300
+    )
 
 
 def test_offline_zones_and_heartbeats_over_a_gap(tmp_path: Path):

@@ -93,6 +93,10 @@ def test_daemon_offline_and_bench_give_identical_verdicts(tmp_path: Path):
     assert all_offline == bench_all
     states = {r["state"] for r in daemon_reports}
     assert {"stop", "clear"} <= states  # the person walks into the protective zone and out
-    assert daemon.chain.refused[("camera " + observations[len(observations) // 3].camera,
-                                 "out-of-bounds")] == 1  # fmt: skip
+    assert (
+        daemon.chain.refused[
+            ("camera " + observations[len(observations) // 3].camera, "out-of-bounds")
+        ]
+        == 1
+    )
     assert np.isfinite([o.t for o in observations]).all()

@@ -23,15 +23,22 @@ BUILT = MODELS / "build"
 REFERENCE = {
     # a boy fielding a ball, side view, arms forward
     "COCO_val2014_000000000474.jpg": {
-        "left_shoulder": (196, 157), "left_elbow": (170, 227), "left_wrist": (102, 270),
-        "left_hip": (270, 276), "right_hip": (266, 270),
+        "left_shoulder": (196, 157),
+        "left_elbow": (170, 227),
+        "left_wrist": (102, 270),
+        "left_hip": (270, 276),
+        "right_hip": (266, 270),
     },
     # the man sitting on the sofa at the left
     "COCO_val2014_000000000241.jpg": {
-        "left_shoulder": (98, 333), "right_shoulder": (20, 330), "left_elbow": (120, 389),
-        "left_wrist": (114, 437), "left_hip": (83, 428), "right_hip": (38, 437),
+        "left_shoulder": (98, 333),
+        "right_shoulder": (20, 330),
+        "left_elbow": (120, 389),
+        "left_wrist": (114, 437),
+        "left_hip": (83, 428),
+        "right_hip": (38, 437),
     },
-}  # fmt: skip
+}
 TOLERANCE_PX = 30
 
 
@@ -58,8 +65,11 @@ def test_the_astronaut(model: BlazePose):
     model.reset()
     pose = model(np.ascontiguousarray(data.astronaut()))
     assert pose is not None
-    reference = {"left_shoulder": (310, 238), "right_shoulder": (118, 220),
-                 "right_elbow": (75, 365)}  # fmt: skip
+    reference = {
+        "left_shoulder": (310, 238),
+        "right_shoulder": (118, 220),
+        "right_elbow": (75, 365),
+    }
     for joint, (x, y) in reference.items():
         got = pose.keypoints[BLAZEPOSE_NAMES.index(joint), :2]
         assert np.hypot(got[0] - x, got[1] - y) < TOLERANCE_PX, (joint, got, (x, y))
@@ -89,8 +99,9 @@ def test_pose_json_lines_and_drawing(tmp_path: Path):
     Image.fromarray(np.full((240, 320, 3), 200, np.uint8)).save(empty)
     out = tmp_path / "drawn.png"
     cmd = ["pose", str(photo), str(empty), "--json", "--draw", str(out)]
-    r = subprocess.run([sys.executable, "-m", "skelfuse", *cmd], capture_output=True, text=True,
-                       timeout=120)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-m", "skelfuse", *cmd], capture_output=True, text=True, timeout=120
+    )
     assert r.returncode == 0, r.stderr
     lines = [json.loads(x) for x in r.stdout.splitlines()]  # stdout holds only these lines
     assert [x["image"] for x in lines] == [str(photo), str(empty)]
@@ -114,8 +125,12 @@ def test_pose_json_lines_and_drawing(tmp_path: Path):
 def test_a_bad_image_is_named_and_exits_2(tmp_path: Path):
     bad = tmp_path / "broken.jpg"
     bad.write_bytes(b"not a jpeg at all")
-    r = subprocess.run([sys.executable, "-m", "skelfuse", "pose", str(bad)], capture_output=True,
-                       text=True, timeout=60)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-m", "skelfuse", "pose", str(bad)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 2
     assert f"{bad}: not an image this build can read" in r.stderr
 

@@ -14,7 +14,7 @@ from daemon_process import Daemon, zenoh_peer
 
 from skelfuse.bench.latency import free_port
 from skelfuse.observation import read_observations
-from skelfuse.outputs.telegram import SafetyState, StatusBit
+from skelfuse.safety.states import SafetyState, StatusBit
 
 SHARED = Path(__file__).resolve().parents[3] / "shared" / "data"
 EYE = "[[1, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 1.5], [0, 0, 0, 1]]"  # looking along +y
@@ -23,8 +23,10 @@ EYE = "[[1, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 1.5], [0, 0, 0, 1]]"  # looking a
 def _config(tmp: Path, table: str, port: int | None = None) -> Path:
     cfg = tmp / "cell.toml"
     listen = f'["tcp/127.0.0.1:{port}"]' if port else "[]"
-    cfg.write_text(f'[cell]\nname = "sim"\n[zenoh]\nlisten = {listen}\n[[cameras]]\n'
-                   f'name = "webcam"\nto_world = {EYE}\n{table}\n')  # fmt: skip
+    cfg.write_text(
+        f'[cell]\nname = "sim"\n[zenoh]\nlisten = {listen}\n[[cameras]]\n'
+        f'name = "webcam"\nto_world = {EYE}\n{table}\n'
+    )
     return cfg
 
 

@@ -13,7 +13,8 @@ from pathlib import Path
 import serial
 
 from skelfuse.outputs.serial_link import PTY, SerialLink, line_time_s
-from skelfuse.outputs.telegram import SafetyState, StatusBit, Telegram, TelegramChecker
+from skelfuse.outputs.telegram import Telegram, TelegramChecker
+from skelfuse.safety.states import SafetyState, StatusBit
 
 
 def telegram(mark: int, state: SafetyState = SafetyState.CLEAR) -> Telegram:
@@ -173,8 +174,12 @@ def _read(fd: int) -> bytes:
 
 
 def plc_monitor(*args: str, timeout: float = 30.0) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "skelfuse", "plc-monitor", *args],
-                          capture_output=True, text=True, timeout=timeout)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-m", "skelfuse", "plc-monitor", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def test_plc_monitor_prints_telegrams_checks_set_and_digest_and_its_watchdog_expires():
@@ -193,8 +198,17 @@ def test_plc_monitor_prints_telegrams_checks_set_and_digest_and_its_watchdog_exp
     sender.start()
     try:
         r = plc_monitor(link.reader_path or "", "--count", "10", "--connection-id", "7")
-        wrong = plc_monitor(link.reader_path or "", "--count", "3", "--zone-set", "2",
-                            "--config-digest", "0xbeef", "--watchdog-ms", "1500")  # fmt: skip
+        wrong = plc_monitor(
+            link.reader_path or "",
+            "--count",
+            "3",
+            "--zone-set",
+            "2",
+            "--config-digest",
+            "0xbeef",
+            "--watchdog-ms",
+            "1500",
+        )
     finally:
         stop.set()
         sender.join()

@@ -16,42 +16,79 @@ from daemon_process import ROOT, Daemon
 from test_command import _command
 
 from skelfuse.bench.latency import free_port
-from skelfuse.outputs.telegram import SafetyState as S
 from skelfuse.safety.commands import signed_command
+from skelfuse.safety.states import SafetyState as S
 
 
 def test_the_tls_example_cell_walk_through(tmp_path: Path):
     for name in ("tls-cell.toml", "tls-node.toml"):
         shutil.copy(ROOT / "config" / name, tmp_path / name)
     port = free_port()
-    init = subprocess.run([sys.executable, "-m", "skelfuse", "keys", "init", "--cell", "sim",
-                           "--out", str(tmp_path / "keys"), "--listen", f"tls/127.0.0.1:{port}",
-                           "--node", "box1=left,right"], capture_output=True, text=True,
-                          timeout=60)  # fmt: skip
+    init = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "skelfuse",
+            "keys",
+            "init",
+            "--cell",
+            "sim",
+            "--out",
+            str(tmp_path / "keys"),
+            "--listen",
+            f"tls/127.0.0.1:{port}",
+            "--node",
+            "box1=left,right",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert init.returncode == 0, init.stderr
     secret = (tmp_path / "keys" / "command.key").read_text().strip().encode()
     cell = tmp_path / "tls-cell.toml"
     d = Daemon(tmp_path, config=cell)
-    node = subprocess.Popen([sys.executable, "-m", "skelfuse", "camera-node", "--config",
-                             str(tmp_path / "tls-node.toml")], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+    node = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "skelfuse",
+            "camera-node",
+            "--config",
+            str(tmp_path / "tls-node.toml"),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     operator = zenoh.open(zenoh.Config.from_file(str(tmp_path / "keys" / "operator.json5")))
     viewer = zenoh.open(zenoh.Config.from_file(str(tmp_path / "keys" / "viewer.json5")))
     skeletons = viewer.declare_subscriber("skelfuse/sim/skeleton", zenoh.handlers.RingChannel(10))
     try:
         assert d.pump_until(lambda: any(t.state is S.STOP for t in d.telegrams), 30)
         # a stolen viewer certificate, even with a correctly signed switch: dropped by the ACL
-        viewer.put("skelfuse/sim/zone-set", json.dumps(
-            signed_command(secret, "zone-set", "sim", "idle", time.time())))  # fmt: skip
+        viewer.put(
+            "skelfuse/sim/zone-set",
+            json.dumps(signed_command(secret, "zone-set", "sim", "idle", time.time())),
+        )
         operator.put("skelfuse/sim/zone-set", "idle")  # the operator's, unsigned: refused
         d.pump(0.3)
-        operator.put("skelfuse/sim/zone-set", json.dumps(
-            signed_command(secret, "zone-set", "cell8", "idle", time.time()) | {"cell": "cell8"}
-        ))  # fmt: skip
+        operator.put(
+            "skelfuse/sim/zone-set",
+            json.dumps(
+                signed_command(secret, "zone-set", "cell8", "idle", time.time()) | {"cell": "cell8"}
+            ),
+        )
         d.pump(1.0)
         still_run = d.telegrams[-1].zone_set
-        ok = _command(cell, "zone-set", "idle", "--zenoh-config",
-                      str(tmp_path / "keys" / "operator.json5"), d=d)  # fmt: skip
+        ok = _command(
+            cell,
+            "zone-set",
+            "idle",
+            "--zenoh-config",
+            str(tmp_path / "keys" / "operator.json5"),
+            d=d,
+        )
         d.pump(1.0)
         got_skeleton = skeletons.try_recv() is not None
     finally:

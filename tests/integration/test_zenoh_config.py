@@ -20,10 +20,13 @@ from skelfuse.errors import ConfigError
 from skelfuse.wire import session_config
 
 
-def _json5(path: Path, listen: int | None = None, connect: int | None = None,
-           mode: str = "peer") -> Path:  # fmt: skip
-    body = {"mode": mode, "scouting": {"multicast": {"enabled": False},
-                                       "gossip": {"enabled": False}}}  # fmt: skip
+def _json5(
+    path: Path, listen: int | None = None, connect: int | None = None, mode: str = "peer"
+) -> Path:
+    body = {
+        "mode": mode,
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+    }
     if listen is not None:
         body["listen"] = {"endpoints": [f"tcp/127.0.0.1:{listen}"]}
     if connect is not None:
@@ -41,8 +44,9 @@ def test_the_json5_file_is_used_as_written_and_cannot_be_combined(tmp_path: Path
     assert json.loads(conf.get_json("listen/endpoints")) == [f"tcp/127.0.0.1:{port}"]
     assert json.loads(conf.get_json("mode")) == "peer"
     # skelfuse's own keys beside the file: refused, naming both
-    cfg.write_text(CONFIG.read_text()
-                   + "\n[zenoh]\nconfig = 'z.json5'\nlisten = ['tcp/127.0.0.1:1']\n")  # fmt: skip
+    cfg.write_text(
+        CONFIG.read_text() + "\n[zenoh]\nconfig = 'z.json5'\nlisten = ['tcp/127.0.0.1:1']\n"
+    )
     with pytest.raises(ConfigError) as e:
         load_config(cfg)
     assert "zenoh.config: expected no zenoh.listen beside it" in str(e.value)
@@ -73,10 +77,23 @@ def test_zenoh_config_option_gives_the_daemon_and_watch_their_own_session(tmp_pa
             got = sub.try_recv()
             d.pump(0.1)
         peer.close()
-        proc = subprocess.Popen([sys.executable, "-m", "skelfuse", "watch", "--config",
-                                 str(cfg), "--zenoh-config", str(viewer), "--seconds", "2.5"],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                text=True)  # fmt: skip
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "skelfuse",
+                "watch",
+                "--config",
+                str(cfg),
+                "--zenoh-config",
+                str(viewer),
+                "--seconds",
+                "2.5",
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         while proc.poll() is None:
             d.pump(0.05)
         out, err = proc.communicate(timeout=30)

@@ -14,10 +14,12 @@ import numpy as np
 import pytest
 
 from skelfuse.config import parse_config
+from skelfuse.errors import ConfigError
 from skelfuse.observation import Observation
 from skelfuse.outputs.serial_link import SerialLink
-from skelfuse.outputs.telegram import SafetyState, StatusBit, Telegram, TelegramChecker
+from skelfuse.outputs.telegram import Telegram, TelegramChecker
 from skelfuse.safety.chain import SafetyChain
+from skelfuse.safety.states import SafetyState, StatusBit
 from skelfuse.safety.zones import Box, capsules_to_zone
 from skelfuse.service import SteadyWall
 from skelfuse.sim.body import PersonShape, pose
@@ -28,17 +30,27 @@ EYE = np.eye(4).tolist()
 
 
 def _zone(name: str, zset: str, x: float, latch: bool = True) -> dict[str, Any]:
-    return {"name": name, "set": zset, "level": "protective", "shape": "box",
-            "min": [x - 0.5, -0.5, 0.0], "max": [x + 0.5, 0.5, 2.0],
-            "restart_interlock": latch}  # fmt: skip
+    return {
+        "name": name,
+        "set": zset,
+        "level": "protective",
+        "shape": "box",
+        "min": [x - 0.5, -0.5, 0.0],
+        "max": [x + 0.5, 0.5, 2.0],
+        "restart_interlock": latch,
+    }
 
 
 def _cfg(zones: list[dict[str, Any]], **extra: Any):
-    return parse_config({"cameras": [{"name": "a", "to_world": EYE},
-                                     {"name": "b", "to_world": EYE}],
-                         "zones": zones,
-                         "safety": {"hold_ms": 300, "zone_set_switch": "unsigned"},
-                         **extra}, "test")  # fmt: skip
+    return parse_config(
+        {
+            "cameras": [{"name": "a", "to_world": EYE}, {"name": "b", "to_world": EYE}],
+            "zones": zones,
+            "safety": {"hold_ms": 300, "zone_set_switch": "unsigned"},
+            **extra,
+        },
+        "test",
+    )
 
 
 class Person:
@@ -54,8 +66,9 @@ class Person:
         return j + self.rng.normal(0.0, 0.0005, j.shape)  # never frozen bit for bit
 
 
-def _feed(chain: SafetyChain, person: Person, x: float | None, t0: float, t1: float,
-          seen: bool = True) -> Any:  # fmt: skip
+def _feed(
+    chain: SafetyChain, person: Person, x: float | None, t0: float, t1: float, seen: bool = True
+) -> Any:
     """Frames of both cameras at 30 Hz from t0 to t1, a verdict after each."""
     verdict = None
     for t in np.arange(t0, t1, 1 / 30):
@@ -120,8 +133,11 @@ def test_a_person_lost_near_a_zone_the_reload_drops_leaves_every_zone_unknown():
 
 
 def test_switches_are_refused_while_latched_or_lost_and_a_set_switched_in_starts_held():
-    zones = [_zone("table", "run", 0.0, latch=True), _zone("other", "idle", 5.0, False),
-             _zone("plain", "setup", 0.0, latch=False)]  # fmt: skip
+    zones = [
+        _zone("table", "run", 0.0, latch=True),
+        _zone("other", "idle", 5.0, False),
+        _zone("plain", "setup", 0.0, latch=False),
+    ]
     chain, person = SafetyChain(_cfg(zones)), Person()
     t = _placed(chain, person, 0.0)
     out = chain.zone_set_message(b"idle")
@@ -272,14 +288,18 @@ def test_signed_robot_states_unsigned_replayed_and_future_ones_are_refused(tmp_p
     secret = tmp_path / "robot.key"
     secret.write_text("fedcba9876543210fedcba9876543210\n")
     os.chmod(secret, 0o600)
-    cfg = _cfg([_zone("far", "run", 5.0, False)],
-               robot={"source": "zenoh", "secret_file": str(secret)})  # fmt: skip
+    cfg = _cfg(
+        [_zone("far", "run", 5.0, False)], robot={"source": "zenoh", "secret_file": str(secret)}
+    )
     chain = SafetyChain(cfg)
     key = b"fedcba9876543210fedcba9876543210"
 
     def state(t: float, sign: bool = True, key: bytes = key) -> str:
-        body: dict[str, Any] = {"t": t, "points": [[5.0, 5.0, 0.0], [5.0, 5.0, 1.0]],
-                                "radii": [0.1]}  # fmt: skip
+        body: dict[str, Any] = {
+            "t": t,
+            "points": [[5.0, 5.0, 0.0], [5.0, 5.0, 1.0]],
+            "radii": [0.1],
+        }
         if sign:
             body["mac"] = robot_mac(key, "cell", body)
         return _json.dumps(body)
@@ -297,3 +317,34 @@ def test_signed_robot_states_unsigned_replayed_and_future_ones_are_refused(tmp_p
     os.chmod(secret, 0o644)
     with pytest.raises(FatalError, match="readable by others"):
         SafetyChain(cfg)
+
+
+def test_the_calibrated_bit_follows_the_recorded_residuals():
+    """A camera calibrated within the limit (or with no record: the integrator's) is
+    calibrated; one over the limit makes every zone UNKNOWN with that reason."""
+    zones = [_zone("z", "default", 5.0, latch=False)]
+
+    def chain_with(residual_b: float | None) -> SafetyChain:
+        cams = [
+            {"name": "a", "to_world": EYE},
+            {"name": "b", "to_world": EYE}
+            | ({} if residual_b is None else {"calibration_residual_m": residual_b}),
+        ]
+        return SafetyChain(
+            parse_config({"cameras": cams, "zones": zones, "safety": {"hold_ms": 300}}, "test")
+        )
+
+    person = Person()
+    for residual in (None, 0.012):
+        chain = chain_with(residual)
+        t = _placed(chain, person, 0.0)
+        v = _feed(chain, person, 0.0, t, t + 0.2)
+        assert v.report.state is S.CLEAR
+        assert StatusBit.CALIBRATED in v.assessment.status
+    chain = chain_with(0.08)
+    v = _feed(chain, person, 0.0, 0.0, 3.0)
+    assert v.report.state is S.UNKNOWN
+    assert StatusBit.CALIBRATED not in v.assessment.status
+    assert v.report.reason == "camera b: calibration residual 0.080 m over 0.050 m"
+    with pytest.raises(ConfigError, match="calibration_residual_m"):
+        chain_with(-1.0)

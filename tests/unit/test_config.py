@@ -55,10 +55,12 @@ def test_every_problem_is_reported_at_once_with_dotted_keys():
 
 def test_fusion_overrides_and_paper_lengths():
     cfg = parse_config(
-        {"cameras": [{"name": "a", "to_world": EYE}],
-         "fusion": {"mode": "paper", "staleness_s": 0.15, "lengths": {"preset": "paper"}}},
+        {
+            "cameras": [{"name": "a", "to_world": EYE}],
+            "fusion": {"mode": "paper", "staleness_s": 0.15, "lengths": {"preset": "paper"}},
+        },
         "mem",
-    )  # fmt: skip
+    )
     assert cfg.fusion.mode == "paper"
     assert cfg.fusion.staleness_s == 0.15
     assert cfg.fusion.lengths.max_ratio_std_sum == 0.1

@@ -43,8 +43,12 @@ def _landmarks(presence_logit: float = 5.0, visible: float = 6.0) -> dai.NNData:
     return nn
 
 
-def _group(age_s: float = 0.03, depth_shape: tuple[int, int] = (H, W), now: float | None = None,
-           **nn_args: float):  # fmt: skip
+def _group(
+    age_s: float = 0.03,
+    depth_shape: tuple[int, int] = (H, W),
+    now: float | None = None,
+    **nn_args: float,
+):
     ts = datetime.timedelta(seconds=(time.monotonic() if now is None else now) - age_s)
     rgb = dai.ImgFrame()
     rgb.setCvFrame(np.zeros((H, W, 3), np.uint8), dai.ImgFrame.Type.BGR888i)
@@ -62,8 +66,15 @@ def _group(age_s: float = 0.03, depth_shape: tuple[int, int] = (H, W), now: floa
 
 def test_a_device_message_group_becomes_an_observation():
     # injected clocks: host monotonic 500 s, wall 1.8e9 s; the frame was taken 30 ms ago
-    obs = observation_from_group("left", _group(now=500.0), INTR, LiftingParams(), None,
-                                 monotonic=lambda: 500.0, wall=lambda: 1.8e9)  # fmt: skip
+    obs = observation_from_group(
+        "left",
+        _group(now=500.0),
+        INTR,
+        LiftingParams(),
+        None,
+        monotonic=lambda: 500.0,
+        wall=lambda: 1.8e9,
+    )
     assert obs.camera == "left"
     assert obs.t == pytest.approx(1.8e9 - 0.03, abs=1e-6)  # device time -> Unix time
     u, v = WRIST_PX
@@ -107,8 +118,12 @@ def test_intrinsics_come_from_the_device_calibration():
 def _cfg(tmp_path: Path, nn_archive: bool = True):
     archive = tmp_path / "pose.tar.xz"
     archive.write_bytes(b"archive")
-    cam = {"name": "left", "source": "oak", "serial": "14442C10D13EABCE00",
-           "to_world": np.eye(4).tolist()}  # fmt: skip
+    cam = {
+        "name": "left",
+        "source": "oak",
+        "serial": "14442C10D13EABCE00",
+        "to_world": np.eye(4).tolist(),
+    }
     if nn_archive:
         cam["nn_archive"] = str(archive)
     return parse_config({"cameras": [cam]}, "test")

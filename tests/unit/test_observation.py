@@ -86,10 +86,13 @@ def test_depth_valid_and_persons_round_trip_and_are_checked():
     obs = Observation(1.0, "a", np.full((11, 3), 0.5), None, None, 0.75, 2)
     back = parse_observation(observation_to_json(obs), "mem", 1)
     assert (back.depth_valid, back.persons) == (0.75, 2)
-    for field, value, expected in [("depth_valid", 1.5, "a share in [0, 1]"),
-                                   ("persons", -1, "a count of people >= 0"),
-                                   ("persons", 1.5, "a count of people >= 0")]:  # fmt: skip
-        text = observation_to_json(obs).replace(f'"{field}":{getattr(obs, field)}',
-                                                f'"{field}":{value}')  # fmt: skip
+    for field, value, expected in [
+        ("depth_valid", 1.5, "a share in [0, 1]"),
+        ("persons", -1, "a count of people >= 0"),
+        ("persons", 1.5, "a count of people >= 0"),
+    ]:
+        text = observation_to_json(obs).replace(
+            f'"{field}":{getattr(obs, field)}', f'"{field}":{value}'
+        )
         with pytest.raises(InputError, match=re.escape(f"field '{field}': expected {expected}")):
             parse_observation(text, "mem", 1)

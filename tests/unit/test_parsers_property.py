@@ -18,16 +18,16 @@ from skelfuse.config import loads_config, parse_config
 from skelfuse.errors import ConfigError, InputError
 from skelfuse.jsonin import MAX_DEPTH, QUOTE_CHARS, PayloadError, load_json
 from skelfuse.observation import parse_observation
-from skelfuse.outputs.telegram import LENGTH, SafetyState, StatusBit, Telegram, TelegramChecker
+from skelfuse.outputs.telegram import LENGTH, Telegram, TelegramChecker
 from skelfuse.safety.chain import SafetyChain
 from skelfuse.safety.commands import CommandVerifier
 from skelfuse.safety.robot import parse_robot_state
 from skelfuse.safety.settings import Bounds
+from skelfuse.safety.states import SafetyState, StatusBit
 from skelfuse.skeleton import Joint
 
 EYE = np.eye(4).tolist()
-SETTINGS = settings(max_examples=150, deadline=2000,
-                    suppress_health_check=[HealthCheck.too_slow])  # fmt: skip
+SETTINGS = settings(max_examples=150, deadline=2000, suppress_health_check=[HealthCheck.too_slow])
 
 numbers = st.one_of(
     st.integers(min_value=-(10**30), max_value=10**30),
@@ -89,8 +89,9 @@ def _text_payloads(structured: st.SearchStrategy[Any]) -> st.SearchStrategy[str 
 @SETTINGS
 @given(_text_payloads(observation_like))
 def test_observation_lines_raise_only_input_errors(payload: str | bytes):
-    obs, e = _outcome(parse_observation, payload, "rec.jsonl", 3, ["left", "right"],
-                      error=InputError)  # fmt: skip
+    obs, e = _outcome(
+        parse_observation, payload, "rec.jsonl", 3, ["left", "right"], error=InputError
+    )
     if e is not None:
         assert str(e).startswith("rec.jsonl:3: ")
         assert len(str(e)) < 3 * QUOTE_CHARS + 300  # the payload is never quoted whole
@@ -207,9 +208,17 @@ config_like = st.dictionaries(toml_keys, json_values, max_size=5)
 
 
 @SETTINGS
-@given(config_like, st.lists(st.dictionaries(st.sampled_from(
-    ["name", "to_world", "source", "shape", "min", "max", "bounds"]), json_values, max_size=4),
-    max_size=3))  # fmt: skip
+@given(
+    config_like,
+    st.lists(
+        st.dictionaries(
+            st.sampled_from(["name", "to_world", "source", "shape", "min", "max", "bounds"]),
+            json_values,
+            max_size=4,
+        ),
+        max_size=3,
+    ),
+)
 def test_config_documents_raise_only_config_errors(doc: dict[str, Any], tables: list[Any]):
     doc = dict(doc)
     if tables:
@@ -221,14 +230,33 @@ def test_config_documents_raise_only_config_errors(doc: dict[str, Any], tables: 
         assert all(isinstance(p, str) and p for p in e.problems)
 
 
-toml_lines = st.lists(st.one_of(
-    st.sampled_from(["[cell]", "[[cameras]]", "[fusion]", "[[zones]]", "[safety]", "[robot]",
-                     "[daemon]", "[zenoh]", 'name = "a"', "to_world = [[1,0,0,0]]",
-                     "mode = 'paper'", "bounds = {min = [0,0,0], max = [1,1,1]}",
-                     "hold_ms = -1", "x = 1e999", "y = " + "9" * 5000, "z = [[[[[[[[[[[]]]]]]]]]]]",
-                     "= broken"]),
-    st.text(max_size=40),
-), max_size=12)  # fmt: skip
+toml_lines = st.lists(
+    st.one_of(
+        st.sampled_from(
+            [
+                "[cell]",
+                "[[cameras]]",
+                "[fusion]",
+                "[[zones]]",
+                "[safety]",
+                "[robot]",
+                "[daemon]",
+                "[zenoh]",
+                'name = "a"',
+                "to_world = [[1,0,0,0]]",
+                "mode = 'paper'",
+                "bounds = {min = [0,0,0], max = [1,1,1]}",
+                "hold_ms = -1",
+                "x = 1e999",
+                "y = " + "9" * 5000,
+                "z = [[[[[[[[[[[]]]]]]]]]]]",
+                "= broken",
+            ]
+        ),
+        st.text(max_size=40),
+    ),
+    max_size=12,
+)
 
 
 @SETTINGS
@@ -244,8 +272,14 @@ good = Telegram(1, 0, 0, 20, SafetyState.CLEAR, StatusBit.CALIBRATED, 0xFFFC).pa
 
 
 @SETTINGS
-@given(st.lists(st.one_of(st.binary(max_size=80), st.just(good),
-                          st.binary(min_size=LENGTH, max_size=LENGTH)), max_size=8))  # fmt: skip
+@given(
+    st.lists(
+        st.one_of(
+            st.binary(max_size=80), st.just(good), st.binary(min_size=LENGTH, max_size=LENGTH)
+        ),
+        max_size=8,
+    )
+)
 def test_plc_monitor_checks_any_bytes_without_raising(chunks: list[bytes]):
     checker = TelegramChecker(connection_id=1)
     t = 0.0

@@ -25,14 +25,19 @@ def test_the_converted_models_match_tflite_on_real_photos(tmp_path: Path):
         for out, v in outs.items():
             assert v["max_abs_diff"] <= tol * v["scale"], (name, out, v)
     assert json.loads((tmp_path / "check.json").read_text())["models"].keys() == {
-        "pose_detection", "pose_landmark_full"}  # fmt: skip
+        "pose_detection",
+        "pose_landmark_full",
+    }
     # the layouts of the manifest: NHWC in, the landmark tensor 39 x 5
     sess = ort.InferenceSession(str(tmp_path / "pose_landmark_full.onnx"))
     assert sess.get_inputs()[0].shape == [1, 256, 256, 3]
-    res = dict(zip([o.name for o in sess.get_outputs()],
-                   sess.run(None, {sess.get_inputs()[0].name: np.zeros((1, 256, 256, 3),
-                                                                       np.float32)}),
-                   strict=True))  # fmt: skip
+    res = dict(
+        zip(
+            [o.name for o in sess.get_outputs()],
+            sess.run(None, {sess.get_inputs()[0].name: np.zeros((1, 256, 256, 3), np.float32)}),
+            strict=True,
+        )
+    )
     assert res["Identity"].shape == (1, 195)
     assert res["Identity_3"].shape == (1, 64, 64, 39)
     det = ort.InferenceSession(str(tmp_path / "pose_detection.onnx"))
@@ -49,8 +54,10 @@ def test_a_wrong_checksum_names_the_extract_step(tmp_path: Path):
     text = (MODELS / "manifest.toml").read_text()
     bad = tmp_path / "manifest.toml"
     bad.write_text(text.replace("9ba9dd3d42efaaba", "0000000000000000", 1))
-    expected = (r"step 'extract' failed: .*pose_detection.tflite: 2959046 bytes, "
-                r"sha256 9ba9dd3d42efaaba.*the manifest expects")  # fmt: skip
+    expected = (
+        r"step 'extract' failed: .*pose_detection.tflite: 2959046 bytes, "
+        r"sha256 9ba9dd3d42efaaba.*the manifest expects"
+    )
     with pytest.raises(BuildError, match=expected):
         build(out=tmp_path / "out", manifest_path=bad)
 
@@ -58,8 +65,9 @@ def test_a_wrong_checksum_names_the_extract_step(tmp_path: Path):
 def test_a_failed_download_names_the_download_step(tmp_path: Path):
     text = (MODELS / "manifest.toml").read_text()
     bad = tmp_path / "manifest.toml"
-    bad.write_text(text.replace('package = "mediapipe==0.10.21"',
-                                'package = "mediapipe==0.0.0.0.1"'))  # fmt: skip
+    bad.write_text(
+        text.replace('package = "mediapipe==0.10.21"', 'package = "mediapipe==0.0.0.0.1"')
+    )
     empty = tmp_path / "cache"
     with pytest.raises(BuildError, match=r"step 'download' failed: pip download mediapipe==0\.0"):
         build(out=tmp_path / "out", manifest_path=bad, cache=empty)

@@ -13,7 +13,6 @@ import pytest
 
 from skelfuse.config import parse_config
 from skelfuse.errors import ConfigError
-from skelfuse.outputs.telegram import NO_VALUE_U16, SafetyState, StatusBit
 from skelfuse.safety.assessment import Assessment
 from skelfuse.safety.body import BodyModel, person_capsules, uncertainty_margin
 from skelfuse.safety.commands import NAME_FIELD, CommandVerifier, command_mac
@@ -22,6 +21,7 @@ from skelfuse.safety.judge import FrameFacts, SafetyJudge
 from skelfuse.safety.robot import RobotState, parse_robot_state
 from skelfuse.safety.separation import protective_distance, segment_distances
 from skelfuse.safety.settings import RobotConfig
+from skelfuse.safety.states import NO_VALUE_U16, SafetyState, StatusBit
 from skelfuse.safety.zones import SEGMENT_STEP_M, Box, Cylinder, Prism, capsules_to_zone
 from skelfuse.skeleton import N_JOINTS, Joint
 
@@ -80,8 +80,11 @@ def test_body_capsules_reach_beyond_the_joints():
     assert ends[:, 2].max() == pytest.approx(1.5 + body.head_height_m)  # the head
     assert ends[:, 1].max() == pytest.approx(0.55 + body.hand_length_m)  # the hand
     assert uncertainty_margin(body, 0.1, 2, True) == pytest.approx(
-        body.base_margin_m + 2.0 * 0.1 + 2 * body.extrapolated_link_margin_m
-        + body.degraded_margin_m)  # fmt: skip
+        body.base_margin_m
+        + 2.0 * 0.1
+        + 2 * body.extrapolated_link_margin_m
+        + body.degraded_margin_m
+    )
     _, _, r2 = person_capsules(_joints(), body, margin_m=0.3)
     np.testing.assert_allclose(r2 - r, 0.3)
 
@@ -162,8 +165,14 @@ def test_camera_loss_is_unknown_and_release_needs_the_hold():
 
 # --- separation ------------------------------------------------------------------------
 def test_protective_separation_distance_follows_iso_13855_speeds():
-    r = RobotConfig(source="static", reaction_time_s=0.1, stopping_time_s=0.1,
-                    stopping_distance_m=0.05, intrusion_m=0.0, robot_uncertainty_m=0.0)  # fmt: skip
+    r = RobotConfig(
+        source="static",
+        reaction_time_s=0.1,
+        stopping_time_s=0.1,
+        stopping_distance_m=0.05,
+        intrusion_m=0.0,
+        robot_uncertainty_m=0.0,
+    )
     s, v = protective_distance(r, v_robot=0.5, z_d=0.0)
     assert v == 2.0
     assert s == pytest.approx(2.0 * 0.2 + 0.05 + 0.05)  # 0.5 m: stays at 2.0
@@ -258,8 +267,9 @@ def test_the_judge_flags_the_zone_the_body_enters():
 def test_doubt_makes_every_zone_unknown():
     judge = SafetyJudge(_cfg())
     j = _joints(at=(5.0, 5.0))
-    dark = Assessment(S.UNKNOWN, StatusBit.FAIL_SAFE, NO_VALUE_U16, 0, 2, ("a", "b"),
-                      "no camera delivers")  # fmt: skip
+    dark = Assessment(
+        S.UNKNOWN, StatusBit.FAIL_SAFE, NO_VALUE_U16, 0, 2, ("a", "b"), "no camera delivers"
+    )
     r = judge.judge(FrameFacts(0.0, dark, j))
     assert r.state is S.UNKNOWN
     assert r.fail_safe
@@ -286,8 +296,7 @@ def test_doubt_makes_every_zone_unknown():
 
 
 def test_robot_state_loss_is_unknown_with_separation_monitoring():
-    robot = {"source": "zenoh", "reaction_time_s": 0.1, "stopping_time_s": 0.1,
-             "staleness_ms": 100}  # fmt: skip
+    robot = {"source": "zenoh", "reaction_time_s": 0.1, "stopping_time_s": 0.1, "staleness_ms": 100}
     judge = SafetyJudge(_cfg(robot=robot))
     j = _joints(at=(5.0, 5.0))
     arm = RobotState(1.0, np.array([[5.0, 6.0, 0.8], [5.0, 6.0, 1.4]]), np.array([0.1]), 0.5)
@@ -324,8 +333,14 @@ def test_signed_commands_are_checked():
     v = CommandVerifier(secret, "cell7")
     now = 1_800_000_000.0
 
-    def req(kind: str, name: str, t: float, key: bytes = secret, cell: str = "cell7",
-            signed_as: str | None = None) -> str:  # fmt: skip
+    def req(
+        kind: str,
+        name: str,
+        t: float,
+        key: bytes = secret,
+        cell: str = "cell7",
+        signed_as: str | None = None,
+    ) -> str:
         mac = command_mac(key, signed_as or kind, cell, name, t)
         return json.dumps({NAME_FIELD[kind]: name, "t": t, "mac": mac})
 
@@ -355,13 +370,16 @@ def test_signed_commands_are_checked():
 
 
 def test_robot_state_messages_are_parsed_strictly():
-    ok = parse_robot_state('{"t": 1.5, "points": [[0,0,0],[0,0,1]], "radii": [0.1], "speed": 0.3}',
-                           "robot")  # fmt: skip
+    ok = parse_robot_state(
+        '{"t": 1.5, "points": [[0,0,0],[0,0,1]], "radii": [0.1], "speed": 0.3}', "robot"
+    )
     assert ok.points.shape == (2, 3)
     assert ok.speed_m_s == 0.3
-    for bad, field in [('{"t": 1, "points": [[0,0,0]], "radii": []}', "points"),
-                       ('{"t": 1, "points": [[0,0,0],[1,1,1]], "radii": [0.1, 0.2]}', "radii"),
-                       ('{"points": [[0,0,0],[1,1,1]], "radii": [0.1]}', "'t'")]:  # fmt: skip
+    for bad, field in [
+        ('{"t": 1, "points": [[0,0,0]], "radii": []}', "points"),
+        ('{"t": 1, "points": [[0,0,0],[1,1,1]], "radii": [0.1, 0.2]}', "radii"),
+        ('{"points": [[0,0,0],[1,1,1]], "radii": [0.1]}', "'t'"),
+    ]:
         with pytest.raises(ValueError, match=field):
             parse_robot_state(bad, "robot")
 

@@ -17,7 +17,8 @@ from skelfuse.bench import safety as bench
 from skelfuse.bench.latency import free_port
 from skelfuse.config import ZenohConfig, loads_config
 from skelfuse.observation import Observation
-from skelfuse.outputs.telegram import SafetyState, Telegram
+from skelfuse.outputs.telegram import Telegram
+from skelfuse.safety.states import SafetyState
 from skelfuse.service import Daemon, Every, Notifier
 from skelfuse.service.control import ControlInbox
 from skelfuse.service.reload import plan
@@ -41,15 +42,19 @@ class Loop:
     def __init__(self, tmp_path: Path, heartbeat_ms: int = 50) -> None:
         self.mono, self.wall = Clock(100.0), Clock(1_800_000_000.0)
         cfg = bench._cell_config(separation=False)
-        cfg = replace(cfg, zenoh=ZenohConfig(listen=(f"tcp/127.0.0.1:{free_port()}",)),
-                      daemon=replace(cfg.daemon, heartbeat_ms=heartbeat_ms))  # fmt: skip
+        cfg = replace(
+            cfg,
+            zenoh=ZenohConfig(listen=(f"tcp/127.0.0.1:{free_port()}",)),
+            daemon=replace(cfg.daemon, heartbeat_ms=heartbeat_ms),
+        )
         self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
         self.sock.bind(str(tmp_path / "notify.sock"))
         self.sock.setblocking(False)
         env = {"NOTIFY_SOCKET": str(tmp_path / "notify.sock"), "WATCHDOG_USEC": "400000"}
         self.out = io.StringIO()
-        self.d = Daemon(cfg, status_out=self.out, clock=self.mono, wall=self.wall,
-                        notifier=Notifier(env))  # fmt: skip
+        self.d = Daemon(
+            cfg, status_out=self.out, clock=self.mono, wall=self.wall, notifier=Notifier(env)
+        )
         self.telegrams: list[Telegram] = []
         offer = self.d.serial.offer
 

@@ -15,17 +15,32 @@ from skelfuse.outputs.telegram import (
 
 
 def telegram(seq=1, **kw):
-    base = dict(connection_id=7, sequence=seq, timestamp_ms=1000 + seq, data_age_ms=40,
-                state=SafetyState.CLEAR, status=StatusBit.CALIBRATED | StatusBit.PERSON,
-                zone_states=pack_zone_states([SafetyState.CLEAR, SafetyState.WARN]))  # fmt: skip
+    base = dict(
+        connection_id=7,
+        sequence=seq,
+        timestamp_ms=1000 + seq,
+        data_age_ms=40,
+        state=SafetyState.CLEAR,
+        status=StatusBit.CALIBRATED | StatusBit.PERSON,
+        zone_states=pack_zone_states([SafetyState.CLEAR, SafetyState.WARN]),
+    )
     base.update(kw)
     return Telegram(**base)
 
 
 def test_layout_matches_the_documented_offsets():
-    t = telegram(seq=0x1234, timestamp_ms=0xA1B2C3D4, data_age_ms=65535, state=SafetyState.STOP,
-                 min_separation_mm=850, required_separation_mm=1200, cameras_ok=1,
-                 cameras_configured=2, zone_set=3, config_digest=0xBEEF)  # fmt: skip
+    t = telegram(
+        seq=0x1234,
+        timestamp_ms=0xA1B2C3D4,
+        data_age_ms=65535,
+        state=SafetyState.STOP,
+        min_separation_mm=850,
+        required_separation_mm=1200,
+        cameras_ok=1,
+        cameras_configured=2,
+        zone_set=3,
+        config_digest=0xBEEF,
+    )
     b = t.pack()
     assert len(b) == LENGTH == 32
     assert b[0:2] == b"SF"

@@ -50,16 +50,16 @@ def test_a_node_with_a_wrong_clock_has_its_cameras_counted_stale():
     fusion = _peer(connect=endpoint)
     q = node.declare_queryable(
         "skelfuse/c/node/box1/clock",
-        lambda query: query.reply("skelfuse/c/node/box1/clock",
-                                  json.dumps({"t": time.time() + skew["s"]})),
-    )  # fmt: skip
+        lambda query: query.reply(
+            "skelfuse/c/node/box1/clock", json.dumps({"t": time.time() + skew["s"]})
+        ),
+    )
     src = ZenohSource(cfg, fusion, threading.Event())
     src.start()
     try:
         time.sleep(0.5)  # the sessions meet
         obs = Observation(time.time(), "left", np.full((N_JOINTS, 3), 0.5), seq=0)
-        node.put("skelfuse/c/camera/left/observation", observation_to_json(obs),
-                 attachment=b"box1")  # fmt: skip
+        node.put("skelfuse/c/camera/left/observation", observation_to_json(obs), attachment=b"box1")
         deadline = time.monotonic() + 5
         while not src.queues["left"].size() and time.monotonic() < deadline:
             time.sleep(0.01)

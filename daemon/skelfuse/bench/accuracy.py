@@ -295,9 +295,17 @@ def format_tables(summary: dict[str, Any], cameras: list[str]) -> str:
         if task == "ablation":
             out.append(format_ablation(per_tracker))
             continue
-        headers = ["tracker", *[f"{c} (paper)" for c in cameras], "fused paper",
-                   *[f"{c} (impr.)" for c in cameras], "mean-of-cams", "best single",
-                   "fused improved", "all joints paper/impr.", "beats"]  # fmt: skip
+        headers = [
+            "tracker",
+            *[f"{c} (paper)" for c in cameras],
+            "fused paper",
+            *[f"{c} (impr.)" for c in cameras],
+            "mean-of-cams",
+            "best single",
+            "fused improved",
+            "all joints paper/impr.",
+            "beats",
+        ]
         rows = []
         for tracker, r in per_tracker.items():
             p, i = r["paper"], r["improved"]
@@ -305,13 +313,19 @@ def format_tables(summary: dict[str, Any], cameras: list[str]) -> str:
             def f(v: list[float]) -> str:
                 return f"{v[0]:.1f} / {v[1]:.1f}"
 
-            rows.append([
-                tracker, *[f(p["cameras"][c]) for c in cameras], f(p["fused"]),
-                *[f(i["cameras"][c]) for c in cameras], f(i["mean_baseline"]),
-                f"{f(i['best_single'])} ({i['best_camera']})", f(i["fused"]),
-                f"{p['fused_all_joints'][0]:.1f} / {i['fused_all_joints'][0]:.1f}",
-                "yes" if r["improved_beats_baselines"] else "NO",
-            ])  # fmt: skip
+            rows.append(
+                [
+                    tracker,
+                    *[f(p["cameras"][c]) for c in cameras],
+                    f(p["fused"]),
+                    *[f(i["cameras"][c]) for c in cameras],
+                    f(i["mean_baseline"]),
+                    f"{f(i['best_single'])} ({i['best_camera']})",
+                    f(i["fused"]),
+                    f"{p['fused_all_joints'][0]:.1f} / {i['fused_all_joints'][0]:.1f}",
+                    "yes" if r["improved_beats_baselines"] else "NO",
+                ]
+            )
         out.append(f"\n{task}: wrist error, mean / std (cm)\n" + table(headers, rows))
         first = next(iter(per_tracker.values()))
         if first.get("per_position"):
@@ -407,10 +421,16 @@ def run(
     summary = summarise(merged, names)
     print(format_tables(summary, names))
     data = {
-        "settings": {"quick": quick, "touches_per_wrist": touches, "cycles": list(cycles),
-                     "seed": seed, "cameras": names, "jobs": [j.label for j in jobs]},
+        "settings": {
+            "quick": quick,
+            "touches_per_wrist": touches,
+            "cycles": list(cycles),
+            "seed": seed,
+            "cameras": names,
+            "jobs": [j.label for j in jobs],
+        },
         "summary": summary,
-    }  # fmt: skip
+    }
     write_json(out_dir / "accuracy.json", data)
     plot(merged, names, out_dir / "accuracy.png")
     print(f"\nwrote {out_dir / 'accuracy.json'} and {out_dir / 'accuracy.png'}")

@@ -57,8 +57,12 @@ def _stats_ms(values: list[float]) -> dict[str, float]:
     a = np.asarray(values) * 1000.0
     if a.size == 0:
         return {"median_ms": float("nan"), "p99_ms": float("nan"), "n": 0}
-    return {"median_ms": float(np.median(a)), "p99_ms": float(np.percentile(a, 99)),
-            "max_ms": float(a.max()), "n": int(a.size)}  # fmt: skip
+    return {
+        "median_ms": float(np.median(a)),
+        "p99_ms": float(np.percentile(a, 99)),
+        "max_ms": float(a.max()),
+        "n": int(a.size),
+    }
 
 
 def _rss_mb() -> float:
@@ -87,10 +91,13 @@ def run(out_dir: Path, frames: int = 10_000, quick: bool = False) -> dict[str, A
             for c in default_cameras(2)
         ]
         cfg = parse_config(
-            {"cell": {"name": "bench"}, "cameras": cams,
-             "zenoh": {"listen": [f"tcp/127.0.0.1:{free_port()}"]}},
+            {
+                "cell": {"name": "bench"},
+                "cameras": cams,
+                "zenoh": {"listen": [f"tcp/127.0.0.1:{free_port()}"]},
+            },
             "latency-bench",
-        )  # fmt: skip
+        )
         daemon = Daemon(cfg, exit_at_end=True, status_out=StringIO())
         serial_lat: list[float] = []
         zenoh_lat: list[float] = []
@@ -111,8 +118,10 @@ def run(out_dir: Path, frames: int = 10_000, quick: bool = False) -> dict[str, A
             while not stop.wait(5.0):
                 sys.stderr.write(f"[latency] {daemon.fuser_frames}/{n_obs} observations fused\n")
 
-        threads = [threading.Thread(target=drain_pty, daemon=True),
-                   threading.Thread(target=progress, daemon=True)]  # fmt: skip
+        threads = [
+            threading.Thread(target=drain_pty, daemon=True),
+            threading.Thread(target=progress, daemon=True),
+        ]
         for th in threads:
             th.start()
         cpu0 = resource.getrusage(resource.RUSAGE_SELF)
@@ -135,11 +144,16 @@ def run(out_dir: Path, frames: int = 10_000, quick: bool = False) -> dict[str, A
         "peak_resident_memory_mb": cpu1.ru_maxrss / 1024.0,
         "wall_s": wall,
     }
-    rows = [[k, f"{v['median_ms']:.3f}", f"{v['p99_ms']:.3f}", v["n"]]
-            for k, v in results.items() if isinstance(v, dict)]  # fmt: skip
+    rows = [
+        [k, f"{v['median_ms']:.3f}", f"{v['p99_ms']:.3f}", v["n"]]
+        for k, v in results.items()
+        if isinstance(v, dict)
+    ]
     print(table(["latency (ms)", "median", "p99", "n"], rows))
-    print(f"line time of a telegram at 115200 baud: {results['line_time_ms_115200']:.2f} ms "
-          f"(not included above)")  # fmt: skip
+    print(
+        f"line time of a telegram at 115200 baud: {results['line_time_ms_115200']:.2f} ms "
+        f"(not included above)"
+    )
     share = 100.0 * cpu / wall
     peak = cpu1.ru_maxrss / 1024.0
     print(

@@ -42,12 +42,17 @@ def read_video(path: Path, limit: int | None = None) -> list[NDArray[np.uint8]]:
 
 def _stats(seconds: list[float]) -> dict[str, float]:
     a = np.asarray(seconds) * 1e3
-    return {"median_ms": float(np.median(a)), "p99_ms": float(np.percentile(a, 99)),
-            "max_ms": float(a.max()), "n": int(a.size)}  # fmt: skip
+    return {
+        "median_ms": float(np.median(a)),
+        "p99_ms": float(np.percentile(a, 99)),
+        "max_ms": float(a.max()),
+        "n": int(a.size),
+    }
 
 
-def _two_cameras(frames: list[NDArray[np.uint8]], models: Path, stagger: bool,
-                 reacquire_every: int) -> dict[str, Any]:  # fmt: skip
+def _two_cameras(
+    frames: list[NDArray[np.uint8]], models: Path, stagger: bool, reacquire_every: int
+) -> dict[str, Any]:
     """Two cameras in two threads, in step; both lose the person every ``reacquire_every``
     frames (tracking reset at the same moment)."""
     token = threading.Lock()
@@ -95,8 +100,9 @@ def run(out_dir: Path, quick: bool = False, models: Path | None = None) -> dict[
     if not VIDEO.is_file():
         raise FatalError(f"{VIDEO}: the real video is not there (../shared/data/video/)")
     frames = read_video(VIDEO, 60 if quick else None)
-    sys.stderr.write(f"[pose] {len(frames)} frames of {VIDEO.name}, "
-                     f"{frames[0].shape[1]}x{frames[0].shape[0]}\n")  # fmt: skip
+    sys.stderr.write(
+        f"[pose] {len(frames)} frames of {VIDEO.name}, {frames[0].shape[1]}x{frames[0].shape[0]}\n"
+    )
     one = BlazePose(models, threads=2)
     one(frames[0])  # warm-up
     full: list[float] = []
@@ -121,11 +127,13 @@ def run(out_dir: Path, quick: bool = False, models: Path | None = None) -> dict[
     every = 30 if quick else 50
     naive = _two_cameras(frames * (1 if quick else 2), models, stagger=False, reacquire_every=every)
     sys.stderr.write("[pose] 3/4 two cameras, detector at once\n")
-    staggered = _two_cameras(frames * (1 if quick else 2), models, stagger=True,
-                             reacquire_every=every)  # fmt: skip
+    staggered = _two_cameras(
+        frames * (1 if quick else 2), models, stagger=True, reacquire_every=every
+    )
     sys.stderr.write("[pose] 4/4 two cameras, detector staggered\n")
     data: dict[str, Any] = {
-        "video": VIDEO.name, "frames": len(frames),
+        "video": VIDEO.name,
+        "frames": len(frames),
         "detector_plus_landmark": _stats(full),
         "tracked": _stats(tracked),
         "detector_share_when_tracking": one.detector_runs / max(len(tracked), 1),
@@ -135,19 +143,25 @@ def run(out_dir: Path, quick: bool = False, models: Path | None = None) -> dict[
         "reacquire_every_frames": every,
         "peak_resident_memory_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
         "staleness_window_ms": 100.0,
-    }  # fmt: skip
-    rows = [["detector + landmark (2 threads)", *_cells(data["detector_plus_landmark"])],
-            ["tracked frame (2 threads)", *_cells(data["tracked"])]]  # fmt: skip
-    for label, key in (("2 cameras, detector at once", "two_cameras_detector_at_once"),
-                       ("2 cameras, staggered", "two_cameras_staggered")):  # fmt: skip
+    }
+    rows = [
+        ["detector + landmark (2 threads)", *_cells(data["detector_plus_landmark"])],
+        ["tracked frame (2 threads)", *_cells(data["tracked"])],
+    ]
+    for label, key in (
+        ("2 cameras, detector at once", "two_cameras_detector_at_once"),
+        ("2 cameras, staggered", "two_cameras_staggered"),
+    ):
         for i, st in enumerate(data[key]["per_camera"]):
             rows.append([f"{label}: camera {i + 1} (1 thread)", *_cells(st)])
     print(table(["per frame", "median ms", "p99 ms", "max ms", "n"], rows))
-    print(f"\ndetector on {100 * data['detector_share_when_tracking']:.1f} % of tracked frames; "
-          f"one camera {data['one_camera_frames_per_s']:.1f} frames/s; two cameras "
-          f"{naive['frames_per_s_per_camera']:.1f} (at once) / "
-          f"{staggered['frames_per_s_per_camera']:.1f} (staggered) frames/s each; "
-          f"peak memory {data['peak_resident_memory_mb']:.0f} MB")  # fmt: skip
+    print(
+        f"\ndetector on {100 * data['detector_share_when_tracking']:.1f} % of tracked frames; "
+        f"one camera {data['one_camera_frames_per_s']:.1f} frames/s; two cameras "
+        f"{naive['frames_per_s_per_camera']:.1f} (at once) / "
+        f"{staggered['frames_per_s_per_camera']:.1f} (staggered) frames/s each; "
+        f"peak memory {data['peak_resident_memory_mb']:.0f} MB"
+    )
     write_json(out_dir / "pose.json", data)
     print(f"wrote {out_dir / 'pose.json'}")
     return data

@@ -30,12 +30,12 @@ from skelfuse.bench._report import table, write_json
 from skelfuse.config import CameraConfig, CellConfig
 from skelfuse.fusion.params import preset
 from skelfuse.observation import Observation
-from skelfuse.outputs.telegram import SafetyState
 from skelfuse.safety.chain import SafetyChain
 from skelfuse.safety.judge import SafetyReport
 from skelfuse.safety.robot import RobotState
 from skelfuse.safety.separation import capsule_separation, protective_distance
 from skelfuse.safety.settings import RobotConfig, SafetyConfig, ZoneConfig
+from skelfuse.safety.states import SafetyState
 from skelfuse.safety.zones import Box, capsules_to_zone
 from skelfuse.sim import robot as sim_robot
 from skelfuse.sim.body import PersonShape, capsules, pose
@@ -53,9 +53,17 @@ ZONES = (
     ZoneConfig("approach", "bench", "warning", Box((-1.0, 0.35, 0.0), (1.0, 0.9, 2.2))),
 )
 """The robot's table (protective) and the strip in front of it (warning)."""
-ROBOT = RobotConfig(source="zenoh", speed_m_s=1.0, reaction_time_s=0.2, stopping_time_s=0.25,
-                    stopping_distance_m=0.2, intrusion_m=0.05, robot_uncertainty_m=0.02,
-                    warning_margin_m=0.3, staleness_ms=100.0)  # fmt: skip
+ROBOT = RobotConfig(
+    source="zenoh",
+    speed_m_s=1.0,
+    reaction_time_s=0.2,
+    stopping_time_s=0.25,
+    stopping_distance_m=0.2,
+    intrusion_m=0.05,
+    robot_uncertainty_m=0.02,
+    warning_margin_m=0.3,
+    staleness_ms=100.0,
+)
 REST_JOINTS = np.array([1.57, 0.3, 0.3, 0.0, 0.3, 0.0])
 """The arm tucked over its base."""
 
@@ -76,8 +84,16 @@ def _motion(name: str, bodies: list[F64], robot_joints: list[F64] | None = None)
     n = len(bodies)
     rj = np.array(robot_joints) if robot_joints is not None else np.tile(REST_JOINTS, (n, 1))
     none = np.full(n, -1, dtype=np.int64)
-    return Motion(name, np.arange(n) / RATE_HZ, np.array(bodies), rj, np.full((n, 3), np.nan),
-                  none, np.zeros(n, bool), np.zeros(n, np.int64))  # fmt: skip
+    return Motion(
+        name,
+        np.arange(n) / RATE_HZ,
+        np.array(bodies),
+        rj,
+        np.full((n, 3), np.nan),
+        none,
+        np.zeros(n, bool),
+        np.zeros(n, np.int64),
+    )
 
 
 def _path(points: list[tuple[float, float]], speed: float, dwell: list[float]) -> list[F64]:
@@ -93,9 +109,12 @@ def _path(points: list[tuple[float, float]], speed: float, dwell: list[float]) -
 
 
 def _walk(
-    name: str, points: list[tuple[float, float]], dwell: list[float],
-    rng: np.random.Generator, speed: float = 1.2,
-) -> Motion:  # fmt: skip
+    name: str,
+    points: list[tuple[float, float]],
+    dwell: list[float],
+    rng: np.random.Generator,
+    speed: float = 1.2,
+) -> Motion:
     shape = PersonShape()
     xy = _path(points, speed, dwell)
     sway = rng.uniform(0, 2 * np.pi, 2)
@@ -114,8 +133,9 @@ def _reach(rng: np.random.Generator, cycles: int) -> Motion:
     for _ in range(cycles):
         target = np.array([rng.uniform(-0.2, 0.1), rng.uniform(0.05, 0.25), rng.uniform(0.9, 1.2)])
         rest = pose(shape, at, FACING, 0.05)[Joint.RIGHT_WRIST]  # the relaxed right wrist
-        for s in np.concatenate([np.linspace(0, 1, 30), np.ones(30), np.linspace(1, 0, 30),
-                                 np.zeros(45)]):  # fmt: skip
+        for s in np.concatenate(
+            [np.linspace(0, 1, 30), np.ones(30), np.linspace(1, 0, 30), np.zeros(45)]
+        ):
             w = rest + s * (target - rest)
             bodies.append(pose(shape, at, FACING, 0.1 * s, right_target=w))
     return _motion("reach_in", bodies)
@@ -129,8 +149,9 @@ def _robot_approach(rng: np.random.Generator, cycles: int) -> tuple[Motion, list
     bodies, joints = [], []
     for _ in range(cycles):
         reach = rng.uniform(0.9, 1.3)
-        for s in np.concatenate([np.linspace(0, 1, 60), np.ones(20), np.linspace(1, 0, 60),
-                                 np.zeros(40)]):  # fmt: skip
+        for s in np.concatenate(
+            [np.linspace(0, 1, 60), np.ones(20), np.linspace(1, 0, 60), np.zeros(40)]
+        ):
             bodies.append(pose(shape, at, FACING, 0.05))
             # from pointing away (-y, rest) to pointing at the person (+y), reaching out
             joints.append(np.array([-1.57 + s * 3.14, 0.3 + s * reach, 0.3 - 0.2 * s, 0, 0.3, 0]))
@@ -154,10 +175,16 @@ def scenarios(seed: int, scale: int) -> list[Scenario]:
     out.append(Scenario("hidden_inside", m, hidden=hide))
     m = _walk("camera_faults", pts, dw, rng)
     wins = _inside_windows(m)
-    out.append(Scenario("camera_faults", m, camera_down={
-        "right": [(a + 0.8, a + 4.0) for a, _ in wins],
-        "left": [(a + 2.0, a + 3.2) for a, _ in wins],
-    }))  # fmt: skip
+    out.append(
+        Scenario(
+            "camera_faults",
+            m,
+            camera_down={
+                "right": [(a + 0.8, a + 4.0) for a, _ in wins],
+                "left": [(a + 2.0, a + 3.2) for a, _ in wins],
+            },
+        )
+    )
     m, _ = _robot_approach(rng, 8 * scale)
     out.append(Scenario("robot_approach", m, separation=True))
     past = [(-1.0, 1.75), (1.0, 1.75)] * scale + [(-1.0, 1.75)]
@@ -248,14 +275,19 @@ def run_scenario(sc: Scenario, seed: int) -> dict[str, Any]:
     cfg = _cell_config(sc.separation)
     cell = SimCell(cameras=tuple(default_cameras(2)))
     run = simulate(sc.motion, cell, ["mediapipe_2d"], ["improved"], seed=seed)[
-        ("mediapipe_2d", "improved")]  # fmt: skip
+        ("mediapipe_2d", "improved")
+    ]
     inside, sep = _truth(sc.motion, cell.shape, sc.separation)
     s_p_true, _ = protective_distance(ROBOT, ROBOT.speed_m_s, 0.0)
 
     def robot_at(now: float) -> RobotState:
         _, rj, _ = sc.motion.at(max(now - 0.01, 0.0))
-        return RobotState(now - 0.01, sim_robot.link_points(rj, ROBOT_BASE),
-                          np.array(sim_robot.LINK_RADII_M), ROBOT.speed_m_s)  # fmt: skip
+        return RobotState(
+            now - 0.01,
+            sim_robot.link_points(rj, ROBOT_BASE),
+            np.array(sim_robot.LINK_RADII_M),
+            ROBOT.speed_m_s,
+        )
 
     events = []
     for obs, arrival in zip(run.observations, run.arrival, strict=True):
@@ -269,8 +301,9 @@ def run_scenario(sc: Scenario, seed: int) -> dict[str, Any]:
     return _score(sc, rows, inside, sep, s_p_true, run)
 
 
-def _score(sc: Scenario, rows: list[Any], inside: NDArray[np.bool_], sep: F64, s_p: float,
-           run: Any) -> dict[str, Any]:  # fmt: skip
+def _score(
+    sc: Scenario, rows: list[Any], inside: NDArray[np.bool_], sep: F64, s_p: float, run: Any
+) -> dict[str, Any]:
     n = inside.shape[0]
 
     def truth_at(t: float) -> tuple[NDArray[np.bool_], bool]:
@@ -309,18 +342,25 @@ def _score(sc: Scenario, rows: list[Any], inside: NDArray[np.bool_], sep: F64, s
         first_data = next((i for i, r in enumerate(rows) if r[2] and r[1] >= t_e), None)
         if first_data is None:
             continue
-        stop = next((i for i in range(first_data, len(rows))
-                     if rows[i][3] in (S.STOP, S.UNKNOWN)), None)  # fmt: skip
+        stop = next(
+            (i for i in range(first_data, len(rows)) if rows[i][3] in (S.STOP, S.UNKNOWN)), None
+        )
         if stop is None:
             continue
         latency.append(rows[stop][0] - t_e)
         frames_late.append(sum(1 for r in rows[first_data:stop] if r[2]))
     return {
-        "scenario": sc.name, "fused_frames": fused, "false_clear": false_clear,
-        "false_stop": false_stop, "false_unknown": false_unknown, "entries": len(entries),
-        "entry_to_stop_s": latency, "fused_frames_late": frames_late,
-        "camera_latency_median_s": cam_latency, "timeline": timeline,
-    }  # fmt: skip
+        "scenario": sc.name,
+        "fused_frames": fused,
+        "false_clear": false_clear,
+        "false_stop": false_stop,
+        "false_unknown": false_unknown,
+        "entries": len(entries),
+        "entry_to_stop_s": latency,
+        "fused_frames_late": frames_late,
+        "camera_latency_median_s": cam_latency,
+        "timeline": timeline,
+    }
 
 
 def run(out_dir: Path, quick: bool = False, seed: int = 0, frames: int = 100_000) -> dict[str, Any]:
@@ -334,9 +374,11 @@ def run(out_dir: Path, quick: bool = False, seed: int = 0, frames: int = 100_000
             r = run_scenario(sc, seed + rnd)
             results.append(r)
             total += r["fused_frames"]
-            sys.stderr.write(f"[safety] round {rnd + 1} {sc.name}: {r['fused_frames']} frames, "
-                             f"false CLEAR {r['false_clear']}, false STOP {r['false_stop']} "
-                             f"({total} frames in all)\n")  # fmt: skip
+            sys.stderr.write(
+                f"[safety] round {rnd + 1} {sc.name}: {r['fused_frames']} frames, "
+                f"false CLEAR {r['false_clear']}, false STOP {r['false_stop']} "
+                f"({total} frames in all)\n"
+            )
         rnd += 1
         if quick or total >= frames:
             break
@@ -365,19 +407,43 @@ def _report(out_dir: Path, results: list[dict[str, Any]], total: int) -> dict[st
                 np.median([r["camera_latency_median_s"] for r in rs]) * 1e3
             ),
         }
-    data = {"total_fused_frames": total,
-            "false_clear": sum(s["false_clear"] for s in summary.values()),
-            "summary": summary}  # fmt: skip
+    data = {
+        "total_fused_frames": total,
+        "false_clear": sum(s["false_clear"] for s in summary.values()),
+        "summary": summary,
+    }
     rows = [
-        [n, s["fused_frames"], s["false_clear"], f"{100 * s['false_stop_rate']:.2f} %",
-         f"{100 * s['false_unknown_rate']:.2f} %", s["entries"],
-         _ms(s["entry_to_stop_median_ms"]), _ms(s["entry_to_stop_p99_ms"]),
-         s["max_fused_frames_late"], f"{s['camera_latency_median_ms']:.0f}"]
+        [
+            n,
+            s["fused_frames"],
+            s["false_clear"],
+            f"{100 * s['false_stop_rate']:.2f} %",
+            f"{100 * s['false_unknown_rate']:.2f} %",
+            s["entries"],
+            _ms(s["entry_to_stop_median_ms"]),
+            _ms(s["entry_to_stop_p99_ms"]),
+            s["max_fused_frames_late"],
+            f"{s['camera_latency_median_ms']:.0f}",
+        ]
         for n, s in summary.items()
-    ]  # fmt: skip
-    print(table(["scenario", "fused frames", "false CLEAR", "false STOP", "UNKNOWN when clear",
-                 "entries", "entry->STOP median ms", "p99 ms", "frames late (max)",
-                 "camera latency ms"], rows))  # fmt: skip
+    ]
+    print(
+        table(
+            [
+                "scenario",
+                "fused frames",
+                "false CLEAR",
+                "false STOP",
+                "UNKNOWN when clear",
+                "entries",
+                "entry->STOP median ms",
+                "p99 ms",
+                "frames late (max)",
+                "camera latency ms",
+            ],
+            rows,
+        )
+    )
     print(f"\n{total} fused frames in all; false CLEAR: {data['false_clear']}")
     write_json(out_dir / "safety.json", data)
     _plot(out_dir / "safety.png", results)
@@ -404,8 +470,15 @@ def _plot(path: Path, results: list[dict[str, Any]]) -> None:
         if tl.size == 0:
             continue
         t = tl[:, 0] - tl[0, 0]
-        ax.fill_between(t, 0, 3.2 * tl[:, 1], step="post", color="tab:red", alpha=0.2,
-                        label="truth: inside protective zone / under S_p")  # fmt: skip
+        ax.fill_between(
+            t,
+            0,
+            3.2 * tl[:, 1],
+            step="post",
+            color="tab:red",
+            alpha=0.2,
+            label="truth: inside protective zone / under S_p",
+        )
         ax.step(t, tl[:, 2], where="post", color="k", lw=0.8, label="telegram state")
         ax.set_yticks([0, 1, 2, 3], ["CLEAR", "WARN", "STOP", "UNKNOWN"])
         ax.set_title(name, fontsize=9, loc="left")

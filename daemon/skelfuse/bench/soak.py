@@ -135,13 +135,19 @@ def run(
                         lat, latencies[:] = list(latencies), []
                     window, gaps[:] = list(gaps), []
                     p50, p99 = (np.percentile(lat, [50, 99]) * 1e3).tolist() if lat else (0, 0)
-                    samples.append({
-                        "t_s": round(now - start, 1), "rss_mb": round(_rss_mb(), 2),
-                        "fds": _fds(), "threads": threading.active_count(),
-                        "latency_p50_ms": round(p50, 3), "latency_p99_ms": round(p99, 3),
-                        "max_gap_ms": round(max(window, default=0.0) * 1e3, 1),
-                        "telegrams": daemon.serial.sent, "reloads": daemon.reloads,
-                    })  # fmt: skip
+                    samples.append(
+                        {
+                            "t_s": round(now - start, 1),
+                            "rss_mb": round(_rss_mb(), 2),
+                            "fds": _fds(),
+                            "threads": threading.active_count(),
+                            "latency_p50_ms": round(p50, 3),
+                            "latency_p99_ms": round(p99, 3),
+                            "max_gap_ms": round(max(window, default=0.0) * 1e3, 1),
+                            "telegrams": daemon.serial.sent,
+                            "reloads": daemon.reloads,
+                        }
+                    )
                     s = samples[-1]
                     sys.stderr.write(
                         f"[soak] {s['t_s']:.0f} s: RSS {s['rss_mb']:.1f} MB, {s['fds']} fds, "
@@ -159,35 +165,65 @@ def run(
     return _report(out_dir, samples, minutes, reloads, switches, dict(checker.faults))
 
 
-def _report(out_dir: Path, samples: list[dict[str, Any]], minutes: float, reloads: int,
-            switches: int, faults: dict[str, int]) -> dict[str, Any]:  # fmt: skip
+def _report(
+    out_dir: Path,
+    samples: list[dict[str, Any]],
+    minutes: float,
+    reloads: int,
+    switches: int,
+    faults: dict[str, int],
+) -> dict[str, Any]:
     skip = max(1, len(samples) // WARMUP_SHARE) if len(samples) > 1 else 0
     warm = samples[skip:]
     rss = [s["rss_mb"] for s in warm]
     growth = (rss[-1] - rss[0]) if rss else 0.0
     data = {
-        "minutes": minutes, "samples": samples, "reloads_requested": reloads,
-        "zone_set_switches_requested": switches, "telegram_faults": faults,
+        "minutes": minutes,
+        "samples": samples,
+        "reloads_requested": reloads,
+        "zone_set_switches_requested": switches,
+        "telegram_faults": faults,
         "rss_growth_after_warmup_mb": round(growth, 2),
         "threads_range": [min(s["threads"] for s in warm), max(s["threads"] for s in warm)]
-        if warm else None,
+        if warm
+        else None,
         "fds_range": [min(s["fds"] for s in warm), max(s["fds"] for s in warm)] if warm else None,
         "max_gap_ms": max((s["max_gap_ms"] for s in samples), default=None),
         "goal_rss_growth_mb": RSS_GROWTH_GOAL_MB,
         "warmup_samples": skip,
         "rss_growth_from_first_sample_after_1_min_mb": round(
             samples[-1]["rss_mb"] - samples[min(1, len(samples) - 1)]["rss_mb"], 2
-        ) if samples else None,
-        "flat": bool(warm) and growth < RSS_GROWTH_GOAL_MB
-        and _spread(warm, "threads") <= 1 and _spread(warm, "fds") <= 1,
-    }  # fmt: skip
-    rows = [[s["t_s"], s["rss_mb"], s["fds"], s["threads"], s["latency_p50_ms"],
-             s["latency_p99_ms"], s["max_gap_ms"], s["reloads"]] for s in samples]  # fmt: skip
-    print(table(["t s", "RSS MB", "fds", "threads", "p50 ms", "p99 ms", "max gap ms", "reloads"],
-                rows))  # fmt: skip
-    print(f"\nRSS growth after warm-up {growth:.2f} MB (goal < {RSS_GROWTH_GOAL_MB} MB); "
-          f"threads {data['threads_range']}, fds {data['fds_range']}; "
-          f"telegram faults {faults or 'none'}; flat: {data['flat']}")  # fmt: skip
+        )
+        if samples
+        else None,
+        "flat": bool(warm)
+        and growth < RSS_GROWTH_GOAL_MB
+        and _spread(warm, "threads") <= 1
+        and _spread(warm, "fds") <= 1,
+    }
+    rows = [
+        [
+            s["t_s"],
+            s["rss_mb"],
+            s["fds"],
+            s["threads"],
+            s["latency_p50_ms"],
+            s["latency_p99_ms"],
+            s["max_gap_ms"],
+            s["reloads"],
+        ]
+        for s in samples
+    ]
+    print(
+        table(
+            ["t s", "RSS MB", "fds", "threads", "p50 ms", "p99 ms", "max gap ms", "reloads"], rows
+        )
+    )
+    print(
+        f"\nRSS growth after warm-up {growth:.2f} MB (goal < {RSS_GROWTH_GOAL_MB} MB); "
+        f"threads {data['threads_range']}, fds {data['fds_range']}; "
+        f"telegram faults {faults or 'none'}; flat: {data['flat']}"
+    )
     write_json(out_dir / "soak.json", data)
     _plot(out_dir / "soak.png", samples)
     print(f"wrote {out_dir / 'soak.json'} and {out_dir / 'soak.png'}")

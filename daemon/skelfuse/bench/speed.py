@@ -44,8 +44,12 @@ def time_push(
             fuser.push(o)
             samples.append(clock() - t0)
     a = np.array(samples[len(samples) // 10 :]) / 1000.0  # skip start-up (length capture)
-    return {"median_us": float(np.median(a)), "p99_us": float(np.percentile(a, 99)),
-            "mean_us": float(a.mean()), "frames": int(a.size)}  # fmt: skip
+    return {
+        "median_us": float(np.median(a)),
+        "p99_us": float(np.percentile(a, 99)),
+        "mean_us": float(a.mean()),
+        "frames": int(a.size),
+    }
 
 
 def run(out_dir: Path, quick: bool = False) -> dict[str, Any]:
@@ -76,8 +80,11 @@ def run(out_dir: Path, quick: bool = False) -> dict[str, Any]:
             "lines": len(obs2),
         }
     progress.step("skelfuse fuse")
-    rows = [[k, f"{v['median_us']:.0f}", f"{v['p99_us']:.0f}", v["frames"]]
-            for k, v in results.items() if "median_us" in v]  # fmt: skip
+    rows = [
+        [k, f"{v['median_us']:.0f}", f"{v['p99_us']:.0f}", v["frames"]]
+        for k, v in results.items()
+        if "median_us" in v
+    ]
     print(table(["fused frame", "median (us)", "p99 (us)", "frames"], rows))
     fuse_rows = [
         [k, f"{v['frames_per_s_median']:.0f}"]

@@ -96,22 +96,32 @@ class Fuser:
         adaptive = p.smoother == "adaptive"
         self._link_filter: Filter = (
             AdaptiveSmoother(
-                4 * N_LINKS, 4, self.dt, p.adaptive_min_cutoff_hz, p.adaptive_speed_coeff,
-                decay_rate_per_s=p.decay_rate_per_s, speed_floor=p.adaptive_speed_floor,
+                4 * N_LINKS,
+                4,
+                self.dt,
+                p.adaptive_min_cutoff_hz,
+                p.adaptive_speed_coeff,
+                decay_rate_per_s=p.decay_rate_per_s,
+                speed_floor=p.adaptive_speed_floor,
             )
             if adaptive and not p.adaptive_root_only
             else AlphaBetaGammaFilter(
                 4 * N_LINKS, self.dt, p.alpha, p.beta, p.gamma, p.decay_rate_per_s
             )
-        )  # fmt: skip
+        )
         self._root_filter: Filter = (
             AdaptiveSmoother(
-                3, 3, self.dt, p.adaptive_min_cutoff_hz, p.adaptive_root_speed_coeff,
-                decay_rate_per_s=p.decay_rate_per_s, speed_floor=p.adaptive_root_speed_floor,
+                3,
+                3,
+                self.dt,
+                p.adaptive_min_cutoff_hz,
+                p.adaptive_root_speed_coeff,
+                decay_rate_per_s=p.decay_rate_per_s,
+                speed_floor=p.adaptive_root_speed_floor,
             )
             if adaptive and not p.adaptive_links_only
             else AlphaBetaGammaFilter(3, self.dt, p.alpha, p.beta, p.gamma, p.decay_rate_per_s)
-        )  # fmt: skip
+        )
         self._q: F64 | None = None
         self._root: F64 | None = None
         self._root_measured_t = -math.inf
@@ -122,17 +132,10 @@ class Fuser:
         self._valid = False
         self._last_seen = -math.inf
 
-    def capture_progress(self) -> dict[str, tuple[int, float]]:
-        """Per camera: samples in the capture window and its last ratio-spread sum."""
-        return {
-            n: (c.frames, c.last_std_sum) for n, c in zip(self.names, self._captures, strict=True)
-        }
-
     def camera_views(self, since: float) -> dict[str, F64]:
         """Each camera's newest world-frame joints ``(J, 3)``, for cameras with a frame
         captured at or after ``since`` (the safety checks compare the views)."""
-        return {n: self._cam_joints[i] for i, n in enumerate(self.names)
-                if self._cam_t[i] >= since}  # fmt: skip
+        return {n: self._cam_joints[i] for i, n in enumerate(self.names) if self._cam_t[i] >= since}
 
     # --- input -------------------------------------------------------------------------
     def push(self, obs: Observation) -> FusedFrame:

@@ -163,8 +163,11 @@ def pooled_nominal(captures: list[LengthCapture]) -> F64 | None:
     p = captures[0].params
     win = []
     for link in Link:
-        full = [np.array(c.link_samples(link)) for c in captures
-                if len(c.link_samples(link)) >= p.window]  # fmt: skip
+        full = [
+            np.array(c.link_samples(link))
+            for c in captures
+            if len(c.link_samples(link)) >= p.window
+        ]
         if not full:
             return None
         win.append(np.concatenate(full))

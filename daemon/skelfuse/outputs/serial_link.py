@@ -5,8 +5,14 @@ so the PLC always gets the newest state and never a backlog. The sequence number
 stamped when a telegram goes on the line, so the receiver sees it advance by exactly
 one per telegram received, replaced ones included. A pseudo-terminal ignores
 the baud rate, so the line time (10 bits per byte, 8N1) is kept here: 32 bytes take
-2.78 ms at 115200 baud. A port that is missing, unplugged or failing is reopened with
-back-off in this thread; the caller never blocks and fusion never stops for it.
+2.78 ms at 115200 baud. The fusion loop's thread writes an offered telegram at once when
+the line is free (32 bytes, non-blocking); otherwise the writer thread, the line's one
+owner, sends the newest when it frees up. When the loop offers nothing for ``stall_s``
+(0.5 s: it stalled), or while it rebuilds parts (``busy()``, a reload), the writer sends
+UNKNOWN telegrams itself every ``stall_period_s`` (50 ms: every zone UNKNOWN, data age
+65535, the fail-safe bit, the one sequence counter), so the PLC sees doubt, not silence.
+A port that is missing, unplugged or failing is reopened with back-off in the writer
+thread; the caller never blocks and fusion never stops for it.
 """
 
 from __future__ import annotations
@@ -23,7 +29,8 @@ from typing import Protocol
 
 import serial
 
-from skelfuse.outputs.telegram import LENGTH, NO_VALUE_U16, SafetyState, StatusBit, Telegram
+from skelfuse.outputs.telegram import LENGTH, Telegram
+from skelfuse.safety.states import NO_VALUE_U16, SafetyState, StatusBit
 
 log = logging.getLogger("skelfuse.serial")
 
@@ -61,10 +68,13 @@ def fail_safe(telegram: Telegram, now_s: float) -> Telegram:
     """``telegram`` turned into a fail-safe one: UNKNOWN, every zone UNKNOWN, no data age,
     the fail-safe bit, stamped ``now_s`` (the sender's monotonic seconds)."""
     return replace(
-        telegram, state=SafetyState.UNKNOWN, zone_states=0xFFFF, data_age_ms=NO_VALUE_U16,
+        telegram,
+        state=SafetyState.UNKNOWN,
+        zone_states=0xFFFF,
+        data_age_ms=NO_VALUE_U16,
         status=telegram.status | StatusBit.FAIL_SAFE,
         timestamp_ms=int(now_s * 1000.0) & 0xFFFFFFFF,
-    )  # fmt: skip
+    )
 
 
 def line_time_s(n_bytes: int, baudrate: int) -> float:
@@ -229,9 +239,12 @@ class SerialLink:
             return
         if not self._stalled and not self._busy:
             self._stalled = True
-            log.error("serial %s: no telegram from the fusion loop for %.0f ms: sending "
-                      "UNKNOWN from the serial thread", self.port_name,
-                      (self._clock() - self._last_offer_at) * 1e3)  # fmt: skip
+            log.error(
+                "serial %s: no telegram from the fusion loop for %.0f ms: sending "
+                "UNKNOWN from the serial thread",
+                self.port_name,
+                (self._clock() - self._last_offer_at) * 1e3,
+            )
         self._waiting = fail_safe(last, self._clock())
         self.stall_telegrams += 1
 

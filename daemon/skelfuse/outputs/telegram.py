@@ -12,19 +12,17 @@ import struct
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from enum import IntEnum, IntFlag
 from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:  # the safety chain imports this module: types only
+from skelfuse.safety.states import MAX_ZONES, NO_VALUE_U16, SafetyState, StatusBit
+
+if TYPE_CHECKING:  # types only: the chain's modules import the states above
     from skelfuse.safety.assessment import Assessment
     from skelfuse.safety.judge import SafetyReport
 
 MAGIC = b"SF"
 VERSION = 1
 LENGTH = 32
-NO_VALUE_U16 = 0xFFFF
-"""u16 fields that have no value (no data, no separation, not configured) read 65535."""
-MAX_ZONES = 8
 
 _LAYOUT = struct.Struct("<2sBBHHIHBBHHHBBBBH")
 """Bytes 0-27: magic, version, length, connection_id, sequence, timestamp_ms, data_age_ms,
@@ -32,32 +30,6 @@ state, status, zone_states, min_separation_mm, required_separation_mm, cameras_o
 cameras_configured, zone_set, reserved, config_digest. Then the CRC-32 (u32) of them."""
 _CRC = struct.Struct("<I")
 assert _LAYOUT.size + _CRC.size == LENGTH
-
-
-class SafetyState(IntEnum):
-    """What the PLC acts on. UNKNOWN means STOP to the PLC."""
-
-    CLEAR = 0
-    WARN = 1
-    STOP = 2
-    UNKNOWN = 3
-
-
-class StatusBit(IntFlag):
-    """Byte 15."""
-
-    PERSON = 1 << 0
-    """A person is present."""
-    DEGRADED = 1 << 1
-    """A configured camera is missing or stale."""
-    CALIBRATED = 1 << 2
-    """Every camera has extrinsics."""
-    FAIL_SAFE = 1 << 3
-    """No valid data: the state is forced to UNKNOWN."""
-    LATCHED = 1 << 4
-    """A restart interlock holds a STOP until reset."""
-    EXTRAPOLATING = 1 << 5
-    """Some link is filled by the filter's prediction."""
 
 
 class TelegramError(ValueError):
@@ -92,14 +64,18 @@ class Telegram:
     def pack(self) -> bytes:
         """The 32 bytes on the wire; raises ValueError naming a field out of range."""
         for name, value, bits in (
-            ("connection_id", self.connection_id, 16), ("sequence", self.sequence, 16),
-            ("timestamp_ms", self.timestamp_ms, 32), ("data_age_ms", self.data_age_ms, 16),
+            ("connection_id", self.connection_id, 16),
+            ("sequence", self.sequence, 16),
+            ("timestamp_ms", self.timestamp_ms, 32),
+            ("data_age_ms", self.data_age_ms, 16),
             ("zone_states", self.zone_states, 16),
             ("min_separation_mm", self.min_separation_mm, 16),
             ("required_separation_mm", self.required_separation_mm, 16),
-            ("cameras_ok", self.cameras_ok, 8), ("cameras_configured", self.cameras_configured, 8),
-            ("zone_set", self.zone_set, 8), ("config_digest", self.config_digest, 16),
-        ):  # fmt: skip
+            ("cameras_ok", self.cameras_ok, 8),
+            ("cameras_configured", self.cameras_configured, 8),
+            ("zone_set", self.zone_set, 8),
+            ("config_digest", self.config_digest, 16),
+        ):
             if not 0 <= value < (1 << bits):
                 raise ValueError(
                     f"telegram field {name}: expected 0..{(1 << bits) - 1}, got {value}"
@@ -109,11 +85,24 @@ class Telegram:
                 f"telegram field status: bits 6-7 must be 0, got {int(self.status):#x}"
             )
         body = _LAYOUT.pack(
-            MAGIC, VERSION, LENGTH, self.connection_id, self.sequence, self.timestamp_ms,
-            self.data_age_ms, int(self.state), int(self.status), self.zone_states,
-            self.min_separation_mm, self.required_separation_mm, self.cameras_ok,
-            self.cameras_configured, self.zone_set, 0, self.config_digest,
-        )  # fmt: skip
+            MAGIC,
+            VERSION,
+            LENGTH,
+            self.connection_id,
+            self.sequence,
+            self.timestamp_ms,
+            self.data_age_ms,
+            int(self.state),
+            int(self.status),
+            self.zone_states,
+            self.min_separation_mm,
+            self.required_separation_mm,
+            self.cameras_ok,
+            self.cameras_configured,
+            self.zone_set,
+            0,
+            self.config_digest,
+        )
         return body + _CRC.pack(binascii.crc32(body))
 
     @staticmethod
@@ -121,8 +110,25 @@ class Telegram:
         """Decode and check one telegram (magic, version, length, CRC, connection id, fields)."""
         if len(data) != LENGTH:
             raise TelegramError("length", f"expected {LENGTH} bytes, got {len(data)}")
-        (magic, version, length, conn, seq, ts, age, state, status, zones, min_sep, req_sep,
-         cams_ok, cams, zone_set, reserved, digest) = _LAYOUT.unpack_from(data)  # fmt: skip
+        (
+            magic,
+            version,
+            length,
+            conn,
+            seq,
+            ts,
+            age,
+            state,
+            status,
+            zones,
+            min_sep,
+            req_sep,
+            cams_ok,
+            cams,
+            zone_set,
+            reserved,
+            digest,
+        ) = _LAYOUT.unpack_from(data)
         if magic != MAGIC:
             raise TelegramError("magic", f"expected {MAGIC!r}, got {magic!r}")
         if version != VERSION:
@@ -139,9 +145,20 @@ class Telegram:
         if status & 0xC0 or reserved:
             raise TelegramError("reserved", "reserved bits or byte are not 0")
         return Telegram(
-            conn, seq, ts, age, SafetyState(state), StatusBit(status), zones, min_sep, req_sep,
-            cams_ok, cams, zone_set, digest,
-        )  # fmt: skip
+            conn,
+            seq,
+            ts,
+            age,
+            SafetyState(state),
+            StatusBit(status),
+            zones,
+            min_sep,
+            req_sep,
+            cams_ok,
+            cams,
+            zone_set,
+            digest,
+        )
 
     def zone(self, slot: int) -> SafetyState:
         """The state of zone slot 0-7."""
@@ -160,9 +177,13 @@ def pack_zone_states(states: Sequence[SafetyState]) -> int:
 
 
 def telegram_of(
-    assessment: Assessment, report: SafetyReport, connection_id: int, now_s: float,
-    digest: int, state: SafetyState | None = None,
-) -> Telegram:  # fmt: skip
+    assessment: Assessment,
+    report: SafetyReport,
+    connection_id: int,
+    now_s: float,
+    digest: int,
+    state: SafetyState | None = None,
+) -> Telegram:
     """The telegram of one verdict at monotonic ``now_s`` (the serial link stamps its
     sequence number); ``state`` overrides the judged state (UNKNOWN on the way out)."""
     status = assessment.status

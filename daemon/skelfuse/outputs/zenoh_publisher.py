@@ -40,17 +40,25 @@ def skeleton_message(
     """The ``skelfuse.skeleton/1`` payload of one fused frame (one person until multi-person)."""
     body = fused_to_dict(frame)
     person = {"id": 0, "valid": body["valid"], "joints": body["joints"], "links": body["links"]}
-    return {"seq": seq, "t": body["t"], "data_age_ms": data_age_ms, "zone_set": zone_set,
-            "persons": [person]}  # fmt: skip
+    return {
+        "seq": seq,
+        "t": body["t"],
+        "data_age_ms": data_age_ms,
+        "zone_set": zone_set,
+        "persons": [person],
+    }
 
 
 class ZenohPublisher:
     """The publishers of one cell on an open session, and its liveliness token."""
 
     def __init__(
-        self, cell: str, session: zenoh.Session, node: str | None = None,
+        self,
+        cell: str,
+        session: zenoh.Session,
+        node: str | None = None,
         frame_counts: dict[str, int] | None = None,
-    ) -> None:  # fmt: skip
+    ) -> None:
         """``node`` (a camera node): observations only, each put carrying the node's name as
         its attachment; status and liveliness under ``skelfuse/<cell>/node/<node>/``."""
         self.cell = cell
@@ -61,19 +69,24 @@ class ZenohPublisher:
         self._skeleton: Any = None
         if node is None:
             self._skeleton = session.declare_publisher(
-                skeleton_key(cell), encoding=json_encoding(SKELETON_SCHEMA),
-                congestion_control=self._drop, express=True,
-            )  # fmt: skip
+                skeleton_key(cell),
+                encoding=json_encoding(SKELETON_SCHEMA),
+                congestion_control=self._drop,
+                express=True,
+            )
         self._status = session.declare_publisher(
             status_key(cell) if node is None else node_key(cell, node, "status"),
-            encoding=json_encoding(STATUS_SCHEMA), congestion_control=self._drop,
-        )  # fmt: skip
+            encoding=json_encoding(STATUS_SCHEMA),
+            congestion_control=self._drop,
+        )
         self._zones: Any = None
         if node is None:
             self._zones = session.declare_publisher(
-                zones_key(cell), encoding=json_encoding(ZONES_SCHEMA),
-                congestion_control=self._drop, express=True,
-            )  # fmt: skip
+                zones_key(cell),
+                encoding=json_encoding(ZONES_SCHEMA),
+                congestion_control=self._drop,
+                express=True,
+            )
         self._zones_seq = 0
         self._observations: dict[str, Any] = {}
         self.observation_seq: dict[str, int] = {} if frame_counts is None else frame_counts
@@ -115,9 +128,11 @@ class ZenohPublisher:
         pub = self._observations.get(obs.camera)
         if pub is None:
             pub = self.session.declare_publisher(
-                observation_key(self.cell, obs.camera), encoding=json_encoding(OBSERVATION_SCHEMA),
-                congestion_control=self._drop, express=True,
-            )  # fmt: skip
+                observation_key(self.cell, obs.camera),
+                encoding=json_encoding(OBSERVATION_SCHEMA),
+                congestion_control=self._drop,
+                express=True,
+            )
             self._observations[obs.camera] = pub
         seq = self.observation_seq.get(obs.camera, 0)
         self.observation_seq[obs.camera] = seq + 1

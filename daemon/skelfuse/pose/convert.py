@@ -77,8 +77,14 @@ def densify(values: NDArray[Any], sparsity: Any, shape: tuple[int, ...]) -> NDAr
         if dm.Format() == 0:  # DENSE
             dims.append(("dense", int(dm.DenseSize()), None, None))
         else:
-            dims.append(("csr", 0, _index_vector(dm.ArraySegments(), dm.ArraySegmentsType()),
-                         _index_vector(dm.ArrayIndices(), dm.ArrayIndicesType())))  # fmt: skip
+            dims.append(
+                (
+                    "csr",
+                    0,
+                    _index_vector(dm.ArraySegments(), dm.ArraySegmentsType()),
+                    _index_vector(dm.ArrayIndices(), dm.ArrayIndicesType()),
+                )
+            )
     # block sizes of the original dims that are blocked
     block_size = {}
     for b, orig in enumerate(block_map):
@@ -217,16 +223,29 @@ def convert(tflite_bytes: bytes, progress: Callable[[int, int], None] | None = N
         G.nodes.append(helper.make_node("Identity", [value(i, False)], [out_name]))
         outputs.append(helper.make_tensor_value_info(out_name, TensorProto.FLOAT, shape(i)))
     graph = helper.make_graph(G.nodes, "blazepose", inputs, outputs, G.inits)
-    m = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)],
-                          producer_name="skelfuse.pose.convert")  # fmt: skip
+    m = helper.make_model(
+        graph, opset_imports=[helper.make_opsetid("", 17)], producer_name="skelfuse.pose.convert"
+    )
     m.ir_version = 8
     onnx.checker.check_model(m)
     return m
 
 
-def _convert_op(kind: str, op: Any, ins: list[int], o: int, G: _Graph, g: Any,
-                const: Any, init: Any, value: Any, shape: Any, name: Any, act: Any,
-                same_pads: Any) -> None:  # fmt: skip
+def _convert_op(
+    kind: str,
+    op: Any,
+    ins: list[int],
+    o: int,
+    G: _Graph,
+    g: Any,
+    const: Any,
+    init: Any,
+    value: Any,
+    shape: Any,
+    name: Any,
+    act: Any,
+    same_pads: Any,
+) -> None:
     import tflite
     from onnx import helper
 
@@ -273,8 +292,18 @@ def _convert_op(kind: str, op: Any, ins: list[int], o: int, G: _Graph, g: Any,
         if b is not None:
             conv_in.append(init(b.astype(np.float32), "b"))
         tmp = G.name(name(o) + "_conv")
-        G.nodes.append(helper.make_node("Conv", conv_in, [tmp], kernel_shape=[kh, kw], strides=st,
-                                        dilations=dil, pads=pads, group=group))  # fmt: skip
+        G.nodes.append(
+            helper.make_node(
+                "Conv",
+                conv_in,
+                [tmp],
+                kernel_shape=[kh, kw],
+                strides=st,
+                dilations=dil,
+                pads=pads,
+                group=group,
+            )
+        )
         act(tmp, o2.FusedActivationFunction(), name(o))
         G.nchw.add(o)
         return
@@ -300,8 +329,9 @@ def _convert_op(kind: str, op: Any, ins: list[int], o: int, G: _Graph, g: Any,
         if len(p) == 4:
             p = p[[0, 3, 1, 2]]
         pads = init(np.concatenate([p[:, 0], p[:, 1]]).astype(np.int64), "pads")
-        G.nodes.append(helper.make_node("Pad", [value(ins[0], len(p) == 4), pads], [name(o)],
-                                        mode="constant"))  # fmt: skip
+        G.nodes.append(
+            helper.make_node("Pad", [value(ins[0], len(p) == 4), pads], [name(o)], mode="constant")
+        )
         if len(p) == 4:
             G.nchw.add(o)
         return
@@ -309,31 +339,55 @@ def _convert_op(kind: str, op: Any, ins: list[int], o: int, G: _Graph, g: Any,
         o2 = options(tflite.Pool2DOptions)
         k = [o2.FilterHeight(), o2.FilterWidth()]
         st = [o2.StrideH(), o2.StrideW()]
-        pads = (same_pads(shape(ins[0])[1:3], k, st, [1, 1]) if o2.Padding() == _PAD_SAME
-                else [0, 0, 0, 0])  # fmt: skip
+        pads = (
+            same_pads(shape(ins[0])[1:3], k, st, [1, 1])
+            if o2.Padding() == _PAD_SAME
+            else [0, 0, 0, 0]
+        )
         tmp = G.name(name(o) + "_pool")
-        G.nodes.append(helper.make_node("MaxPool", [value(ins[0], True)], [tmp], kernel_shape=k,
-                                        strides=st, pads=pads))  # fmt: skip
+        G.nodes.append(
+            helper.make_node(
+                "MaxPool", [value(ins[0], True)], [tmp], kernel_shape=k, strides=st, pads=pads
+            )
+        )
         act(tmp, o2.FusedActivationFunction(), name(o))
         G.nchw.add(o)
         return
     if kind == "RESIZE_BILINEAR":
         o2 = options(tflite.ResizeBilinearOptions)
         out_shape = shape(o)
-        mode = ("align_corners" if o2.AlignCorners() else "half_pixel"
-                if o2.HalfPixelCenters() else "asymmetric")  # fmt: skip
-        sizes = init(np.array([out_shape[0], out_shape[3], out_shape[1], out_shape[2]],
-                              np.int64), "sizes")  # fmt: skip
-        G.nodes.append(helper.make_node(
-            "Resize", [value(ins[0], True), "", "", sizes], [name(o)], mode="linear",
-            coordinate_transformation_mode=mode,
-        ))  # fmt: skip
+        mode = (
+            "align_corners"
+            if o2.AlignCorners()
+            else "half_pixel"
+            if o2.HalfPixelCenters()
+            else "asymmetric"
+        )
+        sizes = init(
+            np.array([out_shape[0], out_shape[3], out_shape[1], out_shape[2]], np.int64), "sizes"
+        )
+        G.nodes.append(
+            helper.make_node(
+                "Resize",
+                [value(ins[0], True), "", "", sizes],
+                [name(o)],
+                mode="linear",
+                coordinate_transformation_mode=mode,
+            )
+        )
         G.nchw.add(o)
         return
     if kind == "DEPTH_TO_SPACE":
         o2 = options(tflite.DepthToSpaceOptions)
-        G.nodes.append(helper.make_node("DepthToSpace", [value(ins[0], True)], [name(o)],
-                                        blocksize=o2.BlockSize(), mode="DCR"))  # fmt: skip
+        G.nodes.append(
+            helper.make_node(
+                "DepthToSpace",
+                [value(ins[0], True)],
+                [name(o)],
+                blocksize=o2.BlockSize(),
+                mode="DCR",
+            )
+        )
         G.nchw.add(o)
         return
     if kind == "RESHAPE":

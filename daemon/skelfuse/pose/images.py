@@ -27,8 +27,22 @@ from skelfuse.errors import FatalError, InputError
 from skelfuse.pose.blazepose import BLAZEPOSE_NAMES, BlazePose, Pose
 from skelfuse.skeleton import Joint, from_blazepose
 
-_BONES = ((11, 12), (11, 13), (13, 15), (12, 14), (14, 16), (11, 23), (12, 24), (23, 24),
-          (23, 25), (25, 27), (24, 26), (26, 28), (0, 11), (0, 12))  # fmt: skip
+_BONES = (
+    (11, 12),
+    (11, 13),
+    (13, 15),
+    (12, 14),
+    (14, 16),
+    (11, 23),
+    (12, 24),
+    (23, 24),
+    (23, 25),
+    (25, 27),
+    (24, 26),
+    (26, 28),
+    (0, 11),
+    (0, 12),
+)
 
 
 def read_rgb(path: Path) -> NDArray[np.uint8]:
@@ -68,12 +82,17 @@ def pose_to_dict(pose: Pose) -> dict[str, Any]:
     joints2d = from_blazepose(kp[:, :2])
     return {
         "presence": round(pose.presence, 4),
-        "keypoints": {n: [round(float(kp[i, 0]), 2), round(float(kp[i, 1]), 2),
-                          round(float(kp[i, 2]), 4)] for i, n in enumerate(BLAZEPOSE_NAMES)},
-        "joints": {j.key: [round(float(joints2d[j, 0]), 2), round(float(joints2d[j, 1]), 2)]
-                   for j in Joint if np.isfinite(joints2d[j]).all()},
+        "keypoints": {
+            n: [round(float(kp[i, 0]), 2), round(float(kp[i, 1]), 2), round(float(kp[i, 2]), 4)]
+            for i, n in enumerate(BLAZEPOSE_NAMES)
+        },
+        "joints": {
+            j.key: [round(float(joints2d[j, 0]), 2), round(float(joints2d[j, 1]), 2)]
+            for j in Joint
+            if np.isfinite(joints2d[j]).all()
+        },
         "world": {n: [round(float(v), 4) for v in world[i]] for i, n in enumerate(BLAZEPOSE_NAMES)},
-    }  # fmt: skip
+    }
 
 
 def draw(image: NDArray[np.uint8], poses: list[Pose], out: Path) -> None:
@@ -94,8 +113,9 @@ def draw(image: NDArray[np.uint8], poses: list[Pose], out: Path) -> None:
     im.save(out)
 
 
-def run(paths: list[Path], models: Path, as_json: bool, draw_to: Path | None,
-        out: TextIO = sys.stdout) -> int:  # fmt: skip
+def run(
+    paths: list[Path], models: Path, as_json: bool, draw_to: Path | None, out: TextIO = sys.stdout
+) -> int:
     """``skelfuse pose``: every image in turn (each alone: no tracking between files)."""
     model = BlazePose(models)
     for path in paths:
@@ -112,8 +132,11 @@ def run(paths: list[Path], models: Path, as_json: bool, draw_to: Path | None,
             found = f"a person (presence {pose.presence:.2f})" if pose is not None else "nobody"
             out.write(f"{path}: {image.shape[1]}x{image.shape[0]}, {found}\n")
         if draw_to is not None:
-            target = draw_to if len(paths) == 1 else draw_to.with_name(
-                f"{draw_to.stem}_{path.stem}{draw_to.suffix or '.png'}")  # fmt: skip
+            target = (
+                draw_to
+                if len(paths) == 1
+                else draw_to.with_name(f"{draw_to.stem}_{path.stem}{draw_to.suffix or '.png'}")
+            )
             draw(image, poses, target)
             sys.stderr.write(f"[pose] drew {target}\n")
     out.flush()

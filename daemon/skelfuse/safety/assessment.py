@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from skelfuse.outputs.telegram import NO_VALUE_U16, SafetyState, StatusBit
+from skelfuse.safety.states import NO_VALUE_U16, SafetyState, StatusBit
 
 
 @dataclass(frozen=True, slots=True)
@@ -32,6 +32,7 @@ def assess(
     extrapolating: bool,
     internal_error: str | None = None,
     cannot_vouch: str | None = None,
+    uncalibrated: str | None = None,
 ) -> Assessment:
     """Whether the daemon can vouch at ``now`` (seconds, the observations' clock).
 
@@ -57,10 +58,17 @@ def assess(
     elif cannot_vouch is not None:
         reason = cannot_vouch
     elif not calibrated:
-        reason = "not calibrated"
+        reason = uncalibrated or "not calibrated"
     elif not fresh:
         reason = "no camera delivers"
     if reason != "ok":
-        return Assessment(SafetyState.UNKNOWN, status | StatusBit.FAIL_SAFE, age, len(fresh),
-                          len(camera_last_t), stale, reason)  # fmt: skip
+        return Assessment(
+            SafetyState.UNKNOWN,
+            status | StatusBit.FAIL_SAFE,
+            age,
+            len(fresh),
+            len(camera_last_t),
+            stale,
+            reason,
+        )
     return Assessment(SafetyState.CLEAR, status, age, len(fresh), len(camera_last_t), stale, reason)

@@ -56,9 +56,12 @@ def uncertainty_margin(
     body: BodyModel, data_age_s: float, extrapolated_links: int, degraded: bool
 ) -> float:
     """Metres every capsule is inflated by, for this frame."""
-    return (body.base_margin_m + body.approach_speed_m_s * max(data_age_s, 0.0)
-            + body.extrapolated_link_margin_m * extrapolated_links
-            + (body.degraded_margin_m if degraded else 0.0))  # fmt: skip
+    return (
+        body.base_margin_m
+        + body.approach_speed_m_s * max(data_age_s, 0.0)
+        + body.extrapolated_link_margin_m * extrapolated_links
+        + (body.degraded_margin_m if degraded else 0.0)
+    )
 
 
 _J = Joint
@@ -77,8 +80,9 @@ def person_capsules(joints: F64, body: BodyModel, margin_m: float) -> tuple[F64,
     up = j[_J.SHOULDER_MID] - j[_J.PELVIS]
     n = np.linalg.norm(up)
     up = up / n if n > 1e-6 else np.array([0.0, 0.0, 1.0])
-    segs.append((j[_J.SHOULDER_MID], j[_J.SHOULDER_MID] + body.head_height_m * up,
-                 body.head_radius_m))  # fmt: skip
+    segs.append(
+        (j[_J.SHOULDER_MID], j[_J.SHOULDER_MID] + body.head_height_m * up, body.head_radius_m)
+    )
     for sh, el, wr, hip in (
         (_J.LEFT_SHOULDER, _J.LEFT_ELBOW, _J.LEFT_WRIST, _J.LEFT_HIP),
         (_J.RIGHT_SHOULDER, _J.RIGHT_ELBOW, _J.RIGHT_WRIST, _J.RIGHT_HIP),

@@ -33,7 +33,7 @@ from skelfuse.credentials import read_secret_file
 from skelfuse.fusion.fuser import Fuser
 from skelfuse.jsonin import PayloadError, quote
 from skelfuse.logs import fields, worth_logging
-from skelfuse.monitoring import CameraMonitor
+from skelfuse.monitoring import CameraMonitor, CameraState
 from skelfuse.observation import FusedFrame, Observation
 from skelfuse.safety.assessment import Assessment
 from skelfuse.safety.commands import CommandVerifier
@@ -70,8 +70,13 @@ class CommandOutcome:
     detail: str = ""
 
     def to_dict(self) -> dict[str, Any]:
-        return {"kind": self.kind, "name": self.name, "t": self.t, "accepted": self.accepted,
-                "reason": self.reason}  # fmt: skip
+        return {
+            "kind": self.kind,
+            "name": self.name,
+            "t": self.t,
+            "accepted": self.accepted,
+            "reason": self.reason,
+        }
 
 
 def reset_verifier(cfg: CellConfig) -> CommandVerifier:
@@ -85,9 +90,11 @@ def reset_verifier(cfg: CellConfig) -> CommandVerifier:
     key = "reset_secret_file" if legacy else "command_secret_file"
     secret, readable = read_secret_file(path, f"safety.{key}", strict=not legacy)
     if legacy:
-        log.warning("safety.reset_secret_file is deprecated: name it command_secret_file "
-                    "(it signs zone-set switches too)%s",
-                    f"; {readable}" if readable else "")  # fmt: skip
+        log.warning(
+            "safety.reset_secret_file is deprecated: name it command_secret_file "
+            "(it signs zone-set switches too)%s",
+            f"; {readable}" if readable else "",
+        )
     return CommandVerifier(secret, cfg.name)
 
 
@@ -102,9 +109,13 @@ def robot_secret(cfg: CellConfig) -> tuple[bytes, str] | None:
 
 def _reason(why: str) -> str:
     """The reason code of a refusal by the judge or the flags."""
-    for prefix, code in (("latched", "latched"), ("lost-person", "lost-person"),
-                         ("no zone set", "unknown-set"), ("no zone", "unknown-zone"),
-                         ("zone", "not-clear")):  # fmt: skip
+    for prefix, code in (
+        ("latched", "latched"),
+        ("lost-person", "lost-person"),
+        ("no zone set", "unknown-set"),
+        ("no zone", "unknown-zone"),
+        ("zone", "not-clear"),
+    ):
         if why.startswith(prefix):
             return "not-held" if "neither latched" in why else code
     return "refused"
@@ -139,13 +150,17 @@ class SafetyChain:
         self._robot_secret = robot_secret(cfg)
         rgb_only = any(c.source in ("video", "frames") for c in cfg.cameras)
         self._cannot_vouch = NOT_A_SAFETY_SOURCE if rgb_only else None
+        self._uncalibrated = calibration_problem(cfg)
         self.future_s = cfg.future_limit_s
         self._to_world = {c.name: c.to_world for c in cfg.cameras}
 
     @staticmethod
     def _monitor(cfg: CellConfig) -> CameraMonitor:
-        return CameraMonitor([c.name for c in cfg.cameras], cfg.fusion.staleness_s,
-                             min_depth_valid=cfg.safety.min_depth_valid)  # fmt: skip
+        return CameraMonitor(
+            [c.name for c in cfg.cameras],
+            cfg.fusion.staleness_s,
+            min_depth_valid=cfg.safety.min_depth_valid,
+        )
 
     # --- refusals and failures -----------------------------------------------------------
     def refuse(self, source: str, kind: str, why: str) -> str:
@@ -155,8 +170,14 @@ class SafetyChain:
         self.last_refusal = why
         n = self.refused[(source, kind)]
         if n <= 10 or worth_logging(n):  # every one of the first ten, then rate-limited
-            log.warning("%s refused (%s, %d so far): %s", source, kind, n, why[:400],
-                        extra=fields(source=source, refusal=kind))  # fmt: skip
+            log.warning(
+                "%s refused (%s, %d so far): %s",
+                source,
+                kind,
+                n,
+                why[:400],
+                extra=fields(source=source, refusal=kind),
+            )
         return why
 
     def failed(self, handler: str, mono: float, error: BaseException) -> None:
@@ -165,9 +186,13 @@ class SafetyChain:
         self.errors[handler] += 1
         self._error = (handler, mono)
         if worth_logging(self.errors[handler]):
-            log.error("internal error in %s (%d so far): %s", handler, self.errors[handler],
-                      quote(f"{type(error).__name__}: {error}"),
-                      exc_info=error)  # fmt: skip
+            log.error(
+                "internal error in %s (%d so far): %s",
+                handler,
+                self.errors[handler],
+                quote(f"{type(error).__name__}: {error}"),
+                exc_info=error,
+            )
 
     def internal_error(self, mono: float) -> str | None:
         if self._error is None:
@@ -198,21 +223,33 @@ class SafetyChain:
             self.refuse(camera, "malformed", "field 'camera': not a camera of this cell")
             return None
         if obs.joints.shape != (N_JOINTS, 3) or not math.isfinite(obs.t):
-            self.refuse(camera, "malformed", f"joints of shape {obs.joints.shape} at t "
-                        f"{obs.t}: expected ({N_JOINTS}, 3) at a finite time")  # fmt: skip
+            self.refuse(
+                camera,
+                "malformed",
+                f"joints of shape {obs.joints.shape} at t "
+                f"{obs.t}: expected ({N_JOINTS}, 3) at a finite time",
+            )
             return None
         ahead = obs.t - now
         if ahead > self.future_s:
-            self.refuse(camera, "future", f"field 't': {obs.t:.3f} is {ahead:.3f} s ahead of "
-                        f"the fusion clock (limit {self.future_s * 1e3:.0f} ms)")  # fmt: skip
+            self.refuse(
+                camera,
+                "future",
+                f"field 't': {obs.t:.3f} is {ahead:.3f} s ahead of "
+                f"the fusion clock (limit {self.future_s * 1e3:.0f} ms)",
+            )
             return None
         world = _to_world(self._to_world[obs.camera], obs.joints)
         out = self.cfg.bounds.outside(world)
         if out.any():
             j = Joint(int(np.flatnonzero(out)[0]))
-            self.refuse(camera, "out-of-bounds", f"field 'joints.{j.key}': expected "
-                        f"{self.cfg.bounds.describe()}, got {world[j].round(3).tolist()} "
-                        "(world)")  # fmt: skip
+            self.refuse(
+                camera,
+                "out-of-bounds",
+                f"field 'joints.{j.key}': expected "
+                f"{self.cfg.bounds.describe()}, got {world[j].round(3).tolist()} "
+                "(world)",
+            )
             return None
         frame = self.fuser.push(obs)
         if frame.valid and not _lengths_ok(frame.lengths):
@@ -227,32 +264,45 @@ class SafetyChain:
         if frame.valid:
             self._human_speed = fastest_joint_speed(self._prev, frame.t, frame.joints)
             self._prev = (frame.t, frame.joints)
-        self.monitor.frame(obs.camera, obs.t, now if arrived is None else arrived, obs.joints,
-                           obs.depth_valid, obs.persons)  # fmt: skip
+        self.monitor.frame(
+            obs.camera,
+            obs.t,
+            now if arrived is None else arrived,
+            obs.joints,
+            obs.depth_valid,
+            obs.persons,
+        )
         return frame
 
     def robot_message(self, payload: str | bytes, now: float) -> str | None:
         """A ``robot/state`` message: None when taken, else why it was refused."""
         try:
-            state = parse_robot_state(payload, "robot state", self.cfg.bounds,
-                                      self._robot_secret)  # fmt: skip
+            state = parse_robot_state(payload, "robot state", self.cfg.bounds, self._robot_secret)
         except PayloadError as e:
             return self.refuse("robot state", e.kind, str(e))
         if self._robot_secret is not None and self.robot is not None and state.t <= self.robot.t:
-            return self.refuse("robot state", "replay", f"field 't': {state.t:.3f} is not "
-                               f"after the last accepted state's {self.robot.t:.3f}")  # fmt: skip
+            return self.refuse(
+                "robot state",
+                "replay",
+                f"field 't': {state.t:.3f} is not "
+                f"after the last accepted state's {self.robot.t:.3f}",
+            )
         return self.robot_state(state, now)
 
     def robot_state(self, state: RobotState, now: float) -> str | None:
         """A parsed robot state (the bench's simulated robot too): time-checked, then taken."""
         if state.t - now > self.future_s:
-            return self.refuse("robot state", "future", f"field 't': {state.t:.3f} is "
-                               f"{state.t - now:.3f} s ahead of the fusion clock")  # fmt: skip
+            return self.refuse(
+                "robot state",
+                "future",
+                f"field 't': {state.t:.3f} is {state.t - now:.3f} s ahead of the fusion clock",
+            )
         self.robot = state
         return None
 
-    def _outcome(self, kind: str, name: str, t: float | None, reason: str,
-                 detail: str = "") -> CommandOutcome:  # fmt: skip
+    def _outcome(
+        self, kind: str, name: str, t: float | None, reason: str, detail: str = ""
+    ) -> CommandOutcome:
         out = CommandOutcome(kind, name, t, reason == "ok", reason, detail)
         self.last_command = out
         if not out.accepted:
@@ -277,8 +327,13 @@ class SafetyChain:
         mode = self.cfg.safety.zone_set_switch
         signed = payload[:1] in (b"{", "{")
         if mode == "off":
-            return self._outcome("zone-set", _plain_name(payload) if not signed else "", None,
-                                 "off", "[safety] zone_set_switch = \"off\"")  # fmt: skip
+            return self._outcome(
+                "zone-set",
+                _plain_name(payload) if not signed else "",
+                None,
+                "off",
+                '[safety] zone_set_switch = "off"',
+            )
         if signed:
             c = self.resets.check("zone-set", payload, now)
             if c.reason != "ok":
@@ -319,9 +374,13 @@ class SafetyChain:
 
     # --- the verdict ---------------------------------------------------------------------
     def verdict(
-        self, now: float, mono: float, unusable: dict[str, str] | None = None,
-        source_error: str | None = None, doubts: dict[str, str] | None = None,
-    ) -> Verdict:  # fmt: skip
+        self,
+        now: float,
+        mono: float,
+        unusable: dict[str, CameraState] | None = None,
+        source_error: str | None = None,
+        doubts: dict[str, str] | None = None,
+    ) -> Verdict:
         """Assess and judge this instant afresh (advances the flags' clock to ``mono``).
 
         ``unusable``: cameras the source itself cannot vouch for (lost, reconnecting, a
@@ -333,11 +392,33 @@ class SafetyChain:
         handler = self.internal_error(mono)
         error = source_error or handler
         facts = gather_facts(
-            now, self.fuser, self.frame, self.monitor.last_t(unusable),
-            self.cfg.fusion.staleness_s, robot, self._human_speed, error,
-            self.monitor.crowded(now), self._cannot_vouch or _doubt(doubts), mono,
-        )  # fmt: skip
+            now,
+            self.fuser,
+            self.frame,
+            self.monitor.last_t(unusable),
+            self.cfg.fusion.staleness_s,
+            robot,
+            self._human_speed,
+            error,
+            self.monitor.crowded(now),
+            self._cannot_vouch or _doubt(doubts),
+            mono,
+            self._uncalibrated,
+        )
         return Verdict(facts.assessment, self.judge.judge(facts))
+
+
+def calibration_problem(cfg: CellConfig) -> str | None:
+    """Why the cameras' extrinsics cannot be trusted: a camera whose recorded calibration
+    residual is over ``[safety] max_calibration_residual_m`` (None: every camera within,
+    or with no record, which counts as the integrator's own measurement)."""
+    limit = cfg.safety.max_calibration_residual_m
+    over = [
+        f"camera {c.name}: calibration residual {r:.3f} m over {limit:.3f} m"
+        for c in cfg.cameras
+        if (r := c.calibration_residual_m) is not None and r > limit
+    ]
+    return "; ".join(over) or None
 
 
 def _doubt(doubts: dict[str, str] | None) -> str | None:

@@ -25,9 +25,23 @@ from skelfuse.jsonin import CONTROL_LIMIT, PayloadError, load_json, quote
 MAX_SKEW_S = 5.0
 KINDS = ("zone-set", "reset")
 NAME_FIELD = {"zone-set": "zone_set", "reset": "zone"}
-REASONS = ("ok", "wrong-mac", "stale", "replay", "other-cell", "old mac format", "unsigned",
-           "off", "latched", "lost-person", "unknown-set", "unknown-zone", "not-clear",
-           "not-held", "malformed")  # fmt: skip
+REASONS = (
+    "ok",
+    "wrong-mac",
+    "stale",
+    "replay",
+    "other-cell",
+    "old mac format",
+    "unsigned",
+    "off",
+    "latched",
+    "lost-person",
+    "unknown-set",
+    "unknown-zone",
+    "not-clear",
+    "not-held",
+    "malformed",
+)
 """Every reason a command's outcome may carry (``last_command.reason`` in the status)."""
 
 
@@ -39,8 +53,12 @@ def command_mac(secret: bytes, kind: str, cell: str, name: str, t: float) -> str
 
 def signed_command(secret: bytes, kind: str, cell: str, name: str, t: float) -> dict[str, object]:
     """The payload of a signed command (what ``skelfuse command`` puts)."""
-    return {NAME_FIELD[kind]: name, "t": round(t, 3), "cell": cell,
-            "mac": command_mac(secret, kind, cell, name, round(t, 3))}  # fmt: skip
+    return {
+        NAME_FIELD[kind]: name,
+        "t": round(t, 3),
+        "cell": cell,
+        "mac": command_mac(secret, kind, cell, name, round(t, 3)),
+    }
 
 
 def _old_reset_mac(secret: bytes, zone: str, t: float) -> str:
@@ -77,34 +95,51 @@ class CommandVerifier:
             return Checked(kind, "", None, "malformed", str(e).removeprefix(f"{kind}: "))
         field = NAME_FIELD[kind]
         if not isinstance(msg, dict):
-            return Checked(kind, "", None, "malformed", f"expected a JSON object with {field}, "
-                           "t and mac")  # fmt: skip
+            return Checked(
+                kind, "", None, "malformed", f"expected a JSON object with {field}, t and mac"
+            )
         name, t, mac, cell = msg.get(field), msg.get("t"), msg.get("mac"), msg.get("cell")
         if not isinstance(name, str) or not name or len(name) > 64:
-            return Checked(kind, "", None, "malformed", f"field {field!r}: expected a name, "
-                           f"got {quote(name)}")  # fmt: skip
+            return Checked(
+                kind, "", None, "malformed", f"field {field!r}: expected a name, got {quote(name)}"
+            )
         if not is_number(t):
-            return Checked(kind, name, None, "malformed", f"field 't': expected Unix seconds, "
-                           f"got {quote(t)}")  # fmt: skip
+            return Checked(
+                kind, name, None, "malformed", f"field 't': expected Unix seconds, got {quote(t)}"
+            )
         t = float(t)
         if not isinstance(mac, str) or len(mac) != 64:
-            return Checked(kind, name, t, "malformed", "field 'mac': expected a hex "
-                           f"HMAC-SHA256 (64 digits), got {quote(mac)}")  # fmt: skip
+            return Checked(
+                kind,
+                name,
+                t,
+                "malformed",
+                f"field 'mac': expected a hex HMAC-SHA256 (64 digits), got {quote(mac)}",
+            )
         if cell is not None and cell != self.cell:
-            return Checked(kind, name, t, "other-cell", f"for cell {quote(cell)}, this is "
-                           f"{self.cell!r}")  # fmt: skip
+            return Checked(
+                kind, name, t, "other-cell", f"for cell {quote(cell)}, this is {self.cell!r}"
+            )
         if self._secret is None:
-            return Checked(kind, name, t, "off", "no [safety] command_secret_file: commands "
-                           "are off")  # fmt: skip
+            return Checked(
+                kind, name, t, "off", "no [safety] command_secret_file: commands are off"
+            )
         mac = mac.lower()
         if not hmac.compare_digest(mac, command_mac(self._secret, kind, self.cell, name, t)):
             if kind == "reset" and hmac.compare_digest(mac, _old_reset_mac(self._secret, name, t)):
-                return Checked(kind, name, t, "old mac format", "the mac is over zone and t "
-                               "only (before version 2): sign kind, cell, name and t")  # fmt: skip
+                return Checked(
+                    kind,
+                    name,
+                    t,
+                    "old mac format",
+                    "the mac is over zone and t "
+                    "only (before version 2): sign kind, cell, name and t",
+                )
             return Checked(kind, name, t, "wrong-mac", "wrong mac")
         if abs(t - now) > MAX_SKEW_S:
-            return Checked(kind, name, t, "stale", f"t is {t - now:+.1f} s from the daemon's "
-                           "clock (limit 5 s)")  # fmt: skip
+            return Checked(
+                kind, name, t, "stale", f"t is {t - now:+.1f} s from the daemon's clock (limit 5 s)"
+            )
         key = (kind, name, f"{t:.3f}")
         if key in self._used:
             return Checked(kind, name, t, "replay", "this command was used before (a replay)")

@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from skelfuse.outputs.telegram import SafetyState
+from skelfuse.safety.states import SafetyState
 
 
 @dataclass(frozen=True, slots=True)
@@ -138,8 +138,10 @@ class ZoneFlags:
         if not (z.latched or z.lost_inside):
             return f"zone {name!r} is neither latched nor waiting for a lost person"
         if z.evidence is not SafetyState.CLEAR:
-            return (f"zone {name!r} is not clear now ({z.evidence.name}): a reset only "
-                    "clears a zone that is clear")  # fmt: skip
+            return (
+                f"zone {name!r} is not clear now ({z.evidence.name}): a reset only "
+                "clears a zone that is clear"
+            )
         z.latched = z.lost_inside = z.near = False
         z.held = SafetyState.CLEAR
         z.ok_since = dict.fromkeys(_LEVELS, -math.inf)  # clear now, by the operator's word

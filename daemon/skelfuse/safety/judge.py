@@ -28,13 +28,13 @@ from numpy.typing import NDArray
 
 from skelfuse.fusion.fuser import EXTRAPOLATED, Fuser
 from skelfuse.observation import FusedFrame
-from skelfuse.outputs.telegram import SafetyState
 from skelfuse.safety.assessment import Assessment, assess
 from skelfuse.safety.body import person_capsules, uncertainty_margin
 from skelfuse.safety.flags import Evidence, ZoneFlags
 from skelfuse.safety.robot import RobotState
 from skelfuse.safety.separation import capsule_separation, protective_distance
 from skelfuse.safety.settings import SafetyConfig, ZoneConfig
+from skelfuse.safety.states import SafetyState
 from skelfuse.safety.zones import capsules_to_zone
 from skelfuse.skeleton import Joint
 
@@ -64,16 +64,21 @@ class SafetyReport:
     def to_dict(self) -> dict[str, Any]:
         """The body of the ``skelfuse.zones/1`` message (without ``seq`` and ``t``)."""
         return {
-            "zone_set": self.zone_set, "state": self.state.name.lower(),
+            "zone_set": self.zone_set,
+            "state": self.state.name.lower(),
             "zones": [
-                {"name": n, "state": s.name.lower(),
-                 "distance_m": None if d is None else round(d, 4)}
+                {
+                    "name": n,
+                    "state": s.name.lower(),
+                    "distance_m": None if d is None else round(d, 4),
+                }
                 for n, s, d in self.zones
             ],
             "separation_m": None if self.separation_m is None else round(self.separation_m, 4),
             "required_separation_m": None if self.required_m is None else round(self.required_m, 4),
-            "latched": list(self.latched), "reason": self.reason,
-        }  # fmt: skip
+            "latched": list(self.latched),
+            "reason": self.reason,
+        }
 
 
 @dataclass
@@ -109,22 +114,30 @@ def gather_facts(
     crowded: list[str] | None = None,
     cannot_vouch: str | None = None,
     mono: float | None = None,
+    uncalibrated: str | None = None,
 ) -> FrameFacts:
     """The facts of one instant, the same way in the daemon and offline: ``camera_last_t``
-    has -inf for cameras the source cannot vouch for."""
+    has -inf for cameras the source cannot vouch for; ``uncalibrated``: why the extrinsics
+    cannot be trusted (None: calibrated)."""
     valid = frame is not None and frame.valid
     a = assess(
-        now=now, camera_last_t=camera_last_t, staleness_s=staleness_s, fused_valid=valid,
-        calibrated=True,  # every camera of a valid config has a rigid to_world
+        now=now,
+        camera_last_t=camera_last_t,
+        staleness_s=staleness_s,
+        fused_valid=valid,
+        calibrated=uncalibrated is None,
+        uncalibrated=uncalibrated,
         extrapolating=bool(frame is not None and valid and EXTRAPOLATED in frame.sources),
-        internal_error=internal_error, cannot_vouch=cannot_vouch,
-    )  # fmt: skip
+        internal_error=internal_error,
+        cannot_vouch=cannot_vouch,
+    )
     usable = {n for n, t in camera_last_t.items() if np.isfinite(t)}
     views = {n: v for n, v in fuser.camera_views(now - staleness_s).items() if n in usable}
     joints = frame.joints if frame is not None and valid else None
     extrapolated = sum(s == EXTRAPOLATED for s in frame.sources) if frame and valid else 0
-    return FrameFacts(now, a, joints, extrapolated, views, robot, human_speed_m_s,
-                      list(crowded or []), mono)  # fmt: skip
+    return FrameFacts(
+        now, a, joints, extrapolated, views, robot, human_speed_m_s, list(crowded or []), mono
+    )
 
 
 class SafetyJudge:
@@ -198,8 +211,10 @@ class SafetyJudge:
             return f"{why}: the reload drops zone set {self.zone_set!r}, which holds {what}"
         dropped = [n for n in self.flags.latched() if n not in new_names]
         if dropped:
-            return (f"latched: the reload drops or renames the latched zone(s) "
-                    f"{', '.join(dropped)} (reset them first)")  # fmt: skip
+            return (
+                f"latched: the reload drops or renames the latched zone(s) "
+                f"{', '.join(dropped)} (reset them first)"
+            )
         judge = SafetyJudge(safety, zone_set, self.flags)
         keep = new_names | {SEPARATION} if zone_set == self.zone_set else {SEPARATION}
         judge.flags = judge._flags_for(zone_set, self.flags, keep=keep)
@@ -215,8 +230,10 @@ class SafetyJudge:
         if a.state is SafetyState.UNKNOWN:
             return a.reason
         if f.crowded:
-            return (f"more than one person seen by {', '.join(f.crowded)} "
-                    "(multi-person fusion does not exist yet)")  # fmt: skip
+            return (
+                f"more than one person seen by {', '.join(f.crowded)} "
+                "(multi-person fusion does not exist yet)"
+            )
         seen = [v for v in f.views.values() if np.isfinite(v).any()]
         if f.joints is None and seen:
             return "a person is in view whom fusion cannot place yet"
@@ -228,8 +245,10 @@ class SafetyJudge:
             for n in names[i + 1 :]:
                 gap = float(np.linalg.norm(pelvis[m] - pelvis[n]))
                 if gap > self.cfg.disagreement_m:
-                    return (f"cameras {m} and {n} disagree about the person by {gap:.2f} m "
-                            "(two people, or a camera moved)")  # fmt: skip
+                    return (
+                        f"cameras {m} and {n} disagree about the person by {gap:.2f} m "
+                        "(two people, or a camera moved)"
+                    )
         robot = self.cfg.robot
         if robot.enabled and (f.robot is None or f.now - f.robot.t > robot.staleness_ms / 1000.0):
             return "robot state stale" if f.robot is not None else "no robot state yet"
@@ -252,10 +271,12 @@ class SafetyJudge:
         else:
             a = f.assessment
             degraded = a.cameras_ok < a.cameras_configured
-            margin = uncertainty_margin(self.cfg.body, a.data_age_ms / 1000.0,
-                                        f.extrapolated_links, degraded)  # fmt: skip
-            caps = (person_capsules(f.joints, self.cfg.body, margin)
-                    if f.joints is not None else None)  # fmt: skip
+            margin = uncertainty_margin(
+                self.cfg.body, a.data_age_ms / 1000.0, f.extrapolated_links, degraded
+            )
+            caps = (
+                person_capsules(f.joints, self.cfg.body, margin) if f.joints is not None else None
+            )
             for z in zones:
                 if caps is None:
                     evidence[z.name] = Evidence(SafetyState.CLEAR)
@@ -263,8 +284,9 @@ class SafetyJudge:
                 d = capsules_to_zone(*caps, z.shape)
                 distances[z.name] = max(d, 0.0)
                 entered = SafetyState.STOP if z.level == "protective" else SafetyState.WARN
-                evidence[z.name] = Evidence(entered if d <= 0.0 else SafetyState.CLEAR,
-                                            near=d <= self.cfg.warning_margin_m)  # fmt: skip
+                evidence[z.name] = Evidence(
+                    entered if d <= 0.0 else SafetyState.CLEAR, near=d <= self.cfg.warning_margin_m
+                )
             robot = self.cfg.robot
             if robot.enabled and f.robot is not None:
                 v_r = f.robot.speed_m_s if f.robot.speed_m_s is not None else robot.speed_m_s
@@ -273,9 +295,13 @@ class SafetyJudge:
                     bare = person_capsules(f.joints, self.cfg.body, 0.0)
                     pts = f.robot.points
                     separation = capsule_separation(*bare, pts[:-1], pts[1:], f.robot.radii)
-                    state = (SafetyState.STOP if separation < required else SafetyState.WARN
-                             if separation < required + robot.warning_margin_m
-                             else SafetyState.CLEAR)  # fmt: skip
+                    state = (
+                        SafetyState.STOP
+                        if separation < required
+                        else SafetyState.WARN
+                        if separation < required + robot.warning_margin_m
+                        else SafetyState.CLEAR
+                    )
                 else:
                     state = SafetyState.CLEAR
                 evidence[SEPARATION] = Evidence(state)
@@ -286,14 +312,26 @@ class SafetyJudge:
             overall = SafetyState.UNKNOWN
         sets = self.cfg.sets()
         index = sets.index(self.zone_set) if self.zone_set in sets else 0
-        reason = doubt or (f.assessment.reason if overall is SafetyState.UNKNOWN
-                           and f.assessment.state is SafetyState.UNKNOWN else "ok")  # fmt: skip
+        reason = doubt or (
+            f.assessment.reason
+            if overall is SafetyState.UNKNOWN and f.assessment.state is SafetyState.UNKNOWN
+            else "ok"
+        )
         if doubt is None and self.flags.lost_inside():
             reason = "person lost from view in or near " + ", ".join(self.flags.lost_inside())
         elif doubt is None and self.flags.lost_unplaced:
             reason = "person lost from view near a zone the reload removed"
-        return SafetyReport(overall, self.zone_set, index, zone_rows, separation, required,
-                            tuple(self.flags.latched()), reason, doubt is not None)  # fmt: skip
+        return SafetyReport(
+            overall,
+            self.zone_set,
+            index,
+            zone_rows,
+            separation,
+            required,
+            tuple(self.flags.latched()),
+            reason,
+            doubt is not None,
+        )
 
 
 def fastest_joint_speed(prev: tuple[float, F64] | None, t: float, joints: F64) -> float:

@@ -36,21 +36,25 @@ class RobotState:
 
 def static_robot(robot: RobotConfig, now: float) -> RobotState:
     """``[robot] source = "static"``: the configured capsules, always current."""
-    return RobotState(now, np.asarray(robot.points, dtype=np.float64),
-                      np.asarray(robot.radii, dtype=np.float64))  # fmt: skip
+    return RobotState(
+        now, np.asarray(robot.points, dtype=np.float64), np.asarray(robot.radii, dtype=np.float64)
+    )
 
 
 def robot_mac(secret: bytes, cell: str, body: dict[str, object]) -> str:
     """HMAC-SHA256 over ``robot\n<cell>\n`` + the state without ``mac`` as sorted compact JSON."""
-    text = json.dumps({k: v for k, v in body.items() if k != "mac"}, sort_keys=True,
-                      separators=(",", ":"))  # fmt: skip
+    text = json.dumps(
+        {k: v for k, v in body.items() if k != "mac"}, sort_keys=True, separators=(",", ":")
+    )
     return hmac.new(secret, f"robot\n{cell}\n{text}".encode(), hashlib.sha256).hexdigest()
 
 
 def parse_robot_state(
-    payload: str | bytes, source: str, bounds: Bounds | None = None,
+    payload: str | bytes,
+    source: str,
+    bounds: Bounds | None = None,
     signed_by: tuple[bytes, str] | None = None,
-) -> RobotState:  # fmt: skip
+) -> RobotState:
     """A robot state message: ``{"t", "points": [[x, y, z], ...], "radii": [...], "speed"?}``.
 
     Raises ValueError (a :class:`~skelfuse.jsonin.PayloadError`) naming the source and the
@@ -63,8 +67,11 @@ def parse_robot_state(
         secret, cell = signed_by
         mac = msg.get("mac")
         if not isinstance(mac, str):
-            raise PayloadError(f"{source}: field 'mac': expected the state's HMAC "
-                               "([robot] secret_file is set), got none", "unsigned")  # fmt: skip
+            raise PayloadError(
+                f"{source}: field 'mac': expected the state's HMAC "
+                "([robot] secret_file is set), got none",
+                "unsigned",
+            )
         if not hmac.compare_digest(mac.lower(), robot_mac(secret, cell, msg)):
             raise PayloadError(f"{source}: field 'mac': wrong mac", "wrong-mac")
     t, pts, radii, speed = msg.get("t"), msg.get("points"), msg.get("radii"), msg.get("speed")

@@ -3,8 +3,6 @@ the smallest person-robot capsule distance. Pure numbers."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 from numpy.typing import NDArray
 
@@ -19,16 +17,6 @@ least 0.5 m."""
 ISO13855_SWITCH_M = 0.5
 
 
-@dataclass(frozen=True, slots=True)
-class Separation:
-    distance_m: float
-    """Smallest surface distance between any person and robot capsule (0 when touching)."""
-    required_m: float
-    """S_p in use."""
-    human_speed_m_s: float
-    robot_speed_m_s: float
-
-
 def protective_distance(
     robot: RobotConfig, v_robot: float, z_d: float, v_human_measured: float = 0.0
 ) -> tuple[float, float]:
@@ -38,8 +26,13 @@ def protective_distance(
     0.5 m, unless the measured human speed is higher, which is then used.
     """
     T_r, T_s = robot.reaction_time_s, robot.stopping_time_s
-    rest = (v_robot * T_r + robot.stopping_distance_m + robot.intrusion_m + z_d
-            + robot.robot_uncertainty_m)  # fmt: skip
+    rest = (
+        v_robot * T_r
+        + robot.stopping_distance_m
+        + robot.intrusion_m
+        + z_d
+        + robot.robot_uncertainty_m
+    )
 
     def s_p(v_h: float) -> float:
         return v_h * (T_r + T_s) + rest

@@ -12,10 +12,8 @@ import numpy as np
 from skelfuse.configcheck import Problems, is_number, resolve
 from skelfuse.credentials import located
 from skelfuse.safety.body import BodyModel
-from skelfuse.safety.zones import LEVELS, Box, Cylinder, Prism, Shape, polygon_problem
-
-MAX_ZONES_PER_SET = 8
-"""The telegram carries 2 bits for each of 8 zones."""
+from skelfuse.safety.states import MAX_ZONES
+from skelfuse.safety.zones import LEVELS, Box, Cylinder, Level, Prism, Shape, polygon_problem
 
 _SHAPE_KEYS = {
     "box": {"min", "max", "yaw_deg"},
@@ -23,9 +21,18 @@ _SHAPE_KEYS = {
     "prism": {"polygon", "z_min", "z_max"},
 }
 _ZONE_KEYS = {"name", "set", "level", "shape", "restart_interlock"}
-_SAFETY_KEYS = {"zone_set", "hold_ms", "warning_margin_m", "reset_secret_file",
-                "command_secret_file", "zone_set_switch",
-                "disagreement_m", "body", "min_depth_valid"}  # fmt: skip
+_SAFETY_KEYS = {
+    "zone_set",
+    "hold_ms",
+    "warning_margin_m",
+    "reset_secret_file",
+    "command_secret_file",
+    "zone_set_switch",
+    "disagreement_m",
+    "body",
+    "min_depth_valid",
+    "max_calibration_residual_m",
+}
 _BODY_KEYS = {f.name for f in fields(BodyModel)}
 
 
@@ -63,7 +70,8 @@ class ZoneConfig:
 
     name: str
     set: str
-    level: str
+    level: Level
+    """``warning`` (its zone reads WARN when entered) or ``protective`` (STOP)."""
     shape: Shape
     restart_interlock: bool = False
     """A STOP of this zone latches until an operator's reset (the daemon's latch only)."""
@@ -125,6 +133,9 @@ class SafetyConfig:
     zone_set_switch: str = "signed"
     """``signed`` (a signed command), ``unsigned`` (a plain name: UNSAFE on a shared
     network) or ``off`` (no switches over the network)."""
+    max_calibration_residual_m: float = 0.05
+    """A camera whose recorded ``calibration_residual_m`` is larger is not calibrated: every
+    zone UNKNOWN."""
 
     @property
     def secret_file(self) -> Path | None:
@@ -219,12 +230,12 @@ def _zones(p: Problems, raw: Any) -> list[ZoneConfig]:
         shape = _shape(p, key, t)
         good = isinstance(name, str) and name and isinstance(zset, str) and level in LEVELS
         if shape is not None and good and isinstance(latch, bool):
-            out.append(ZoneConfig(str(name), str(zset), str(level), shape, latch))
+            lvl: Level = "protective" if level == "protective" else "warning"
+            out.append(ZoneConfig(str(name), str(zset), lvl, shape, latch))
     for zset in dict.fromkeys(z.set for z in out):
         names = [z.name for z in out if z.set == zset]
-        if len(names) > MAX_ZONES_PER_SET:
-            p.add(f"zones (set {zset!r})", f"at most {MAX_ZONES_PER_SET} zones per set",
-                  len(names))  # fmt: skip
+        if len(names) > MAX_ZONES:
+            p.add(f"zones (set {zset!r})", f"at most {MAX_ZONES} zones per set", len(names))
         for n in sorted({n for n in names if names.count(n) > 1}):
             p.add(f"zones (set {zset!r})", "unique zone names within a set", n)
     return out
@@ -242,19 +253,31 @@ def _robot(p: Problems, raw: Any, base: Path | None) -> RobotConfig:
     for f in fields(RobotConfig):
         if f.name in ("source", "points", "radii", "secret_file") or f.name not in t:
             continue
-        vals[f.name] = p.number(f"robot.{f.name}", t[f.name], f.default, 0.0, 1e4,  # type: ignore[arg-type]
-                                "a non-negative number")  # fmt: skip
+        vals[f.name] = p.number(
+            f"robot.{f.name}",
+            t[f.name],
+            f.default,  # type: ignore[arg-type]
+            0.0,
+            1e4,
+            "a non-negative number",
+        )
     points: tuple[tuple[float, float, float], ...] = ()
     radii: tuple[float, ...] = ()
     if source == "static":
         raw_pts, raw_r = t.get("points"), t.get("radii")
-        pts = [_vector(p, f"robot.points[{i}]", q, 3) for i, q in enumerate(raw_pts)] if (
-            isinstance(raw_pts, list) and len(raw_pts) >= 2) else None  # fmt: skip
+        pts = (
+            [_vector(p, f"robot.points[{i}]", q, 3) for i, q in enumerate(raw_pts)]
+            if (isinstance(raw_pts, list) and len(raw_pts) >= 2)
+            else None
+        )
         if pts is None:
             p.add("robot.points", "at least 2 [x, y, z] points (the link ends)", raw_pts)
         n = len(pts) - 1 if pts else 1
-        if not (isinstance(raw_r, list) and len(raw_r) == n
-                and all(is_number(r) and r > 0 for r in raw_r)):  # fmt: skip
+        if not (
+            isinstance(raw_r, list)
+            and len(raw_r) == n
+            and all(is_number(r) and r > 0 for r in raw_r)
+        ):
             p.add("robot.radii", f"{n} positive radii (one per segment)", raw_r)
         elif pts and all(q is not None for q in pts):
             points = tuple((q[0], q[1], q[2]) for q in pts if q is not None)
@@ -263,8 +286,9 @@ def _robot(p: Problems, raw: Any, base: Path | None) -> RobotConfig:
     if "secret_file" in t:
         raw_secret = t["secret_file"]
         if not isinstance(raw_secret, str) or not raw_secret:
-            p.add("robot.secret_file", "the path of a file holding the robot state secret",
-                  raw_secret)  # fmt: skip
+            p.add(
+                "robot.secret_file", "the path of a file holding the robot state secret", raw_secret
+            )
         else:
             secret = resolve(raw_secret, base)
             if not located(secret).is_file():
@@ -279,19 +303,34 @@ def parse_safety(data: dict[str, Any], p: Problems, base: Path | None) -> Safety
     p.unknown("safety.", t, _SAFETY_KEYS)
     raw_zones = data.get("zones")
     raw_zones = raw_zones if isinstance(raw_zones, list) else []
-    sets = list(dict.fromkeys(  # as written, so a set whose zones have mistakes still counts
-        str(t.get("set", "default")) for t in raw_zones if isinstance(t, dict)))  # fmt: skip
+    sets = list(
+        dict.fromkeys(  # as written, so a set whose zones have mistakes still counts
+            str(t.get("set", "default")) for t in raw_zones if isinstance(t, dict)
+        )
+    )
     zone_set = t.get("zone_set", sets[0] if sets else "")
     if sets and zone_set not in sets:
         p.add("safety.zone_set", f"one of the zone sets {sets}", zone_set)
-    hold = p.number("safety.hold_ms", t.get("hold_ms"), 500.0, 0.0, 60_000.0,
-                    "a hold time 0..60000 ms")  # fmt: skip
-    margin = p.number("safety.warning_margin_m", t.get("warning_margin_m"), 0.3, 0.0, 10.0,
-                      "a margin 0..10 m")  # fmt: skip
-    disagree = p.number("safety.disagreement_m", t.get("disagreement_m"), 0.5, 0.05, 10.0,
-                        "a distance 0.05..10 m")  # fmt: skip
-    depth_valid = p.number("safety.min_depth_valid", t.get("min_depth_valid"), 0.2, 0.0, 1.0,
-                           "a share 0..1")  # fmt: skip
+    hold = p.number(
+        "safety.hold_ms", t.get("hold_ms"), 500.0, 0.0, 60_000.0, "a hold time 0..60000 ms"
+    )
+    margin = p.number(
+        "safety.warning_margin_m", t.get("warning_margin_m"), 0.3, 0.0, 10.0, "a margin 0..10 m"
+    )
+    disagree = p.number(
+        "safety.disagreement_m", t.get("disagreement_m"), 0.5, 0.05, 10.0, "a distance 0.05..10 m"
+    )
+    depth_valid = p.number(
+        "safety.min_depth_valid", t.get("min_depth_valid"), 0.2, 0.0, 1.0, "a share 0..1"
+    )
+    max_residual = p.number(
+        "safety.max_calibration_residual_m",
+        t.get("max_calibration_residual_m"),
+        0.05,
+        0.001,
+        1.0,
+        "a residual 0.001..1 m",
+    )
     files: dict[str, Path | None] = {}
     for key in ("reset_secret_file", "command_secret_file"):
         files[key] = None
@@ -312,10 +351,21 @@ def parse_safety(data: dict[str, Any], p: Problems, base: Path | None) -> Safety
     p.unknown("safety.body.", bt, _BODY_KEYS)
     body_vals = {
         k: p.number(f"safety.body.{k}", bt[k], 0.0, 0.0, 10.0, "a non-negative number")
-        for k in _BODY_KEYS if k in bt
-    }  # fmt: skip
+        for k in _BODY_KEYS
+        if k in bt
+    }
     robot = _robot(p, data.get("robot", {}), base)
-    return SafetyConfig(tuple(zones), str(zone_set) if isinstance(zone_set, str) else "",
-                        hold / 1000.0, margin, files["reset_secret_file"], disagree,
-                        BodyModel(**body_vals), robot, depth_valid,
-                        files["command_secret_file"], str(switch))  # fmt: skip
+    return SafetyConfig(
+        tuple(zones),
+        str(zone_set) if isinstance(zone_set, str) else "",
+        hold / 1000.0,
+        margin,
+        files["reset_secret_file"],
+        disagree,
+        BodyModel(**body_vals),
+        robot,
+        depth_valid,
+        files["command_secret_file"],
+        str(switch),
+        max_residual,
+    )

@@ -78,8 +78,12 @@ class Prism:
         xy = points[:, :2]
         # distance to every edge (E edges) from every point (N points): (N, E)
         ab = b - a
-        t = np.clip(np.einsum("nek,ek->ne", xy[:, None, :] - a[None], ab)
-                    / np.maximum(np.einsum("ek,ek->e", ab, ab), 1e-18), 0.0, 1.0)  # fmt: skip
+        t = np.clip(
+            np.einsum("nek,ek->ne", xy[:, None, :] - a[None], ab)
+            / np.maximum(np.einsum("ek,ek->e", ab, ab), 1e-18),
+            0.0,
+            1.0,
+        )
         nearest = a[None] + t[..., None] * ab[None]
         d_edge = np.linalg.norm(xy[:, None, :] - nearest, axis=2).min(axis=1)
         # inside by the even-odd rule (a simple polygon: the same as winding)
@@ -100,16 +104,6 @@ def _with_height(d_xy: F64, z: F64, z_min: float, z_max: float) -> F64:
 
 
 Shape = Box | Cylinder | Prism
-
-
-@dataclass(frozen=True, slots=True)
-class Zone:
-    """One named zone of a zone set."""
-
-    name: str
-    set: str
-    level: Level
-    shape: Shape
 
 
 def zone_corners(shape: Shape) -> F64:
@@ -167,8 +161,10 @@ def segments_cross(p1: F64, p2: F64, q1: F64, q2: F64) -> bool:
         return float((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]))
 
     def on(a: F64, b: F64, c: F64) -> bool:
-        return bool(min(a[0], b[0]) <= c[0] <= max(a[0], b[0])
-                    and min(a[1], b[1]) <= c[1] <= max(a[1], b[1]))  # fmt: skip
+        return bool(
+            min(a[0], b[0]) <= c[0] <= max(a[0], b[0])
+            and min(a[1], b[1]) <= c[1] <= max(a[1], b[1])
+        )
 
     o1, o2 = orient(p1, p2, q1), orient(p1, p2, q2)
     o3, o4 = orient(q1, q2, p1), orient(q1, q2, p2)

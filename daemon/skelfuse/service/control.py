@@ -24,8 +24,11 @@ CONTROL_SOURCES = {"zone-set": "zone set", "reset": "reset", "robot": "robot sta
 
 def control_keys(cell: str) -> list[tuple[str, str]]:
     """(kind, Zenoh key) of every control message the daemon subscribes to."""
-    return [("zone-set", zone_set_key(cell)), ("reset", reset_key(cell)),
-            ("robot", robot_state_key(cell))]  # fmt: skip
+    return [
+        ("zone-set", zone_set_key(cell)),
+        ("reset", reset_key(cell)),
+        ("robot", robot_state_key(cell)),
+    ]
 
 
 class ControlInbox:

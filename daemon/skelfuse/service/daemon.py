@@ -26,11 +26,12 @@ from skelfuse import __version__
 from skelfuse.config import CellConfig, config_digest, load_config, with_zenoh_file
 from skelfuse.errors import ConfigError, FatalError
 from skelfuse.logs import fields, setup_logging
-from skelfuse.monitoring import percentiles_ms
+from skelfuse.monitoring import CameraState, percentiles_ms
 from skelfuse.observation import FusedFrame, Observation, observation_to_json
 from skelfuse.outputs.serial_link import SerialLink
-from skelfuse.outputs.telegram import NO_VALUE_U16, SafetyState, Telegram, telegram_of
+from skelfuse.outputs.telegram import Telegram, telegram_of
 from skelfuse.safety.chain import SafetyChain, Verdict, reset_verifier, robot_secret
+from skelfuse.safety.states import NO_VALUE_U16, SafetyState
 from skelfuse.service import reload as reload_plan
 from skelfuse.service.clocks import Every, SteadyWall
 from skelfuse.service.control import CONTROL_SOURCES, INBOX_LIMIT, ControlInbox
@@ -85,7 +86,7 @@ class Daemon:
         self._verdict: Verdict | None = None
         self._command_done = False
         """A command was handled: the status (with ``last_command``) goes out at once."""
-        self._camera_states: dict[str, str] = {}
+        self._camera_states: dict[str, CameraState] = {}
         self._dropped_seen: dict[str, int] = {}
         self._fused = RateMeter()
         self.reloads = 0
@@ -103,8 +104,9 @@ class Daemon:
         return self._fused.count
 
     def _open_sources(self, cfg: CellConfig) -> CompositeSource:
-        return open_sources(cfg, self._wakeup, self._speed, self._wall, self._stall,
-                            self.net.session)  # fmt: skip
+        return open_sources(
+            cfg, self._wakeup, self._speed, self._wall, self._stall, self.net.session
+        )
 
     def _remote(self, camera: str) -> bool:
         """A camera whose node publishes its frames (not published again here)."""
@@ -142,8 +144,12 @@ class Daemon:
         items, flooded = self.inbox.take()
         for kind, n in flooded.items():
             self.chain.refused[(CONTROL_SOURCES[kind], "flood")] += n
-            log.warning("%s: %d messages refused (more than %d waiting)", CONTROL_SOURCES[kind],
-                        n, INBOX_LIMIT)  # fmt: skip
+            log.warning(
+                "%s: %d messages refused (more than %d waiting)",
+                CONTROL_SOURCES[kind],
+                n,
+                INBOX_LIMIT,
+            )
         for kind, payload in items:
             self._guard(f"control {kind}", self._control, kind, payload)
 
@@ -152,14 +158,20 @@ class Daemon:
             before = self.chain.judge.zone_set
             out = self.chain.zone_set_message(payload, self._wall())
             if out.accepted and out.name != before:
-                log.warning("zone set is now %r (switched over Zenoh)", out.name,
-                            extra=fields(zone_set=out.name))  # fmt: skip
+                log.warning(
+                    "zone set is now %r (switched over Zenoh)",
+                    out.name,
+                    extra=fields(zone_set=out.name),
+                )
             self._command_done = True
         elif kind == "reset":
             out = self.chain.reset_message(payload, self._wall())
             if out.accepted:
-                log.warning("zone %s: operator reset accepted (the daemon's latch only)",
-                            out.name, extra=fields(zone=out.name))  # fmt: skip
+                log.warning(
+                    "zone %s: operator reset accepted (the daemon's latch only)",
+                    out.name,
+                    extra=fields(zone=out.name),
+                )
             self._command_done = True
         elif kind == "robot":
             self.chain.robot_message(payload, self._wall())
@@ -198,8 +210,9 @@ class Daemon:
             return True
         refused = self.chain.judge.reconfigured(new.safety)
         if isinstance(refused, str):
-            log.error("SIGHUP refused: %s; the running config stays (digest %04x)", refused,
-                      self._digest)  # fmt: skip
+            log.error(
+                "SIGHUP refused: %s; the running config stays (digest %04x)", refused, self._digest
+            )
             self.chain.refuse("reload", "refused", refused)
             return False
         if p.sources and not self._rebuild_sources(old, new, p.zenoh):
@@ -215,8 +228,13 @@ class Daemon:
             self._announce_pty()
             self.serial.start()
         digest = config_digest(new)
-        log.info("SIGHUP: config reloaded from %s (digest %04x -> %04x; changed: %s)", path,
-                 self._digest, digest, ", ".join(p.changed))  # fmt: skip
+        log.info(
+            "SIGHUP: config reloaded from %s (digest %04x -> %04x; changed: %s)",
+            path,
+            self._digest,
+            digest,
+            ", ".join(p.changed),
+        )
         self._digest = digest
         self.reloads += 1
         return True
@@ -246,14 +264,21 @@ class Daemon:
     def _judge(self) -> Verdict:
         """Assess and judge this instant afresh (advances the zone flags' clock)."""
         err = repr(self.source.error) if self.source.error is not None else None
-        self._verdict = self.chain.verdict(self._wall(), self._clock(), self.source.link_states(),
-                                           err, self.source.doubts())  # fmt: skip
+        self._verdict = self.chain.verdict(
+            self._wall(), self._clock(), self.source.link_states(), err, self.source.doubts()
+        )
         return self._verdict
 
     def _telegram(self, verdict: Verdict, state: SafetyState | None = None) -> Telegram:
         """A telegram computed afresh (the serial link stamps its sequence number)."""
-        return telegram_of(verdict.assessment, verdict.report, self.cfg.serial.connection_id,
-                           self._clock(), self._digest, state)  # fmt: skip
+        return telegram_of(
+            verdict.assessment,
+            verdict.report,
+            self.cfg.serial.connection_id,
+            self._clock(),
+            self._digest,
+            state,
+        )
 
     def _last_verdict(self) -> Verdict:
         return self._verdict if self._verdict is not None else self._judge()
@@ -270,8 +295,11 @@ class Daemon:
 
     def _announce_pty(self) -> None:
         if self.serial.reader_path is not None:
-            print(f"telegram on pseudo-terminal: {self.serial.reader_path}", file=self._status_out,
-                  flush=True)  # fmt: skip
+            print(
+                f"telegram on pseudo-terminal: {self.serial.reader_path}",
+                file=self._status_out,
+                flush=True,
+            )
 
     def start(self, sources: bool = True) -> None:
         """Open the line and start the sources (``run`` does; a test that hands frames over
@@ -381,19 +409,19 @@ class Daemon:
             self._record = None
 
     # --- readiness and status ------------------------------------------------------------
-    def _states(self) -> dict[str, str]:
+    def _states(self) -> dict[str, CameraState]:
         return self.chain.monitor.states(self._wall(), self.source.link_states())
 
     def _maybe_ready(self, now: float) -> bool:
         """READY=1 once cameras stream, Zenoh is open and the line is open (or timed out)."""
         states = self._states()
-        streaming = all(s == "streaming" for s in states.values())
+        streaming = all(s == CameraState.STREAMING for s in states.values())
         parts_ok = self.serial.state == "open" and self.net.publisher is not None
         timed_out = now - self._started > self.cfg.daemon.start_timeout_s
         if not ((streaming and parts_ok) or timed_out):
             return False
         why = []
-        if missing := [n for n, s in states.items() if s != "streaming"]:
+        if missing := [n for n, s in states.items() if s != CameraState.STREAMING]:
             why.append("not streaming: " + ", ".join(missing))
         if self.net.publisher is None:
             why.append(f"Zenoh {self.net.state}")
@@ -412,7 +440,7 @@ class Daemon:
         for n, s in states.items():
             before = self._camera_states.get(n)
             if before is not None and before != s:
-                level = logging.INFO if s == "streaming" else logging.WARNING
+                level = logging.INFO if s == CameraState.STREAMING else logging.WARNING
                 log.log(level, "camera %s: %s -> %s", n, before, s, extra=fields(camera=n))
         self._camera_states = states
         return True
@@ -422,14 +450,26 @@ class Daemon:
         uptime = now - self._started
         states = self._camera_states or self._states()
         frame = self.chain.frame
-        line = status_line(uptime, self._fused.rate(now), verdict, states, self.serial.state,
-                           self.serial.sent, sum(self.chain.refused.values()), frame,
-                           self.source.note(frame))  # fmt: skip
+        line = status_line(
+            uptime,
+            self._fused.rate(now),
+            verdict,
+            states,
+            self.serial.state,
+            self.serial.sent,
+            sum(self.chain.refused.values()),
+            frame,
+            self.source.note(frame),
+        )
         self.notifier.notify(f"STATUS={line}")
         for n, q in self.source.queues.items():
             if q.dropped > self._dropped_seen.get(n, 0):
-                log.warning("camera %s: %d frames dropped so far (the fusion loop fell behind)",
-                            n, q.dropped, extra=fields(camera=n))  # fmt: skip
+                log.warning(
+                    "camera %s: %d frames dropped so far (the fusion loop fell behind)",
+                    n,
+                    q.dropped,
+                    extra=fields(camera=n),
+                )
                 self._dropped_seen[n] = q.dropped
         if self.net.publisher is not None:
             self.net.publisher.publish_status(self.status_message(uptime, verdict, states))
@@ -438,22 +478,34 @@ class Daemon:
         out.flush()
 
     def status_message(
-        self, uptime: float, verdict: Verdict, states: dict[str, str]
+        self, uptime: float, verdict: Verdict, states: dict[str, CameraState]
     ) -> dict[str, Any]:
         """The ``skelfuse.status/1`` payload (``docs/schemas/status.json``)."""
         chain = self.chain
-        cameras = camera_entries(states, chain.monitor.summary(self._wall()),
-                                 {n: q.dropped for n, q in self.source.queues.items()},
-                                 self.source.doubts())  # fmt: skip
+        cameras = camera_entries(
+            states,
+            chain.monitor.summary(self._wall()),
+            {n: q.dropped for n, q in self.source.queues.items()},
+            self.source.doubts(),
+        )
         last = chain.last_command
         return status_message(
-            self._wall(), uptime, self._digest, verdict, serial=self.serial.state,
-            telegrams=self.serial.sent, processing_ms=percentiles_ms(chain.monitor.processing),
-            cameras=cameras, source=self.source.describe(), reloads=self.reloads,
-            zenoh=self.net.state, record=self.record_state, refused=chain.refused_by_source(),
+            self._wall(),
+            uptime,
+            self._digest,
+            verdict,
+            serial=self.serial.state,
+            telegrams=self.serial.sent,
+            processing_ms=percentiles_ms(chain.monitor.processing),
+            cameras=cameras,
+            source=self.source.describe(),
+            reloads=self.reloads,
+            zenoh=self.net.state,
+            record=self.record_state,
+            refused=chain.refused_by_source(),
             internal_errors=dict(chain.errors),
             last_command=None if last is None else last.to_dict(),
-        )  # fmt: skip
+        )
 
     # --- shutdown --------------------------------------------------------------------------
     def _shutdown(self) -> int:
@@ -490,5 +542,6 @@ def run_daemon(
     """``skelfuse run``."""
     where = setup_logging()
     log.info("skelfuse %s starting (%s, logging to %s)", __version__, cfg.path, where)
-    return Daemon(cfg, record, speed, stall=stall, exit_at_end=exit_at_end,
-                  zenoh_file=zenoh_file).run()  # fmt: skip
+    return Daemon(
+        cfg, record, speed, stall=stall, exit_at_end=exit_at_end, zenoh_file=zenoh_file
+    ).run()

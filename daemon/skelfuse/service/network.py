@@ -36,15 +36,19 @@ class Network:
         by :meth:`due`) when it cannot."""
         try:
             self.session = open_session(cfg.zenoh)
-            self.publisher = ZenohPublisher(cfg.name, self.session,
-                                            frame_counts=self._frame_counts)  # fmt: skip
-            self._subscribers = [self.session.declare_subscriber(key, self._inbox.receiver(kind))
-                                 for kind, key in control_keys(cfg.name)]  # fmt: skip
+            self.publisher = ZenohPublisher(cfg.name, self.session, frame_counts=self._frame_counts)
+            self._subscribers = [
+                self.session.declare_subscriber(key, self._inbox.receiver(kind))
+                for kind, key in control_keys(cfg.name)
+            ]
         except Exception as e:
             why = quote(str(e))
             if not self.state.startswith("retrying"):
-                log.error("zenoh session could not be opened (%s): no network output; "
-                          "retrying with back-off", why)  # fmt: skip
+                log.error(
+                    "zenoh session could not be opened (%s): no network output; "
+                    "retrying with back-off",
+                    why,
+                )
             self.close()
             self.state = f"retrying ({why[:120]})"
             self._retry.failed(self._clock())

@@ -9,6 +9,7 @@ from typing import Any
 
 from skelfuse import __version__
 from skelfuse.fusion.fuser import EXTRAPOLATED
+from skelfuse.monitoring import CameraState
 from skelfuse.observation import FusedFrame
 from skelfuse.safety.chain import Verdict
 
@@ -38,38 +39,56 @@ def link_letters(frame: FusedFrame | None) -> str:
 
 
 def status_line(
-    uptime: float, rate: float, verdict: Verdict, states: dict[str, str], serial: str,
-    sent: int, refused: int, frame: FusedFrame | None, note: str = "",
-) -> str:  # fmt: skip
+    uptime: float,
+    rate: float,
+    verdict: Verdict,
+    states: dict[str, CameraState],
+    serial: str,
+    sent: int,
+    refused: int,
+    frame: FusedFrame | None,
+    note: str = "",
+) -> str:
     """The one-line summary; ``note``: what the source adds (the simulator's error)."""
     report = verdict.report
     cams = " ".join(f"{n}:{s if s != 'streaming' else 'ok'}" for n, s in states.items())
     links = link_letters(frame)
-    return (f"up {uptime:6.1f} s  {rate:5.1f} fused/s  state {report.state.name}  "
-            f"{report.reason}  cameras {cams}  serial {serial}  telegrams {sent}"
-            f"{f'  refused {refused}' if refused else ''}{f'  links {links}' if links else ''}"
-            f"{f'  {note}' if note else ''}")  # fmt: skip
+    return (
+        f"up {uptime:6.1f} s  {rate:5.1f} fused/s  state {report.state.name}  "
+        f"{report.reason}  cameras {cams}  serial {serial}  telegrams {sent}"
+        f"{f'  refused {refused}' if refused else ''}{f'  links {links}' if links else ''}"
+        f"{f'  {note}' if note else ''}"
+    )
 
 
 def camera_entries(
-    states: dict[str, str], summary: dict[str, dict[str, object]], dropped: dict[str, int],
+    states: dict[str, CameraState],
+    summary: dict[str, dict[str, object]],
+    dropped: dict[str, int],
     doubts: dict[str, str],
-) -> dict[str, Any]:  # fmt: skip
+) -> dict[str, Any]:
     """The status's ``cameras``: state, drops, rates and latency, and any doubt."""
     out: dict[str, Any] = {}
     for n, d in dropped.items():
-        out[n] = {"state": states.get(n, "stale"), "dropped": d, **summary[n]}
+        out[n] = {"state": states.get(n, CameraState.STALE), "dropped": d, **summary[n]}
         if n in doubts:
             out[n]["doubt"] = doubts[n]
     return out
 
 
-def status_message(t: float, uptime: float, digest: int, verdict: Verdict,
-                   **parts: Any) -> dict[str, Any]:  # fmt: skip
+def status_message(
+    t: float, uptime: float, digest: int, verdict: Verdict, **parts: Any
+) -> dict[str, Any]:
     """The ``skelfuse.status/1`` payload; ``parts`` are its other fields as they are."""
     report = verdict.report
     return {
-        "t": round(t, 6), "uptime_s": round(uptime, 3), "version": __version__,
-        "config_digest": digest, "state": report.state.name.lower(), "reason": report.reason,
-        "zone_set": report.zone_set, "latched": list(report.latched), **parts,
-    }  # fmt: skip
+        "t": round(t, 6),
+        "uptime_s": round(uptime, 3),
+        "version": __version__,
+        "config_digest": digest,
+        "state": report.state.name.lower(),
+        "reason": report.reason,
+        "zone_set": report.zone_set,
+        "latched": list(report.latched),
+        **parts,
+    }

@@ -46,9 +46,15 @@ def default_cameras(count: int = 2) -> list[SimCamera]:
     arc around the cell (up to 8)."""
     target = np.array([0.0, 1.1, 1.15])
     spots = [
-        (-0.55, -0.25, 1.55), (0.55, -0.25, 1.55), (-1.6, 1.0, 2.0), (1.6, 1.0, 2.0),
-        (-1.2, 2.4, 1.9), (1.2, 2.4, 1.9), (0.0, -0.5, 2.2), (0.0, 2.9, 2.1),
-    ]  # fmt: skip
+        (-0.55, -0.25, 1.55),
+        (0.55, -0.25, 1.55),
+        (-1.6, 1.0, 2.0),
+        (1.6, 1.0, 2.0),
+        (-1.2, 2.4, 1.9),
+        (1.2, 2.4, 1.9),
+        (0.0, -0.5, 2.2),
+        (0.0, 2.9, 2.1),
+    ]
     names = ["left", "right", "side_left", "side_right", "back_left", "back_right", "top", "back"]
     if not 1 <= count <= len(spots):
         raise ValueError(f"the simulated cell has 1 to {len(spots)} cameras, asked for {count}")

@@ -35,10 +35,15 @@ TABLE2_JOINTS: dict[int, tuple[float, ...]] = {
 """Robot joint angles of the 8 test positions (Table 2), radians."""
 
 TABLE2_POSITIONS_CM: dict[int, tuple[float, float, float]] = {
-    1: (-37.9, 69.6, 33.8), 2: (0.1, 79.3, 33.8), 3: (38.1, 69.5, 33.8),
-    4: (39.4, 38.2, 23.3), 5: (0.1, 54.9, 23.3), 6: (-39.3, 38.3, 23.3),
-    7: (26.1, 61.7, 74.8), 8: (-26.1, 61.7, 74.8),
-}  # fmt: skip
+    1: (-37.9, 69.6, 33.8),
+    2: (0.1, 79.3, 33.8),
+    3: (38.1, 69.5, 33.8),
+    4: (39.4, 38.2, 23.3),
+    5: (0.1, 54.9, 23.3),
+    6: (-39.3, 38.3, 23.3),
+    7: (26.1, 61.7, 74.8),
+    8: (-26.1, 61.7, 74.8),
+}
 """End-effector positions as printed in Table 2, robot base frame, cm."""
 
 

@@ -53,9 +53,15 @@ class Motion:
         """Samples ``start:stop`` as a motion of its own, its clock starting at 0."""
         s = slice(start, stop)
         return Motion(
-            self.name, self.times[s] - self.times[start], self.body[s], self.robot_joints[s],
-            self.target[s], self.test_wrist[s], self.evaluate[s], self.position[s],
-        )  # fmt: skip
+            self.name,
+            self.times[s] - self.times[start],
+            self.body[s],
+            self.robot_joints[s],
+            self.target[s],
+            self.test_wrist[s],
+            self.evaluate[s],
+            self.position[s],
+        )
 
     def at(self, t: float) -> tuple[F64, F64, int]:
         """Body points and robot joints at ``t`` (linear interpolation) and the sample index."""

@@ -54,11 +54,20 @@ class TrackerModel:
 TRACKERS: dict[str, TrackerModel] = {
     "mediapipe_2d": TrackerModel("mediapipe_2d", 1, 0.035, 2.5, 0.0, 0.0, 0.6, frame_loss=0.02),
     "mediapipe_3d": TrackerModel(
-        "mediapipe_3d", 1, 0.035, 2.5, 0.0, 0.0, 0.6, frame_loss=0.02,
-        model3d=True, landmark_sigma_m=0.025, occluded_landmark_sigma_m=0.07,
+        "mediapipe_3d",
+        1,
+        0.035,
+        2.5,
+        0.0,
+        0.0,
+        0.6,
+        frame_loss=0.02,
+        model3d=True,
+        landmark_sigma_m=0.025,
+        occluded_landmark_sigma_m=0.07,
     ),
     "openpose": TrackerModel("openpose", 2, 0.070, 3.5, 0.03, 0.2, 0.7, swap=0.02),
-}  # fmt: skip
+}
 """The paper's modes: MediaPipe 2D + depth, MediaPipe 3D, OpenPose (bottom-up, ~15-18 Hz)."""
 
 
@@ -83,9 +92,11 @@ def hidden_joints(
     px = intrinsics.project(joints_cam[_TRACKED])
     inside = (
         (joints_cam[_TRACKED, 2] > 0.1)
-        & (px[:, 0] >= 0) & (px[:, 0] < intrinsics.width)
-        & (px[:, 1] >= 0) & (px[:, 1] < intrinsics.height)
-    )  # fmt: skip
+        & (px[:, 0] >= 0)
+        & (px[:, 0] < intrinsics.width)
+        & (px[:, 1] >= 0)
+        & (px[:, 1] < intrinsics.height)
+    )
     z_hit, _ = view.true_depth(px[:, 0], px[:, 1])
     # Hidden: the first surface on the ray lies well in front of this limb's own surface.
     occluded = z_hit < joints_cam[_TRACKED, 2] - radius[_TRACKED] - 0.04

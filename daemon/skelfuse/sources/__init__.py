@@ -13,6 +13,7 @@ import time
 from collections import deque
 from typing import Any, Protocol
 
+from skelfuse.monitoring import CameraState
 from skelfuse.observation import FusedFrame, Observation
 
 
@@ -64,7 +65,7 @@ class SourceDefaults:
     def note(self, frame: FusedFrame | None) -> str:
         return ""
 
-    def link_states(self) -> dict[str, str]:
+    def link_states(self) -> dict[str, CameraState]:
         return {}
 
     def doubts(self) -> dict[str, str]:
@@ -118,7 +119,7 @@ class CameraSource(Protocol):
         (the simulator: its wrist error against ground truth); empty if nothing."""
         ...
 
-    def link_states(self) -> dict[str, str]:
+    def link_states(self) -> dict[str, CameraState]:
         """The source's own view of cameras that are ``lost`` or ``reconnecting`` (a device
         being reopened); cameras not named are judged by their frames' age."""
         ...

@@ -10,6 +10,7 @@ from dataclasses import replace
 from typing import Any
 
 from skelfuse.config import CellConfig
+from skelfuse.monitoring import CameraState
 from skelfuse.observation import FusedFrame
 from skelfuse.sources import CameraSource, FrameQueue
 
@@ -52,8 +53,8 @@ class CompositeSource:
     def note(self, frame: FusedFrame | None) -> str:
         return "  ".join(n for p in self.parts.values() if (n := p.note(frame)))
 
-    def link_states(self) -> dict[str, str]:
-        out: dict[str, str] = {}
+    def link_states(self) -> dict[str, CameraState]:
+        out: dict[str, CameraState] = {}
         for p in self.parts.values():
             out |= p.link_states()
         return out
@@ -83,8 +84,9 @@ def open_sources(
     parts: dict[str, CameraSource] = {}
     group = {"video": "rgb", "frames": "rgb"}  # one source runs both (one detector turn)
     for kind in dict.fromkeys(group.get(c.source, c.source) for c in cfg.cameras):
-        sub = replace(cfg, cameras=tuple(c for c in cfg.cameras
-                                         if group.get(c.source, c.source) == kind))  # fmt: skip
+        sub = replace(
+            cfg, cameras=tuple(c for c in cfg.cameras if group.get(c.source, c.source) == kind)
+        )
         if kind == "sim":
             from skelfuse.sources.sim import SimSource
 

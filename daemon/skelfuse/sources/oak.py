@@ -35,6 +35,7 @@ from skelfuse.config import CameraConfig, CellConfig
 from skelfuse.errors import FatalError
 from skelfuse.lifting import Intrinsics, LiftingParams, lift_landmarks
 from skelfuse.logs import fields, worth_logging
+from skelfuse.monitoring import CameraState
 from skelfuse.observation import Observation
 from skelfuse.pose.blazepose import DetectorTurn
 from skelfuse.sources import FrameQueue, ThreadPerCamera
@@ -171,9 +172,13 @@ def observation_from_group(
     else:
         raise ValueError(f"camera {camera}: no on-camera network output and no host pose model")
     joints, confidence, step = lift_landmarks(
-        None if found is None else found[0], None if found is None else found[1],
-        depth_mm, intrinsics, params, min_visibility,
-    )  # fmt: skip
+        None if found is None else found[0],
+        None if found is None else found[1],
+        depth_mm,
+        intrinsics,
+        params,
+        min_visibility,
+    )
     depth_valid = float(np.count_nonzero(depth_mm)) / depth_mm.size  # 0 = no depth there
     persons = int(found is not None)  # one pose per frame (single-person models)
     return Observation(t, camera, joints, step, confidence, depth_valid, persons)
@@ -194,8 +199,9 @@ def intrinsics_from_calibration(calib: Any, width: int, height: int) -> Intrinsi
 
 def open_device(cam: CameraConfig) -> DeviceStreams:  # pragma: no cover - needs a device
     """Build and start the device pipeline of one camera (depthai 3.x device API)."""
-    info = next((d for d in dai.Device.getAllAvailableDevices()
-                 if d.getDeviceId() == cam.serial), None)  # fmt: skip
+    info = next(
+        (d for d in dai.Device.getAllAvailableDevices() if d.getDeviceId() == cam.serial), None
+    )
     if info is None:
         raise RuntimeError(f"no OAK device with serial {cam.serial} is connected")
     device = dai.Device(info)
@@ -258,7 +264,7 @@ class OakSource(ThreadPerCamera):
         self.queues = {c.name: FrameQueue(c.name, wakeup=wakeup) for c in self.cameras}
         self._opener, self._backoff = opener, backoff_s
         self.params = LiftingParams()
-        self._states = dict.fromkeys(self.queues, "reconnecting")
+        self._states = dict.fromkeys(self.queues, CameraState.RECONNECTING)
         self.reopened = dict.fromkeys(self.queues, 0)
         """Times each device was reopened after a loss."""
         self.bad_frames = dict.fromkeys(self.queues, 0)
@@ -267,18 +273,25 @@ class OakSource(ThreadPerCamera):
         self.error: BaseException | None = None
         self._spawn(self.cameras, "oak")
 
-    def link_states(self) -> dict[str, str]:
-        return {n: s for n, s in self._states.items() if s != "streaming"}
+    def link_states(self) -> dict[str, CameraState]:
+        return {n: s for n, s in self._states.items() if s != CameraState.STREAMING}
 
     def describe(self) -> dict[str, Any]:
         return {"reopened": dict(self.reopened), "bad_frames": dict(self.bad_frames)}
 
-    def _set_state(self, cam: CameraConfig, state: str, why: str = "") -> None:
+    def _set_state(self, cam: CameraConfig, state: CameraState, why: str = "") -> None:
         if self._states[cam.name] != state:
             self._states[cam.name] = state
-            level = logging.INFO if state == "streaming" else logging.WARNING
-            log.log(level, "camera %s (OAK %s): %s%s", cam.name, cam.serial, state,
-                    f": {why}" if why else "", extra=fields(camera=cam.name))  # fmt: skip
+            level = logging.INFO if state == CameraState.STREAMING else logging.WARNING
+            log.log(
+                level,
+                "camera %s (OAK %s): %s%s",
+                cam.name,
+                cam.serial,
+                state,
+                f": {why}" if why else "",
+                extra=fields(camera=cam.name),
+            )
 
     def _run(self, cam: CameraConfig) -> None:
         delay = self._backoff[0]
@@ -287,19 +300,19 @@ class OakSource(ThreadPerCamera):
             try:
                 streams = self._opener(cam)
             except Exception as e:  # no device (yet): try again later
-                self._set_state(cam, "reconnecting", f"{type(e).__name__}: {e}")
+                self._set_state(cam, CameraState.RECONNECTING, f"{type(e).__name__}: {e}")
                 self._stop.wait(delay)
                 delay = min(2.0 * delay, self._backoff[1])
                 continue
             if not first:
                 self.reopened[cam.name] += 1
             first = False
-            self._set_state(cam, "streaming")
+            self._set_state(cam, CameraState.STREAMING)
             try:
                 self._stream(cam, streams)
                 delay = self._backoff[0]
             except Exception as e:  # X_LINK_ERROR, unplug, closed queue: reopen
-                self._set_state(cam, "lost", f"{type(e).__name__}: {e}")
+                self._set_state(cam, CameraState.LOST, f"{type(e).__name__}: {e}")
                 self._stop.wait(delay)
                 delay = min(2.0 * delay, self._backoff[1])
             finally:
@@ -315,8 +328,14 @@ class OakSource(ThreadPerCamera):
             if group is None:
                 continue  # nothing yet: the daemon's staleness check judges the silence
             try:
-                obs = observation_from_group(cam.name, group, streams.intrinsics, self.params,
-                                             self._poses[cam.name], wall=self._wall)  # fmt: skip
+                obs = observation_from_group(
+                    cam.name,
+                    group,
+                    streams.intrinsics,
+                    self.params,
+                    self._poses[cam.name],
+                    wall=self._wall,
+                )
             except TurnTakenError:
                 continue  # counted in self.turn.skipped; the next frame takes the turn
             except ValueError as e:  # one bad frame is logged and counted, never used

@@ -87,8 +87,9 @@ class RgbSource(ThreadPerCamera):
         self.queues = {c.name: FrameQueue(c.name, wakeup=wakeup) for c in self.cameras}
         folder = models or models_dir()
         try:
-            self._models = {c.name: (model_factory or (lambda: BlazePose(folder)))()
-                            for c in self.cameras}  # fmt: skip
+            self._models = {
+                c.name: (model_factory or (lambda: BlazePose(folder)))() for c in self.cameras
+            }
         except FileNotFoundError as e:
             raise FatalError(f"{e} (the video/frames source runs the host pose model)") from None
         self.turn = DetectorTurn()
@@ -103,8 +104,9 @@ class RgbSource(ThreadPerCamera):
         return {
             "detector_runs": {n: m.detector_runs for n, m in self._models.items()},
             "frames": {n: m.frames for n, m in self._models.items()},
-            "detector_turns_skipped": self.turn.skipped, "safety": NOT_A_SAFETY_SOURCE,
-        }  # fmt: skip
+            "detector_turns_skipped": self.turn.skipped,
+            "safety": NOT_A_SAFETY_SOURCE,
+        }
 
     def _run(self, cam: CameraConfig) -> None:
         model = self._models[cam.name]
@@ -123,8 +125,9 @@ class RgbSource(ThreadPerCamera):
                     else:
                         joints, conf = place_pose(pose, intr, cam.distance_m)
                     persons = 0 if pose is None else 1
-                    self.queues[cam.name].put(Observation(t, cam.name, joints, None, conf,
-                                                          None, persons))  # fmt: skip
+                    self.queues[cam.name].put(
+                        Observation(t, cam.name, joints, None, conf, None, persons)
+                    )
                 next_t += period
                 self._stop.wait(max(0.0, next_t - self._wall()))
             log.info("camera %s: end of its frames", cam.name, extra=fields(camera=cam.name))

@@ -125,8 +125,9 @@ class SimSource(SourceDefaults):
 
     def _loop(self) -> None:
         chunks: queue.Queue[SimRun] = queue.Queue(maxsize=2)
-        producer = threading.Thread(target=self._produce, args=(chunks,), name="sim-render",
-                                    daemon=True)  # fmt: skip
+        producer = threading.Thread(
+            target=self._produce, args=(chunks,), name="sim-render", daemon=True
+        )
         producer.start()
         try:
             self._deliver(chunks)

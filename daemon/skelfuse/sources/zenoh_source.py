@@ -38,6 +38,7 @@ from skelfuse.configcheck import is_number
 from skelfuse.errors import InputError
 from skelfuse.jsonin import CONTROL_LIMIT, PayloadError, load_json, quote
 from skelfuse.logs import fields, worth_logging
+from skelfuse.monitoring import CameraState
 from skelfuse.observation import parse_observation
 from skelfuse.sources import FrameQueue, SourceDefaults
 from skelfuse.wire import camera_of_observation_key, clock_key, node_of_clock_key, observation_key
@@ -157,13 +158,13 @@ class ZenohSource(SourceDefaults):
         if self._thread.is_alive():
             self._thread.join(2.0)
 
-    def link_states(self) -> dict[str, str]:
+    def link_states(self) -> dict[str, CameraState]:
         """Cameras of a node whose clock is off by more than the limit count as stale: their
         capture times cannot be compared with the others' nor aged (fail-safe); so do the
         cameras with two writers."""
         with self._lock:
-            out = {c: "stale" for c, n in self._node_of.items() if n in self._clock_bad}
-        return out | dict.fromkeys(self.doubts(), "stale")
+            out = {c: CameraState.STALE for c, n in self._node_of.items() if n in self._clock_bad}
+        return out | dict.fromkeys(self.doubts(), CameraState.STALE)
 
     def doubts(self) -> dict[str, str]:
         """Cameras with two writers now: the cell cannot vouch for what it is sent."""
@@ -179,8 +180,9 @@ class ZenohSource(SourceDefaults):
             self.rejected[camera] = n = self.rejected[camera] + 1
             self.refused_by[camera, reason] += 1
         if worth_logging(n):
-            log.warning("%s: message rejected (%d so far): %s", key, n, why,
-                        extra=fields(camera=camera))  # fmt: skip
+            log.warning(
+                "%s: message rejected (%d so far): %s", key, n, why, extra=fields(camera=camera)
+            )
 
     def _on_sample(self, sample: Any) -> None:
         """Runs on Zenoh's thread: parse, check, hand over; nothing blocks here."""
@@ -203,12 +205,21 @@ class ZenohSource(SourceDefaults):
         now = self._wall()
         ahead = obs.t - now
         if ahead > self.future_s:  # never let it move the "not after the last" check
-            self._reject(camera, key, f"field 't': {ahead:.3f} s ahead of this box's clock "
-                         f"(limit {self.future_s * 1e3:.0f} ms)", "future")  # fmt: skip
+            self._reject(
+                camera,
+                key,
+                f"field 't': {ahead:.3f} s ahead of this box's clock "
+                f"(limit {self.future_s * 1e3:.0f} ms)",
+                "future",
+            )
             return
         if obs.seq is None:
-            self._reject(camera, key, "field 'seq': expected the writer's frame count (a "
-                         "camera node numbers its frames), got nothing")  # fmt: skip
+            self._reject(
+                camera,
+                key,
+                "field 'seq': expected the writer's frame count (a "
+                "camera node numbers its frames), got nothing",
+            )
             return
         with self._lock:
             w = self._writers[camera]
@@ -217,18 +228,30 @@ class ZenohSource(SourceDefaults):
             if why is None and node:
                 self._node_of[camera] = node
         if why == "wrong node":
-            self._reject(camera, key, f"attachment {quote(node)}: expected the camera's node "
-                         f"{quote(w.node)}", why)  # fmt: skip
+            self._reject(
+                camera,
+                key,
+                f"attachment {quote(node)}: expected the camera's node {quote(w.node)}",
+                why,
+            )
         elif why == "two writers":
             if not was_doubted:
-                log.error("%s: frames from two writers (seq %d, t %.3f, attachment %s): the "
-                          "camera counts as stale and the cell UNKNOWN until one stops", key,
-                          obs.seq, obs.t, quote(node), extra=fields(camera=camera))  # fmt: skip
-            self._reject(camera, key, f"seq {obs.seq}, t {obs.t:.3f}, attachment {quote(node)}",
-                         why)  # fmt: skip
+                log.error(
+                    "%s: frames from two writers (seq %d, t %.3f, attachment %s): the "
+                    "camera counts as stale and the cell UNKNOWN until one stops",
+                    key,
+                    obs.seq,
+                    obs.t,
+                    quote(node),
+                    extra=fields(camera=camera),
+                )
+            self._reject(
+                camera, key, f"seq {obs.seq}, t {obs.t:.3f}, attachment {quote(node)}", why
+            )
         elif why is not None:
-            self._reject(camera, key, f"field 't': {obs.t} is not after the last frame's {last}",
-                         why)  # fmt: skip
+            self._reject(
+                camera, key, f"field 't': {obs.t} is not after the last frame's {last}", why
+            )
         else:
             self.queues[camera].put(obs)
 
@@ -252,8 +275,9 @@ class ZenohSource(SourceDefaults):
                 msg = load_json(reply.ok.payload.to_bytes(), "clock reply", CONTROL_LIMIT)
                 t_node = msg["t"] if isinstance(msg, dict) else None
                 if not is_number(t_node):
-                    raise PayloadError(f"clock reply: field 't': expected Unix seconds, "
-                                       f"got {quote(t_node)}")  # fmt: skip
+                    raise PayloadError(
+                        f"clock reply: field 't': expected Unix seconds, got {quote(t_node)}"
+                    )
             except PayloadError as e:
                 self.clock_refused += 1
                 if worth_logging(self.clock_refused):
@@ -265,9 +289,13 @@ class ZenohSource(SourceDefaults):
                     flipped = node not in self._clock_bad
                     self._clock_bad.add(node)
                 if flipped or worth_logging(self.clock_refused):
-                    log.warning("camera node %s: clock reply %.3f s from this box's clock: "
-                                "refused; its cameras count as stale", node,
-                                t_node - back, extra=fields(node=node))  # fmt: skip
+                    log.warning(
+                        "camera node %s: clock reply %.3f s from this box's clock: "
+                        "refused; its cameras count as stale",
+                        node,
+                        t_node - back,
+                        extra=fields(node=node),
+                    )
                 continue
             with self._lock:
                 q = self._clock.setdefault(node, deque(maxlen=CLOCK_SAMPLES))
@@ -279,10 +307,15 @@ class ZenohSource(SourceDefaults):
                 if flipped:
                     (self._clock_bad.add if bad else self._clock_bad.discard)(node)
             if flipped:
-                log.log(logging.WARNING if bad else logging.INFO,
-                        "camera node %s: clock offset %.1f ms (%s %.0f ms)", node,
-                        offset * 1e3, "over" if bad else "back within", self.max_offset_s * 1e3,
-                        extra=fields(node=node))  # fmt: skip
+                log.log(
+                    logging.WARNING if bad else logging.INFO,
+                    "camera node %s: clock offset %.1f ms (%s %.0f ms)",
+                    node,
+                    offset * 1e3,
+                    "over" if bad else "back within",
+                    self.max_offset_s * 1e3,
+                    extra=fields(node=node),
+                )
 
     def describe(self) -> dict[str, Any]:
         """Per node: clock offset and round trip (ms), whether within the limit, its cameras."""
@@ -299,5 +332,9 @@ class ZenohSource(SourceDefaults):
             refused_by: dict[str, dict[str, int]] = {}
             for (camera, reason), n in sorted(self.refused_by.items()):
                 refused_by.setdefault(camera, {})[reason] = n
-            return {"nodes": nodes, "rejected": dict(self.rejected), "refused_by": refused_by,
-                    "two_writers": sorted(self._doubts(self._wall()))}  # fmt: skip
+            return {
+                "nodes": nodes,
+                "rejected": dict(self.rejected),
+                "refused_by": refused_by,
+                "two_writers": sorted(self._doubts(self._wall())),
+            }
