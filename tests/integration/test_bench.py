@@ -49,6 +49,11 @@ def test_latency_quick_writes_json(tmp_path: Path):
     assert data["arrival_to_zenoh_put"]["n"] == data["observations"]
     assert 0.0 < data["cpu_share_of_one_core"] < 2.0
     assert "line time of a telegram" in r.stdout
+    stages = data["stages"]
+    assert set(stages) == {"queue", "push", "judge", "telegram", "outputs"}
+    assert all(v["n"] == data["observations"] for v in stages.values())
+    assert sum(v["median_ms"] for v in stages.values()) > 0.0
+    assert "stage push" in r.stdout
 
 
 def test_soak_quick_samples_memory_threads_and_reloads(tmp_path: Path):

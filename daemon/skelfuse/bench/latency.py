@@ -32,6 +32,10 @@ from skelfuse.service import Daemon
 from skelfuse.sim.cell import SimCell, default_cameras, simulate
 from skelfuse.sim.tasks import RATE_HZ, dynamic_task
 
+STAGES = ("queue", "push", "judge", "telegram", "outputs")
+"""Per fused frame: arrival to the loop taking it, the push through the chain, the
+judgement, the telegram built and offered, the Zenoh outputs (JSON and puts)."""
+
 
 def _recording(path: Path, frames: int) -> int:
     seconds = frames / 57.0 + 4.0  # two 30 Hz cameras, 2 % of frames dropped
@@ -103,6 +107,7 @@ def run(out_dir: Path, frames: int = 10_000, quick: bool = False) -> dict[str, A
         zenoh_lat: list[float] = []
         daemon.serial.on_written = lambda tag, t: serial_lat.append(t - tag)
         daemon.on_published = lambda tag, t: zenoh_lat.append(t - tag)
+        daemon.stages = []
         stop = threading.Event()
 
         def drain_pty() -> None:  # the PLC side: read everything so writes never block
@@ -132,12 +137,15 @@ def run(out_dir: Path, frames: int = 10_000, quick: bool = False) -> dict[str, A
         stop.set()
         rss = _rss_mb()
     cpu = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
-    results = {
+    samples = daemon.stages or []
+    stages = {name: _stats_ms([x[k] for x in samples]) for k, name in enumerate(STAGES)}
+    results: dict[str, Any] = {
         "observations": daemon.fuser_frames,
         "telegrams_written": daemon.serial.sent,
         "telegrams_replaced": daemon.serial.replaced,
         "arrival_to_telegram_write": _stats_ms(serial_lat),
         "arrival_to_zenoh_put": _stats_ms(zenoh_lat),
+        "stages": stages,
         "line_time_ms_115200": line_time_s(32, 115200) * 1000.0,
         "cpu_share_of_one_core": cpu / wall,
         "resident_memory_mb": rss,
@@ -146,8 +154,8 @@ def run(out_dir: Path, frames: int = 10_000, quick: bool = False) -> dict[str, A
     }
     rows = [
         [k, f"{v['median_ms']:.3f}", f"{v['p99_ms']:.3f}", v["n"]]
-        for k, v in results.items()
-        if isinstance(v, dict)
+        for k, v in [*results.items(), *((f"  stage {s}", v) for s, v in stages.items())]
+        if isinstance(v, dict) and "median_ms" in v
     ]
     print(table(["latency (ms)", "median", "p99", "n"], rows))
     print(

@@ -93,6 +93,10 @@ class Daemon:
         self.ready = False
         self.on_published: Callable[[float, float], None] | None = None
         """Called with (arrival, monotonic time the Zenoh put returned) (the latency bench)."""
+        self.stages: list[tuple[float, float, float, float, float]] | None = None
+        """When a list (the latency bench): per fused frame, seconds in the queue, the push
+        through the chain, the judgement, the telegram (built and offered) and the Zenoh
+        outputs (JSON and puts)."""
         self._started = clock()
         self._heartbeat = Every(self.cfg.daemon.heartbeat_ms / 1000.0)
         self._status_timer = Every(self.cfg.daemon.status_interval_s)
@@ -369,16 +373,32 @@ class Daemon:
         return sent
 
     def _arrival(self, arrived: float, obs: Observation) -> bool:
-        arrived_wall = self._wall() - (self._clock() - arrived)
+        clock = self._clock
+        t_queue = clock()
+        arrived_wall = self._wall() - (t_queue - arrived)
         frame = self.chain.observe(obs, self._wall(), arrived_wall)
         self._fused.count += 1
         if self._record is not None:
             self._write_record(obs)
+        t_push = clock()
         verdict = self._judge()
+        t_judge = clock()
         self.serial.offer(self._telegram(verdict), tag=arrived)
+        t_telegram = clock()
         if self.net.publisher is not None:
             self._guard("zenoh output", self._publish, frame, obs, verdict, arrived)
-        self.chain.monitor.processing.append(self._clock() - arrived)
+        t_out = clock()
+        self.chain.monitor.processing.append(t_out - arrived)
+        if self.stages is not None:
+            self.stages.append(
+                (
+                    t_queue - arrived,
+                    t_push - t_queue,
+                    t_judge - t_push,
+                    t_telegram - t_judge,
+                    t_out - t_telegram,
+                )
+            )
         return True
 
     def _publish(
