@@ -6,7 +6,6 @@ raises :class:`~skelfuse.errors.InputError` naming the source, the line and the 
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -15,6 +14,7 @@ from typing import IO, Any, TypeGuard
 import numpy as np
 from numpy.typing import NDArray
 
+from skelfuse import jsonout
 from skelfuse.errors import InputError
 from skelfuse.jsonin import OBSERVATION_LIMIT, PayloadError, load_json, quote
 from skelfuse.skeleton import JOINT_BY_KEY, N_JOINTS, Joint, Link
@@ -191,7 +191,7 @@ def observation_to_json(obs: Observation) -> str:
         obj["persons"] = obs.persons
     if obs.seq is not None:
         obj["seq"] = obs.seq
-    return json.dumps(obj, separators=(",", ":"))
+    return jsonout.dumps(obj)
 
 
 def fused_to_dict(frame: FusedFrame) -> dict[str, Any]:

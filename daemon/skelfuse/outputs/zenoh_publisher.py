@@ -9,13 +9,13 @@ Puts use congestion control DROP, so a slow or absent subscriber never blocks th
 
 from __future__ import annotations
 
-import json
 import logging
 from dataclasses import replace
 from typing import Any
 
 import zenoh
 
+from skelfuse import jsonout
 from skelfuse.observation import FusedFrame, Observation, fused_to_dict, observation_to_json
 from skelfuse.wire import (
     OBSERVATION_SCHEMA,
@@ -97,7 +97,7 @@ class ZenohPublisher:
         self.seq = 0
         self.errors = 0
 
-    def _put(self, publisher: Any, payload: str, attachment: bytes | None = None) -> None:
+    def _put(self, publisher: Any, payload: str | bytes, attachment: bytes | None = None) -> None:
         try:
             publisher.put(payload, attachment=attachment)
         except Exception as e:  # the network must never stop fusion
@@ -106,8 +106,8 @@ class ZenohPublisher:
             self.errors += 1
 
     @staticmethod
-    def _json(payload: dict[str, Any]) -> str:
-        return json.dumps(payload, separators=(",", ":"))
+    def _json(payload: dict[str, Any]) -> bytes:
+        return jsonout.dumpb(payload)
 
     def publish_skeleton(self, frame: FusedFrame, data_age_ms: int | None, zone_set: str) -> None:
         if self._skeleton is not None:

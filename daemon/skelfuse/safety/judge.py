@@ -274,8 +274,10 @@ class SafetyJudge:
             margin = uncertainty_margin(
                 self.cfg.body, a.data_age_ms / 1000.0, f.extrapolated_links, degraded
             )
-            caps = (
-                person_capsules(f.joints, self.cfg.body, margin) if f.joints is not None else None
+            caps = (  # no zone in the set: no capsules to check (a tenth of a frame's cost)
+                person_capsules(f.joints, self.cfg.body, margin)
+                if f.joints is not None and zones
+                else None
             )
             for z in zones:
                 if caps is None:
