@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import logging
-import signal
 import socket
 import sys
 import threading
@@ -26,7 +25,8 @@ from skelfuse.errors import FatalError
 from skelfuse.logs import setup_logging
 from skelfuse.monitoring import CameraMonitor
 from skelfuse.outputs.zenoh_publisher import ZenohPublisher
-from skelfuse.service import Backoff, Notifier, SteadyWall
+from skelfuse.service import Backoff, Every, Notifier, SteadyWall
+from skelfuse.service.loop import install_signals, replay_done, take_frames
 from skelfuse.sources.composite import open_sources
 from skelfuse.wire import CLOCK_SCHEMA, clock_key, json_encoding, open_session
 
@@ -123,11 +123,13 @@ class CameraNode:
         self._wakeup.set()
 
     def run(self) -> int:
-        signal.signal(signal.SIGTERM, self.request_stop)
-        signal.signal(signal.SIGINT, self.request_stop)
+        install_signals(self.request_stop)
         self.source.start()
         self.notifier.notify(f"READY=1\nSTATUS=camera node {self.name} publishing")
-        started = last_status = last_watchdog = time.monotonic()
+        started = time.monotonic()
+        watchdog = Every(self.notifier.watchdog_interval_s)
+        status = Every(self.cfg.daemon.status_interval_s)
+        status.last = started  # the first status after one interval
         while not self._stop.is_set():
             self._wakeup.wait(0.05)
             self._wakeup.clear()
@@ -136,10 +138,7 @@ class CameraNode:
                 self._close_zenoh()
             if self.session is None and self._retry.due(time.monotonic()):
                 self._open_zenoh()
-            for arrived, obs in sorted(
-                (item for q in self.source.queues.values() for item in q.drain()),
-                key=lambda item: item[1].t,
-            ):
+            for arrived, obs in take_frames(self.source):
                 self.monitor.frame(obs.camera, obs.t, self._wall() - (time.monotonic() - arrived))
                 if self.publisher is None:
                     self.unpublished += 1
@@ -147,14 +146,11 @@ class CameraNode:
                 self.publisher.publish_observation(obs)
                 self.published += 1
             now = time.monotonic()
-            if now - last_watchdog >= self.notifier.watchdog_interval_s:
+            if watchdog.due(now):
                 self.notifier.notify("WATCHDOG=1")
-                last_watchdog = now
-            if now - last_status >= self.cfg.daemon.status_interval_s:
+            if status.due(now):
                 self._status(now - started)
-                last_status = now
-            drained = not any(q.size() for q in self.source.queues.values())
-            if self.exit_at_end and self.source.finished.is_set() and drained:
+            if replay_done(self.source, self.exit_at_end):
                 break
         self.notifier.notify("STOPPING=1")
         self.source.stop()

@@ -201,8 +201,12 @@ def test_without_tls_an_impostor_with_the_nodes_name_makes_the_camera_stale(tmp_
         status = _status(session, d)
         impostor.on.clear()  # the impostor stops: the real stream alone again
         after = len(d.telegrams)
-        assert d.pump_until(lambda: any(t.state is S.STOP for t in d.telegrams[after + 5 :]), 10)
-        status_after = _status(session, d)
+        for _ in range(10):  # statuses until left streams again (a loaded machine may lag)
+            status_after = _status(session, d)
+            if status_after["cameras"]["left"]["state"] == "streaming":
+                break
+        back = len(d.telegrams)
+        assert d.pump_until(lambda: any(t.state is S.STOP for t in d.telegrams[back:]), 10)
     finally:
         impostor.close()
         session.close()

@@ -207,3 +207,28 @@ def test_the_reload_plan_rebuilds_only_what_changed():
     assert p.sources
     p = plan(base, loads_config(CELL + '[fusion]\nmode = "paper"\n', "fusion"), b"", b"")
     assert (p.sources, p.zenoh) == (True, False)
+
+
+def test_frames_are_taken_in_capture_order_and_a_replay_ends_when_drained():
+    import threading
+    from types import SimpleNamespace
+
+    from skelfuse.service.loop import replay_done, take_frames
+    from skelfuse.sources import FrameQueue
+
+    queues = {c: FrameQueue(c) for c in ("left", "right")}
+    nothing = np.full((N_JOINTS, 3), np.nan)
+    for t, cam in ((0.10, "left"), (0.05, "right"), (0.133, "left"), (0.083, "right")):
+        queues[cam].put(Observation(t, cam, nothing))
+    source = SimpleNamespace(queues=queues, finished=threading.Event())
+    source.finished.set()
+    assert not replay_done(source, exit_at_end=True)  # frames still queued
+    taken = take_frames(source)
+    assert [(o.camera, o.t) for _, o in taken] == [
+        ("right", 0.05),
+        ("right", 0.083),
+        ("left", 0.10),
+        ("left", 0.133),
+    ]
+    assert replay_done(source, exit_at_end=True)
+    assert not replay_done(source, exit_at_end=False)

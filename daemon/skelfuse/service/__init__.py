@@ -5,6 +5,7 @@
 - ``network.py``: the Zenoh session, its publishers and subscribers, reopened with back-off;
 - ``reload.py``: what a SIGHUP rebuilds (a pure plan);
 - ``status.py``: the status line and message;
+- ``loop.py``: what every loop does each turn (the camera node's too);
 - ``clocks.py``: the steady wall clock, back-off and the loop's timers;
 - ``systemd.py``: sd_notify (shared with ``skelfuse camera-node``).
 """

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import signal
 import sys
 import threading
 import time
@@ -35,6 +34,7 @@ from skelfuse.safety.states import NO_VALUE_U16, SafetyState
 from skelfuse.service import reload as reload_plan
 from skelfuse.service.clocks import Every, SteadyWall
 from skelfuse.service.control import CONTROL_SOURCES, INBOX_LIMIT, ControlInbox
+from skelfuse.service.loop import install_signals, replay_done, take_frames
 from skelfuse.service.network import Network
 from skelfuse.service.status import RateMeter, camera_entries, status_line, status_message
 from skelfuse.service.systemd import Notifier
@@ -292,11 +292,6 @@ class Daemon:
         return True
 
     # --- the loop ----------------------------------------------------------------------
-    def install_signals(self) -> None:
-        signal.signal(signal.SIGTERM, self.request_stop)
-        signal.signal(signal.SIGINT, self.request_stop)
-        signal.signal(signal.SIGHUP, self.request_reload)
-
     def _announce_pty(self) -> None:
         if self.serial.reader_path is not None:
             print(
@@ -317,7 +312,7 @@ class Daemon:
 
     def run(self) -> int:
         if threading.current_thread() is threading.main_thread():
-            self.install_signals()
+            install_signals(self.request_stop, self.request_reload)
         self.start()
         while not self._stop.is_set():
             now = self._clock()
@@ -355,18 +350,16 @@ class Daemon:
             self._status_timer.last = now
             self._command_done = False
             self._guard("status", self._status, now)
-        done = self.exit_at_end and self.source.finished.is_set()
-        return not (done and not any(q.size() for q in self.source.queues.values()))
+        return not replay_done(self.source, self.exit_at_end)
 
     def _fuse_arrived(self) -> bool:
         """Fuse everything queued, a telegram and a skeleton after each; True if any."""
-        items = [item for q in self.source.queues.values() for item in q.drain()]
-        return self.handle_arrivals(items)
+        return self.handle_arrivals(take_frames(self.source))
 
     def handle_arrivals(self, items: list[tuple[float, Observation]]) -> bool:
-        """Frames that arrived (monotonic arrival time, observation), in capture order: each
-        through the chain, then a telegram, a skeleton and the zones; True if any."""
-        items.sort(key=lambda item: item[1].t)  # capture order within what arrived together
+        """Frames that arrived (monotonic arrival time, observation), in capture order
+        (``take_frames``): each through the chain, then a telegram, a skeleton and the
+        zones; True if any."""
         sent = False
         for arrived, obs in items:
             sent = bool(self._guard("fusion", self._arrival, arrived, obs)) or sent
