@@ -79,21 +79,28 @@ def _is_ip(host: str) -> bool:
 
 
 # --- files -------------------------------------------------------------------------------
-def _write_key(path: Path, key: ec.EllipticCurvePrivateKey) -> None:
-    data = key.private_bytes(
-        serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()
-    )
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+def _create(path: Path, data: bytes, mode: int = 0o600) -> None:
+    """A new file (never one that exists) with ``mode`` from the start: a key is never
+    readable by others, not even for an instant, whatever the umask."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, mode)
     with os.fdopen(fd, "wb") as f:
         f.write(data)
-    os.chmod(path, 0o600)  # whatever the umask
+    os.chmod(path, mode)
+
+
+def _write_key(path: Path, key: ec.EllipticCurvePrivateKey) -> None:
+    _create(
+        path,
+        key.private_bytes(
+            serialization.Encoding.PEM,
+            serialization.PrivateFormat.PKCS8,
+            serialization.NoEncryption(),
+        ),
+    )
 
 
 def _write_secret(path: Path, text: str) -> None:
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-    with os.fdopen(fd, "w") as f:
-        f.write(text + "\n")
-    os.chmod(path, 0o600)
+    _create(path, (text + "\n").encode())
 
 
 def _load_ca(folder: Path) -> tuple[x509.Certificate, ec.EllipticCurvePrivateKey]:
@@ -464,14 +471,11 @@ DROP_IN = Path("etc/systemd/system/skelfuse.service.d/keys.conf")
 
 
 def _place(src: bytes, dest: Path, mode: int) -> None:
-    """Write ``dest`` with ``mode`` from the start (a key is never readable by others, not
-    even for an instant), owned by root when installing as root."""
+    """Write or replace ``dest`` with ``mode`` from the start (see ``_create``), owned by
+    root when installing as root."""
     tmp = dest.with_name(f".{dest.name}.new")
     tmp.unlink(missing_ok=True)
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, mode)
-    with os.fdopen(fd, "wb") as f:
-        f.write(src)
-    os.chmod(tmp, mode)
+    _create(tmp, src, mode)
     if os.geteuid() == 0:
         os.chown(tmp, 0, 0)
     tmp.replace(dest)

@@ -31,6 +31,16 @@ def zenoh_peer(port: int) -> zenoh.Session:
     return zenoh.open(conf)
 
 
+def camera_node(config: Path, *args: str) -> subprocess.Popen[str]:
+    """``skelfuse camera-node --config CONFIG [ARGS]`` as a child process (stderr kept)."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "skelfuse", "camera-node", "--config", str(config), *args],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
 class Daemon:
     """``skelfuse run`` as a child process, read through a real pty and a real notify socket."""
 

@@ -11,7 +11,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from daemon_process import CONFIG, Daemon, zenoh_peer
+from daemon_process import CONFIG, Daemon, camera_node, zenoh_peer
 
 from skelfuse.bench.latency import free_port
 from skelfuse.safety.states import SafetyState, StatusBit
@@ -30,12 +30,7 @@ def test_fusion_from_a_camera_node_over_zenoh(tmp_path: Path):
         + f'\n[zenoh]\nlisten = ["tcp/127.0.0.1:{fusion_port}"]\n'
         f'connect = ["tcp/127.0.0.1:{node_port}"]\n'
     )
-    node = subprocess.Popen(
-        [sys.executable, "-m", "skelfuse", "camera-node", "--config", str(node_cfg)],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    node = camera_node(node_cfg)
     statuses: list[dict[str, Any]] = []
     lock = threading.Lock()
 

@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 
 import zenoh
-from daemon_process import CONFIG, ROOT, Daemon, zenoh_peer
+from daemon_process import CONFIG, ROOT, Daemon, camera_node, zenoh_peer
 from test_daemon_ops import ZONES
 
 from skelfuse.bench.latency import free_port
@@ -380,12 +380,7 @@ def test_a_camera_node_retries_its_zenoh_session_until_it_opens(tmp_path: Path):
     squatter.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
     holder = zenoh.open(squatter)
     cfg = _cell(tmp_path, port, '\n[daemon]\nnode = "box1"\n')
-    node = subprocess.Popen(
-        [sys.executable, "-m", "skelfuse", "camera-node", "--config", str(cfg)],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    node = camera_node(cfg)
     got = 0
     try:
         time.sleep(3.0)

@@ -11,15 +11,13 @@ from __future__ import annotations
 
 import json
 import queue
-import subprocess
-import sys
 import threading
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import zenoh
-from daemon_process import CONFIG, Daemon
+from daemon_process import CONFIG, Daemon, camera_node
 
 from skelfuse import keys
 from skelfuse.bench.latency import free_port
@@ -90,15 +88,6 @@ class Impostor:
         self._sub.undeclare()
 
 
-def _node(node_cfg: Path, *zenoh_args: str) -> subprocess.Popen[str]:
-    return subprocess.Popen(
-        [sys.executable, "-m", "skelfuse", "camera-node", "--config", str(node_cfg), *zenoh_args],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-
-
 def _status(session: zenoh.Session, d: Daemon) -> dict[str, Any]:
     sub = session.declare_subscriber("skelfuse/sim/status", zenoh.handlers.FifoChannel(100))
     try:
@@ -140,7 +129,7 @@ def test_with_tls_an_impostor_without_the_nodes_certificate_changes_nothing(tmp_
         str(record),
         config=fusion_cfg,
     )
-    node = _node(node_cfg, "--zenoh-config", str(out / "box1.json5"))
+    node = camera_node(node_cfg, "--zenoh-config", str(out / "box1.json5"))
     # another node of the cell: a certificate, but not for left's key
     session = zenoh.open(zenoh.Config.from_file(str(out / "box2.json5")))
     impostor = Impostor(session)
@@ -181,7 +170,7 @@ def test_without_tls_an_impostor_with_the_nodes_name_makes_the_camera_stale(tmp_
         f'\n[zenoh]\nlisten = ["tcp/127.0.0.1:{node_port}"]\n',
     )
     record = tmp_path / "taken.jsonl"
-    node = _node(node_cfg)
+    node = camera_node(node_cfg)
     d = Daemon(tmp_path, "--record", str(record), config=fusion_cfg)
     conf = zenoh.Config()  # a peer on the factory network: it reaches both boxes
     conf.insert_json5("mode", '"peer"')

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import zenoh
 from cryptography import x509
-from daemon_process import CONFIG, Daemon
+from daemon_process import CONFIG, Daemon, camera_node
 from test_command import _command
 from test_daemon_ops import ZONES
 
@@ -85,21 +85,7 @@ def test_a_tls_cell_routes_through_the_fusion_box_and_its_acl_decides(tmp_path: 
     node_cfg = tmp_path / "node.toml"
     node_cfg.write_text(CONFIG.read_text() + '\n[daemon]\nnode = "box1"\n')
     d = Daemon(tmp_path, "--zenoh-config", str(out / "fusion.json5"), config=fusion_cfg)
-    node = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "skelfuse",
-            "camera-node",
-            "--config",
-            str(node_cfg),
-            "--zenoh-config",
-            str(out / "box1.json5"),
-        ],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    node = camera_node(node_cfg, "--zenoh-config", str(out / "box1.json5"))
     bare = zenoh.Config()  # TLS to the right CA, but no certificate of its own
     bare.insert_json5("mode", '"client"')
     bare.insert_json5("connect/endpoints", json.dumps([f"tls/127.0.0.1:{port}"]))
@@ -195,21 +181,7 @@ def test_a_tls_cell_from_keys_init_to_an_operator_command_under_systemd_credenti
     node_cfg.write_text(CONFIG.read_text() + '\n[daemon]\nnode = "box1"\n')
     env = dict(os.environ, CREDENTIALS_DIRECTORY=str(creds))
     d = Daemon(tmp_path, config=fusion_cfg, env=env)
-    node = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "skelfuse",
-            "camera-node",
-            "--config",
-            str(node_cfg),
-            "--zenoh-config",
-            str(folder / "box1.json5"),
-        ],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    node = camera_node(node_cfg, "--zenoh-config", str(folder / "box1.json5"))
     try:
         assert d.pump_until(lambda: any(t.cameras_ok == 2 for t in d.telegrams), 30)
         ok = _command(

@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 import zenoh
-from daemon_process import ROOT, Daemon
+from daemon_process import ROOT, Daemon, camera_node
 from test_command import _command
 
 from skelfuse.bench.latency import free_port
@@ -48,19 +48,7 @@ def test_the_tls_example_cell_walk_through(tmp_path: Path):
     secret = (tmp_path / "keys" / "command.key").read_text().strip().encode()
     cell = tmp_path / "tls-cell.toml"
     d = Daemon(tmp_path, config=cell)
-    node = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "skelfuse",
-            "camera-node",
-            "--config",
-            str(tmp_path / "tls-node.toml"),
-        ],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    node = camera_node(tmp_path / "tls-node.toml")
     operator = zenoh.open(zenoh.Config.from_file(str(tmp_path / "keys" / "operator.json5")))
     viewer = zenoh.open(zenoh.Config.from_file(str(tmp_path / "keys" / "viewer.json5")))
     skeletons = viewer.declare_subscriber("skelfuse/sim/skeleton", zenoh.handlers.RingChannel(10))

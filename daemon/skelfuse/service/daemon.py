@@ -62,6 +62,7 @@ class Daemon:
         self._zenoh_file = zenoh_file
         """``--zenoh-config``: replaces the config's ``[zenoh]``, reloads included."""
         self.cfg = cfg if zenoh_file is None else with_zenoh_file(cfg, zenoh_file)
+        self._remote = self._remote_cameras(self.cfg)
         self._zenoh_bytes = reload_plan.zenoh_file_bytes(self.cfg)
         self._clock = clock
         self._wall = wall if wall is not None else SteadyWall(mono=clock)
@@ -112,9 +113,10 @@ class Daemon:
             cfg, self._wakeup, self._speed, self._wall, self._stall, self.net.session
         )
 
-    def _remote(self, camera: str) -> bool:
-        """A camera whose node publishes its frames (not published again here)."""
-        return any(c.name == camera and c.source == "zenoh" for c in self.cfg.cameras)
+    @staticmethod
+    def _remote_cameras(cfg: CellConfig) -> frozenset[str]:
+        """Cameras whose node publishes their frames (not published again here)."""
+        return frozenset(c.name for c in cfg.cameras if c.source == "zenoh")
 
     # --- isolation -------------------------------------------------------------------------
     def _guard(self, handler: str, fn: Callable[..., Any], *args: Any) -> Any:
@@ -130,16 +132,17 @@ class Daemon:
     def _retry_zenoh(self) -> None:
         """The loop's Zenoh timer: reopen a session that failed or closed; the zenoh cameras
         need the new one."""
-        if (
-            self.net.due()
-            and self.net.open(self.cfg)
-            and any(c.source == "zenoh" for c in self.cfg.cameras)
-        ):
+        if self.net.due() and self.net.open(self.cfg) and self._remote:
             self._restart_sources(self.cfg)
 
     def _restart_sources(self, cfg: CellConfig) -> None:
         self.source.stop()
-        self.source = self._open_sources(cfg)
+        self._use_sources(self._open_sources(cfg))
+
+    def _use_sources(self, source: CompositeSource) -> None:
+        """Start ``source`` in place of the stopped one; its cameras' states and drop counts
+        start afresh (new drops are logged again)."""
+        self.source = source
         self._camera_states, self._dropped_seen = {}, {}
         self.source.start()
 
@@ -224,6 +227,7 @@ class Daemon:
         why = self.chain.reconfigure(new, restart_fusion=p.sources)
         assert why is None, why  # checked above, before anything changed
         self.cfg, self._zenoh_bytes, self._verdict = new, new_bytes, None
+        self._remote = self._remote_cameras(new)
         self._heartbeat.period_s = new.daemon.heartbeat_ms / 1000.0
         self._status_timer.period_s = new.daemon.status_interval_s
         if p.serial:
@@ -259,9 +263,7 @@ class Daemon:
                 self.net.open(old)
             self._restart_sources(old)
             return False
-        self.source = source
-        self._camera_states, self._dropped_seen = {}, {}
-        self.source.start()
+        self._use_sources(source)
         return True
 
     # --- one telegram ------------------------------------------------------------------
@@ -404,7 +406,7 @@ class Daemon:
             age = None if a.data_age_ms == NO_VALUE_U16 else a.data_age_ms
             pub.publish_skeleton(frame, age, report.zone_set)
         pub.publish_zones(self._wall(), report.to_dict())
-        if frame is not None and not self._remote(obs.camera):  # a node publishes its own
+        if frame is not None and obs.camera not in self._remote:  # a node publishes its own
             pub.publish_observation(obs)
         if self.on_published is not None:
             self.on_published(arrived, time.monotonic())
