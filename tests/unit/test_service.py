@@ -232,3 +232,18 @@ def test_frames_are_taken_in_capture_order_and_a_replay_ends_when_drained():
     ]
     assert replay_done(source, exit_at_end=True)
     assert not replay_done(source, exit_at_end=False)
+
+
+def test_the_fused_rate_of_a_status_right_after_another_is_over_the_longer_interval():
+    from skelfuse.service.status import RateMeter
+
+    m = RateMeter()
+    assert m.rate(0.0) == 0.0  # the start
+    m.count = 30
+    assert m.rate(1.0) == pytest.approx(30.0)
+    m.count = 60
+    assert m.rate(2.0) == pytest.approx(30.0)
+    m.count = 61  # a camera changes state 10 ms later: a status at once
+    assert m.rate(2.01) == pytest.approx(31 / 1.01)  # since 1.0 s, not 1 frame / 10 ms
+    m.count = 90
+    assert m.rate(3.0) == pytest.approx(30.0)  # since 2.0 s

@@ -4,7 +4,7 @@ hands over; the fusion rate is measured over the real interval between two statu
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from skelfuse import __version__
@@ -16,19 +16,26 @@ from skelfuse.safety.chain import Verdict
 
 @dataclass
 class RateMeter:
-    """Events per second between two readings, over the real interval between them."""
+    """Events per second up to a reading, over the real interval since an earlier one: at
+    least ``min_span_s`` back where it can, so a status sent right after another (a camera
+    changed state) does not divide a few frames by a few milliseconds."""
 
     count: int = 0
-    _at_count: int = 0
-    _at: float | None = None
+    min_span_s: float = 0.5
+    _marks: list[tuple[float, int]] = field(default_factory=list)
+    """(time, count) of the latest readings, newest last (two kept)."""
 
     def rate(self, now: float) -> float:
-        if self._at is None:
-            self._at, self._at_count = now, self.count
+        if not self._marks:
+            self._marks.append((now, self.count))
             return 0.0
-        n, span = self.count - self._at_count, now - self._at
-        self._at, self._at_count = now, self.count
-        return n / span if span > 1e-3 else 0.0
+        at, n0 = self._marks[-1]
+        if now - at < self.min_span_s and len(self._marks) > 1:
+            at, n0 = self._marks[0]  # too short: over the one before
+        span = now - at
+        if now - self._marks[-1][0] >= self.min_span_s:
+            self._marks = [self._marks[-1], (now, self.count)]
+        return (self.count - n0) / span if span > 1e-3 else 0.0
 
 
 def link_letters(frame: FusedFrame | None) -> str:
