@@ -354,11 +354,18 @@ def test_a_frozen_then_a_blind_camera_count_as_stale(tmp_path: Path):
         assert d.pump_until(
             lambda: any(t.state is S.CLEAR and t.cameras_ok == 2 for t in d.telegrams), 20.0
         )
-        assert d.pump_until(lambda: d.telegrams[-1].cameras_ok == 1, 10.0)  # right frozen
-        one = len(d.telegrams)
+        # right frozen: one camera counted for half a second on end (a camera late for a
+        # moment on a loaded machine also counts one, but not for that long)
+        assert d.pump_until(
+            lambda: len(d.telegrams) > 15 and all(t.cameras_ok == 1 for t in d.telegrams[-15:]),
+            10.0,
+        )
+        one = len(d.telegrams) - 1
         status_one = _status(session)
-        assert d.pump_until(lambda: d.telegrams[-1].cameras_ok == 0, 10.0)  # left blind
-        none = len(d.telegrams)
+        assert d.pump_until(  # left blind
+            lambda: all(t.cameras_ok == 0 for t in d.telegrams[-15:]), 10.0
+        )
+        none = len(d.telegrams) - 15
         d.pump(1.0)
     finally:
         code, _ = d.stop()
