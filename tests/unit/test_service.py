@@ -16,12 +16,15 @@ import pytest
 from skelfuse.bench import safety as bench
 from skelfuse.bench.latency import free_port
 from skelfuse.config import ZenohConfig, loads_config
-from skelfuse.observation import Observation
+from skelfuse.monitoring import CameraState as C
+from skelfuse.observation import Observation, parse_observation
 from skelfuse.outputs.telegram import Telegram
 from skelfuse.safety.states import SafetyState
 from skelfuse.service import Daemon, Every, Notifier
 from skelfuse.service.control import ControlInbox
+from skelfuse.service.recorder import Recorder
 from skelfuse.service.reload import plan
+from skelfuse.service.status import CameraWatch, readiness
 from skelfuse.skeleton import N_JOINTS
 
 
@@ -247,3 +250,59 @@ def test_the_fused_rate_of_a_status_right_after_another_is_over_the_longer_inter
     assert m.rate(2.01) == pytest.approx(31 / 1.01)  # since 1.0 s, not 1 frame / 10 ms
     m.count = 90
     assert m.rate(3.0) == pytest.approx(30.0)  # since 2.0 s
+
+
+def test_readiness_names_what_is_missing_only_after_the_start_timeout():
+
+    both = {"left": C.STREAMING, "right": C.STREAMING}
+    one = {"left": C.STREAMING, "right": C.STALE}
+    assert readiness(both, "open", "open", True, timed_out=False) == "started"
+    assert readiness(one, "open", "open", True, timed_out=False) is None
+    assert readiness(both, "retrying", "open", True, timed_out=False) is None
+    assert readiness(both, "open", "closed", False, timed_out=False) is None
+    said = readiness(one, "retrying", "retrying (refused)", False, timed_out=True)
+    assert said == (
+        "started (degraded: not streaming: right; Zenoh retrying (refused); serial retrying)"
+    )
+
+
+def test_the_camera_watch_logs_each_change_and_each_new_drop_once(caplog: pytest.LogCaptureFixture):
+
+    watch = CameraWatch()
+    with caplog.at_level("INFO", logger="skelfuse"):
+        assert watch.changed({"left": C.STREAMING})  # the first look: a status, no log
+        assert not watch.changed({"left": C.STREAMING})
+        assert watch.changed({"left": C.STALE})
+        watch.drops({"left": 3})
+        watch.drops({"left": 3})
+        watch.drops({"left": 5})
+        fresh = CameraWatch()  # a restarted source: its drops are logged again
+        fresh.drops({"left": 1})
+    lines = [r.getMessage() for r in caplog.records]
+    assert lines == [
+        "camera left: streaming -> stale",
+        "camera left: 3 frames dropped so far (the fusion loop fell behind)",
+        "camera left: 5 frames dropped so far (the fusion loop fell behind)",
+        "camera left: 1 frames dropped so far (the fusion loop fell behind)",
+    ]
+
+
+def test_a_recording_that_cannot_be_written_stops_and_says_why(tmp_path: Path):
+
+    obs = Observation(1.5, "left", np.zeros((N_JOINTS, 3)), seq=4)
+    rec = Recorder(tmp_path / "rec.jsonl")
+    rec.write(obs)
+    rec.close()
+
+    line = (tmp_path / "rec.jsonl").read_text().splitlines()[0]
+    back = parse_observation(line, "rec.jsonl", 1)
+    assert (back.camera, back.t, back.seq) == ("left", 1.5, 4)
+    full = Recorder(Path("/dev/full"))
+    full.write(replace(obs, joints=np.ones((N_JOINTS, 3))))
+    for _ in range(2000):  # past the file's buffer: the write reaches the device
+        full.write(obs)
+        if full.state != "on":
+            break
+    assert full.state.startswith("stopped (No space left on device")
+    full.write(obs)  # stopped: no more writes, no exception
+    assert Recorder(None).state == "off"

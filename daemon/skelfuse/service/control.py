@@ -8,13 +8,18 @@ chain parses and checks each, on the loop's thread, which owns all state.
 
 from __future__ import annotations
 
+import logging
 import threading
 from collections import Counter, deque
 from collections.abc import Callable
 from typing import Any
 
 from skelfuse.jsonin import CONTROL_LIMIT
+from skelfuse.logs import fields
+from skelfuse.safety.chain import SafetyChain
 from skelfuse.wire import reset_key, robot_state_key, zone_set_key
+
+log = logging.getLogger("skelfuse")
 
 INBOX_LIMIT = 256
 """Control messages of one kind waiting for the loop at most."""
@@ -65,3 +70,38 @@ class ControlInbox:
             self._waiting.clear()
             flooded, self._flooded = dict(self._flooded), Counter()
         return items, flooded
+
+
+def apply(chain: SafetyChain, kind: str, payload: bytes, wall: float) -> bool:
+    """Hand one control message to the chain (which parses, checks and counts it); logs an
+    accepted switch or reset. True for a command (the status goes out at once)."""
+    if kind == "zone-set":
+        before = chain.judge.zone_set
+        out = chain.zone_set_message(payload, wall)
+        if out.accepted and out.name != before:
+            log.warning(
+                "zone set is now %r (switched over Zenoh)",
+                out.name,
+                extra=fields(zone_set=out.name),
+            )
+        return True
+    if kind == "reset":
+        out = chain.reset_message(payload, wall)
+        if out.accepted:
+            log.warning(
+                "zone %s: operator reset accepted (the daemon's latch only)",
+                out.name,
+                extra=fields(zone=out.name),
+            )
+        return True
+    chain.robot_message(payload, wall)
+    return False
+
+
+def flood_refused(chain: SafetyChain, flooded: dict[str, int]) -> None:
+    """Count and log the messages the inbox refused as a flood."""
+    for kind, n in flooded.items():
+        chain.refused[(CONTROL_SOURCES[kind], "flood")] += n
+        log.warning(
+            "%s: %d messages refused (more than %d waiting)", CONTROL_SOURCES[kind], n, INBOX_LIMIT
+        )

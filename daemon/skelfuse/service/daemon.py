@@ -22,21 +22,30 @@ from pathlib import Path
 from typing import IO, Any
 
 from skelfuse import __version__
-from skelfuse.config import CellConfig, config_digest, load_config, with_zenoh_file
+from skelfuse.config import CellConfig, config_digest, with_zenoh_file
 from skelfuse.errors import ConfigError, FatalError
-from skelfuse.logs import fields, setup_logging
+from skelfuse.logs import setup_logging
 from skelfuse.monitoring import CameraState, percentiles_ms
-from skelfuse.observation import FusedFrame, Observation, observation_to_json
+from skelfuse.observation import Observation
 from skelfuse.outputs.serial_link import SerialLink
 from skelfuse.outputs.telegram import Telegram, telegram_of
-from skelfuse.safety.chain import SafetyChain, Verdict, reset_verifier, robot_secret
-from skelfuse.safety.states import NO_VALUE_U16, SafetyState
+from skelfuse.safety.chain import SafetyChain, Verdict
+from skelfuse.safety.states import SafetyState
+from skelfuse.service import control
 from skelfuse.service import reload as reload_plan
 from skelfuse.service.clocks import Every, SteadyWall
-from skelfuse.service.control import CONTROL_SOURCES, INBOX_LIMIT, ControlInbox
+from skelfuse.service.control import ControlInbox
 from skelfuse.service.loop import install_signals, replay_done, take_frames
 from skelfuse.service.network import Network
-from skelfuse.service.status import RateMeter, camera_entries, status_line, status_message
+from skelfuse.service.recorder import Recorder
+from skelfuse.service.status import (
+    CameraWatch,
+    RateMeter,
+    camera_entries,
+    readiness,
+    status_line,
+    status_message,
+)
 from skelfuse.service.systemd import Notifier
 from skelfuse.sources.composite import CompositeSource, open_sources
 
@@ -62,7 +71,6 @@ class Daemon:
         self._zenoh_file = zenoh_file
         """``--zenoh-config``: replaces the config's ``[zenoh]``, reloads included."""
         self.cfg = cfg if zenoh_file is None else with_zenoh_file(cfg, zenoh_file)
-        self._remote = self._remote_cameras(self.cfg)
         self._zenoh_bytes = reload_plan.zenoh_file_bytes(self.cfg)
         self._clock = clock
         self._wall = wall if wall is not None else SteadyWall(mono=clock)
@@ -76,19 +84,17 @@ class Daemon:
         self.chain = SafetyChain(self.cfg)
         self.net = Network(self.inbox, clock)
         self.net.open(self.cfg)
+        self.net.remote_cameras(self.cfg)
         self.source: CompositeSource = self._open_sources(self.cfg)
         self.serial = SerialLink(self.cfg.serial.port, self.cfg.serial.baudrate, clock)
         self.notifier = notifier if notifier is not None else Notifier()
-        self.record_path = record
-        self.record_state = "off" if record is None else "on"
-        self._record: IO[str] | None = record.open("w") if record is not None else None
+        self.recorder = Recorder(record)
         self._status_out = status_out if status_out is not None else sys.stdout
         self._digest = config_digest(self.cfg)
         self._verdict: Verdict | None = None
         self._command_done = False
         """A command was handled: the status (with ``last_command``) goes out at once."""
-        self._camera_states: dict[str, CameraState] = {}
-        self._dropped_seen: dict[str, int] = {}
+        self._watch = CameraWatch()
         self._fused = RateMeter()
         self.reloads = 0
         self.ready = False
@@ -113,11 +119,6 @@ class Daemon:
             cfg, self._wakeup, self._speed, self._wall, self._stall, self.net.session
         )
 
-    @staticmethod
-    def _remote_cameras(cfg: CellConfig) -> frozenset[str]:
-        """Cameras whose node publishes their frames (not published again here)."""
-        return frozenset(c.name for c in cfg.cameras if c.source == "zenoh")
-
     # --- isolation -------------------------------------------------------------------------
     def _guard(self, handler: str, fn: Callable[..., Any], *args: Any) -> Any:
         """Run one handler; an exception makes every zone UNKNOWN for the hold time (the
@@ -132,7 +133,7 @@ class Daemon:
     def _retry_zenoh(self) -> None:
         """The loop's Zenoh timer: reopen a session that failed or closed; the zenoh cameras
         need the new one."""
-        if self.net.due() and self.net.open(self.cfg) and self._remote:
+        if self.net.due() and self.net.open(self.cfg) and self.net.remote:
             self._restart_sources(self.cfg)
 
     def _restart_sources(self, cfg: CellConfig) -> None:
@@ -142,46 +143,18 @@ class Daemon:
     def _use_sources(self, source: CompositeSource) -> None:
         """Start ``source`` in place of the stopped one; its cameras' states and drop counts
         start afresh (new drops are logged again)."""
-        self.source = source
-        self._camera_states, self._dropped_seen = {}, {}
+        self.source, self._watch = source, CameraWatch()
         self.source.start()
 
     def _handle_inbox(self) -> None:
         """Zone set switches, resets and robot states, in arrival order, each isolated."""
         items, flooded = self.inbox.take()
-        for kind, n in flooded.items():
-            self.chain.refused[(CONTROL_SOURCES[kind], "flood")] += n
-            log.warning(
-                "%s: %d messages refused (more than %d waiting)",
-                CONTROL_SOURCES[kind],
-                n,
-                INBOX_LIMIT,
-            )
+        control.flood_refused(self.chain, flooded)
         for kind, payload in items:
-            self._guard(f"control {kind}", self._control, kind, payload)
-
-    def _control(self, kind: str, payload: bytes) -> None:
-        if kind == "zone-set":
-            before = self.chain.judge.zone_set
-            out = self.chain.zone_set_message(payload, self._wall())
-            if out.accepted and out.name != before:
-                log.warning(
-                    "zone set is now %r (switched over Zenoh)",
-                    out.name,
-                    extra=fields(zone_set=out.name),
-                )
-            self._command_done = True
-        elif kind == "reset":
-            out = self.chain.reset_message(payload, self._wall())
-            if out.accepted:
-                log.warning(
-                    "zone %s: operator reset accepted (the daemon's latch only)",
-                    out.name,
-                    extra=fields(zone=out.name),
-                )
-            self._command_done = True
-        elif kind == "robot":
-            self.chain.robot_message(payload, self._wall())
+            done = self._guard(
+                f"control {kind}", control.apply, self.chain, kind, payload, self._wall()
+            )
+            self._command_done = self._command_done or bool(done)
 
     # --- reload ----------------------------------------------------------------------------
     def request_stop(self, *_: Any) -> None:
@@ -202,11 +175,7 @@ class Daemon:
             log.warning("SIGHUP: this config was not read from a file; nothing to reload")
             return False
         try:
-            new = load_config(path)
-            if self._zenoh_file is not None:
-                new = with_zenoh_file(new, self._zenoh_file)
-            reset_verifier(new)
-            robot_secret(new)
+            new = reload_plan.read_new(path, self._zenoh_file)
         except (ConfigError, FatalError) as e:
             log.error("SIGHUP: %s; the running config stays (digest %04x)", e, self._digest)
             return False
@@ -227,7 +196,7 @@ class Daemon:
         why = self.chain.reconfigure(new, restart_fusion=p.sources)
         assert why is None, why  # checked above, before anything changed
         self.cfg, self._zenoh_bytes, self._verdict = new, new_bytes, None
-        self._remote = self._remote_cameras(new)
+        self.net.remote_cameras(new)
         self._heartbeat.period_s = new.daemon.heartbeat_ms / 1000.0
         self._status_timer.period_s = new.daemon.status_interval_s
         if p.serial:
@@ -347,7 +316,7 @@ class Daemon:
             self._guard("zenoh", self._retry_zenoh)
         if not self.ready:
             self.ready = bool(self._guard("readiness", self._maybe_ready, now))
-        changed = self._cameras_changed()
+        changed = self._watch.changed(self._states())
         if self._status_timer.due(now) or changed or self._command_done:
             self._status_timer.last = now
             self._command_done = False
@@ -373,15 +342,16 @@ class Daemon:
         arrived_wall = self._wall() - (t_queue - arrived)
         frame = self.chain.observe(obs, self._wall(), arrived_wall)
         self._fused.count += 1
-        if self._record is not None:
-            self._write_record(obs)
+        self.recorder.write(obs)
         t_push = clock()
         verdict = self._judge()
         t_judge = clock()
         self.serial.offer(self._telegram(verdict), tag=arrived)
         t_telegram = clock()
         if self.net.publisher is not None:
-            self._guard("zenoh output", self._publish, frame, obs, verdict, arrived)
+            self._guard("zenoh output", self.net.publish_fused, frame, obs, verdict, self._wall())
+            if self.on_published is not None:
+                self.on_published(arrived, time.monotonic())
         t_out = clock()
         self.chain.monitor.processing.append(t_out - arrived)
         if self.stages is not None:
@@ -396,74 +366,30 @@ class Daemon:
             )
         return True
 
-    def _publish(
-        self, frame: FusedFrame | None, obs: Observation, verdict: Verdict, arrived: float
-    ) -> None:
-        pub = self.net.publisher
-        assert pub is not None
-        a, report = verdict.assessment, verdict.report
-        if frame is not None:
-            age = None if a.data_age_ms == NO_VALUE_U16 else a.data_age_ms
-            pub.publish_skeleton(frame, age, report.zone_set)
-        pub.publish_zones(self._wall(), report.to_dict())
-        if frame is not None and obs.camera not in self._remote:  # a node publishes its own
-            pub.publish_observation(obs)
-        if self.on_published is not None:
-            self.on_published(arrived, time.monotonic())
-
-    def _write_record(self, obs: Observation) -> None:
-        """One line of ``--record``; a failed write (disk full) stops recording, not fusion."""
-        assert self._record is not None
-        try:
-            self._record.write(observation_to_json(obs) + "\n")
-        except OSError as e:
-            log.error("--record %s: %s; recording stopped, fusion goes on", self.record_path, e)
-            self.record_state = f"stopped ({e.strerror or e})"
-            with contextlib.suppress(OSError):
-                self._record.close()
-            self._record = None
-
     # --- readiness and status ------------------------------------------------------------
     def _states(self) -> dict[str, CameraState]:
         return self.chain.monitor.states(self._wall(), self.source.link_states())
 
     def _maybe_ready(self, now: float) -> bool:
         """READY=1 once cameras stream, Zenoh is open and the line is open (or timed out)."""
-        states = self._states()
-        streaming = all(s == CameraState.STREAMING for s in states.values())
-        parts_ok = self.serial.state == "open" and self.net.publisher is not None
         timed_out = now - self._started > self.cfg.daemon.start_timeout_s
-        if not ((streaming and parts_ok) or timed_out):
+        said = readiness(
+            self._states(),
+            self.serial.state,
+            self.net.state,
+            self.net.publisher is not None,
+            timed_out,
+        )
+        if said is None:
             return False
-        why = []
-        if missing := [n for n, s in states.items() if s != CameraState.STREAMING]:
-            why.append("not streaming: " + ", ".join(missing))
-        if self.net.publisher is None:
-            why.append(f"Zenoh {self.net.state}")
-        if self.serial.state != "open":
-            why.append(f"serial {self.serial.state}")
-        degraded = f" (degraded: {'; '.join(why)})" if why else ""
-        self.notifier.notify(f"READY=1\nSTATUS=started{degraded}")
-        log.info("ready%s", degraded)
-        return True
-
-    def _cameras_changed(self) -> bool:
-        """Log every change of a camera's state; True when one changed (status goes out now)."""
-        states = self._states()
-        if states == self._camera_states:
-            return False
-        for n, s in states.items():
-            before = self._camera_states.get(n)
-            if before is not None and before != s:
-                level = logging.INFO if s == CameraState.STREAMING else logging.WARNING
-                log.log(level, "camera %s: %s -> %s", n, before, s, extra=fields(camera=n))
-        self._camera_states = states
+        self.notifier.notify(f"READY=1\nSTATUS={said}")
+        log.info("ready%s", said.removeprefix("started"))
         return True
 
     def _status(self, now: float) -> None:
         verdict = self._last_verdict()
         uptime = now - self._started
-        states = self._camera_states or self._states()
+        states = self._watch.states or self._states()
         frame = self.chain.frame
         line = status_line(
             uptime,
@@ -477,15 +403,7 @@ class Daemon:
             self.source.note(frame),
         )
         self.notifier.notify(f"STATUS={line}")
-        for n, q in self.source.queues.items():
-            if q.dropped > self._dropped_seen.get(n, 0):
-                log.warning(
-                    "camera %s: %d frames dropped so far (the fusion loop fell behind)",
-                    n,
-                    q.dropped,
-                    extra=fields(camera=n),
-                )
-                self._dropped_seen[n] = q.dropped
+        self._watch.drops({n: q.dropped for n, q in self.source.queues.items()})
         if self.net.publisher is not None:
             self.net.publisher.publish_status(self.status_message(uptime, verdict, states))
         out = self._status_out
@@ -516,7 +434,7 @@ class Daemon:
             source=self.source.describe(),
             reloads=self.reloads,
             zenoh=self.net.state,
-            record=self.record_state,
+            record=self.recorder.state,
             refused=chain.refused_by_source(),
             internal_errors=dict(chain.errors),
             last_command=None if last is None else last.to_dict(),
@@ -526,7 +444,7 @@ class Daemon:
     def _shutdown(self) -> int:
         self.notifier.notify("STOPPING=1")
         with contextlib.ExitStack() as parts:  # each closed even if one before it fails
-            parts.callback(self._close_record)
+            parts.callback(self.recorder.close)
             parts.callback(self.net.close)
             parts.callback(self.source.stop)
             try:
@@ -539,11 +457,6 @@ class Daemon:
             self._status_out.write("\n")
         self.notifier.close()
         return 0
-
-    def _close_record(self) -> None:
-        if self._record is not None:
-            with contextlib.suppress(OSError):
-                self._record.close()
 
 
 def run_daemon(

@@ -9,7 +9,10 @@ from typing import Any
 
 from skelfuse.config import CellConfig
 from skelfuse.jsonin import quote
+from skelfuse.observation import FusedFrame, Observation
 from skelfuse.outputs.zenoh_publisher import ZenohPublisher
+from skelfuse.safety.chain import Verdict
+from skelfuse.safety.states import NO_VALUE_U16
 from skelfuse.service.clocks import Backoff
 from skelfuse.service.control import ControlInbox, control_keys
 from skelfuse.wire import open_session
@@ -30,6 +33,11 @@ class Network:
         self._subscribers: list[Any] = []
         self._frame_counts: dict[str, int] = {}
         """``seq`` per local camera published (kept across a reopened session)."""
+        self.remote: frozenset[str] = frozenset()
+        """Cameras whose node publishes their frames (not published again here)."""
+
+    def remote_cameras(self, cfg: CellConfig) -> None:
+        self.remote = frozenset(c.name for c in cfg.cameras if c.source == "zenoh")
 
     def open(self, cfg: CellConfig) -> bool:
         """Open the session, publishers and control subscribers; False (logged once, retried
@@ -84,3 +92,19 @@ class Network:
                 log.debug("zenoh close: %s", e)
         self.session, self.publisher = None, None
         self.state = "closed"
+
+    def publish_fused(
+        self, frame: FusedFrame | None, obs: Observation, verdict: Verdict, wall: float
+    ) -> None:
+        """After one fused frame: the skeleton (when the frame fused), the zones, and the
+        camera's frame unless its node published it already."""
+        pub = self.publisher
+        if pub is None:
+            return
+        a, report = verdict.assessment, verdict.report
+        if frame is not None:
+            age = None if a.data_age_ms == NO_VALUE_U16 else a.data_age_ms
+            pub.publish_skeleton(frame, age, report.zone_set)
+        pub.publish_zones(wall, report.to_dict())
+        if frame is not None and obs.camera not in self.remote:
+            pub.publish_observation(obs)

@@ -11,8 +11,10 @@ survives every reload (``SafetyChain.reconfigure``).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
-from skelfuse.config import CellConfig
+from skelfuse.config import CellConfig, load_config, with_zenoh_file
+from skelfuse.safety.chain import reset_verifier, robot_secret
 
 
 @dataclass(frozen=True, slots=True)
@@ -57,3 +59,15 @@ def zenoh_file_bytes(cfg: CellConfig) -> bytes:
         return cfg.zenoh.config.read_bytes()
     except OSError:
         return b""
+
+
+def read_new(path: Path, zenoh_file: Path | None) -> CellConfig:
+    """The config a SIGHUP would run: ``path`` read and checked as at start (``--zenoh-config``
+    in place of its ``[zenoh]``, the reset and robot keys readable); raises ConfigError or
+    FatalError naming what is wrong."""
+    new = load_config(path)
+    if zenoh_file is not None:
+        new = with_zenoh_file(new, zenoh_file)
+    reset_verifier(new)
+    robot_secret(new)
+    return new

@@ -4,14 +4,19 @@ hands over; the fusion rate is measured over the real interval between two statu
 
 from __future__ import annotations
 
+import logging
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 from skelfuse import __version__
 from skelfuse.fusion.fuser import EXTRAPOLATED
+from skelfuse.logs import fields
 from skelfuse.monitoring import CameraState
 from skelfuse.observation import FusedFrame
 from skelfuse.safety.chain import Verdict
+
+log = logging.getLogger("skelfuse")
 
 
 @dataclass
@@ -99,3 +104,54 @@ def status_message(
         "latched": list(report.latched),
         **parts,
     }
+
+
+def readiness(
+    states: Mapping[str, CameraState], serial: str, zenoh: str, published: bool, timed_out: bool
+) -> str | None:
+    """READY=1's ``STATUS=`` once every camera streams, Zenoh publishes and the line is open,
+    or once the start-up timeout is over (then it names what is missing); None: not yet."""
+    missing = [n for n, s in states.items() if s != CameraState.STREAMING]
+    if (missing or not published or serial != "open") and not timed_out:
+        return None
+    why = []
+    if missing:
+        why.append("not streaming: " + ", ".join(missing))
+    if not published:
+        why.append(f"Zenoh {zenoh}")
+    if serial != "open":
+        why.append(f"serial {serial}")
+    return f"started (degraded: {'; '.join(why)})" if why else "started"
+
+
+class CameraWatch:
+    """Logs every change of a camera's state and every new frame drop (each once); a fresh
+    watch after a source restart, so the new source's drops are logged again."""
+
+    def __init__(self) -> None:
+        self.states: dict[str, CameraState] = {}
+        self._dropped: dict[str, int] = {}
+
+    def changed(self, states: dict[str, CameraState]) -> bool:
+        """Take the states now; True when one changed (the status goes out at once)."""
+        if states == self.states:
+            return False
+        for n, s in states.items():
+            before = self.states.get(n)
+            if before is not None and before != s:
+                level = logging.INFO if s == CameraState.STREAMING else logging.WARNING
+                log.log(level, "camera %s: %s -> %s", n, before, s, extra=fields(camera=n))
+        self.states = states
+        return True
+
+    def drops(self, dropped: Mapping[str, int]) -> None:
+        """Log the cameras whose queue dropped frames since the last look."""
+        for n, d in dropped.items():
+            if d > self._dropped.get(n, 0):
+                log.warning(
+                    "camera %s: %d frames dropped so far (the fusion loop fell behind)",
+                    n,
+                    d,
+                    extra=fields(camera=n),
+                )
+                self._dropped[n] = d
