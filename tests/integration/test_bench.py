@@ -27,9 +27,19 @@ def test_accuracy_quick_writes_tables_json_and_plot(tmp_path: Path):
     row = data["summary"]["dynamic"]["mediapipe_2d"]
     assert row["improved"]["n"] > 100
     assert row["improved"]["fused"][0] < row["improved"]["mean_baseline"][0]
-    png = (tmp_path / "accuracy.png").read_bytes()
-    assert png[:8] == b"\x89PNG\r\n\x1a\n"
-    assert len(png) > 10_000
+    for name in ("accuracy.png", "accuracy_speed.png"):
+        png = (tmp_path / name).read_bytes()
+        assert png[:8] == b"\x89PNG\r\n\x1a\n"
+        assert len(png) > 10_000
+    assert "static: wrist error by true wrist speed" in r.stdout
+    speed = data["speed"]["static"]["mediapipe_2d"]
+    still = speed["wrist"]["improved:fused"]["0-0.5 m/s"]
+    assert still["n"] > 100
+    assert 0.9 < still["coverage"] <= 1.0
+    assert still["better_camera_improved"] in ("left", "right")
+    assert abs(sum(speed["distribution"].values()) - 1.0) < 1e-9
+    assert set(speed["elbow"]) == set(speed["wrist"])
+    assert 0.0 <= speed["lag_ms"]["improved:fused"] <= 250.0
 
 
 def test_speed_quick_writes_json(tmp_path: Path):
@@ -48,6 +58,12 @@ def test_latency_quick_writes_json(tmp_path: Path):
     assert data["arrival_to_telegram_write"]["n"] > 100
     assert data["arrival_to_zenoh_put"]["n"] == data["observations"]
     assert 0.0 < data["cpu_share_of_one_core"] < 2.0
+    by_thread = data["cpu_share_by_thread"]
+    assert "MainThread" in by_thread
+    assert "replay" in by_thread
+    assert sum(by_thread.values()) <= data["cpu_share_of_one_core"] * 1.05 + 0.01
+    free, busy = (data[f"arrival_to_telegram_write_line_{k}"]["n"] for k in ("free", "busy"))
+    assert free + busy == data["arrival_to_telegram_write"]["n"]
     assert "line time of a telegram" in r.stdout
     stages = data["stages"]
     assert set(stages) == {"queue", "push", "judge", "telegram", "outputs"}

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from skelfuse.bench import motion as speed_bands
 from skelfuse.bench._report import Progress, table, write_json
 from skelfuse.fusion.fuser import CameraModel, Fuser
 from skelfuse.fusion.params import FusionParams, preset
@@ -30,6 +31,11 @@ from skelfuse.skeleton import Joint, derive_joints
 
 F64 = NDArray[np.float64]
 CHAIN = np.arange(9)  # pelvis .. right wrist: the joints the fused chain produces
+MOTION_JOINTS = {
+    "wrist": [Joint.LEFT_WRIST, Joint.RIGHT_WRIST],
+    "elbow": [Joint.LEFT_ELBOW, Joint.RIGHT_ELBOW],
+}
+"""The joints whose error is broken down by true speed."""
 DEFAULT_MOCAP = Path(__file__).resolve().parents[3].parent / "shared" / "data" / "mocap" / "cmu"
 
 
@@ -198,7 +204,46 @@ def evaluate(
         "position": position,
         "series": series,
         "fused_valid_fraction": coverage,
+        "motion": _motion_samples(first, truth, valid_lines, per_line, cams),
     }
+
+
+def _motion_samples(
+    run: SimRun,
+    truth: F64,
+    valid: NDArray[np.bool_],
+    per_line: dict[str, dict[str, F64]],
+    cams: list[CameraModel],
+) -> dict[str, Any]:
+    """Per observation from the first fused frame on: each wrist's and elbow's true speed
+    and every method's error (NaN where it had no joint), and each method's wrist lag."""
+    times = np.array([o.t for o in run.observations])
+    speed = speed_bands.true_speed(times, [o.camera for o in run.observations], truth)
+    start = int(np.argmax(valid)) if valid.any() else times.size
+    counts = np.arange(times.size) >= start
+    methods = [(lf, k) for lf in per_line for k in [*(c.name for c in cams), "fused"]]
+    out: dict[str, Any] = {"lag_ms": {}}
+    for part, joints in MOTION_JOINTS.items():
+        sp = speed[:, joints]
+        keep = counts[:, None] & np.isfinite(sp)
+        entry: dict[str, list[float]] = {"speed": sp[keep].tolist()}
+        for lf, key in methods:
+            est = per_line[lf][key][:, joints]
+            entry[f"{lf}:{key}"] = np.linalg.norm(est - truth[:, joints], axis=2)[keep].tolist()
+        out[part] = entry
+    for lf, key in methods:
+        lags = [
+            speed_bands.lag_s(
+                times[counts],
+                per_line[lf][key][counts, j],
+                truth[counts, j],
+                speed[counts, j] >= 0.5,
+            )
+            for j in MOTION_JOINTS["wrist"]
+        ]
+        finite = [x for x in lags if np.isfinite(x)]
+        out["lag_ms"][f"{lf}:{key}"] = [1000.0 * float(np.mean(finite))] if finite else []
+    return out
 
 
 def run_job(job: Job, seed: int, cameras: int, ablation: bool = False) -> dict[str, Any]:
@@ -230,6 +275,10 @@ def _merge(results: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]
                 for k, v in src[part].items():
                     dst[part].setdefault(k, []).extend(v)
             dst["position"].extend(src["position"])
+            motion = dst.setdefault("motion", {})
+            for part, entry in src["motion"].items():
+                for k, v in entry.items():
+                    motion.setdefault(part, {}).setdefault(k, []).extend(v)
     return merged
 
 
@@ -286,6 +335,143 @@ def summarise(merged: dict[str, dict[str, dict[str, Any]]], cameras: list[str]) 
             if abl:
                 summary.setdefault("ablation", {}).setdefault(task, {})[tracker] = abl
     return summary
+
+
+def summarise_speed(
+    merged: dict[str, dict[str, dict[str, Any]]], cameras: list[str]
+) -> dict[str, Any]:
+    """task -> tracker -> wrist and elbow error by true speed band for each camera alone and
+    both fused modes, the better camera per band and the fused/better ratio, the wrist lag of
+    each method, and the task's distribution of wrist speeds."""
+    out: dict[str, Any] = {}
+    for task, per_tracker in merged.items():
+        for tracker, data in per_tracker.items():
+            motion = data["motion"]
+            rows: dict[str, Any] = {}
+            for part in MOTION_JOINTS:
+                entry = motion[part]
+                sp = np.asarray(entry["speed"])
+                counts = np.ones(sp.size, dtype=bool)
+                bands = {
+                    k: speed_bands.by_band(np.asarray(v), sp, counts)
+                    for k, v in entry.items()
+                    if k != "speed"
+                }
+                for lf in ("paper", "improved"):
+                    for label, fused in bands[f"{lf}:fused"].items():
+                        cams = {c: bands[f"{lf}:{c}"][label]["error_cm"] for c in cameras}
+                        known = {c: v for c, v in cams.items() if np.isfinite(v)}
+                        better = min(known, key=lambda c: known[c]) if known else None
+                        fused[f"better_camera_{lf}"] = better
+                        b = known[better] if better is not None else float("nan")
+                        fused["ratio_to_better_camera"] = float(fused["error_cm"]) / b
+                rows[part] = bands
+                if part == "wrist":
+                    rows["distribution"] = speed_bands.distribution(sp, counts)
+            rows["lag_ms"] = {
+                k: float(np.mean(v)) if v else float("nan") for k, v in motion["lag_ms"].items()
+            }
+            out.setdefault(task, {})[tracker] = rows
+    return out
+
+
+def format_speed(speed: dict[str, Any], cameras: list[str]) -> str:
+    """Wrist error (cm) by true speed band, improved lifting's cameras against fused."""
+    out = []
+    for task, per_tracker in speed.items():
+        headers = [
+            "tracker",
+            "wrist speed",
+            "share",
+            *[f"{c} (impr.)" for c in cameras],
+            "fused paper",
+            "fused improved",
+            "ratio",
+            "coverage fused/cams",
+        ]
+        rows = []
+        for tracker, r in per_tracker.items():
+            w = r["wrist"]
+            for label, fused in w["improved:fused"].items():
+                cams = [w[f"improved:{c}"][label] for c in cameras]
+                cov = min(float(c["coverage"]) for c in cams)
+                rows.append(
+                    [
+                        tracker,
+                        label,
+                        f"{100.0 * r['distribution'][label]:.1f} %",
+                        *[f"{c['error_cm']:.1f}" for c in cams],
+                        f"{w['paper:fused'][label]['error_cm']:.1f}",
+                        f"{fused['error_cm']:.1f}",
+                        f"{fused['ratio_to_better_camera']:.2f}",
+                        f"{float(fused['coverage']):.2f} / {cov:.2f}",
+                    ]
+                )
+        lags = [
+            f"{tracker}: paper {r['lag_ms']['paper:fused']:.0f}, improved "
+            f"{r['lag_ms']['improved:fused']:.0f}, cameras "
+            + "/".join(f"{r['lag_ms'][f'improved:{c}']:.0f}" for c in cameras)
+            for tracker, r in per_tracker.items()
+        ]
+        out.append(
+            f"\n{task}: wrist error by true wrist speed (cm; ratio = fused improved / better "
+            "camera)\n"
+            + table(headers, rows)
+            + "\nwrist lag behind the truth (ms): "
+            + "; ".join(lags)
+        )
+    return "\n".join(out)
+
+
+def plot_speed(speed: dict[str, Any], cameras: list[str], path: Path) -> None:
+    """Wrist error by true speed band, one panel per task and tracker."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks_ = list(speed)
+    trackers = list(next(iter(speed.values())))
+    fig, axes = plt.subplots(
+        len(tasks_),
+        len(trackers),
+        figsize=(3.2 * len(trackers), 2.6 * len(tasks_)),
+        squeeze=False,
+        sharey=True,
+    )
+    for row, task in enumerate(tasks_):
+        for col, tracker in enumerate(trackers):
+            ax = axes[row, col]
+            w = speed[task][tracker]["wrist"]
+            labels = list(w["improved:fused"])
+            x = np.arange(len(labels))
+            for c in cameras:
+                ax.plot(
+                    x,
+                    [w[f"improved:{c}"][b]["error_cm"] for b in labels],
+                    "o--",
+                    lw=0.8,
+                    label=f"{c} camera",
+                )
+            ax.plot(x, [w["paper:fused"][b]["error_cm"] for b in labels], "s-", label="fused paper")
+            ax.plot(
+                x,
+                [w["improved:fused"][b]["error_cm"] for b in labels],
+                "D-",
+                lw=1.6,
+                label="fused improved",
+            )
+            ax.set_xticks(x, [b.replace(" m/s", "") for b in labels], fontsize=7)
+            ax.set_title(f"{task}, {tracker}", fontsize=8)
+            if col == 0:
+                ax.set_ylabel("wrist error (cm)")
+            if row == len(tasks_) - 1:
+                ax.set_xlabel("true wrist speed (m/s)", fontsize=7)
+    axes[0, 0].legend(fontsize=6)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
 
 
 def format_tables(summary: dict[str, Any], cameras: list[str]) -> str:
@@ -419,7 +605,9 @@ def run(
     names = [c.name for c in default_cameras(cameras)]
     merged = _merge(results)
     summary = summarise(merged, names)
+    speed = summarise_speed(merged, names)
     print(format_tables(summary, names))
+    print(format_speed(speed, names))
     data = {
         "settings": {
             "quick": quick,
@@ -430,8 +618,13 @@ def run(
             "jobs": [j.label for j in jobs],
         },
         "summary": summary,
+        "speed": speed,
     }
     write_json(out_dir / "accuracy.json", data)
     plot(merged, names, out_dir / "accuracy.png")
-    print(f"\nwrote {out_dir / 'accuracy.json'} and {out_dir / 'accuracy.png'}")
+    plot_speed(speed, names, out_dir / "accuracy_speed.png")
+    print(
+        f"\nwrote {out_dir / 'accuracy.json'}, {out_dir / 'accuracy.png'} and "
+        f"{out_dir / 'accuracy_speed.png'}"
+    )
     return data

@@ -69,6 +69,34 @@ def _stats_ms(values: list[float]) -> dict[str, float]:
     }
 
 
+def thread_cpu_s() -> dict[str, float]:
+    """CPU seconds (user + system) per thread of this process, by name: a Python thread by
+    its ``threading`` name, the others (Zenoh's runtime) by the name the OS knows; threads
+    of one name summed."""
+    names = {t.native_id: t.name for t in threading.enumerate() if t.native_id is not None}
+    tick = os.sysconf("SC_CLK_TCK")
+    out: dict[str, float] = {}
+    for task in Path("/proc/self/task").iterdir():
+        try:
+            stat = (task / "stat").read_text()
+        except OSError:  # the thread ended meanwhile
+            continue
+        comm_end = stat.rindex(")")
+        fields = stat[comm_end + 2 :].split()
+        name = names.get(int(task.name)) or stat[stat.index("(") + 1 : comm_end]
+        name = name.rstrip("0123456789-_") or name  # one entry per pool, not per worker
+        out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / tick
+    return out
+
+
+def _thread_shares(
+    before: dict[str, float], after: dict[str, float], wall: float
+) -> dict[str, float]:
+    """Share of one core per thread name over ``wall`` seconds, largest first."""
+    shares = {k: (v - before.get(k, 0.0)) / wall for k, v in after.items()}
+    return dict(sorted(shares.items(), key=lambda kv: -kv[1]))
+
+
 def _rss_mb() -> float:
     try:
         for line in Path("/proc/self/status").read_text().splitlines():
@@ -104,8 +132,14 @@ def run(out_dir: Path, frames: int = 10_000, quick: bool = False) -> dict[str, A
         )
         daemon = Daemon(cfg, exit_at_end=True, status_out=StringIO())
         serial_lat: list[float] = []
+        line_busy: list[bool] = []
         zenoh_lat: list[float] = []
-        daemon.serial.on_written = lambda tag, t: serial_lat.append(t - tag)
+
+        def written(tag: float, t: float, waited: bool) -> None:
+            serial_lat.append(t - tag)
+            line_busy.append(waited)
+
+        daemon.serial.on_written = written
         daemon.on_published = lambda tag, t: zenoh_lat.append(t - tag)
         daemon.stages = []
         stop = threading.Event()
@@ -124,16 +158,18 @@ def run(out_dir: Path, frames: int = 10_000, quick: bool = False) -> dict[str, A
                 sys.stderr.write(f"[latency] {daemon.fuser_frames}/{n_obs} observations fused\n")
 
         threads = [
-            threading.Thread(target=drain_pty, daemon=True),
-            threading.Thread(target=progress, daemon=True),
+            threading.Thread(target=drain_pty, name="bench plc reader", daemon=True),
+            threading.Thread(target=progress, name="bench progress", daemon=True),
         ]
         for th in threads:
             th.start()
         cpu0 = resource.getrusage(resource.RUSAGE_SELF)
+        threads0 = thread_cpu_s()
         wall0 = time.monotonic()
         daemon.run()
         wall = time.monotonic() - wall0
         cpu1 = resource.getrusage(resource.RUSAGE_SELF)
+        by_thread = _thread_shares(threads0, thread_cpu_s(), wall)
         stop.set()
         rss = _rss_mb()
     cpu = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
@@ -144,10 +180,17 @@ def run(out_dir: Path, frames: int = 10_000, quick: bool = False) -> dict[str, A
         "telegrams_written": daemon.serial.sent,
         "telegrams_replaced": daemon.serial.replaced,
         "arrival_to_telegram_write": _stats_ms(serial_lat),
+        "arrival_to_telegram_write_line_free": _stats_ms(
+            [x for x, busy in zip(serial_lat, line_busy, strict=True) if not busy]
+        ),
+        "arrival_to_telegram_write_line_busy": _stats_ms(
+            [x for x, busy in zip(serial_lat, line_busy, strict=True) if busy]
+        ),
         "arrival_to_zenoh_put": _stats_ms(zenoh_lat),
         "stages": stages,
         "line_time_ms_115200": line_time_s(32, 115200) * 1000.0,
         "cpu_share_of_one_core": cpu / wall,
+        "cpu_share_by_thread": by_thread,
         "resident_memory_mb": rss,
         "peak_resident_memory_mb": cpu1.ru_maxrss / 1024.0,
         "wall_s": wall,
@@ -167,6 +210,10 @@ def run(out_dir: Path, frames: int = 10_000, quick: bool = False) -> dict[str, A
     print(
         f"CPU: {share:.1f} % of one core over {wall:.0f} s; "
         f"memory: {rss:.0f} MB resident (peak {peak:.0f} MB)"
+    )
+    print(
+        "CPU by thread: "
+        + ", ".join(f"{k} {100.0 * v:.1f} %" for k, v in by_thread.items() if v >= 0.001)
     )
     write_json(out_dir / "latency.json", results)
     print(f"\nwrote {out_dir / 'latency.json'}")

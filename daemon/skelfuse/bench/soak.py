@@ -83,7 +83,7 @@ def run(
         latencies: list[float] = []
         lat_lock = threading.Lock()
 
-        def written(tag: float, t: float) -> None:
+        def written(tag: float, t: float, _waited: bool) -> None:
             with lat_lock:
                 latencies.append(t - tag)
 

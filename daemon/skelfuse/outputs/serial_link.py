@@ -105,9 +105,9 @@ class SerialLink:
         self._cond = threading.Condition()
         self._waiting: Telegram | None = None
         self._waiting_tag: float | None = None
-        self.on_written: Callable[[float, float], None] | None = None
-        """Called from the writer thread with (tag, monotonic time write() returned) for
-        telegrams offered with a tag (the latency benchmark)."""
+        self.on_written: Callable[[float, float, bool], None] | None = None
+        """Called with (tag, monotonic time write() returned, whether it waited for the line
+        to free up) for telegrams offered with a tag (the latency benchmark)."""
         self._sequence = first_sequence & 0xFFFF
         self._free_at = 0.0
         """Monotonic time the last telegram has left the line (8N1 at the baud rate)."""
@@ -150,7 +150,7 @@ class SerialLink:
                 self._stalled = False
                 log.warning("serial %s: the fusion loop offers telegrams again", self.port_name)
             if self._port is not None and not self._stop and self._clock() >= self._free_at:
-                self._write_waiting()
+                self._write_waiting(waited=False)
             else:
                 self._cond.notify()
 
@@ -208,8 +208,9 @@ class SerialLink:
         self._set_state("open")
         return True
 
-    def _write_waiting(self) -> None:
-        """Write the waiting telegram (caller holds the lock and has checked the line)."""
+    def _write_waiting(self, waited: bool = True) -> None:
+        """Write the waiting telegram (caller holds the lock and has checked the line);
+        ``waited``: by the writer thread, after the line was busy or the port reopened."""
         waiting, self._waiting = self._waiting, None
         tag, self._waiting_tag = self._waiting_tag, None
         if waiting is None or self._port is None:
@@ -218,7 +219,7 @@ class SerialLink:
         try:
             self._port.write(data)
             if tag is not None and self.on_written is not None:
-                self.on_written(tag, time.monotonic())
+                self.on_written(tag, time.monotonic(), waited)
             self.sent += 1
             self._sequence = (self._sequence + 1) & 0xFFFF
             self._free_at = self._clock() + line_time_s(len(data), self.baudrate)
