@@ -23,6 +23,7 @@ fi
 echo "[install] 3/5 unit, udev rule, sysusers entry"
 install -D -m 0644 "$here/deploy/skelfuse.service" "$dest/etc/systemd/system/skelfuse.service"
 install -D -m 0644 "$here/deploy/99-skelfuse-oak.rules" "$dest/etc/udev/rules.d/99-skelfuse-oak.rules"
+install -D -m 0644 "$here/deploy/99-skelfuse-pm-qos.rules" "$dest/etc/udev/rules.d/99-skelfuse-pm-qos.rules"
 install -D -m 0644 "$here/deploy/skelfuse.sysusers" "$dest/usr/lib/sysusers.d/skelfuse.conf"
 install -D -m 0644 "$here/README.md" "$prefix/share/doc/README.md"
 if ls "$here"/models/build/*.onnx >/dev/null 2>&1; then
@@ -41,6 +42,7 @@ if [ -z "$dest" ] || [ "$dest" = "/" ]; then
   echo "[install] 4/5 user and udev"
   systemd-sysusers /usr/lib/sysusers.d/skelfuse.conf
   udevadm control --reload-rules || true
+  udevadm trigger --subsystem-match=misc --sysname-match=cpu_dma_latency || true
   echo "[install] 5/5 enable the unit"
   systemctl daemon-reload
   systemctl enable skelfuse.service

@@ -7,6 +7,7 @@ if [ -z "$dest" ] || [ "$dest" = "/" ]; then
 fi
 rm -rf "$dest/etc/systemd/system/skelfuse.service.d"
 rm -f "$dest/etc/systemd/system/skelfuse.service" "$dest/etc/udev/rules.d/99-skelfuse-oak.rules" \
+      "$dest/etc/udev/rules.d/99-skelfuse-pm-qos.rules" \
       "$dest/usr/lib/sysusers.d/skelfuse.conf"
 rm -rf "$dest/opt/skelfuse"
 if [ -z "$dest" ] || [ "$dest" = "/" ]; then

@@ -118,6 +118,10 @@ class DaemonConfig:
     and reported (``clock_ok`` false); its frames are still judged by their capture time."""
     node: str = ""
     """``skelfuse camera-node``: this node's name on the network (default: the host name)."""
+    cpu_wakeup_latency_us: int | None = 0
+    """Ask the kernel (PM QoS, ``/dev/cpu_dma_latency``) to keep the CPUs out of idle states
+    slower than this to wake while the daemon runs: a frame then finds the loop's caches
+    warm (about 2x less latency and CPU per frame, measured); None (``false``) asks nothing."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -502,7 +506,14 @@ def _daemon(raw: Any, problems: _Problems) -> DaemonConfig:
     problems.unknown(
         "daemon.",
         raw,
-        {"heartbeat_ms", "status_interval_s", "start_timeout_s", "max_clock_offset_ms", "node"},
+        {
+            "heartbeat_ms",
+            "status_interval_s",
+            "start_timeout_s",
+            "max_clock_offset_ms",
+            "node",
+            "cpu_wakeup_latency_us",
+        },
     )
     hb = raw.get("heartbeat_ms", 50)
     if not isinstance(hb, int) or isinstance(hb, bool) or not 5 <= hb <= 1000:
@@ -524,7 +535,15 @@ def _daemon(raw: Any, problems: _Problems) -> DaemonConfig:
     if not isinstance(node, str) or "/" in node or "*" in node:
         problems.add("daemon.node", "a node name without '/' or '*'", node)
         node = ""
-    return DaemonConfig(hb, float(si), float(st), float(mo), node)
+    wake = raw.get("cpu_wakeup_latency_us", 0)
+    if wake is False:
+        wake = None
+    elif not isinstance(wake, int) or isinstance(wake, bool) or not 0 <= wake <= 100_000:
+        problems.add(
+            "daemon.cpu_wakeup_latency_us", "an integer 0..100000 (microseconds) or false", wake
+        )
+        wake = 0
+    return DaemonConfig(hb, float(si), float(st), float(mo), node, wake)
 
 
 def _bounds(raw: Any, problems: _Problems) -> Bounds:

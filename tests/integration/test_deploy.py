@@ -102,12 +102,16 @@ def test_install_and_uninstall_into_a_scratch_root(tmp_path: Path):
         'ATTRS{idVendor}=="03e7"' in (root / "etc/udev/rules.d/99-skelfuse-oak.rules").read_text()
     )
     assert (root / "usr/lib/sysusers.d/skelfuse.conf").exists()
+    pm_qos = (root / "etc/udev/rules.d/99-skelfuse-pm-qos.rules").read_text()
+    assert 'KERNEL=="cpu_dma_latency"' in pm_qos
+    assert 'GROUP="skelfuse"' in pm_qos
     # the pose models go with it, where the unit's SKELFUSE_MODELS points
     models = root / "opt/skelfuse/share/models"
     assert (models / "pose_landmark_full.onnx").is_file()
     assert (models / "pose_detection.onnx").is_file()
     unit = (root / "etc/systemd/system/skelfuse.service").read_text()
     assert "Environment=SKELFUSE_MODELS=/opt/skelfuse/share/models" in unit
+    assert "DeviceAllow=/dev/cpu_dma_latency rw" in unit
     r = subprocess.run(
         [str(exe), "check-config", str(root / "etc/skelfuse/skelfuse.toml")],
         capture_output=True,
@@ -139,5 +143,6 @@ def test_install_and_uninstall_into_a_scratch_root(tmp_path: Path):
     assert not exe.exists()
     assert not (root / "etc/systemd/system/skelfuse.service").exists()
     assert not (root / keys.DROP_IN).exists()
+    assert not list((root / "etc/udev/rules.d").glob("*skelfuse*"))
     assert (installed / "fusion.key").exists()  # the keys stay, as the config does
     assert cfg.exists()  # the integrator's config stays

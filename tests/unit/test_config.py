@@ -108,3 +108,19 @@ def test_the_zones_example_is_the_builtin_cell_with_zones():
     assert cfg.safety.sets() == ["production", "setup"]
     assert [z.level for z in cfg.safety.zones_of("production")] == ["protective", "warning"]
     assert cfg.safety.zone_set == "production"
+
+
+def test_the_cpu_wakeup_latency_is_microseconds_or_false():
+    cams = [{"name": "a", "to_world": EYE}]
+    assert parse_config({"cameras": cams}, "mem").daemon.cpu_wakeup_latency_us == 0
+    off = parse_config({"cameras": cams, "daemon": {"cpu_wakeup_latency_us": False}}, "mem")
+    assert off.daemon.cpu_wakeup_latency_us is None
+    some = parse_config({"cameras": cams, "daemon": {"cpu_wakeup_latency_us": 100}}, "mem")
+    assert some.daemon.cpu_wakeup_latency_us == 100
+    for bad in (-1, True, "0", 1e3, 200_000):
+        with pytest.raises(ConfigError) as e:
+            parse_config({"cameras": cams, "daemon": {"cpu_wakeup_latency_us": bad}}, "c.toml")
+        assert (
+            "daemon.cpu_wakeup_latency_us: expected an integer 0..100000 (microseconds) or false"
+            in str(e.value)
+        )

@@ -6,7 +6,9 @@ the test steps the clock and the loop. Real parts where they run here: a real
 from __future__ import annotations
 
 import io
+import os
 import socket
+import struct
 from dataclasses import replace
 from pathlib import Path
 
@@ -22,6 +24,7 @@ from skelfuse.outputs.telegram import Telegram
 from skelfuse.safety.states import SafetyState
 from skelfuse.service import Daemon, Every, Notifier
 from skelfuse.service.control import ControlInbox
+from skelfuse.service.cpu import PM_QOS, WakeupLatency
 from skelfuse.service.recorder import Recorder
 from skelfuse.service.reload import plan
 from skelfuse.service.status import CameraWatch, readiness
@@ -306,3 +309,37 @@ def test_a_recording_that_cannot_be_written_stops_and_says_why(tmp_path: Path):
     assert full.state.startswith("stopped (No space left on device")
     full.write(obs)  # stopped: no more writes, no exception
     assert Recorder(None).state == "off"
+
+
+def test_the_cpu_wakeup_latency_is_held_while_the_file_is_open(tmp_path: Path):
+    request = tmp_path / "cpu_dma_latency"  # a stand-in that takes the write like the device
+    request.write_bytes(b"")
+    cpu = WakeupLatency(request)
+    cpu.hold(0)
+    assert cpu.state == "held (0 us)"
+    assert request.read_bytes() == struct.pack("=i", 0)
+    cpu.hold(0)  # the same request again: nothing reopened
+    cpu.hold(50)
+    assert cpu.state == "held (50 us)"
+    cpu.release()
+    assert cpu.state == "off"
+    cpu.hold(None)
+    assert cpu.state == "off"
+    missing = WakeupLatency(tmp_path / "none")
+    missing.hold(0)
+    assert missing.state == "not held (No such file or directory)"
+
+
+@pytest.mark.skipif(not PM_QOS.exists() or os.geteuid() != 0, reason="needs root and PM QoS")
+def test_the_daemon_holds_the_kernels_pm_qos_request_until_it_stops(loop: Loop):
+    def held() -> bool:
+        fds = Path("/proc/self/fd")
+        return any(os.readlink(fd) == str(PM_QOS) for fd in fds.iterdir() if fd.is_symlink())
+
+    assert loop.d.cpu.state == "held (0 us)"
+    assert held()
+    loop.at(1.0)
+    status = loop.d.status_message(1.0, loop.d._last_verdict(), {})
+    assert status["cpu_wakeup_latency"] == "held (0 us)"
+    loop.close()
+    assert not held()

@@ -153,9 +153,13 @@ def run(out_dir: Path, frames: int = 10_000, quick: bool = False) -> dict[str, A
             finally:
                 os.close(fd)
 
+        threads_last: list[tuple[float, dict[str, float]]] = []
+
         def progress() -> None:
             while not stop.wait(5.0):
                 sys.stderr.write(f"[latency] {daemon.fuser_frames}/{n_obs} observations fused\n")
+                # every thread's CPU while it runs (the replay's ends before the daemon)
+                threads_last[:] = [(time.monotonic(), thread_cpu_s())]
 
         threads = [
             threading.Thread(target=drain_pty, name="bench plc reader", daemon=True),
@@ -169,7 +173,8 @@ def run(out_dir: Path, frames: int = 10_000, quick: bool = False) -> dict[str, A
         daemon.run()
         wall = time.monotonic() - wall0
         cpu1 = resource.getrusage(resource.RUSAGE_SELF)
-        by_thread = _thread_shares(threads0, thread_cpu_s(), wall)
+        at, threads1 = threads_last[0] if threads_last else (time.monotonic(), thread_cpu_s())
+        by_thread = _thread_shares(threads0, threads1, at - wall0)
         stop.set()
         rss = _rss_mb()
     cpu = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)

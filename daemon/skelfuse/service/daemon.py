@@ -35,6 +35,7 @@ from skelfuse.service import control
 from skelfuse.service import reload as reload_plan
 from skelfuse.service.clocks import Every, SteadyWall
 from skelfuse.service.control import ControlInbox
+from skelfuse.service.cpu import WakeupLatency
 from skelfuse.service.loop import install_signals, replay_done, take_frames
 from skelfuse.service.network import Network
 from skelfuse.service.recorder import Recorder
@@ -88,6 +89,7 @@ class Daemon:
         self.source: CompositeSource = self._open_sources(self.cfg)
         self.serial = SerialLink(self.cfg.serial.port, self.cfg.serial.baudrate, clock)
         self.notifier = notifier if notifier is not None else Notifier()
+        self.cpu = WakeupLatency()
         self.recorder = Recorder(record)
         self._status_out = status_out if status_out is not None else sys.stdout
         self._digest = config_digest(self.cfg)
@@ -199,6 +201,7 @@ class Daemon:
         self.net.remote_cameras(new)
         self._heartbeat.period_s = new.daemon.heartbeat_ms / 1000.0
         self._status_timer.period_s = new.daemon.status_interval_s
+        self.cpu.hold(new.daemon.cpu_wakeup_latency_us)
         if p.serial:
             self.serial.stop(last=self._telegram(self._last_verdict(), SafetyState.UNKNOWN))
             self.serial = SerialLink(new.serial.port, new.serial.baudrate, self._clock)
@@ -275,6 +278,7 @@ class Daemon:
         """Open the line and start the sources (``run`` does; a test that hands frames over
         itself starts the line only)."""
         self._announce_pty()
+        self.cpu.hold(self.cfg.daemon.cpu_wakeup_latency_us)
         self.serial.start()
         if sources:
             self.source.start()
@@ -435,6 +439,7 @@ class Daemon:
             reloads=self.reloads,
             zenoh=self.net.state,
             record=self.recorder.state,
+            cpu_wakeup_latency=self.cpu.state,
             refused=chain.refused_by_source(),
             internal_errors=dict(chain.errors),
             last_command=None if last is None else last.to_dict(),
@@ -445,6 +450,7 @@ class Daemon:
         self.notifier.notify("STOPPING=1")
         with contextlib.ExitStack() as parts:  # each closed even if one before it fails
             parts.callback(self.recorder.close)
+            parts.callback(self.cpu.release)
             parts.callback(self.net.close)
             parts.callback(self.source.stop)
             try:
