@@ -8,6 +8,7 @@
 - ``reload.py``: what a SIGHUP reads and rebuilds (a pure plan);
 - ``status.py``: the status line and message, readiness, camera changes and drops logged;
 - ``recorder.py``: ``--record``;
+- ``cpu.py``: the CPU wake-up latency asked of the kernel while the daemon runs;
 - ``loop.py``: what every loop does each turn (the camera node's too);
 - ``clocks.py``: the steady wall clock, back-off and the loop's timers;
 - ``systemd.py``: sd_notify (shared with ``skelfuse camera-node``).
