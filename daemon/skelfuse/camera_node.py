@@ -27,7 +27,7 @@ from skelfuse.monitoring import CameraMonitor
 from skelfuse.outputs.zenoh_publisher import ZenohPublisher
 from skelfuse.service import Backoff, Every, Notifier, SteadyWall
 from skelfuse.service.loop import install_signals, replay_done, take_frames
-from skelfuse.sources.composite import open_sources
+from skelfuse.sources.composite import AS_RECORDED, Playback, open_sources
 from skelfuse.wire import CLOCK_SCHEMA, clock_key, json_encoding, open_session
 
 log = logging.getLogger("skelfuse.node")
@@ -39,10 +39,8 @@ class CameraNode:
     def __init__(
         self,
         cfg: CellConfig,
-        speed: float = 1.0,
-        stall: dict[str, float] | None = None,
+        playback: Playback = AS_RECORDED,
         status_out: IO[str] | None = None,
-        exit_at_end: bool = False,
     ) -> None:
         remote = [c.name for c in cfg.cameras if c.source == "zenoh"]
         if remote:
@@ -62,17 +60,17 @@ class CameraNode:
         self.zenoh_state = "closed"
         self._retry = Backoff()
         self.unpublished = 0
+        """Frames that came while no Zenoh session was open (counted, not queued: a live
+        camera's old frames are worth nothing to fusion)."""
         self._frame_counts: dict[str, int] = {}
         """Per camera, the ``seq`` of its next frame: from 0 at node start, kept across a
         reopened session (a reset without a gap would look like a second writer)."""
-        """Frames that came while no Zenoh session was open (counted, not queued: a live
-        camera's old frames are worth nothing to fusion)."""
         self._open_zenoh()
-        self.source = open_sources(cfg, self._wakeup, speed, self._wall, stall=stall)
+        self.source = open_sources(cfg, self._wakeup, playback, self._wall)
         self.monitor = CameraMonitor([c.name for c in cfg.cameras], cfg.fusion.staleness_s)
         self.notifier = Notifier()
         self._out = status_out if status_out is not None else sys.stdout
-        self.exit_at_end = exit_at_end
+        self.exit_at_end = playback.exit_at_end
         self.published = 0
 
     def _open_zenoh(self) -> bool:
@@ -184,9 +182,7 @@ class CameraNode:
         self._out.flush()
 
 
-def run_camera_node(
-    cfg: CellConfig, speed: float, stall: dict[str, float] | None, exit_at_end: bool
-) -> int:
+def run_camera_node(cfg: CellConfig, playback: Playback) -> int:
     """``skelfuse camera-node``."""
     setup_logging()
-    return CameraNode(cfg, speed, stall, exit_at_end=exit_at_end).run()
+    return CameraNode(cfg, playback).run()

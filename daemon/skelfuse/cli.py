@@ -13,9 +13,13 @@ import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from skelfuse import __version__
 from skelfuse.errors import FatalError, SkelfuseError
+
+if TYPE_CHECKING:
+    from skelfuse.sources.composite import Playback
 
 EXIT_OK, EXIT_INTERNAL, EXIT_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 
@@ -217,6 +221,13 @@ def _hex16(text: str) -> int:
 SIM_FAULTS = ("stall", "freeze", "blind")
 
 
+def _playback(a: argparse.Namespace) -> Playback:
+    """``--speed``, ``--sim-stall``, ``--sim-fault`` and ``--exit-at-end``."""
+    from skelfuse.sources.composite import Playback
+
+    return Playback(a.speed, _stalls(a.sim_stall, a.sim_fault), a.exit_at_end)
+
+
 def _stalls(items: list[str] | None, faults: list[str] | None = None) -> dict[str, float]:
     """``--sim-stall CAMERA:SECONDS`` and ``--sim-fault CAMERA:KIND:SECONDS`` as the sim
     source's drill table (``CAMERA`` for a stall, ``CAMERA@KIND`` for the others)."""
@@ -279,8 +290,7 @@ def _cmd_run(a: argparse.Namespace) -> int:
     from skelfuse.service import run_daemon
 
     cfg = load_config(a.config)
-    drills = _stalls(a.sim_stall, a.sim_fault)
-    return _exit_now(run_daemon(cfg, a.record, a.speed, drills, a.exit_at_end, a.zenoh_config))
+    return _exit_now(run_daemon(cfg, a.record, _playback(a), a.zenoh_config))
 
 
 def _cmd_camera_node(a: argparse.Namespace) -> int:
@@ -288,8 +298,7 @@ def _cmd_camera_node(a: argparse.Namespace) -> int:
     from skelfuse.config import tool_config
 
     cfg = tool_config(a.config, a.zenoh_config)
-    drills = _stalls(a.sim_stall, a.sim_fault)
-    return _exit_now(run_camera_node(cfg, a.speed, drills, a.exit_at_end))
+    return _exit_now(run_camera_node(cfg, _playback(a)))
 
 
 def _zenoh_option(r: argparse.ArgumentParser) -> None:

@@ -31,6 +31,7 @@ from skelfuse.outputs.serial_link import line_time_s
 from skelfuse.service import Daemon
 from skelfuse.sim.cell import SimCell, default_cameras, simulate
 from skelfuse.sim.tasks import RATE_HZ, dynamic_task
+from skelfuse.sources.composite import Playback
 
 STAGES = ("queue", "push", "judge", "telegram", "outputs")
 """Per fused frame: arrival to the loop taking it, the push through the chain, the
@@ -130,7 +131,7 @@ def run(out_dir: Path, frames: int = 10_000, quick: bool = False) -> dict[str, A
             },
             "latency-bench",
         )
-        daemon = Daemon(cfg, exit_at_end=True, status_out=StringIO())
+        daemon = Daemon(cfg, playback=Playback(exit_at_end=True), status_out=StringIO())
         serial_lat: list[float] = []
         line_busy: list[bool] = []
         zenoh_lat: list[float] = []

@@ -101,6 +101,7 @@ class Fuser:
                 self.dt,
                 p.adaptive_min_cutoff_hz,
                 p.adaptive_speed_coeff,
+                derivative_cutoff_hz=p.adaptive_derivative_cutoff_hz,
                 decay_rate_per_s=p.decay_rate_per_s,
                 speed_floor=p.adaptive_speed_floor,
             )
@@ -116,6 +117,7 @@ class Fuser:
                 self.dt,
                 p.adaptive_min_cutoff_hz,
                 p.adaptive_root_speed_coeff,
+                derivative_cutoff_hz=p.adaptive_derivative_cutoff_hz,
                 decay_rate_per_s=p.decay_rate_per_s,
                 speed_floor=p.adaptive_root_speed_floor,
             )

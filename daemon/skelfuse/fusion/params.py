@@ -42,6 +42,9 @@ class FusionParams:
     """Cutoff gain per unit of quaternion speed (1/s) for links."""
     adaptive_root_speed_coeff: float = 4.0
     """Cutoff gain per m/s of root speed."""
+    adaptive_derivative_cutoff_hz: float = 1.0
+    """Cutoff of the low-pass on the speed estimate that sets the cutoff: low, the filter
+    opens late when motion starts; high, noise opens it."""
     adaptive_speed_floor: float = 0.0
     """Quaternion speed (1/s) that noise alone shows; only speed above it opens the filter."""
     adaptive_root_speed_floor: float = 0.0

@@ -48,7 +48,7 @@ from skelfuse.service.status import (
     status_message,
 )
 from skelfuse.service.systemd import Notifier
-from skelfuse.sources.composite import CompositeSource, open_sources
+from skelfuse.sources.composite import AS_RECORDED, CompositeSource, Playback, open_sources
 
 log = logging.getLogger("skelfuse")
 
@@ -60,12 +60,10 @@ class Daemon:
         self,
         cfg: CellConfig,
         record: Path | None = None,
-        speed: float = 1.0,
+        playback: Playback = AS_RECORDED,
         status_out: IO[str] | None = None,
         clock: Callable[[], float] = time.monotonic,
         wall: Callable[[], float] | None = None,
-        stall: dict[str, float] | None = None,
-        exit_at_end: bool = False,
         zenoh_file: Path | None = None,
         notifier: Notifier | None = None,
     ) -> None:
@@ -75,9 +73,9 @@ class Daemon:
         self._zenoh_bytes = reload_plan.zenoh_file_bytes(self.cfg)
         self._clock = clock
         self._wall = wall if wall is not None else SteadyWall(mono=clock)
-        self._speed, self._stall = speed, stall
-        """Simulator and replay knobs, handed to the sources (``--speed``, ``--sim-fault``)."""
-        self.exit_at_end = exit_at_end
+        self.playback = playback
+        """Simulator and replay knobs, handed to the sources (``--speed``, ``--sim-fault``,
+        ``--exit-at-end``)."""
         self._wakeup = threading.Event()
         self._stop = threading.Event()
         self._reload = threading.Event()
@@ -117,9 +115,7 @@ class Daemon:
         return self._fused.count
 
     def _open_sources(self, cfg: CellConfig) -> CompositeSource:
-        return open_sources(
-            cfg, self._wakeup, self._speed, self._wall, self._stall, self.net.session
-        )
+        return open_sources(cfg, self._wakeup, self.playback, self._wall, self.net.session)
 
     # --- isolation -------------------------------------------------------------------------
     def _guard(self, handler: str, fn: Callable[..., Any], *args: Any) -> Any:
@@ -325,7 +321,7 @@ class Daemon:
             self._status_timer.last = now
             self._command_done = False
             self._guard("status", self._status, now)
-        return not replay_done(self.source, self.exit_at_end)
+        return not replay_done(self.source, self.playback.exit_at_end)
 
     def _fuse_arrived(self) -> bool:
         """Fuse everything queued, a telegram and a skeleton after each; True if any."""
@@ -468,14 +464,10 @@ class Daemon:
 def run_daemon(
     cfg: CellConfig,
     record: Path | None,
-    speed: float,
-    stall: dict[str, float] | None = None,
-    exit_at_end: bool = False,
+    playback: Playback,
     zenoh_file: Path | None = None,
 ) -> int:
     """``skelfuse run``."""
     where = setup_logging()
     log.info("skelfuse %s starting (%s, logging to %s)", __version__, cfg.path, where)
-    return Daemon(
-        cfg, record, speed, stall=stall, exit_at_end=exit_at_end, zenoh_file=zenoh_file
-    ).run()
+    return Daemon(cfg, record, playback, zenoh_file=zenoh_file).run()

@@ -6,13 +6,29 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 from skelfuse.config import CellConfig
 from skelfuse.monitoring import CameraState
 from skelfuse.observation import FusedFrame
 from skelfuse.sources import CameraSource, FrameQueue
+
+
+@dataclass(frozen=True, slots=True)
+class Playback:
+    """How simulated and replayed cameras play; live cameras ignore it."""
+
+    speed: float = 1.0
+    """``--speed``: times real time."""
+    faults: dict[str, float] | None = None
+    """``--sim-stall`` / ``--sim-fault``: ``CAMERA`` or ``CAMERA@KIND`` -> seconds from start."""
+    exit_at_end: bool = False
+    """``--exit-at-end``: the loop stops once a replay has ended and its frames are fused."""
+
+
+AS_RECORDED = Playback()
+"""Real time, no faults, no exit at the end."""
 
 
 class CompositeSource:
@@ -72,15 +88,13 @@ class CompositeSource:
 def open_sources(
     cfg: CellConfig,
     wakeup: threading.Event,
-    speed: float = 1.0,
+    playback: Playback = AS_RECORDED,
     wall: Callable[[], float] = time.time,
-    stall: dict[str, float] | None = None,
     session: Any = None,
 ) -> CompositeSource:
-    """The cameras' sources, one per kind in the config (``session``: for ``zenoh`` cameras).
-
-    ``speed`` and ``stall`` apply to the simulated and replayed cameras only.
-    """
+    """The cameras' sources, one per kind in the config (``session``: for ``zenoh`` cameras);
+    ``playback`` applies to the simulated and replayed cameras only."""
+    speed, stall = playback.speed, playback.faults
     parts: dict[str, CameraSource] = {}
     group = {"video": "rgb", "frames": "rgb"}  # one source runs both (one detector turn)
     for kind in dict.fromkeys(group.get(c.source, c.source) for c in cfg.cameras):
