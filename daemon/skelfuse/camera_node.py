@@ -24,11 +24,11 @@ from skelfuse.config import CellConfig
 from skelfuse.errors import FatalError
 from skelfuse.logs import setup_logging
 from skelfuse.monitoring import CameraMonitor
-from skelfuse.outputs.zenoh_publisher import ZenohPublisher
-from skelfuse.service import Backoff, Every, Notifier, SteadyWall
+from skelfuse.service import Every, Notifier, SteadyWall
 from skelfuse.service.loop import install_signals, replay_done, take_frames
+from skelfuse.service.network import Network
 from skelfuse.sources.composite import AS_RECORDED, Playback, open_sources
-from skelfuse.wire import CLOCK_SCHEMA, clock_key, json_encoding, open_session
+from skelfuse.wire import CLOCK_SCHEMA, clock_key, json_encoding
 
 log = logging.getLogger("skelfuse.node")
 
@@ -54,18 +54,11 @@ class CameraNode:
         self._stop = threading.Event()
         self._wall = SteadyWall()
         """Frames and clock replies on one clock that never steps (see SteadyWall)."""
-        self.session: Any = None
-        self.publisher: ZenohPublisher | None = None
-        self._clock_q: Any = None
-        self.zenoh_state = "closed"
-        self._retry = Backoff()
+        self.net = Network(time.monotonic, node=self.name, declare=self._declare_clock)
         self.unpublished = 0
         """Frames that came while no Zenoh session was open (counted, not queued: a live
         camera's old frames are worth nothing to fusion)."""
-        self._frame_counts: dict[str, int] = {}
-        """Per camera, the ``seq`` of its next frame: from 0 at node start, kept across a
-        reopened session (a reset without a gap would look like a second writer)."""
-        self._open_zenoh()
+        self.net.open(cfg)
         self.source = open_sources(cfg, self._wakeup, playback, self._wall)
         self.monitor = CameraMonitor([c.name for c in cfg.cameras], cfg.fusion.staleness_s)
         self.notifier = Notifier()
@@ -73,40 +66,9 @@ class CameraNode:
         self.exit_at_end = playback.exit_at_end
         self.published = 0
 
-    def _open_zenoh(self) -> bool:
-        """Open the session, publisher and clock queryable; retried with back-off (0.5 s
-        doubling to 10 s) by the loop while it fails (a port taken, no interface yet)."""
-        try:
-            self.session = open_session(self.cfg.zenoh)
-            self.publisher = ZenohPublisher(
-                self.cfg.name, self.session, node=self.name, frame_counts=self._frame_counts
-            )
-            self._clock_q = self.session.declare_queryable(
-                clock_key(self.cfg.name, self.name), self._on_clock
-            )
-        except Exception as e:
-            if not self.zenoh_state.startswith("retrying"):
-                log.error("zenoh session could not be opened (%s); retrying with back-off", e)
-            self._close_zenoh()
-            self.zenoh_state = f"retrying ({str(e)[:120]})"
-            self._retry.failed(time.monotonic())
-            return False
-        if self.zenoh_state.startswith("retrying"):
-            log.warning("zenoh session open (%d frames came while it was not)", self.unpublished)
-        self.zenoh_state = "open"
-        self._retry.succeeded()
-        return True
-
-    def _close_zenoh(self) -> None:
-        for part in (self._clock_q, self.publisher, self.session):
-            if part is None:
-                continue
-            try:
-                part.undeclare() if part is self._clock_q else part.close()
-            except Exception as e:
-                log.debug("zenoh close: %s", e)
-        self.session, self.publisher, self._clock_q = None, None, None
-        self.zenoh_state = "closed"
+    def _declare_clock(self, session: Any) -> list[Any]:
+        """The clock queryable, declared on every session the node opens."""
+        return [session.declare_queryable(clock_key(self.cfg.name, self.name), self._on_clock)]
 
     def _on_clock(self, query: Any) -> None:
         """Reply with this node's clock (the fusion box times the round trip)."""
@@ -131,17 +93,14 @@ class CameraNode:
         while not self._stop.is_set():
             self._wakeup.wait(0.05)
             self._wakeup.clear()
-            if self.session is not None and self.session.is_closed():
-                log.error("zenoh session lost; reopening")
-                self._close_zenoh()
-            if self.session is None and self._retry.due(time.monotonic()):
-                self._open_zenoh()
+            if self.net.due() and self.net.open(self.cfg) and self.unpublished:
+                log.warning("%d frames came while no session was open", self.unpublished)
             for arrived, obs in take_frames(self.source):
                 self.monitor.frame(obs.camera, obs.t, self._wall() - (time.monotonic() - arrived))
-                if self.publisher is None:
+                if self.net.publisher is None:
                     self.unpublished += 1
                     continue
-                self.publisher.publish_observation(obs)
+                self.net.publisher.publish_observation(obs)
                 self.published += 1
             now = time.monotonic()
             if watchdog.due(now):
@@ -152,7 +111,7 @@ class CameraNode:
                 break
         self.notifier.notify("STOPPING=1")
         self.source.stop()
-        self._close_zenoh()
+        self.net.close()
         return 0
 
     def _status(self, uptime: float) -> None:
@@ -161,11 +120,11 @@ class CameraNode:
         cams = " ".join(f"{n}:{s}" for n, s in states.items())
         line = (
             f"node {self.name} up {uptime:6.1f} s  published {self.published}  "
-            f"zenoh {self.zenoh_state}  cameras {cams}"
+            f"zenoh {self.net.state}  cameras {cams}"
         )
         self.notifier.notify(f"STATUS={line}")
-        if self.publisher is not None:
-            self.publisher.publish_status(
+        if self.net.publisher is not None:
+            self.net.publisher.publish_status(
                 {
                     "t": round(self._wall(), 6),
                     "node": self.name,
@@ -173,7 +132,7 @@ class CameraNode:
                     "version": __version__,
                     "published": self.published,
                     "unpublished": self.unpublished,
-                    "zenoh": self.zenoh_state,
+                    "zenoh": self.net.state,
                     "cameras": {n: {"state": states[n], **summary[n]} for n in states},
                     "source": self.source.describe(),
                 }

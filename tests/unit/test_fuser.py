@@ -3,9 +3,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from skelfuse.fusion.fuser import EXTRAPOLATED, CameraModel, Fuser
+from skelfuse.fusion.fuser import EXTRAPOLATED, CameraModel, Fuser, _agreeing
 from skelfuse.fusion.params import IMPROVED, PAPER
-from skelfuse.geometry import transforms
+from skelfuse.geometry import quaternion, transforms
 from skelfuse.observation import Observation
 from skelfuse.sim.body import PersonShape, pose
 from skelfuse.skeleton import TRACKED_JOINTS, Joint, Link
@@ -166,3 +166,61 @@ def test_unknown_camera_and_time_going_back_are_refused():
         f.push(Observation(1.1, "nope", j))
     with pytest.raises(ValueError, match="back in time"):
         f.push(Observation(0.5, "cam0", j))
+
+
+def _flick_recording(cams, rate=30.0):
+    """Slow waving, then from 3 s to 4 s the right hand circles at 25 rad/s (about 7 m/s):
+    the forearm turns faster than the paper's 20 rad/s rate gate."""
+    obs, fast = [], []
+    centre = np.array([-0.35, 0.6, 1.2])
+    for k in range(int(5.0 * rate)):
+        for ci, cam in enumerate(cams):
+            t = k / rate + 0.005 * ci
+            if 3.0 <= t < 4.0:
+                a = 25.0 * (t - 3.0)
+                target = centre + 0.28 * np.array([np.cos(a), 0.0, np.sin(a)])
+                w = pose(SHAPE, np.array([0.0, 1.1]), -np.pi / 2, right_target=target)
+                w = w[: len(Joint)]
+            else:
+                w = truth_at(t)
+            c = transforms.apply(transforms.invert(cam.to_world), w)
+            j = np.full_like(c, np.nan)
+            j[_TR] = c[_TR]
+            obs.append(Observation(t, cam.name, j))
+            fast.append(3.1 <= t < 4.0)
+    return obs, fast
+
+
+def _forearm_extrapolated(params, cams) -> float:
+    obs, fast = _flick_recording(cams)
+    f = Fuser(cams, params)
+    outs = [f.push(o) for o in obs]
+    during = [o for o, is_fast in zip(outs, fast, strict=True) if is_fast and o.valid]
+    assert during
+    return float(np.mean([o.sources[Link.RIGHT_FOREARM] == EXTRAPOLATED for o in during]))
+
+
+def test_fast_motion_two_cameras_agree_on_passes_the_rate_gates():
+    two = cameras(2)
+    alone = _forearm_extrapolated(replace(IMPROVED, agree_angle_rad=0.0), two)
+    agreed = _forearm_extrapolated(IMPROVED, two)
+    assert alone > 0.1  # the paper's gates take the fast forearm for an outlier
+    assert agreed < 0.6 * alone  # seen alike by both cameras: measured more often
+    # one camera has nobody to agree with: its fast forearm stays gated
+    assert _forearm_extrapolated(IMPROVED, cameras(1)) > 0.1
+
+
+def test_two_cameras_agree_on_a_link_and_a_swap_or_an_unseen_link_agrees_with_none():
+    def about_x(angle):
+        return np.array([np.cos(angle / 2), np.sin(angle / 2), 0.0, 0.0])
+
+    q = np.stack([about_x(1.0), about_x(1.2)])[:, None]  # (2 cameras, 1 link, 4): 0.2 rad
+    assert _agreeing(q, 0.3).all()
+    assert not _agreeing(q, 0.1).any()
+    assert _agreeing(-q, 0.3).all()  # q ~ -q
+    swapped = q.copy()
+    swapped[1, 0] = quaternion.normalize(np.array([0.0, 0.0, 1.0, 0.0]))
+    assert not _agreeing(swapped, 0.3).any()  # one camera's swap: nobody agrees
+    unseen = q.copy()
+    unseen[1] = np.nan
+    assert not _agreeing(unseen, 0.3).any()

@@ -93,6 +93,7 @@ def ablations() -> dict[str, tuple[FusionParams, str]]:
     return {
         "improved (all parts)": (imp, "improved"),
         "- centre correction in lifting": (imp, "paper"),
+        "- camera agreement": (replace(imp, agree_angle_rad=0.0), "improved"),
         "- root from all joints": (replace(imp, root_from_all_joints=False), "improved"),
         "- outlier gate": (replace(imp, outlier_gate_m=0.0), "improved"),
         "- confidence": (replace(imp, use_confidence=False), "improved"),
@@ -105,6 +106,10 @@ def ablations() -> dict[str, tuple[FusionParams, str]]:
             "improved",
         ),
         "+ blending (tried, left off)": (replace(imp, blend_angle_rad=0.35), "improved"),
+        "+ newest candidates only (tried, left off)": (
+            replace(imp, newest_window_s=0.02),
+            "improved",
+        ),
     }
 
 

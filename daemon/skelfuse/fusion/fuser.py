@@ -231,14 +231,20 @@ class Fuser:
         lf = self.lengths
         joint_ok = self._joint_gate(fresh)
         q = self._cam_q[fresh]  # (C, L, 4)
-        ok = self._cam_rates_ok[fresh] & (
-            np.abs(self._cam_lengths[fresh] - lf) < p.length_gate * lf  # Fig. 6 length gate
-        )
+        length_err = np.abs(self._cam_lengths[fresh] - lf)
+        ok = self._cam_rates_ok[fresh] & (length_err < p.length_gate * lf)  # Fig. 6 gates
+        if p.agree_angle_rad > 0.0 and fresh.size > 1:
+            agreed = _agreeing(q, p.agree_angle_rad) & (length_err < p.length_gate_agreed * lf)
+            ok |= agreed
         ok &= joint_ok[:, LINK_PROXIMAL] & joint_ok[:, LINK_DISTAL]
         prev = self._q if self._q is not None else self._first_reference(fresh, q, ok)
         if prev is None:
             self._valid = False
             return
+        if p.newest_window_s > 0.0:
+            t_cam = self._cam_t[fresh][:, None]  # (C, 1)
+            newest = np.where(ok, t_cam, -np.inf).max(axis=0)  # (L,)
+            ok &= t_cam >= newest - p.newest_window_s
         # Fig. 6: candidate closest to the previous fused quaternion, q ~ -q.
         d_plus = np.abs(q - prev).sum(axis=-1)
         d_minus = np.abs(q + prev).sum(axis=-1)
@@ -396,6 +402,17 @@ class Fuser:
         far = quaternion.norm(mean - self._root_measured) > gate
         keep[(counts > 0) & far] = False
         return keep
+
+
+def _agreeing(q: F64, angle_rad: float) -> BOOL:
+    """``(C, L)``: camera c's link l lies within ``angle_rad`` of another camera's newest
+    (q ~ -q). The frames compared are up to a frame interval apart; carrying the other
+    camera's link to c's capture time by its own rate was tried and measured worse on the
+    benchmark (noise in the rate makes noisy candidates agree)."""
+    cos_half = np.abs(np.einsum("cld,kld->ckl", q, q))  # (C, C, L); NaN where unseen
+    np.einsum("ccl->cl", cos_half)[...] = 0.0  # not with itself
+    out: BOOL = (cos_half > math.cos(0.5 * angle_rad)).any(axis=1)
+    return out
 
 
 def _weighted_median(values: F64, weights: F64) -> F64:

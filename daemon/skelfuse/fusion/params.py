@@ -74,6 +74,17 @@ class FusionParams:
     """Reject a camera's joint farther than this from the predicted skeleton when another
     camera agrees with the prediction (an occluder in front, a joint placed beside it);
     0 turns it off."""
+    agree_angle_rad: float = 0.0
+    """Two fresh cameras whose quaternions of a link lie within this angle agree on it: an
+    agreed link passes the rate gates (fast real motion, seen alike from two sides, is not
+    an outlier) and the looser ``length_gate_agreed``; 0 turns agreement off. An occluder's
+    depth or a left/right swap is seen by one camera only, so it never agrees."""
+    length_gate_agreed: float = 0.5
+    """The length gate for an agreed link (with ``agree_angle_rad``)."""
+    newest_window_s: float = 0.0
+    """Per link, only candidates captured within this of the newest one that passes the
+    gates (an older frame of a moving link is behind by its age); 0 keeps every fresh one.
+    Tried and left off: less lag in fast motion, more noise in still poses."""
     blend_angle_rad: float = 0.0
     """Average the candidates within this angle of the closest one instead of picking one;
     0 picks as in Fig. 6."""
@@ -117,6 +128,7 @@ IMPROVED = replace(
     smoother="adaptive",
     adaptive_speed_coeff=10.0,
     adaptive_links_only=True,
+    agree_angle_rad=0.5,
 )
 """The improved mode: what helped on the benchmark (``docs/fusion.md``, ablation table).
 Blending the candidates was tried and left off: it did not help."""

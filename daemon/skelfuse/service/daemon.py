@@ -81,7 +81,7 @@ class Daemon:
         self._reload = threading.Event()
         self.inbox = ControlInbox(self._wakeup)
         self.chain = SafetyChain(self.cfg)
-        self.net = Network(self.inbox, clock)
+        self.net = Network(clock, inbox=self.inbox)
         self.net.open(self.cfg)
         self.net.remote_cameras(self.cfg)
         self.source: CompositeSource = self._open_sources(self.cfg)

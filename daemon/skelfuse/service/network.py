@@ -1,5 +1,6 @@
-"""The daemon's Zenoh session: its publishers, the control subscribers, and reopening it
-with back-off when it cannot open or is lost (fusion and the PLC line never wait on it)."""
+"""A Zenoh session of the daemon or of a camera node: its publisher, what the process
+declares on it (the daemon's control subscribers, a node's clock queryable), and reopening
+it with back-off when it cannot open or is lost (fusion and the PLC line never wait on it)."""
 
 from __future__ import annotations
 
@@ -21,10 +22,22 @@ log = logging.getLogger("skelfuse")
 
 
 class Network:
-    """One Zenoh session at a time; ``state`` is ``open``, ``retrying (why)`` or ``closed``."""
+    """One Zenoh session at a time; ``state`` is ``open``, ``retrying (why)`` or ``closed``.
 
-    def __init__(self, inbox: ControlInbox, clock: Callable[[], float]) -> None:
+    ``inbox``: the daemon's control messages are subscribed into it; ``node``: a camera
+    node's name, in its publisher's attachment; ``declare``: more to declare on each session
+    opened (returns what to undeclare on close)."""
+
+    def __init__(
+        self,
+        clock: Callable[[], float],
+        inbox: ControlInbox | None = None,
+        node: str | None = None,
+        declare: Callable[[Any], list[Any]] | None = None,
+    ) -> None:
         self._inbox = inbox
+        self._node = node
+        self._declare = declare
         self._clock = clock
         self.session: Any = None
         self.publisher: ZenohPublisher | None = None
@@ -40,15 +53,21 @@ class Network:
         self.remote = frozenset(c.name for c in cfg.cameras if c.source == "zenoh")
 
     def open(self, cfg: CellConfig) -> bool:
-        """Open the session, publishers and control subscribers; False (logged once, retried
-        by :meth:`due`) when it cannot."""
+        """Open the session, the publisher and what is declared on it; False (logged once,
+        retried by :meth:`due`) when it cannot."""
         try:
             self.session = open_session(cfg.zenoh)
-            self.publisher = ZenohPublisher(cfg.name, self.session, frame_counts=self._frame_counts)
-            self._subscribers = [
-                self.session.declare_subscriber(key, self._inbox.receiver(kind))
-                for kind, key in control_keys(cfg.name)
-            ]
+            self.publisher = ZenohPublisher(
+                cfg.name, self.session, node=self._node, frame_counts=self._frame_counts
+            )
+            inbox = self._inbox
+            if inbox is not None:
+                self._subscribers = [
+                    self.session.declare_subscriber(key, inbox.receiver(kind))
+                    for kind, key in control_keys(cfg.name)
+                ]
+            if self._declare is not None:
+                self._subscribers += self._declare(self.session)
         except Exception as e:
             why = quote(str(e))
             if not self.state.startswith("retrying"):
