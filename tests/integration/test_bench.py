@@ -32,6 +32,10 @@ def test_accuracy_quick_writes_tables_json_and_plot(tmp_path: Path):
         assert png[:8] == b"\x89PNG\r\n\x1a\n"
         assert len(png) > 10_000
     assert "static: wrist error by true wrist speed" in r.stdout
+    assert "static: fused wrist error tail" in r.stdout
+    tail = data["summary"]["static"]["mediapipe_2d"]["spikes"]["improved"]
+    assert 0.0 < tail["p99_cm"] <= tail["max_cm"]
+    assert tail["longest_run_over_30cm"] <= tail["over_30cm"]
     speed = data["speed"]["static"]["mediapipe_2d"]
     still = speed["wrist"]["improved:fused"]["0-0.5 m/s"]
     assert still["n"] > 100

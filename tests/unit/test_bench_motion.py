@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 
+from skelfuse.bench.accuracy import spikes
 from skelfuse.bench.motion import by_band, distribution, lag_s, true_speed
 
 
@@ -52,3 +53,12 @@ def test_the_lag_of_a_delayed_estimate_is_found():
     assert math.isclose(lag_s(times, delayed, truth, moving), 0.06, abs_tol=1e-9)
     assert lag_s(times, truth, truth, moving) == 0.0
     assert math.isnan(lag_s(times[:10], truth[:10], truth[:10], moving[:10]))
+
+
+def test_spikes_count_the_samples_over_30_cm_and_their_longest_run():
+    errors = [0.05] * 200 + [0.35, 0.4, 0.1, 0.31, 0.5, 0.45, 0.05]
+    out = spikes(errors)
+    assert out["over_30cm"] == 5
+    assert out["longest_run_over_30cm"] == 3
+    assert math.isclose(out["max_cm"], 50.0)
+    assert 5.0 <= out["p99_cm"] <= 50.0

@@ -3,12 +3,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from skelfuse.fusion import kinematics
 from skelfuse.fusion.fuser import EXTRAPOLATED, CameraModel, Fuser, _agreeing
 from skelfuse.fusion.params import IMPROVED, PAPER
 from skelfuse.geometry import quaternion, transforms
 from skelfuse.observation import Observation
 from skelfuse.sim.body import PersonShape, pose
-from skelfuse.skeleton import TRACKED_JOINTS, Joint, Link
+from skelfuse.skeleton import TRACKED_JOINTS, Joint, Link, derive_joints
 
 SHAPE = PersonShape()
 _TR = list(TRACKED_JOINTS)
@@ -224,3 +225,49 @@ def test_two_cameras_agree_on_a_link_and_a_swap_or_an_unseen_link_agrees_with_no
     unseen = q.copy()
     unseen[1] = np.nan
     assert not _agreeing(unseen, 0.3).any()
+
+
+def _tilted(w: np.ndarray, degrees: float) -> np.ndarray:
+    """The upper body turned about the pelvis by ``degrees`` around the world x axis."""
+    a = np.radians(degrees)
+    rotation_x = np.array(
+        [[1.0, 0.0, 0.0], [0.0, np.cos(a), -np.sin(a)], [0.0, np.sin(a), np.cos(a)]]
+    )
+    pelvis = 0.5 * (w[Joint.LEFT_HIP] + w[Joint.RIGHT_HIP])
+    out = w.copy()
+    upper = [j for j in TRACKED_JOINTS if j not in (Joint.LEFT_HIP, Joint.RIGHT_HIP)]
+    out[upper] = (w[upper] - pelvis) @ rotation_x.T + pelvis
+    return out
+
+
+def _spine_error_when_one_camera_goes_wild(params) -> float:
+    """cam0 misreads the torso (30 deg off) from 3 s on while cam1 reads it right; at 5 s
+    cam1 loses the upper body for two frames and cam0's misreading grows to 80 deg (50 deg
+    between its own frames). The fused spine's worst error meanwhile."""
+    cams = cameras(2)
+    f = Fuser(cams, params)
+    worst = 0.0
+    for k in range(int(5.5 * 30)):
+        for ci, cam in enumerate(cams):
+            t = k / 30.0 + 0.005 * ci
+            w = truth_at(t)
+            seen = w.copy()
+            if ci == 0 and t >= 3.0:
+                seen = _tilted(w, 80.0 if 5.0 <= t < 5.06 else 30.0)
+            c = transforms.apply(transforms.invert(cam.to_world), seen)
+            j = np.full_like(c, np.nan)
+            j[_TR] = c[_TR]
+            if ci == 1 and 5.0 <= t < 5.06:
+                j[[jj for jj in _TR if jj not in (Joint.LEFT_HIP, Joint.RIGHT_HIP)]] = np.nan
+            out = f.push(Observation(t, cam.name, j))
+            if out.valid and 5.0 <= t < 5.06:
+                q_true, _ = kinematics.inverse(derive_joints(w))
+                err = quaternion.angle_between(out.q[Link.SPINE], q_true[Link.SPINE])
+                worst = max(worst, float(np.degrees(err)))
+    return worst
+
+
+def test_one_cameras_wild_torso_cannot_yank_the_fused_spine():
+    off = replace(IMPROVED, fused_rate_rad_s=0.0)
+    assert _spine_error_when_one_camera_goes_wild(off) > 40
+    assert _spine_error_when_one_camera_goes_wild(IMPROVED) < 20

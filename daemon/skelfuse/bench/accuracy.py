@@ -94,6 +94,7 @@ def ablations() -> dict[str, tuple[FusionParams, str]]:
         "improved (all parts)": (imp, "improved"),
         "- centre correction in lifting": (imp, "paper"),
         "- camera agreement": (replace(imp, agree_angle_rad=0.0), "improved"),
+        "- fused rate gate": (replace(imp, fused_rate_rad_s=0.0), "improved"),
         "- root from all joints": (replace(imp, root_from_all_joints=False), "improved"),
         "- outlier gate": (replace(imp, outlier_gate_m=0.0), "improved"),
         "- confidence": (replace(imp, use_confidence=False), "improved"),
@@ -292,6 +293,28 @@ def _stats(values: list[float]) -> tuple[float, float]:
     return (float(a.mean()), float(a.std())) if a.size else (float("nan"), float("nan"))
 
 
+SPIKE_M = 0.30
+"""A fused wrist error over this is a spike (issue "fast motion": none for more than two
+frames in a row in any scripted task)."""
+
+
+def spikes(errors: list[float]) -> dict[str, float | int]:
+    """p99 and maximum (cm) of per-sample errors in order, the samples over ``SPIKE_M`` and
+    the longest run of them."""
+    e = np.asarray(errors)
+    over = e > SPIKE_M
+    longest = run = 0
+    for x in over.tolist():
+        run = run + 1 if x else 0
+        longest = max(longest, run)
+    return {
+        "p99_cm": float(np.percentile(e, 99) * 100.0) if e.size else float("nan"),
+        "max_cm": float(e.max() * 100.0) if e.size else float("nan"),
+        "over_30cm": int(over.sum()),
+        "longest_run_over_30cm": longest,
+    }
+
+
 def summarise(merged: dict[str, dict[str, dict[str, Any]]], cameras: list[str]) -> dict[str, Any]:
     """Mean/std per method, best camera with hindsight, and the pass/fail of the claims."""
     summary: dict[str, Any] = {}
@@ -321,6 +344,9 @@ def summarise(merged: dict[str, dict[str, dict[str, Any]]], cameras: list[str]) 
                 all(imp[0] < b[0] and imp[1] < b[1] for b in baselines)
             )
             rows["improved_no_worse_than_paper"] = bool(imp[0] <= rows["paper"]["fused"][0])
+            rows["spikes"] = {
+                lf: spikes(data["series"].get(f"{lf}:fused", [])) for lf in ("paper", "improved")
+            }
             if data["position"]:
                 pos = np.array(data["position"])
                 per_pos = {}
@@ -520,6 +546,22 @@ def format_tables(summary: dict[str, Any], cameras: list[str]) -> str:
                 ]
             )
         out.append(f"\n{task}: wrist error, mean / std (cm)\n" + table(headers, rows))
+        spike_rows = [
+            [
+                tracker,
+                lf,
+                f"{sp['p99_cm']:.1f}",
+                f"{sp['max_cm']:.1f}",
+                sp["over_30cm"],
+                sp["longest_run_over_30cm"],
+            ]
+            for tracker, r in per_tracker.items()
+            for lf, sp in r["spikes"].items()
+        ]
+        out.append(
+            f"\n{task}: fused wrist error tail (cm; samples over 30 cm, longest run of them)\n"
+            + table(["tracker", "fused", "p99", "max", "over 30 cm", "longest run"], spike_rows)
+        )
         first = next(iter(per_tracker.values()))
         if first.get("per_position"):
             t = "mediapipe_3d" if "mediapipe_3d" in per_tracker else next(iter(per_tracker))

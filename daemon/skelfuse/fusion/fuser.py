@@ -130,6 +130,8 @@ class Fuser:
         self._root_measured: F64 = np.zeros(3)
         self._joints: F64 = np.full((N_JOINTS, 3), np.nan)
         self._sources: tuple[str, ...] = (EXTRAPOLATED,) * N_LINKS
+        self._link_measured_t = np.full(N_LINKS, -math.inf)
+        """``(L,)`` time of each fused link's last measurement."""
         self._root_source = EXTRAPOLATED
         self._valid = False
         self._last_seen = -math.inf
@@ -233,9 +235,14 @@ class Fuser:
         q = self._cam_q[fresh]  # (C, L, 4)
         length_err = np.abs(self._cam_lengths[fresh] - lf)
         ok = self._cam_rates_ok[fresh] & (length_err < p.length_gate * lf)  # Fig. 6 gates
+        agreed = np.zeros_like(ok)
         if p.agree_angle_rad > 0.0 and fresh.size > 1:
             agreed = _agreeing(q, p.agree_angle_rad) & (length_err < p.length_gate_agreed * lf)
             ok |= agreed
+        if self._q is not None and p.fused_rate_rad_s > 0.0:
+            reach = np.minimum(p.fused_rate_rad_s * (t - self._link_measured_t), math.pi)
+            cos_half = np.abs(np.einsum("cld,ld->cl", q, self._q))
+            ok &= agreed | (cos_half > np.cos(0.5 * reach))
         ok &= joint_ok[:, LINK_PROXIMAL] & joint_ok[:, LINK_DISTAL]
         prev = self._q if self._q is not None else self._first_reference(fresh, q, ok)
         if prev is None:
@@ -252,6 +259,7 @@ class Fuser:
         dist = np.where(ok, np.minimum(d_plus, d_minus), np.inf)
         best = np.argmin(dist, axis=0)  # (L,)
         measured = np.isfinite(dist[best, _LINKS])
+        self._link_measured_t[measured] = t
         z = q_aligned[best, _LINKS]
         if p.blend_angle_rad > 0.0:
             z = self._blend(q_aligned, ok, z, fresh)

@@ -81,6 +81,13 @@ class FusionParams:
     depth or a left/right swap is seen by one camera only, so it never agrees."""
     length_gate_agreed: float = 0.5
     """The length gate for an agreed link (with ``agree_angle_rad``)."""
+    fused_rate_rad_s: float = 0.0
+    """A candidate farther from the fused link than this rate allows since the link was last
+    measured is left out unless another camera agrees with it: one camera's misread torso
+    (while the other camera's is gated out) cannot yank the fused chain. The gate widens
+    while the link is extrapolated, so it recovers; 0 turns it off. (A slower limit for the
+    torso links than for the arms was tried: fewer spikes in one task, more lag in real
+    motion.)"""
     newest_window_s: float = 0.0
     """Per link, only candidates captured within this of the newest one that passes the
     gates (an older frame of a moving link is behind by its age); 0 keeps every fresh one.
@@ -129,6 +136,7 @@ IMPROVED = replace(
     adaptive_speed_coeff=10.0,
     adaptive_links_only=True,
     agree_angle_rad=0.5,
+    fused_rate_rad_s=20.0,
 )
 """The improved mode: what helped on the benchmark (``docs/fusion.md``, ablation table).
 Blending the candidates was tried and left off: it did not help."""
