@@ -271,3 +271,18 @@ def test_one_cameras_wild_torso_cannot_yank_the_fused_spine():
     off = replace(IMPROVED, fused_rate_rad_s=0.0)
     assert _spine_error_when_one_camera_goes_wild(off) > 40
     assert _spine_error_when_one_camera_goes_wild(IMPROVED) < 20
+
+
+def test_a_person_gone_from_every_view_is_not_extrapolated_on():
+    """Both cameras stream on but see nobody from 4 s: improved stops vouching for a
+    skeleton after max_extrapolation_s; paper extrapolates until lost_timeout_s."""
+    cams = cameras(2)
+    obs, _ = recording(cams, seconds=6.0, occlude=False)
+    gone = [
+        o if o.t < 4.0 else Observation(o.t, o.camera, np.full_like(o.joints, np.nan)) for o in obs
+    ]
+    for params, last_valid in ((IMPROVED, 4.0 + IMPROVED.max_extrapolation_s), (PAPER, 6.0)):
+        f = Fuser(cams, params)
+        valid_until = max(o.t for o in gone if f.push(o).valid)
+        assert valid_until <= last_valid + 2.0 / params.tick_hz, params.mode
+        assert valid_until > last_valid - 0.1, params.mode

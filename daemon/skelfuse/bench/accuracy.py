@@ -95,6 +95,7 @@ def ablations() -> dict[str, tuple[FusionParams, str]]:
         "- centre correction in lifting": (imp, "paper"),
         "- camera agreement": (replace(imp, agree_angle_rad=0.0), "improved"),
         "- fused rate gate": (replace(imp, fused_rate_rad_s=0.0), "improved"),
+        "- extrapolation limit": (replace(imp, max_extrapolation_s=0.0), "improved"),
         "- root from all joints": (replace(imp, root_from_all_joints=False), "improved"),
         "- outlier gate": (replace(imp, outlier_gate_m=0.0), "improved"),
         "- confidence": (replace(imp, use_confidence=False), "improved"),

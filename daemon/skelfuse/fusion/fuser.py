@@ -132,6 +132,8 @@ class Fuser:
         self._sources: tuple[str, ...] = (EXTRAPOLATED,) * N_LINKS
         self._link_measured_t = np.full(N_LINKS, -math.inf)
         """``(L,)`` time of each fused link's last measurement."""
+        self._measured_t = -math.inf
+        """Time of the last tick that measured any link or the root."""
         self._root_source = EXTRAPOLATED
         self._valid = False
         self._last_seen = -math.inf
@@ -280,6 +282,11 @@ class Fuser:
         root, hips_from = self._place_root(t, fresh, joint_ok, offsets)
         if root is None:
             self._valid = False
+            return
+        if measured.any() or self._root_source != EXTRAPOLATED:
+            self._measured_t = t
+        elif p.max_extrapolation_s > 0.0 and t - self._measured_t > p.max_extrapolation_s:
+            self._valid = False  # nothing seen for a while: no skeleton to vouch for
             return
         joints = offsets + root
         if hips_from is not None:

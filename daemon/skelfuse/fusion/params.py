@@ -88,6 +88,10 @@ class FusionParams:
     while the link is extrapolated, so it recovers; 0 turns it off. (A slower limit for the
     torso links than for the arms was tried: fewer spikes in one task, more lag in real
     motion.)"""
+    max_extrapolation_s: float = 0.0
+    """No link and no root measured for longer than this: the skeleton is not valid (the
+    person left every view, or is at its edge where no link has both ends seen) instead of
+    drifting on extrapolation until ``lost_timeout_s``; 0 keeps the paper's behaviour."""
     newest_window_s: float = 0.0
     """Per link, only candidates captured within this of the newest one that passes the
     gates (an older frame of a moving link is behind by its age); 0 keeps every fresh one.
@@ -137,6 +141,7 @@ IMPROVED = replace(
     adaptive_links_only=True,
     agree_angle_rad=0.5,
     fused_rate_rad_s=20.0,
+    max_extrapolation_s=0.3,
 )
 """The improved mode: what helped on the benchmark (``docs/fusion.md``, ablation table).
 Blending the candidates was tried and left off: it did not help."""
