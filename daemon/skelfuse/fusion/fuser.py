@@ -237,11 +237,11 @@ class Fuser:
         q = self._cam_q[fresh]  # (C, L, 4)
         length_err = np.abs(self._cam_lengths[fresh] - lf)
         ok = self._cam_rates_ok[fresh] & (length_err < p.length_gate * lf)  # Fig. 6 gates
-        agreed = np.zeros_like(ok)
+        agreed = np.zeros_like(ok)  # two cameras alike on a link (docs/fusion.md, improved 9)
         if p.agree_angle_rad > 0.0 and fresh.size > 1:
             agreed = _agreeing(q, p.agree_angle_rad) & (length_err < p.length_gate_agreed * lf)
             ok |= agreed
-        if self._q is not None and p.fused_rate_rad_s > 0.0:
+        if self._q is not None and p.fused_rate_rad_s > 0.0:  # a lone camera cannot yank (10)
             reach = np.minimum(p.fused_rate_rad_s * (t - self._link_measured_t), math.pi)
             cos_half = np.abs(np.einsum("cld,ld->cl", q, self._q))
             ok &= agreed | (cos_half > np.cos(0.5 * reach))
@@ -283,7 +283,7 @@ class Fuser:
         if root is None:
             self._valid = False
             return
-        if measured.any() or self._root_source != EXTRAPOLATED:
+        if measured.any() or self._root_source != EXTRAPOLATED:  # the extrapolation limit (11)
             self._measured_t = t
         elif p.max_extrapolation_s > 0.0 and t - self._measured_t > p.max_extrapolation_s:
             self._valid = False  # nothing seen for a while: no skeleton to vouch for
