@@ -149,3 +149,13 @@ def test_real_cmu_clip_has_plausible_body(mocap_dir: Path):
     assert np.ptp(m.body[:, Joint.PELVIS, :2], axis=0).max() < 0.3
     wrist = np.linalg.norm(np.diff(m.body[:, Joint.LEFT_WRIST], axis=0), axis=1) * tasks.RATE_HZ
     assert np.median(wrist) > 0.2  # the arms still swing
+
+
+def test_the_dynamic_task_steps_from_one_wrist_to_the_other_without_a_jump():
+    """Between its halves the person steps over, no body point faster than a hand can go
+    (the switch of wrists once jumped 44 m/s)."""
+    m = tasks.dynamic_task(1, 1)
+    speed = np.linalg.norm(np.diff(m.body, axis=0), axis=-1).max(axis=1) * tasks.RATE_HZ
+    assert speed.max() < 5.0
+    assert (m.test_wrist == Joint.LEFT_WRIST).any()
+    assert (m.test_wrist == Joint.RIGHT_WRIST).any()

@@ -223,6 +223,8 @@ def dynamic_task(
     route = [1] + [3, 1] * cycles_131 + [4, 6, 3, 1] * cycles_14631
     for wrist, side in ((Joint.LEFT_WRIST, 1.0), (Joint.RIGHT_WRIST, -1.0)):
         arm_key = "left_target" if side > 0 else "right_target"
+        if side < 0:
+            _switch_wrists(b, shape, np.array(robot.TABLE2_JOINTS[route[0]]))
         for a, c in itertools.pairwise(route):
             qa, qc = np.array(robot.TABLE2_JOINTS[a]), np.array(robot.TABLE2_JOINTS[c])
             n = _samples(segment_s)
@@ -234,6 +236,25 @@ def dynamic_task(
                 body = pose(shape, xy, FACING_ROBOT, lean, sway=b.sway(), **{arm_key: tip})
                 b.add(body, rj, tip, int(wrist), True, c if k == n - 1 else 0)
     return b.motion()
+
+
+def _switch_wrists(b: _Builder, shape: PersonShape, rj: F64, seconds: float = 1.5) -> None:
+    """The person steps from the left wrist's stance at the tool tip to the right wrist's,
+    the left hand leaving the tip as the right one reaches it (not scored): a real person
+    moves between the two halves of the task, where the truth would otherwise jump."""
+    tip = robot.tool_tip(rj, ROBOT_BASE)
+    (xy_l, lean_l), (xy_r, lean_r) = (stance(tip, s, False, shape) for s in (1.0, -1.0))
+    n = _samples(seconds)
+    for k in range(n):
+        s = float(_smooth(np.array((k + 1) / n)))
+        xy, lean = xy_l + s * (xy_r - xy_l), lean_l + s * (lean_r - lean_l)
+        rest = pose(shape, xy, FACING_ROBOT, lean)
+        left = tip + s * (rest[Joint.LEFT_WRIST] - tip)
+        right = rest[Joint.RIGHT_WRIST] + s * (tip - rest[Joint.RIGHT_WRIST])
+        body = pose(
+            shape, xy, FACING_ROBOT, lean, sway=b.sway(), left_target=left, right_target=right
+        )
+        b.add(body, rj, None, -1, False, 0)
 
 
 def bvh_task(
