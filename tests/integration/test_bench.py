@@ -65,7 +65,9 @@ def test_latency_quick_writes_json(tmp_path: Path):
     by_thread = data["cpu_share_by_thread"]
     assert "MainThread" in by_thread
     assert "replay" in by_thread
-    assert sum(by_thread.values()) <= data["cpu_share_of_one_core"] * 1.05 + 0.01
+    assert all(v >= 0.0 for v in by_thread.values())
+    # per thread from /proc in 10 ms ticks, the whole from getrusage: equal up to the ticks
+    assert sum(by_thread.values()) <= data["cpu_share_of_one_core"] + 0.03
     free, busy = (data[f"arrival_to_telegram_write_line_{k}"]["n"] for k in ("free", "busy"))
     assert free + busy == data["arrival_to_telegram_write"]["n"]
     assert "line time of a telegram" in r.stdout

@@ -154,13 +154,22 @@ def run(out_dir: Path, frames: int = 10_000, quick: bool = False) -> dict[str, A
             finally:
                 os.close(fd)
 
-        threads_last: list[tuple[float, dict[str, float]]] = []
+        threads_seen: dict[str, float] = {}
+
+        def sample_threads() -> None:
+            """Each thread's CPU so far, kept after it ends (the replay's ends first)."""
+            for name, s in thread_cpu_s().items():
+                threads_seen[name] = max(threads_seen.get(name, 0.0), s)
 
         def progress() -> None:
-            while not stop.wait(5.0):
-                sys.stderr.write(f"[latency] {daemon.fuser_frames}/{n_obs} observations fused\n")
-                # every thread's CPU while it runs (the replay's ends before the daemon)
-                threads_last[:] = [(time.monotonic(), thread_cpu_s())]
+            ticks = 0
+            while not stop.wait(1.0):
+                sample_threads()
+                ticks += 1
+                if ticks % 5 == 0:
+                    sys.stderr.write(
+                        f"[latency] {daemon.fuser_frames}/{n_obs} observations fused\n"
+                    )
 
         threads = [
             threading.Thread(target=drain_pty, name="bench plc reader", daemon=True),
@@ -174,8 +183,8 @@ def run(out_dir: Path, frames: int = 10_000, quick: bool = False) -> dict[str, A
         daemon.run()
         wall = time.monotonic() - wall0
         cpu1 = resource.getrusage(resource.RUSAGE_SELF)
-        at, threads1 = threads_last[0] if threads_last else (time.monotonic(), thread_cpu_s())
-        by_thread = _thread_shares(threads0, threads1, at - wall0)
+        sample_threads()
+        by_thread = _thread_shares(threads0, threads_seen, wall)
         stop.set()
         rss = _rss_mb()
     cpu = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
