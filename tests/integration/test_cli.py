@@ -144,17 +144,15 @@ def test_calibrate_reference_camera_from_three_robot_points(tmp_path):
     obs = tmp_path / "obs.jsonl"
     assert skelfuse("sim", "--task", "dynamic", "--out", str(obs)).returncode == 0
     out = tmp_path / "out.toml"
-    r = skelfuse(
-        "calibrate",
-        "--config",
-        str(CONFIG),
-        "--in",
-        str(obs),
-        "--out",
-        str(out),
-        "--robot-points",
-        str(points),
-    )
+
+    def calibrate(robot_points: Path) -> subprocess.CompletedProcess[str]:
+        return skelfuse(
+            "calibrate",
+            *("--config", str(CONFIG), "--in", str(obs), "--out", str(out)),
+            *("--robot-points", str(robot_points)),
+        )
+
+    r = calibrate(points)
     assert r.returncode == 0, r.stderr
     assert "left -> world (robot-three-point)" in r.stderr
     rot, trans = transform_error(load_config(out).cameras[0].to_world, left)
@@ -162,16 +160,6 @@ def test_calibrate_reference_camera_from_three_robot_points(tmp_path):
     assert trans < 1e-6
     bad = tmp_path / "bad.json"
     bad.write_text('{"world": [[0, 0, 0]], "camera": []}')
-    r = skelfuse(
-        "calibrate",
-        "--config",
-        str(CONFIG),
-        "--in",
-        str(obs),
-        "--out",
-        str(out),
-        "--robot-points",
-        str(bad),
-    )
+    r = calibrate(bad)
     assert r.returncode == 2
     assert "3 points each" in r.stderr

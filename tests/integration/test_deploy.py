@@ -21,6 +21,17 @@ def analyze(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(["systemd-analyze", *args], capture_output=True, text=True, timeout=60)
 
 
+def make(target: str, root: Path, *variables: str) -> subprocess.CompletedProcess[str]:
+    """``make -s TARGET DESTDIR=root [VAR=value ...]`` in the source tree."""
+    return subprocess.run(
+        ["make", "-s", target, f"DESTDIR={root}", *variables],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+
+
 def unit_with_existing_binary(tmp_path: Path) -> Path:
     """verify needs ExecStart to exist: point it at a binary that does."""
     unit = tmp_path / "skelfuse.service"
@@ -72,13 +83,7 @@ def test_install_and_uninstall_into_a_scratch_root(tmp_path: Path):
     root = tmp_path / "root"
     folder = tmp_path / "keys"
     keys.init("sim", folder)
-    r = subprocess.run(
-        ["make", "-s", "install", f"DESTDIR={root}", f"KEYS={folder}"],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
+    r = make("install", root, f"KEYS={folder}")
     assert r.returncode == 0, r.stdout + r.stderr
     installed = root / "etc/skelfuse/keys"
     assert sorted(p.name for p in installed.iterdir()) == [
@@ -122,23 +127,11 @@ def test_install_and_uninstall_into_a_scratch_root(tmp_path: Path):
     # a changed config is never overwritten
     cfg = root / "etc/skelfuse/skelfuse.toml"
     cfg.write_text(cfg.read_text() + "\n# changed by the integrator\n")
-    r = subprocess.run(
-        ["make", "-s", "install", f"DESTDIR={root}"],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
+    r = make("install", root)
     assert r.returncode == 0
     assert "changed by the integrator" in cfg.read_text()
     assert (root / "etc/skelfuse/skelfuse.toml.new").exists()
-    r = subprocess.run(
-        ["make", "-s", "uninstall", f"DESTDIR={root}"],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    r = make("uninstall", root)
     assert r.returncode == 0, r.stderr
     assert not exe.exists()
     assert not (root / "etc/systemd/system/skelfuse.service").exists()

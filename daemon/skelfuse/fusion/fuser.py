@@ -94,35 +94,19 @@ class Fuser:
             4 * N_LINKS, p.butterworth_order, p.butterworth_cutoff_ratio
         )
         adaptive = p.smoother == "adaptive"
-        self._link_filter: Filter = (
-            AdaptiveSmoother(
-                4 * N_LINKS,
-                4,
-                self.dt,
-                p.adaptive_min_cutoff_hz,
-                p.adaptive_speed_coeff,
-                derivative_cutoff_hz=p.adaptive_derivative_cutoff_hz,
-                decay_rate_per_s=p.decay_rate_per_s,
-                speed_floor=p.adaptive_speed_floor,
-            )
-            if adaptive and not p.adaptive_root_only
-            else AlphaBetaGammaFilter(
-                4 * N_LINKS, self.dt, p.alpha, p.beta, p.gamma, p.decay_rate_per_s
-            )
+        self._link_filter = self._filter(
+            4 * N_LINKS,
+            4,
+            p.adaptive_speed_coeff,
+            p.adaptive_speed_floor,
+            adaptive and not p.adaptive_root_only,
         )
-        self._root_filter: Filter = (
-            AdaptiveSmoother(
-                3,
-                3,
-                self.dt,
-                p.adaptive_min_cutoff_hz,
-                p.adaptive_root_speed_coeff,
-                derivative_cutoff_hz=p.adaptive_derivative_cutoff_hz,
-                decay_rate_per_s=p.decay_rate_per_s,
-                speed_floor=p.adaptive_root_speed_floor,
-            )
-            if adaptive and not p.adaptive_links_only
-            else AlphaBetaGammaFilter(3, self.dt, p.alpha, p.beta, p.gamma, p.decay_rate_per_s)
+        self._root_filter = self._filter(
+            3,
+            3,
+            p.adaptive_root_speed_coeff,
+            p.adaptive_root_speed_floor,
+            adaptive and not p.adaptive_links_only,
         )
         self._q: F64 | None = None
         self._root: F64 | None = None
@@ -137,6 +121,25 @@ class Fuser:
         self._root_source = EXTRAPOLATED
         self._valid = False
         self._last_seen = -math.inf
+
+    def _filter(
+        self, channels: int, group: int, speed_coeff: float, speed_floor: float, adaptive: bool
+    ) -> Filter:
+        """The speed-adaptive smoother (groups of ``group`` channels), or Sec. 2.5's
+        alpha-beta-gamma filter."""
+        p = self.params
+        if adaptive:
+            return AdaptiveSmoother(
+                channels,
+                group,
+                self.dt,
+                p.adaptive_min_cutoff_hz,
+                speed_coeff,
+                derivative_cutoff_hz=p.adaptive_derivative_cutoff_hz,
+                decay_rate_per_s=p.decay_rate_per_s,
+                speed_floor=speed_floor,
+            )
+        return AlphaBetaGammaFilter(channels, self.dt, p.alpha, p.beta, p.gamma, p.decay_rate_per_s)
 
     def camera_views(self, since: float) -> dict[str, F64]:
         """Each camera's newest world-frame joints ``(J, 3)``, for cameras with a frame
