@@ -252,6 +252,29 @@ def place_model_landmarks(
     return out
 
 
+def anchor_model_landmarks(
+    landmarks: F64,
+    pixels: F64,
+    confidence: F64,
+    depth: DepthImage,
+    intrinsics: Intrinsics,
+    params: LiftingParams,
+    min_confidence: float = 0.5,
+) -> F64 | None:
+    """Model-3D mode, improved: place the hip-centred landmarks ``(J, 3)`` where their
+    surely seen joints' own depths put them (the median over those joints of lifted centre
+    minus landmark), so that one hip pixel reading the background or an occluder does not
+    move the whole skeleton. None when no surely seen joint has depth."""
+    sure = np.isfinite(confidence) & (confidence >= min_confidence)
+    seen = np.where(sure[:, None], pixels, np.nan)
+    implied = surface_to_centre(lift_keypoints(seen, depth, intrinsics, params)) - landmarks
+    ok = np.isfinite(implied).all(axis=1)
+    if not ok.any():
+        return None
+    out: F64 = landmarks + np.median(implied[ok], axis=0)
+    return out
+
+
 def lift_landmarks(
     pixels: F64 | None,
     visibility: F64 | None,

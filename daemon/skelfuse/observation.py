@@ -64,6 +64,9 @@ class FusedFrame:
     """Per link: the camera whose quaternion was used, or ``extrapolated``."""
     root_source: str
     """The camera whose pelvis placed the chain, ``joints`` (all cameras), or ``extrapolated``."""
+    root_t: float = -math.inf
+    """Tick time of the root's last measurement: an extrapolated root is this old, and the
+    safety margin's data age runs from here at the latest (a prediction never resets it)."""
 
 
 MAX_SEQ = 2**53

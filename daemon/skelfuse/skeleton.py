@@ -180,6 +180,22 @@ def derive_joints(joints: NDArray[np.float64], copy: bool = True) -> NDArray[np.
     return out
 
 
+def derive_confidence(confidence: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``(J,)`` confidences with pelvis, shoulder midpoint and spine filled where NaN: the
+    mean of their sources', as :func:`skelfuse.lifting.lift_landmarks` derives BlazePose
+    visibilities (unset, a derived joint counted as sure whatever its sources)."""
+    out = confidence.copy()
+    sources = (
+        (Joint.PELVIS, (Joint.LEFT_HIP, Joint.RIGHT_HIP)),
+        (Joint.SHOULDER_MID, (Joint.LEFT_SHOULDER, Joint.RIGHT_SHOULDER)),
+        (Joint.SPINE, (Joint.PELVIS, Joint.SHOULDER_MID)),
+    )
+    for joint, (a, b) in sources:
+        if np.isnan(out[joint]):
+            out[joint] = 0.5 * (out[a] + out[b])  # NaN when either is NaN
+    return out
+
+
 def _from_layout(
     points: NDArray[np.float64], index: dict[Joint, int], size: int, layout: str
 ) -> NDArray[np.float64]:

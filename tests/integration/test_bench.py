@@ -103,8 +103,10 @@ def test_safety_quick_has_no_false_clear_and_stops_within_a_frame(tmp_path: Path
         "camera_faults",
         "robot_approach",
         "walk_past",
+        "edge_walk",
     }
     assert data["false_clear"] == 0
+    assert data["far_joint_frames"] == 0  # no valid fused joint 0.5 m off in any scenario
     assert data["total_fused_frames"] > 3000
     for name in ("walk_in", "reach_in", "robot_approach"):
         assert summary[name]["entries"] > 0, name

@@ -99,7 +99,9 @@ def test_a_reload_keeps_the_latch_and_refuses_to_drop_it():
     # a reload that changes the hold and the far zone: the latch stays
     changed = _cfg([_zone("table", "run", 0.0), _zone("far", "run", 6.0)])
     assert chain.reconfigure(changed, restart_fusion=False) is None
-    v = _feed(chain, person, 3.0, t, t + 1.0)  # walked out: still latched
+    # stepped out (3 m at once: placed there once the root's jump gate lets go and a
+    # second frame confirms it): still latched
+    v = _feed(chain, person, 3.0, t, t + 2.5)
     assert v.report.state is S.STOP
     assert v.report.latched == ("table",)
     # a reload that drops (or renames) the latched zone: refused, nothing changed
@@ -110,7 +112,7 @@ def test_a_reload_keeps_the_latch_and_refuses_to_drop_it():
     assert chain.cfg is changed
     # a reload that restarts fusion (new cameras or fusion keys) keeps the latch too
     assert chain.reconfigure(changed, restart_fusion=True) is None
-    v = _feed(chain, person, 3.0, t + 1.0, t + 2.0)
+    v = _feed(chain, person, 3.0, t + 2.5, t + 3.5)
     assert v.report.latched == ("table",)
     assert v.report.state is not S.CLEAR
 

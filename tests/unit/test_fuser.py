@@ -286,3 +286,96 @@ def test_a_person_gone_from_every_view_is_not_extrapolated_on():
         valid_until = max(o.t for o in gone if f.push(o).valid)
         assert valid_until <= last_valid + 2.0 / params.tick_hz, params.mode
         assert valid_until > last_valid - 0.1, params.mode
+
+
+def _worst_after_one_camera_goes_wrong(params, corrupt, seconds=7.0) -> float:
+    """Both cameras see the person well for 3 s; then cam1 sees nobody and cam0 reports
+    ``corrupt(camera-frame joints)`` -> (joints, confidence). The worst valid fused joint
+    error after that (0 when no valid frame)."""
+    cams = cameras(2)
+    f = Fuser(cams, params)
+    worst = 0.0
+    for k in range(int(seconds * 30)):
+        for ci, cam in enumerate(cams):
+            t = k / 30.0 + 0.005 * ci
+            w = truth_at(t)
+            c = transforms.apply(transforms.invert(cam.to_world), w)
+            j = np.full_like(c, np.nan)
+            j[_TR] = c[_TR]
+            conf = np.where(np.isfinite(j[:, 0]), 0.9, np.nan)
+            if t >= 3.0:
+                j, conf = corrupt(j, conf) if ci == 0 else (np.full_like(j, np.nan), None)
+            out = f.push(Observation(t, cam.name, j, confidence=conf))
+            if out.valid and t >= 3.0:
+                worst = max(worst, float(np.nanmax(np.linalg.norm(out.joints - w, axis=1))))
+    return worst
+
+
+def _shifted_back(j: np.ndarray, metres: float = 2.0) -> np.ndarray:
+    """Every joint moved ``metres`` along the pelvis's ray (a model-3D skeleton anchored on
+    the background): lengths and link directions stay, the position is wrong."""
+    pelvis = 0.5 * (j[Joint.LEFT_HIP] + j[Joint.RIGHT_HIP])
+    return j + metres * pelvis / np.linalg.norm(pelvis)
+
+
+def test_a_hip_that_read_the_background_places_neither_the_root_nor_the_hips():
+    """The hips 2.5 m apart, or a trunk 1.25 m too long: either check alone keeps the
+    camera's pelvis, spine and hips out."""
+
+    def left_hip_on_the_wall(j, conf):
+        j = j.copy()
+        j[Joint.LEFT_HIP] += 2.5 * j[Joint.LEFT_HIP] / np.linalg.norm(j[Joint.LEFT_HIP])
+        return j, conf
+
+    neither = replace(IMPROVED, max_hip_width_m=0.0, trunk_length_check=False)
+    assert _worst_after_one_camera_goes_wrong(neither, left_hip_on_the_wall) > 1.0
+    for one in (
+        replace(IMPROVED, max_hip_width_m=0.0),
+        replace(IMPROVED, trunk_length_check=False),
+    ):
+        assert _worst_after_one_camera_goes_wrong(one, left_hip_on_the_wall) < 0.3
+
+
+def test_a_lone_cameras_doubtful_skeleton_is_never_placed():
+    """All joints doubtful (hidden, reported beside the occluder) and 2 m off: once the
+    root jump gate's timeout passes they would place the root; improved never lets them."""
+
+    def doubtful_and_shifted(j, conf):
+        return _shifted_back(j), np.where(np.isfinite(conf), 0.3, np.nan)
+
+    neither = replace(IMPROVED, root_sure_joints_only=False, links_sure_only=False)
+    assert _worst_after_one_camera_goes_wrong(neither, doubtful_and_shifted) > 1.5
+    # either guard alone: doubtful joints neither vote for the root nor measure links
+    for one in (
+        replace(neither, root_sure_joints_only=True),
+        replace(neither, links_sure_only=True),
+    ):
+        assert _worst_after_one_camera_goes_wrong(one, doubtful_and_shifted) < 0.5
+
+
+def test_one_surely_seen_wrist_does_not_place_a_hidden_person():
+    def only_the_wrist_sure(j, conf):
+        conf = np.where(np.isfinite(conf), 0.3, np.nan)
+        conf[Joint.RIGHT_WRIST] = 0.9
+        return _shifted_back(j), conf
+
+    neither = replace(IMPROVED, root_torso_votes=0, links_sure_only=False)
+    assert _worst_after_one_camera_goes_wrong(neither, only_the_wrist_sure) > 1.5
+    # the wrist's chain measured from doubtful joints, but no torso vote: no root
+    torso_only = replace(IMPROVED, links_sure_only=False)
+    assert _worst_after_one_camera_goes_wrong(torso_only, only_the_wrist_sure) < 0.5
+    assert _worst_after_one_camera_goes_wrong(IMPROVED, only_the_wrist_sure) < 0.5
+
+
+def test_the_frame_says_when_its_root_was_last_measured():
+    """An extrapolated root is as old as its last measurement, however fresh the frame:
+    the safety margin's data age runs from there."""
+    cams = cameras(2)
+    obs, _ = recording(cams, seconds=5.0, occlude=False)
+    f = Fuser(cams, IMPROVED)
+    for o in obs:
+        out = f.push(o if o.t < 4.0 else Observation(o.t, o.camera, np.full_like(o.joints, np.nan)))
+        if out.valid:
+            assert out.t - out.root_t <= IMPROVED.max_extrapolation_s + 2.0 / IMPROVED.tick_hz
+        if o.t < 4.0 and out.valid:
+            assert out.t - out.root_t < 2.0 / IMPROVED.tick_hz

@@ -71,3 +71,28 @@ def test_model_landmarks_are_placed_by_the_hip_depth():
         lm, np.array([319.5, 239.5]), ArrayDepth(img), K, LiftingParams(), 0.1
     )
     np.testing.assert_allclose(back[Joint.LEFT_WRIST, 2], 1.8, atol=1e-9)
+
+
+def test_model_landmarks_anchored_by_their_sure_joints_ignore_a_hip_pixel_on_the_background():
+    """The pixel between the hips sees the wall behind the person (3.2 m, the body at 2 m):
+    placed by it, the whole skeleton is 1.2 m too far; anchored by the surely seen joints'
+    own depths, it lies where the joints are."""
+    img = np.full((480, 640), 2000, dtype=np.uint16)
+    img[235:245, 315:325] = 3200  # background between the legs
+    px = np.full((N_JOINTS, 2), np.nan)
+    px[Joint.LEFT_HIP], px[Joint.RIGHT_HIP] = [290.0, 240.0], [350.0, 240.0]
+    px[Joint.LEFT_SHOULDER], px[Joint.RIGHT_SHOULDER] = [280.0, 120.0], [360.0, 120.0]
+    px[Joint.LEFT_WRIST], px[Joint.RIGHT_WRIST] = [250.0, 230.0], [390.0, 230.0]
+    seen = np.isfinite(px).all(axis=1)
+    centres = lifting.surface_to_centre(K.deproject(px, np.full(N_JOINTS, 2.0)))
+    hip_mid = 0.5 * (centres[Joint.LEFT_HIP] + centres[Joint.RIGHT_HIP])
+    landmarks = centres - hip_mid
+    depth, params = ArrayDepth(img), LiftingParams()
+    by_hip = lifting.place_model_landmarks(landmarks, np.array([320.0, 240.0]), depth, K, params)
+    assert np.nanmin(np.linalg.norm(by_hip - centres, axis=1)) > 1.0
+    conf = np.where(seen, 0.9, np.nan)
+    anchored = lifting.anchor_model_landmarks(landmarks, px, conf, depth, K, params)
+    assert anchored is not None
+    np.testing.assert_allclose(anchored[seen], centres[seen], atol=1e-9)
+    doubtful = np.where(seen, 0.3, np.nan)
+    assert lifting.anchor_model_landmarks(landmarks, px, doubtful, depth, K, params) is None

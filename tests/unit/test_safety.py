@@ -497,3 +497,19 @@ def test_more_than_one_person_seen_is_unknown():
     assert r.state is S.UNKNOWN
     assert r.fail_safe
     assert "more than one person seen by a" in r.reason
+
+
+def test_an_extrapolated_root_counts_its_age_in_the_margin():
+    """Fresh camera frames (20 ms) but a root last measured 0.3 s ago: the capsules grow by
+    the approach speed times the root's age, not the frames'."""
+    body = BodyModel()
+    j = _joints(at=(0.5, 2.0))
+    distance = {}
+    for placed_age in (0.0, 0.3):
+        judge = SafetyJudge(_cfg())
+        judge.judge(FrameFacts(-1.0, _ok(), j, views={"a": j}))
+        r = judge.judge(FrameFacts(0.0, _ok(), j, placed_age_s=placed_age, views={"a": j}))
+        distance[placed_age] = min(d for _, _, d in r.zones)
+    assert distance[0.0] - distance[0.3] == pytest.approx(
+        body.approach_speed_m_s * (0.3 - 0.02), abs=1e-6
+    )

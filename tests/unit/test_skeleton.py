@@ -9,6 +9,7 @@ from skelfuse.skeleton import (
     SPINE_FRACTION,
     Joint,
     Link,
+    derive_confidence,
     derive_joints,
     from_blazepose,
     from_coco,
@@ -47,3 +48,20 @@ def test_spine_is_the_longest_link_of_an_adult():
     _, lengths = kinematics.inverse(derive_joints(P[: len(Joint)]))
     others = np.delete(lengths, Link.SPINE)
     assert lengths[Link.SPINE] > others.max()
+
+
+def test_a_derived_joint_is_as_sure_as_its_sources_on_average():
+    """As lifting derives BlazePose visibilities: one hidden hip of two makes a doubtful
+    pelvis only when the other is not sure either (the minimum was tried: a person turned
+    sideways, one hip hidden behind the other, was never placed)."""
+    conf = np.full(len(Joint), np.nan)
+    conf[Joint.LEFT_HIP], conf[Joint.RIGHT_HIP] = 0.9, 0.3  # one hip hidden
+    conf[Joint.LEFT_SHOULDER], conf[Joint.RIGHT_SHOULDER] = 0.8, 0.2
+    out = derive_confidence(conf)
+    assert out[Joint.PELVIS] == pytest.approx(0.6)
+    assert out[Joint.SHOULDER_MID] == pytest.approx(0.5)
+    assert out[Joint.SPINE] == pytest.approx(0.55)
+    conf[Joint.RIGHT_SHOULDER] = np.nan  # not reported: the midpoint has no confidence
+    assert np.isnan(derive_confidence(conf)[Joint.SHOULDER_MID])
+    conf[Joint.PELVIS] = 0.7  # given values are kept
+    assert derive_confidence(conf)[Joint.PELVIS] == 0.7

@@ -3,10 +3,16 @@
 Scenarios: a person walks into a protective zone; reaches into one with an arm only; is
 hidden (no camera sees anyone) while inside; one camera and then all cameras fail while
 inside; the robot swings towards a standing person (separation monitoring); a person
-walks past outside every zone (false alarms). Each runs through the daemon's own chain:
-simulated cameras -> :class:`~skelfuse.safety.chain.SafetyChain` (camera monitor,
-fuser, judge, flags: the object the daemon and ``skelfuse fuse`` run), judged at each
-observation's arrival and on a 50 ms heartbeat where none arrives, as the daemon does.
+walks past outside every zone (false alarms); a person walks across the edges of both
+views, through a protective zone at each edge (partly out of frame, joints at the image
+border, depth from the background: issue "fast motion", point 4). Each runs through
+the daemon's own chain: simulated cameras -> :class:`~skelfuse.safety.chain.SafetyChain`
+(camera monitor, fuser, judge, flags: the object the daemon and ``skelfuse fuse`` run),
+judged at each observation's arrival and on a 50 ms heartbeat where none arrives, as
+the daemon does.
+
+Every fused frame is also compared with the true joints at its capture time: a valid
+fused joint more than ``FAR_M`` from the truth counts as ``far_joint_frames``.
 
 Truth per frame: the simulated body's own capsules (true joints and radii) against each
 zone, and against the robot's capsules for S_p (with Z_d = 0 and ISO 13855 speeds). An
@@ -29,7 +35,8 @@ from numpy.typing import NDArray
 from skelfuse.bench._report import table, write_json
 from skelfuse.config import CameraConfig, CellConfig
 from skelfuse.fusion.params import preset
-from skelfuse.observation import Observation
+from skelfuse.geometry import quaternion
+from skelfuse.observation import FusedFrame, Observation
 from skelfuse.safety.chain import SafetyChain
 from skelfuse.safety.judge import SafetyReport
 from skelfuse.safety.robot import RobotState
@@ -64,6 +71,14 @@ ROBOT = RobotConfig(
     warning_margin_m=0.3,
     staleness_ms=100.0,
 )
+EDGE_ZONES = (
+    ZoneConfig("edge_left", "bench", "protective", Box((-2.7, 1.45, 0.0), (-1.6, 2.7, 2.2))),
+    ZoneConfig("edge_right", "bench", "protective", Box((1.6, 1.45, 0.0), (2.7, 2.7, 2.2))),
+)
+"""Protective zones where the person leaves the views (beyond x = +-1.6 m the far camera
+sees only part of them or nothing): a wild skeleton there would be a false CLEAR."""
+FAR_M = 0.5
+"""A valid fused joint farther than this from the truth is wild (issue point 4)."""
 REST_JOINTS = np.array([1.57, 0.3, 0.3, 0.0, 0.3, 0.0])
 """The arm tucked over its base."""
 
@@ -77,6 +92,7 @@ class Scenario:
     camera_down: dict[str, list[tuple[float, float]]] = field(default_factory=dict)
     """Per camera: windows (s) in which it delivers nothing."""
     separation: bool = False
+    zones: tuple[ZoneConfig, ...] = ZONES
 
 
 # --- motions ---------------------------------------------------------------------------
@@ -189,7 +205,19 @@ def scenarios(seed: int, scale: int) -> list[Scenario]:
     out.append(Scenario("robot_approach", m, separation=True))
     past = [(-1.0, 1.75), (1.0, 1.75)] * scale + [(-1.0, 1.75)]
     out.append(Scenario("walk_past", _walk("walk_past", past, [0.5] * len(past), rng, 1.0)))
+    out.append(Scenario("edge_walk", edge_walk(rng, scale), zones=ZONES + EDGE_ZONES))
     return out
+
+
+def edge_walk(rng: np.random.Generator, scale: int) -> Motion:
+    """Across the cell from x = -3 m to +3 m and back at 1 m/s, at 1.2, 1.75 and 2.4 m from
+    the robot, pausing at each end: out of both views at the ends, partly seen (one camera,
+    joints at its border) between."""
+    pts: list[tuple[float, float]] = []
+    for _ in range(scale):
+        for y in (1.2, 1.75, 2.4):
+            pts += [(-3.0, y), (3.0, y), (-3.0, y)]
+    return _walk("edge_walk", pts, [0.5] * len(pts), rng, 1.0)
 
 
 def _inside_windows(m: Motion) -> list[tuple[float, float]]:
@@ -209,17 +237,19 @@ def _inside_windows(m: Motion) -> list[tuple[float, float]]:
 
 
 # --- truth -----------------------------------------------------------------------------
-def _truth(m: Motion, shape: PersonShape, separation: bool) -> tuple[NDArray[np.bool_], F64]:
+def _truth(
+    m: Motion, shape: PersonShape, separation: bool, zones: tuple[ZoneConfig, ...]
+) -> tuple[NDArray[np.bool_], F64]:
     """Per motion sample: inside each zone ``(N, Z)``, and the true separation (m)."""
     n = m.times.size
-    inside = np.zeros((n, len(ZONES)), bool)
+    inside = np.zeros((n, len(zones)), bool)
     sep = np.full(n, np.inf)
     for k in range(n):
         caps = capsules(m.body[k], shape)
         a = np.array([c[0] for c in caps])
         b = np.array([c[1] for c in caps])
         r = np.array([c[2] for c in caps])
-        for zi, z in enumerate(ZONES):
+        for zi, z in enumerate(zones):
             inside[k, zi] = capsules_to_zone(a, b, r, z.shape) <= 0.0
         if separation:
             pts = sim_robot.link_points(m.robot_joints[k], ROBOT_BASE)
@@ -230,12 +260,12 @@ def _truth(m: Motion, shape: PersonShape, separation: bool) -> tuple[NDArray[np.
 
 
 # --- one scenario through the chain ------------------------------------------------------
-def _cell_config(separation: bool) -> CellConfig:
+def _cell_config(separation: bool, zones: tuple[ZoneConfig, ...] = ZONES) -> CellConfig:
     """The bench cell: two default cameras, improved fusion, the zones (and the robot for
     the separation scenario)."""
     cams = tuple(CameraConfig(c.name, c.to_world) for c in default_cameras(2))
     robot = ROBOT if separation else RobotConfig()
-    safety = SafetyConfig(ZONES, "bench", 0.5, 0.3, None, 0.5, robot=robot)
+    safety = SafetyConfig(zones, "bench", 0.5, 0.3, None, 0.5, robot=robot)
     return CellConfig("bench", cams, preset("improved"), safety=safety)
 
 
@@ -247,10 +277,12 @@ def chain_reports(
     cfg: CellConfig,
     events: list[tuple[float, Observation]],
     robot_at: Callable[[float], RobotState] | None = None,
+    on_frame: Callable[[int, FusedFrame | None], None] | None = None,
 ) -> list[tuple[float, float, bool, SafetyReport]]:
     """The daemon's chain over (arrival, observation) events: a verdict at each arrival and
     on a 50 ms heartbeat where none arrives. Rows: (output time, capture time of the
-    newest data, is a fused frame, the report)."""
+    newest data, is a fused frame, the report). ``on_frame`` sees each event's index and
+    what the chain made of it (None: refused)."""
     chain = SafetyChain(cfg)
     rows: list[tuple[float, float, bool, SafetyReport]] = []
 
@@ -260,11 +292,13 @@ def chain_reports(
         rows.append((now, data_t, fused, chain.verdict(now, now).report))
 
     last_out = newest_data = -math.inf
-    for arrival, obs in events:
+    for k, (arrival, obs) in enumerate(events):
         while math.isfinite(last_out) and arrival - last_out > HEARTBEAT_S:
             last_out += HEARTBEAT_S
             judge_at(last_out, newest_data, False)
-        chain.observe(obs, arrival)
+        frame = chain.observe(obs, arrival)
+        if on_frame is not None:
+            on_frame(k, frame)
         newest_data = max(newest_data, obs.t)
         judge_at(arrival, obs.t, True)
         last_out = arrival
@@ -272,12 +306,12 @@ def chain_reports(
 
 
 def run_scenario(sc: Scenario, seed: int) -> dict[str, Any]:
-    cfg = _cell_config(sc.separation)
+    cfg = _cell_config(sc.separation, sc.zones)
     cell = SimCell(cameras=tuple(default_cameras(2)))
     run = simulate(sc.motion, cell, ["mediapipe_2d"], ["improved"], seed=seed)[
         ("mediapipe_2d", "improved")
     ]
-    inside, sep = _truth(sc.motion, cell.shape, sc.separation)
+    inside, sep = _truth(sc.motion, cell.shape, sc.separation, sc.zones)
     s_p_true, _ = protective_distance(ROBOT, ROBOT.speed_m_s, 0.0)
 
     def robot_at(now: float) -> RobotState:
@@ -289,16 +323,28 @@ def run_scenario(sc: Scenario, seed: int) -> dict[str, Any]:
             ROBOT.speed_m_s,
         )
 
-    events = []
-    for obs, arrival in zip(run.observations, run.arrival, strict=True):
+    events, truths = [], []
+    for obs, arrival, truth in zip(run.observations, run.arrival, run.truth, strict=True):
         if _in(sc.camera_down.get(obs.camera, []), obs.t):
             continue
         if _in(sc.hidden, obs.t):
             obs = Observation(obs.t, obs.camera, np.full_like(obs.joints, np.nan), None, None)
         events.append((arrival, obs))
-    reports = chain_reports(cfg, events, robot_at if sc.separation else None)
+        truths.append(truth)
+    far: list[float] = []
+
+    def check_frame(k: int, frame: FusedFrame | None) -> None:
+        if frame is not None and frame.valid:
+            error = float(np.nanmax(quaternion.norm(frame.joints - truths[k])))
+            if error > FAR_M:
+                far.append(error)
+
+    reports = chain_reports(cfg, events, robot_at if sc.separation else None, check_frame)
     rows = [(now, data_t, fused, r.state) for now, data_t, fused, r in reports]
-    return _score(sc, rows, inside, sep, s_p_true, run)
+    out = _score(sc, rows, inside, sep, s_p_true, run)
+    out["far_joint_frames"] = len(far)
+    out["worst_joint_error_m"] = max(far, default=None)
+    return out
 
 
 def _score(
@@ -314,7 +360,7 @@ def _score(
     entries: list[float] = []
     latency: list[float] = []
     frames_late: list[int] = []
-    protective = [zi for zi, z in enumerate(ZONES) if z.level == "protective"]
+    protective = [zi for zi, z in enumerate(sc.zones) if z.level == "protective"]
     timeline = []
     # true entries into the protective zone (or under S_p)
     danger = inside[:, protective].any(axis=1) | (sep < s_p)
@@ -399,6 +445,7 @@ def _report(out_dir: Path, results: list[dict[str, Any]], total: int) -> dict[st
             "false_stop": sum(r["false_stop"] for r in rs),
             "false_stop_rate": sum(r["false_stop"] for r in rs) / max(frames, 1),
             "false_unknown_rate": sum(r["false_unknown"] for r in rs) / max(frames, 1),
+            "far_joint_frames": sum(r["far_joint_frames"] for r in rs),
             "entries": sum(r["entries"] for r in rs),
             "entry_to_stop_median_ms": float(np.median(lat) * 1e3) if lat else None,
             "entry_to_stop_p99_ms": float(np.percentile(lat, 99) * 1e3) if lat else None,
@@ -410,6 +457,7 @@ def _report(out_dir: Path, results: list[dict[str, Any]], total: int) -> dict[st
     data = {
         "total_fused_frames": total,
         "false_clear": sum(s["false_clear"] for s in summary.values()),
+        "far_joint_frames": sum(s["far_joint_frames"] for s in summary.values()),
         "summary": summary,
     }
     rows = [
@@ -419,6 +467,7 @@ def _report(out_dir: Path, results: list[dict[str, Any]], total: int) -> dict[st
             s["false_clear"],
             f"{100 * s['false_stop_rate']:.2f} %",
             f"{100 * s['false_unknown_rate']:.2f} %",
+            s["far_joint_frames"],
             s["entries"],
             _ms(s["entry_to_stop_median_ms"]),
             _ms(s["entry_to_stop_p99_ms"]),
@@ -435,6 +484,7 @@ def _report(out_dir: Path, results: list[dict[str, Any]], total: int) -> dict[st
                 "false CLEAR",
                 "false STOP",
                 "UNKNOWN when clear",
+                f"joint > {FAR_M} m off",
                 "entries",
                 "entry->STOP median ms",
                 "p99 ms",

@@ -26,7 +26,16 @@ from skelfuse.fusion.lengths import LengthCapture, pooled_nominal
 from skelfuse.fusion.params import FusionParams
 from skelfuse.geometry import quaternion
 from skelfuse.observation import FusedFrame, Observation
-from skelfuse.skeleton import LINK_DISTAL, LINK_PROXIMAL, N_JOINTS, N_LINKS, Joint, derive_joints
+from skelfuse.skeleton import (
+    LINK_DISTAL,
+    LINK_PROXIMAL,
+    N_JOINTS,
+    N_LINKS,
+    Joint,
+    Link,
+    derive_confidence,
+    derive_joints,
+)
 
 F64 = NDArray[np.float64]
 BOOL = NDArray[np.bool_]
@@ -37,6 +46,17 @@ ROOT_FROM_JOINTS = "joints"
 _CHAIN_JOINTS = np.array([j for j in Joint if j not in (Joint.LEFT_HIP, Joint.RIGHT_HIP)])
 _HIPS = [Joint.LEFT_HIP, Joint.RIGHT_HIP]
 _LINKS = np.arange(N_LINKS)
+_ON_PATH = kinematics.ON_PATH[_CHAIN_JOINTS]
+_TORSO = np.isin(
+    _CHAIN_JOINTS,
+    [Joint.PELVIS, Joint.SPINE, Joint.SHOULDER_MID, Joint.LEFT_SHOULDER, Joint.RIGHT_SHOULDER],
+)
+_TRUNK = [Link.SPINE, Link.NECK]
+_TRUNK_JOINTS = np.isin(
+    np.arange(N_JOINTS), [Joint.PELVIS, Joint.SPINE, Joint.SHOULDER_MID, *_HIPS]
+)
+_FROM_HIPS = np.isin(np.arange(N_JOINTS), [Joint.PELVIS, Joint.SPINE, *_HIPS])
+"""The joints a camera's hips place: themselves, the pelvis between them, the spine."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -100,6 +120,7 @@ class Fuser:
             p.adaptive_speed_coeff,
             p.adaptive_speed_floor,
             adaptive and not p.adaptive_root_only,
+            p.decay_rate_per_s,
         )
         self._root_filter = self._filter(
             3,
@@ -107,23 +128,30 @@ class Fuser:
             p.adaptive_root_speed_coeff,
             p.adaptive_root_speed_floor,
             adaptive and not p.adaptive_links_only,
+            p.decay_rate_per_s if p.root_decay_rate_per_s is None else p.root_decay_rate_per_s,
         )
         self._q: F64 | None = None
         self._root: F64 | None = None
         self._root_measured_t = -math.inf
         self._root_measured: F64 = np.zeros(3)
+        self._root_candidate: tuple[float, float, F64] | None = None
+        """(tick, newest frame, root) of a root placed anew and not yet confirmed."""
         self._joints: F64 = np.full((N_JOINTS, 3), np.nan)
         self._sources: tuple[str, ...] = (EXTRAPOLATED,) * N_LINKS
         self._link_measured_t = np.full(N_LINKS, -math.inf)
         """``(L,)`` time of each fused link's last measurement."""
-        self._measured_t = -math.inf
-        """Time of the last tick that measured any link or the root."""
         self._root_source = EXTRAPOLATED
         self._valid = False
         self._last_seen = -math.inf
 
     def _filter(
-        self, channels: int, group: int, speed_coeff: float, speed_floor: float, adaptive: bool
+        self,
+        channels: int,
+        group: int,
+        speed_coeff: float,
+        speed_floor: float,
+        adaptive: bool,
+        decay_rate_per_s: float,
     ) -> Filter:
         """The speed-adaptive smoother (groups of ``group`` channels), or Sec. 2.5's
         alpha-beta-gamma filter."""
@@ -136,10 +164,10 @@ class Fuser:
                 p.adaptive_min_cutoff_hz,
                 speed_coeff,
                 derivative_cutoff_hz=p.adaptive_derivative_cutoff_hz,
-                decay_rate_per_s=p.decay_rate_per_s,
+                decay_rate_per_s=decay_rate_per_s,
                 speed_floor=speed_floor,
             )
-        return AlphaBetaGammaFilter(channels, self.dt, p.alpha, p.beta, p.gamma, p.decay_rate_per_s)
+        return AlphaBetaGammaFilter(channels, self.dt, p.alpha, p.beta, p.gamma, decay_rate_per_s)
 
     def camera_views(self, since: float) -> dict[str, F64]:
         """Each camera's newest world-frame joints ``(J, 3)``, for cameras with a frame
@@ -168,6 +196,7 @@ class Fuser:
             lengths=self.lengths if self.lengths is not None else np.full(N_LINKS, np.nan),
             sources=self._sources,
             root_source=self._root_source,
+            root_t=self._root_measured_t,
         )
 
     def _update_camera(self, i: int, obs: Observation) -> None:
@@ -195,7 +224,8 @@ class Fuser:
         self._cam_lengths[i], self._cam_theta[i] = lengths, theta
         self._cam_step[i] = math.inf if obs.depth_step is None else obs.depth_step
         if obs.confidence is not None and p.use_confidence:
-            self._cam_conf[i] = np.where(np.isfinite(obs.confidence), obs.confidence, 1.0)
+            conf = derive_confidence(obs.confidence)
+            self._cam_conf[i] = np.where(np.isfinite(conf), conf, 1.0)
         if finite.any():
             self._last_seen = max(self._last_seen, obs.t)
         capture = self._captures[i]
@@ -286,10 +316,8 @@ class Fuser:
         if root is None:
             self._valid = False
             return
-        if measured.any() or self._root_source != EXTRAPOLATED:  # the extrapolation limit (11)
-            self._measured_t = t
-        elif p.max_extrapolation_s > 0.0 and t - self._measured_t > p.max_extrapolation_s:
-            self._valid = False  # nothing seen for a while: no skeleton to vouch for
+        if p.max_extrapolation_s > 0.0 and self._stale(t):
+            self._valid = False  # nothing seen for a while: no skeleton to vouch for (11)
             return
         joints = offsets + root
         if hips_from is not None:
@@ -297,6 +325,15 @@ class Fuser:
             joints[_HIPS] = root + cam[_HIPS] - cam[Joint.PELVIS]
         self._joints = joints
         self._valid = True
+
+    def _stale(self, t: float) -> bool:
+        """The extrapolation limit: the root, or every link, unmeasured for longer than
+        ``max_extrapolation_s`` (a root placed now and then from a lone camera's misread
+        joints does not keep a skeleton of long-extrapolated links alive, nor one measured
+        link a root that nobody placed)."""
+        limit = self.params.max_extrapolation_s
+        newest_link = float(self._link_measured_t.max())
+        return t - self._root_measured_t > limit or t - newest_link > limit
 
     def _first_reference(self, fresh: I64, q: F64, ok: BOOL) -> F64 | None:
         """Before any fused quaternion exists: start from the camera with the cleanest
@@ -319,6 +356,13 @@ class Fuser:
         p = self.params
         cam = self._cam_joints[fresh]
         seen: BOOL = np.isfinite(cam).all(axis=2)
+        if p.max_hip_width_m > 0.0:
+            wide = quaternion.norm(cam[:, Joint.LEFT_HIP] - cam[:, Joint.RIGHT_HIP])
+            seen[wide > p.max_hip_width_m] &= ~_FROM_HIPS
+        if p.trunk_length_check:
+            seen[self._trunk_off(fresh) > p.length_gate] &= ~_TRUNK_JOINTS
+        if p.links_sure_only and p.use_confidence and seen.any(axis=1).sum() < 2:
+            seen = seen & (self._cam_conf[fresh] >= p.min_confidence)
         if fresh.size < 2:
             return seen
         if p.use_confidence and p.min_confidence > 0.0:
@@ -337,6 +381,13 @@ class Fuser:
         others_near = near.sum(axis=0, keepdims=True) - near > 0
         out: BOOL = seen & (near | ~others_near)
         return out
+
+    def _trunk_off(self, fresh: I64) -> F64:
+        """``(C,)``: each fresh camera's trunk (pelvis to shoulder midpoint) length error as
+        a fraction of the fused one (NaN where the camera does not see the whole trunk)."""
+        fused = float(self.lengths[_TRUNK].sum()) if self.lengths is not None else math.nan
+        off: F64 = np.abs(self._cam_lengths[fresh][:, _TRUNK].sum(axis=1) / fused - 1.0)
+        return off
 
     def _blend(self, q_aligned: F64, ok: BOOL, z: F64, fresh: I64) -> F64:
         """Average the candidates within ``blend_angle_rad`` of the chosen one."""
@@ -372,9 +423,17 @@ class Fuser:
         if p.root_from_all_joints:
             votes = self._cam_joints[fresh][:, _CHAIN_JOINTS] - offsets[_CHAIN_JOINTS]  # (C, K, 3)
             ok = joint_ok[:, _CHAIN_JOINTS]
+            if p.root_sure_joints_only and p.use_confidence:
+                ok = ok & (self._cam_conf[fresh][:, _CHAIN_JOINTS] >= p.min_confidence)
+            if p.root_fresh_chains_only:  # a vote is as good as its chain's offsets
+                stale = t - self._link_measured_t > p.max_extrapolation_s
+                ok = ok & ~(_ON_PATH & stale).any(axis=1)
+            if p.trunk_length_check and t - self._root_measured_t > p.root_gate_timeout_s:
+                # placed anew: only by a camera that sees the whole trunk at its length
+                ok = ok & (self._trunk_off(fresh) <= p.length_gate)[:, None]
             if p.root_jump_gate_m > 0.0 and self._root_filter.started:
                 ok = ok & self._root_jump_gate(t, votes, ok)[:, None]
-            if ok.any():
+            if ok.any() and ok[:, _TORSO].sum() >= p.root_torso_votes:
                 w = self._cam_conf[fresh][:, _CHAIN_JOINTS]
                 if p.root_step_scale_m > 0.0:
                     s = np.where(np.isfinite(steps), steps, p.root_step_scale_m)
@@ -383,6 +442,8 @@ class Fuser:
                 start = self._root_measured if recent else None
                 root = _robust_mean(votes[ok], w[ok], p.root_vote_radius_m, start)
                 self._root_source = ROOT_FROM_JOINTS
+                if p.root_confirm and not recent:
+                    root = self._confirmed(t, root, float(self._cam_t[fresh][ok.any(axis=1)].max()))
         elif hips_from is not None:
             root = self._cam_joints[hips_from, Joint.PELVIS].copy()
             self._root_source = self.names[hips_from]
@@ -394,12 +455,29 @@ class Fuser:
             hips_from = None
         if p.root_filter:
             measured = self._root_source != EXTRAPOLATED
+            lapsed = t - self._root_measured_t > p.max_extrapolation_s > 0.0
+            if measured and lapsed:  # no skeleton for a while: start afresh, not from drift
+                self._root_filter.reset(root)
             root = self._root_filter.step(root, np.full(3, measured)).copy()
         if self._root_source != EXTRAPOLATED:
             self._root_measured_t = t
             self._root_measured = root
         self._root = root
         return root, hips_from
+
+    def _confirmed(self, t: float, root: F64, frame_t: float) -> F64 | None:
+        """A root placed anew (none for ``root_gate_timeout_s``) counts only once a newer
+        frame puts it within the jump gate's reach of the first: one frame shifted by an
+        occluder's or the background's depth, consistent in itself, places nobody."""
+        p = self.params
+        candidate, self._root_candidate = self._root_candidate, (t, frame_t, root)
+        if candidate is None or frame_t <= candidate[1]:
+            return None
+        reach = p.root_jump_gate_m + p.root_max_speed_m_s * (t - candidate[0])
+        if quaternion.norm(root - candidate[2]) > reach:
+            return None
+        self._root_candidate = None
+        return root
 
     def _root_jump_gate(self, t: float, votes: F64, ok: BOOL) -> BOOL:
         """``(C,)``: cameras whose pelvis vote stays near the last root measurement.

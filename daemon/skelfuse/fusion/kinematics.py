@@ -86,6 +86,8 @@ def _path_matrix() -> F64:
 
 
 _PATH = _path_matrix()
+ON_PATH: NDArray[np.bool_] = np.nan_to_num(_PATH) > 0.0
+"""``(J, L)``: link l lies on the chain from the pelvis to joint j."""
 
 
 def offsets_from_pelvis(q: F64, lengths: F64) -> F64:

@@ -89,9 +89,10 @@ class FusionParams:
     torso links than for the arms was tried: fewer spikes in one task, more lag in real
     motion.)"""
     max_extrapolation_s: float = 0.0
-    """No link and no root measured for longer than this: the skeleton is not valid (the
-    person left every view, or is at its edge where no link has both ends seen) instead of
-    drifting on extrapolation until ``lost_timeout_s``; 0 keeps the paper's behaviour."""
+    """The root, or every link, unmeasured for longer than this: the skeleton is not valid
+    (the person left every view, or is at its edge where no camera places them) instead of
+    drifting on extrapolation until ``lost_timeout_s``; a root measured after a longer gap
+    restarts its filter (no drift carried over); 0 keeps the paper's behaviour."""
     newest_window_s: float = 0.0
     """Per link, only candidates captured within this of the newest one that passes the
     gates (an older frame of a moving link is behind by its age); 0 keeps every fresh one.
@@ -110,6 +111,10 @@ class FusionParams:
     one camera is otherwise never placed)."""
     root_filter: bool = False
     """Smooth the root position with the same alpha-beta-gamma filter as the links."""
+    root_decay_rate_per_s: float | None = None
+    """Decay of the root filter's velocity while the root is extrapolated (None: the links'
+    ``decay_rate_per_s``). A walking person keeps walking for the few ticks the root may
+    be extrapolated; the paper's decay stops the root within a tenth of a second."""
     root_vote_radius_m: float = 0.10
     """Root votes farther than this from their weighted median are left out of the mean."""
     root_jump_gate_m: float = 0.0
@@ -118,7 +123,39 @@ class FusionParams:
     root_max_speed_m_s: float = 2.0
     """The gate grows by this speed times the time since the last root measurement."""
     root_gate_timeout_s: float = 0.5
-    """After this long without a root measurement every camera counts again."""
+    """After this long without a root measurement every camera counts again (improved: 1.5
+    s, so that a lone camera's skeleton shifted by the background's depth when the person
+    comes back into view is not taken while the gate, growing at ``root_max_speed_m_s``,
+    still knows better)."""
+    root_sure_joints_only: bool = False
+    """With ``use_confidence``: only joints of at least ``min_confidence`` vote for the
+    root, even where no camera sees them surely: a lone camera's doubtful joints (hidden,
+    reported beside an occluder, depth from the background) place no skeleton."""
+    root_fresh_chains_only: bool = False
+    """With ``root_from_all_joints``: a joint votes for the root only while every link
+    between it and the pelvis was measured within ``max_extrapolation_s`` (its offset is
+    only as good as theirs). Tried and left off: more error in the scripted tasks than
+    it saves at the edges, where the other guards already hold."""
+    root_confirm: bool = False
+    """With ``root_from_all_joints``: a root placed anew (none for ``root_gate_timeout_s``:
+    at start, or when the person comes back into view) counts only once a newer frame
+    confirms it within the jump gate's reach."""
+    root_torso_votes: int = 0
+    """With ``root_from_all_joints``: the root is placed only when at least this many torso
+    joints (pelvis, spine, shoulders) vote, over all fresh cameras: a lone wrist or shoulder
+    of a person otherwise hidden carries its whole arm's error and its own depth's (at the
+    body's edge, the background's); 0 turns it off."""
+    links_sure_only: bool = False
+    trunk_length_check: bool = False
+    """A camera whose trunk (pelvis to shoulder midpoint) is longer or shorter than the
+    fused one by more than ``length_gate`` has no usable pelvis, spine, shoulder midpoint
+    or hips: its torso lies on an occluder or the background (every joint there read the
+    same wrong depth, so each alone looks plausible). Unknown lengths do not count, except
+    when the root is placed anew (no root for ``root_gate_timeout_s``): then only a camera
+    that sees the whole trunk at its length may place it."""
+    max_hip_width_m: float = 0.0
+    """A camera whose hips lie farther apart than this has no usable pelvis, spine or hips
+    (a hip at the body's edge that read the background is metres off); 0 turns it off."""
     root_step_scale_m: float = 0.0
     """Weight each camera's root votes by 1 / (1 + (depth_step / scale)^2): a camera with an
     occluder on its hip lines (Sec. 2.6) counts less; 0 turns it off."""
@@ -134,6 +171,7 @@ IMPROVED = replace(
     use_confidence=True,
     pooled_capture=True,
     root_filter=True,
+    root_decay_rate_per_s=1.0,
     root_step_scale_m=0.1,
     root_jump_gate_m=0.10,
     smoother="adaptive",
@@ -141,7 +179,14 @@ IMPROVED = replace(
     adaptive_links_only=True,
     agree_angle_rad=0.5,
     fused_rate_rad_s=20.0,
-    max_extrapolation_s=0.3,
+    max_extrapolation_s=0.2,
+    root_sure_joints_only=True,
+    max_hip_width_m=0.4,
+    trunk_length_check=True,
+    links_sure_only=True,
+    root_torso_votes=1,
+    root_confirm=True,
+    root_gate_timeout_s=1.5,
 )
 """The improved mode: what helped on the benchmark (``docs/fusion.md``, ablation table).
 Blending the candidates was tried and left off: it did not help."""

@@ -91,6 +91,9 @@ class FrameFacts:
     joints: F64 | None
     """The fused world joints when the fused frame is valid, else None."""
     extrapolated_links: int = 0
+    placed_age_s: float = 0.0
+    """How long ago the fused root was last measured (an extrapolated root has moved on
+    by up to the approach speed times this, however fresh the cameras' frames)."""
     views: dict[str, F64] = field(default_factory=dict)
     """Fresh cameras' newest world joints ``(J, 3)`` (NaN = not seen)."""
     robot: RobotState | None = None
@@ -135,8 +138,18 @@ def gather_facts(
     views = {n: v for n, v in fuser.camera_views(now - staleness_s).items() if n in usable}
     joints = frame.joints if frame is not None and valid else None
     extrapolated = sum(s == EXTRAPOLATED for s in frame.sources) if frame and valid else 0
+    placed_age = max(0.0, now - frame.root_t) if frame is not None and valid else 0.0
     return FrameFacts(
-        now, a, joints, extrapolated, views, robot, human_speed_m_s, list(crowded or []), mono
+        now,
+        a,
+        joints,
+        extrapolated,
+        placed_age,
+        views,
+        robot,
+        human_speed_m_s,
+        list(crowded or []),
+        mono,
     )
 
 
@@ -271,9 +284,8 @@ class SafetyJudge:
         else:
             a = f.assessment
             degraded = a.cameras_ok < a.cameras_configured
-            margin = uncertainty_margin(
-                self.cfg.body, a.data_age_ms / 1000.0, f.extrapolated_links, degraded
-            )
+            age_s = max(a.data_age_ms / 1000.0, f.placed_age_s)
+            margin = uncertainty_margin(self.cfg.body, age_s, f.extrapolated_links, degraded)
             caps = (  # no zone in the set: no capsules to check (a tenth of a frame's cost)
                 person_capsules(f.joints, self.cfg.body, margin)
                 if f.joints is not None and zones

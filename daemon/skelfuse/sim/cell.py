@@ -193,6 +193,9 @@ def _lift(
         anchor = out.hip_mid_pixel
         ray = cam.intrinsics.rays(anchor[:1], anchor[1:2])[0]
         back = MODEL3D_HIP_OFFSET_M * ray / np.linalg.norm(ray)
-        return {"paper": placed, "improved": placed + back}
+        anchored = lifting.anchor_model_landmarks(
+            out.landmarks, out.pixels, out.confidence, view, cam.intrinsics, cell.lifting
+        )
+        return {"paper": placed, "improved": placed + back if anchored is None else anchored}
     joints = lifting.lift_keypoints(out.pixels, view, cam.intrinsics, cell.lifting)
     return {"paper": joints, "improved": lifting.surface_to_centre(joints)}
