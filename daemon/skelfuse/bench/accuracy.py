@@ -102,7 +102,7 @@ def ablations() -> dict[str, tuple[FusionParams, str]]:
         "- trunk length check": (replace(imp, trunk_length_check=False), "improved"),
         "- lone camera's links from sure joints": (replace(imp, links_sure_only=False), "improved"),
         "- root velocity kept while extrapolated": (
-            replace(imp, root_decay_rate_per_s=None),
+            replace(imp, root_decay_rate_per_s=imp.decay_rate_per_s),
             "improved",
         ),
         "- root from all joints": (replace(imp, root_from_all_joints=False), "improved"),

@@ -128,7 +128,7 @@ class Fuser:
             p.adaptive_root_speed_coeff,
             p.adaptive_root_speed_floor,
             adaptive and not p.adaptive_links_only,
-            p.decay_rate_per_s if p.root_decay_rate_per_s is None else p.root_decay_rate_per_s,
+            p.root_decay_rate_per_s,
         )
         self._q: F64 | None = None
         self._root: F64 | None = None

@@ -111,10 +111,10 @@ class FusionParams:
     one camera is otherwise never placed)."""
     root_filter: bool = False
     """Smooth the root position with the same alpha-beta-gamma filter as the links."""
-    root_decay_rate_per_s: float | None = None
-    """Decay of the root filter's velocity while the root is extrapolated (None: the links'
-    ``decay_rate_per_s``). A walking person keeps walking for the few ticks the root may
-    be extrapolated; the paper's decay stops the root within a tenth of a second."""
+    root_decay_rate_per_s: float = decay_rate_from_step(0.3, 30.0)
+    """Decay of the root filter's velocity and acceleration per second (the paper's, as the
+    links'). Improved: 1 /s, for a walking person keeps walking for the few ticks the root
+    may be extrapolated; the paper's decay stops the root within a tenth of a second."""
     root_vote_radius_m: float = 0.10
     """Root votes farther than this from their weighted median are left out of the mean."""
     root_jump_gate_m: float = 0.0
