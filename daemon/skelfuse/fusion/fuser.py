@@ -275,7 +275,10 @@ class Fuser:
             agreed = _agreeing(q, p.agree_angle_rad) & (length_err < p.length_gate_agreed * lf)
             ok |= agreed
         if self._q is not None and p.fused_rate_rad_s > 0.0:  # a lone camera cannot yank (10)
-            reach = np.minimum(p.fused_rate_rad_s * (t - self._link_measured_t), math.pi)
+            rate = np.full(N_LINKS, p.fused_rate_rad_s)
+            if p.lone_torso_rate_rad_s > 0.0 and int(joint_ok.any(axis=1).sum()) < 2:
+                rate[_TRUNK] = p.lone_torso_rate_rad_s  # one camera's trunk at its view's edge
+            reach = np.minimum(rate * (t - self._link_measured_t), math.pi)
             cos_half = np.abs(np.einsum("cld,ld->cl", q, self._q))
             ok &= agreed | (cos_half > np.cos(0.5 * reach))
         ok &= joint_ok[:, LINK_PROXIMAL] & joint_ok[:, LINK_DISTAL]
@@ -425,7 +428,8 @@ class Fuser:
             ok = joint_ok[:, _CHAIN_JOINTS]
             if p.root_sure_joints_only and p.use_confidence:
                 ok = ok & (self._cam_conf[fresh][:, _CHAIN_JOINTS] >= p.min_confidence)
-            if p.root_fresh_chains_only:  # a vote is as good as its chain's offsets
+            alone = int(joint_ok.any(axis=1).sum()) < 2
+            if p.root_fresh_chains_only and alone:  # a vote is as good as its chain's offsets
                 stale = t - self._link_measured_t > p.max_extrapolation_s
                 ok = ok & ~(_ON_PATH & stale).any(axis=1)
             if p.trunk_length_check and t - self._root_measured_t > p.root_gate_timeout_s:

@@ -88,6 +88,12 @@ class FusionParams:
     while the link is extrapolated, so it recovers; 0 turns it off. (A slower limit for the
     torso links than for the arms was tried: fewer spikes in one task, more lag in real
     motion.)"""
+    lone_torso_rate_rad_s: float = 0.0
+    """Where only one camera sees the person, the fused rate gate of the torso links (spine,
+    neck) uses this slower rate: a trunk turns far slower than a forearm, and one camera's
+    trunk misread at the edge of its view (a shoulder on the background) otherwise swings
+    the whole chain once the link has been unmeasured a few ticks; 0 keeps
+    ``fused_rate_rad_s``."""
     max_extrapolation_s: float = 0.0
     """The root, or every link, unmeasured for longer than this: the skeleton is not valid
     (the person left every view, or is at its edge where no camera places them) instead of
@@ -132,10 +138,11 @@ class FusionParams:
     root, even where no camera sees them surely: a lone camera's doubtful joints (hidden,
     reported beside an occluder, depth from the background) place no skeleton."""
     root_fresh_chains_only: bool = False
-    """With ``root_from_all_joints``: a joint votes for the root only while every link
-    between it and the pelvis was measured within ``max_extrapolation_s`` (its offset is
-    only as good as theirs). Tried and left off: more error in the scripted tasks than
-    it saves at the edges, where the other guards already hold."""
+    """With ``root_from_all_joints``, where only one camera sees the person: a joint votes
+    for the root only while every link between it and the pelvis was measured within
+    ``max_extrapolation_s`` (its offset is only as good as theirs; at the edge of a view a
+    stale trunk carried the root the wrong way). Applied with two cameras too it raised
+    the scripted tasks' wrist error by 0.5-1.7 cm, so it is limited to one."""
     root_confirm: bool = False
     """With ``root_from_all_joints``: a root placed anew (none for ``root_gate_timeout_s``:
     at start, or when the person comes back into view) counts only once a newer frame
@@ -179,6 +186,7 @@ IMPROVED = replace(
     adaptive_links_only=True,
     agree_angle_rad=0.5,
     fused_rate_rad_s=20.0,
+    lone_torso_rate_rad_s=6.0,
     max_extrapolation_s=0.2,
     root_sure_joints_only=True,
     max_hip_width_m=0.4,
@@ -186,6 +194,7 @@ IMPROVED = replace(
     links_sure_only=True,
     root_torso_votes=1,
     root_confirm=True,
+    root_fresh_chains_only=True,
     root_gate_timeout_s=1.5,
 )
 """The improved mode: what helped on the benchmark (``docs/fusion.md``, ablation table).
