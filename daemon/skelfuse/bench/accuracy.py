@@ -100,6 +100,12 @@ def ablations() -> dict[str, tuple[FusionParams, str]]:
         "- torso vote for the root": (replace(imp, root_torso_votes=0), "improved"),
         "- hip width check": (replace(imp, max_hip_width_m=0.0), "improved"),
         "- trunk length check": (replace(imp, trunk_length_check=False), "improved"),
+        "- lone camera's slower trunk gate": (replace(imp, lone_torso_rate_rad_s=0.0), "improved"),
+        "- lone camera's fresh-chain votes": (
+            replace(imp, root_fresh_chains_only=False),
+            "improved",
+        ),
+        "- root confirmed by a second frame": (replace(imp, root_confirm=False), "improved"),
         "- lone camera's links from sure joints": (replace(imp, links_sure_only=False), "improved"),
         "- root velocity kept while extrapolated": (
             replace(imp, root_decay_rate_per_s=imp.decay_rate_per_s),
