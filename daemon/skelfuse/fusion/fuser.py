@@ -266,7 +266,9 @@ class Fuser:
             self._valid = False
             return
         lf = self.lengths
-        joint_ok = self._joint_gate(fresh)
+        trunk_off = self._trunk_off(fresh) if p.trunk_length_check else None
+        joint_ok = self._joint_gate(fresh, trunk_off)
+        alone = int(joint_ok.any(axis=1).sum()) < 2  # one camera sees the person (12)
         q = self._cam_q[fresh]  # (C, L, 4)
         length_err = np.abs(self._cam_lengths[fresh] - lf)
         ok = self._cam_rates_ok[fresh] & (length_err < p.length_gate * lf)  # Fig. 6 gates
@@ -276,7 +278,7 @@ class Fuser:
             ok |= agreed
         if self._q is not None and p.fused_rate_rad_s > 0.0:  # a lone camera cannot yank (10)
             rate = np.full(N_LINKS, p.fused_rate_rad_s)
-            if p.lone_torso_rate_rad_s > 0.0 and int(joint_ok.any(axis=1).sum()) < 2:
+            if p.lone_torso_rate_rad_s > 0.0 and alone:
                 rate[_TRUNK] = p.lone_torso_rate_rad_s  # one camera's trunk at its view's edge
             reach = np.minimum(rate * (t - self._link_measured_t), math.pi)
             cos_half = np.abs(np.einsum("cld,ld->cl", q, self._q))
@@ -315,7 +317,7 @@ class Fuser:
             for b, m in zip(best.tolist(), measured.tolist(), strict=True)
         )
         offsets = kinematics.offsets_from_pelvis(q_fused, lf)
-        root, hips_from = self._place_root(t, fresh, joint_ok, offsets)
+        root, hips_from = self._place_root(t, fresh, joint_ok, offsets, alone, trunk_off)
         if root is None:
             self._valid = False
             return
@@ -354,7 +356,7 @@ class Fuser:
             filled |= take
         return ref
 
-    def _joint_gate(self, fresh: I64) -> BOOL:
+    def _joint_gate(self, fresh: I64, trunk_off: F64 | None) -> BOOL:
         """``(C, J)``: joints usable per fresh camera (improved: doubtful and outlying ones out)."""
         p = self.params
         cam = self._cam_joints[fresh]
@@ -362,8 +364,8 @@ class Fuser:
         if p.max_hip_width_m > 0.0:
             wide = quaternion.norm(cam[:, Joint.LEFT_HIP] - cam[:, Joint.RIGHT_HIP])
             seen[wide > p.max_hip_width_m] &= ~_FROM_HIPS
-        if p.trunk_length_check:
-            seen[self._trunk_off(fresh) > p.length_gate] &= ~_TRUNK_JOINTS
+        if trunk_off is not None:
+            seen[trunk_off > p.length_gate] &= ~_TRUNK_JOINTS
         if p.links_sure_only and p.use_confidence and seen.any(axis=1).sum() < 2:
             seen = seen & (self._cam_conf[fresh] >= p.min_confidence)
         if fresh.size < 2:
@@ -407,9 +409,17 @@ class Fuser:
         return out
 
     def _place_root(
-        self, t: float, fresh: I64, joint_ok: BOOL, offsets: F64
+        self,
+        t: float,
+        fresh: I64,
+        joint_ok: BOOL,
+        offsets: F64,
+        alone: bool,
+        trunk_off: F64 | None,
     ) -> tuple[F64 | None, int | None]:
         """The pelvis position: Sec. 2.6, or (improved) from all well-seen joints.
+        ``alone``: one camera sees the person; ``trunk_off``: each camera's trunk length
+        error (None: not checked).
 
         Returns the root and the camera whose hips are shown beside it (None: none).
         """
@@ -428,13 +438,12 @@ class Fuser:
             ok = joint_ok[:, _CHAIN_JOINTS]
             if p.root_sure_joints_only and p.use_confidence:
                 ok = ok & (self._cam_conf[fresh][:, _CHAIN_JOINTS] >= p.min_confidence)
-            alone = int(joint_ok.any(axis=1).sum()) < 2
             if p.root_fresh_chains_only and alone:  # a vote is as good as its chain's offsets
                 stale = t - self._link_measured_t > p.max_extrapolation_s
                 ok = ok & ~(_ON_PATH & stale).any(axis=1)
-            if p.trunk_length_check and t - self._root_measured_t > p.root_gate_timeout_s:
+            if trunk_off is not None and t - self._root_measured_t > p.root_gate_timeout_s:
                 # placed anew: only by a camera that sees the whole trunk at its length
-                ok = ok & (self._trunk_off(fresh) <= p.length_gate)[:, None]
+                ok = ok & (trunk_off <= p.length_gate)[:, None]
             if p.root_jump_gate_m > 0.0 and self._root_filter.started:
                 ok = ok & self._root_jump_gate(t, votes, ok)[:, None]
             if ok.any() and ok[:, _TORSO].sum() >= p.root_torso_votes:
