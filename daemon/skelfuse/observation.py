@@ -16,8 +16,9 @@ from numpy.typing import NDArray
 
 from skelfuse import jsonout
 from skelfuse.errors import InputError
+from skelfuse.fusion import kinematics
 from skelfuse.jsonin import OBSERVATION_LIMIT, PayloadError, load_json, quote
-from skelfuse.skeleton import JOINT_BY_KEY, N_JOINTS, Joint, Link
+from skelfuse.skeleton import JOINT_BY_KEY, N_JOINTS, N_LINKS, Joint, Link
 
 F64 = NDArray[np.float64]
 
@@ -67,6 +68,24 @@ class FusedFrame:
     root_t: float = -math.inf
     """Tick time of the root's last measurement: an extrapolated root is this old, and the
     safety margin's data age runs from here at the latest (a prediction never resets it)."""
+    stale_links: NDArray[np.bool_] | None = None
+    """``(L,)`` links unmeasured for longer than ``[fusion] max_extrapolation_s``: the joints
+    beyond them are not vouched for, only bounded (:meth:`reach`); None: none."""
+
+    def reach(self) -> tuple[NDArray[np.intp], F64]:
+        """``(anchor, radius)``, each ``(J,)``: joint j lies within ``radius[j]`` of joint
+        ``anchor[j]`` (itself, radius 0, where every link on its path was measured lately)."""
+        stale = self.stale_links if self.stale_links is not None else np.zeros(N_LINKS, bool)
+        return kinematics.reach_bounds(stale, self.lengths)
+
+    def vouched(self) -> NDArray[np.bool_]:
+        """``(J,)``: joints the fused frame vouches for (valid, seen and not beyond a stale
+        link); the others are left out of every output."""
+        anchor, _ = self.reach()
+        out: NDArray[np.bool_] = (
+            (anchor == np.arange(N_JOINTS)) & np.isfinite(self.joints).all(axis=1) & self.valid
+        )
+        return out
 
 
 MAX_SEQ = 2**53
@@ -202,7 +221,7 @@ def fused_to_dict(frame: FusedFrame) -> dict[str, Any]:
     joints: dict[str, list[float]] = {}
     links: dict[str, Any] = {}
     if frame.valid:
-        seen = [bool(s) for s in np.asarray(np.isfinite(frame.joints).all(axis=1))]
+        seen = frame.vouched().tolist()
         rows = np.round(frame.joints, 6).tolist()
         joints = {k: row for k, ok, row in zip(_JOINT_KEYS, seen, rows, strict=True) if ok}
         qs = np.round(frame.q, 7).tolist()

@@ -12,14 +12,12 @@ from skelfuse.fusion.params import IMPROVED
 from skelfuse.sim.cell import SimCell, default_cameras, simulate
 from skelfuse.sim.tracker import TRACKERS
 
-LIMIT_M = {"mediapipe_2d": bench.FAR_M, "mediapipe_3d": bench.FAR_M, "openpose": 1.0}
-"""OpenPose (15 Hz, left/right swaps) keeps up to 0.83 m at the far edge in some seeds
-(the trunk extrapolated while one shoulder reads the background; docs/fusion.md):
-bounded here at 1 m until the uncertainty radii of issue "availability" cover it."""
-
 
 @pytest.mark.parametrize("seed", [1, 2])
 def test_no_valid_fused_joint_is_far_from_the_person_at_the_edges(seed):
+    """Every joint the fused frame vouches for within 0.5 m of the truth, and every joint
+    beyond a link extrapolated too long within 0.5 m of the ball it is bounded by (the
+    arm's length round its anchor), for every tracker mode."""
     motion = bench.edge_walk(np.random.default_rng(seed), 1)
     cams = bench._cell_config(False).camera_models()
     runs = simulate(
@@ -32,9 +30,9 @@ def test_no_valid_fused_joint_is_far_from_the_person_at_the_edges(seed):
             frame = fuser.push(obs)
             if frame.valid:
                 valid += 1
-                worst = max(worst, float(np.nanmax(np.linalg.norm(frame.joints - truth, axis=1))))
+                worst = max(worst, bench.unreported_error_m(frame, truth))
         assert valid > 0.1 * len(run.observations), tracker  # placed while seen, not given up
-        assert worst <= LIMIT_M[tracker], (tracker, worst)
+        assert worst <= bench.FAR_M, (tracker, worst)
 
 
 @pytest.mark.parametrize("seed", [0, 1])

@@ -7,7 +7,7 @@ from skelfuse.fusion import kinematics
 from skelfuse.fusion.fuser import EXTRAPOLATED, CameraModel, Fuser, _agreeing
 from skelfuse.fusion.params import IMPROVED, PAPER
 from skelfuse.geometry import quaternion, transforms
-from skelfuse.observation import Observation
+from skelfuse.observation import Observation, fused_to_dict
 from skelfuse.sim.body import PersonShape, pose
 from skelfuse.skeleton import TRACKED_JOINTS, Joint, Link, derive_joints
 
@@ -288,10 +288,13 @@ def test_a_person_gone_from_every_view_is_not_extrapolated_on():
         assert valid_until > last_valid - 0.1, params.mode
 
 
-def _worst_after_one_camera_goes_wrong(params, corrupt, seconds=7.0) -> float:
+def _worst_after_one_camera_goes_wrong(
+    params, corrupt, seconds=7.0, vouched_only: bool = False
+) -> float:
     """Both cameras see the person well for 3 s; then cam1 sees nobody and cam0 reports
     ``corrupt(camera-frame joints)`` -> (joints, confidence). The worst valid fused joint
-    error after that (0 when no valid frame)."""
+    error after that (0 when no valid frame); ``vouched_only``: of the joints the frame
+    vouches for."""
     cams = cameras(2)
     f = Fuser(cams, params)
     worst = 0.0
@@ -307,8 +310,15 @@ def _worst_after_one_camera_goes_wrong(params, corrupt, seconds=7.0) -> float:
                 j, conf = corrupt(j, conf) if ci == 0 else (np.full_like(j, np.nan), None)
             out = f.push(Observation(t, cam.name, j, confidence=conf))
             if out.valid and t >= 3.0:
-                worst = max(worst, float(np.nanmax(np.linalg.norm(out.joints - w, axis=1))))
+                e = np.linalg.norm(out.joints - w, axis=1)
+                if vouched_only:
+                    e = np.where(out.vouched(), e, 0.0)
+                worst = max(worst, float(np.nanmax(e)))
     return worst
+
+
+def _worst_vouched_after_one_camera_goes_wrong(params, corrupt) -> float:
+    return _worst_after_one_camera_goes_wrong(params, corrupt, vouched_only=True)
 
 
 def _shifted_back(j: np.ndarray, metres: float = 2.0) -> np.ndarray:
@@ -379,3 +389,96 @@ def test_the_frame_says_when_its_root_was_last_measured():
             assert out.t - out.root_t <= IMPROVED.max_extrapolation_s + 2.0 / IMPROVED.tick_hz
         if o.t < 4.0 and out.valid:
             assert out.t - out.root_t < 2.0 / IMPROVED.tick_hz
+
+
+def test_reach_bounds_follow_the_chain_from_the_first_stale_link():
+    lengths = np.array([0.4, 0.1, 0.2, 0.2, 0.3, 0.25, 0.3, 0.25])
+    anchor, radius = kinematics.reach_bounds(np.zeros(len(Link), dtype=bool), lengths)
+    np.testing.assert_array_equal(anchor, np.arange(len(Joint)))
+    np.testing.assert_array_equal(radius, 0.0)
+    stale = np.zeros(len(Link), dtype=bool)
+    stale[[Link.NECK, Link.LEFT_FOREARM]] = True
+    anchor, radius = kinematics.reach_bounds(stale, lengths)
+    for j in (Joint.PELVIS, Joint.SPINE, Joint.LEFT_HIP, Joint.RIGHT_HIP):
+        assert (anchor[j], radius[j]) == (j, 0.0)
+    for j, r in (
+        (Joint.SHOULDER_MID, 0.1),
+        (Joint.LEFT_SHOULDER, 0.3),
+        (Joint.LEFT_ELBOW, 0.6),
+        (Joint.LEFT_WRIST, 0.85),  # the stale forearm below the stale neck: one chain
+        (Joint.RIGHT_WRIST, 0.85),
+    ):
+        assert anchor[j] == Joint.SPINE
+        assert radius[j] == pytest.approx(r)
+
+
+def test_a_link_extrapolated_too_long_only_bounds_the_joints_beyond_it():
+    """The left arm hidden from both cameras for 1.5 s: within max_extrapolation_s the
+    fused frame vouches for the extrapolated elbow and wrist; after it they are left out of
+    the output and bounded by the arm's length round the shoulder, which holds the truth.
+    Paper mode extrapolates on and vouches for every joint."""
+    cams = cameras(2)
+    obs, truths = recording(cams, seconds=6.0, occlude=False)
+    arm = [Joint.LEFT_ELBOW, Joint.LEFT_WRIST]
+    hidden = []
+    for o in obs:
+        if 3.0 <= o.t < 4.5:
+            j = o.joints.copy()
+            j[arm] = np.nan
+            o = Observation(o.t, o.camera, j)
+        hidden.append(o)
+    f = Fuser(cams, IMPROVED)
+    vouched_at: dict[float, bool] = {}
+    for o, w in zip(hidden, truths, strict=True):
+        frame = f.push(o)
+        if not (frame.valid and 3.0 <= o.t < 4.5):
+            continue
+        v = frame.vouched()
+        assert v[[Joint.PELVIS, Joint.SHOULDER_MID, Joint.RIGHT_WRIST, Joint.LEFT_SHOULDER]].all()
+        vouched_at[o.t] = bool(v[arm].any())
+        out = fused_to_dict(frame)
+        assert ("left_wrist" in out["joints"]) == v[Joint.LEFT_WRIST]
+        if not v[Joint.LEFT_WRIST]:
+            anchor, radius = frame.reach()
+            assert anchor[Joint.LEFT_WRIST] == Joint.LEFT_SHOULDER
+            upper_fore = frame.lengths[[Link.LEFT_UPPER_ARM, Link.LEFT_FOREARM]].sum()
+            assert radius[Joint.LEFT_WRIST] == pytest.approx(upper_fore)
+            d = np.linalg.norm(w[Joint.LEFT_WRIST] - frame.joints[Joint.LEFT_SHOULDER])
+            assert d <= radius[Joint.LEFT_WRIST] + 0.05
+    limit = 3.0 + IMPROVED.max_extrapolation_s
+    assert all(vouched_at[t] for t in vouched_at if t < limit - 0.05)
+    assert not any(vouched_at[t] for t in vouched_at if t > limit + 2.0 / IMPROVED.tick_hz)
+    f = Fuser(cams, PAPER)
+    frames = [f.push(o) for o in hidden]
+    assert all(fr.vouched()[arm].all() for fr in frames if fr.valid and 3.0 <= fr.t < 4.5)
+
+
+def test_a_shoulder_that_read_the_background_does_not_tilt_the_trunk():
+    """One camera alone; its left shoulder, doubtful, read the wall 1 m behind: the
+    shoulder midpoint derived from it (sure on the mean of the two shoulders) would tilt
+    the trunk by half a metre; the shoulder width gate keeps it out."""
+
+    frames = [0]
+
+    def left_shoulder_on_the_wall(j, conf):
+        """Shoulders unseen for half a second (the trunk goes unmeasured), then the left one
+        where it puts the midpoint 60 degrees round the pelvis: a trunk of the right
+        length, tilted."""
+        j, conf = j.copy(), conf.copy()
+        frames[0] += 1
+        sh = [Joint.LEFT_SHOULDER, Joint.RIGHT_SHOULDER]
+        if frames[0] <= 15:
+            j[sh] = np.nan
+            return j, conf
+        pelvis = 0.5 * (j[Joint.LEFT_HIP] + j[Joint.RIGHT_HIP])
+        mid = 0.5 * (j[Joint.LEFT_SHOULDER] + j[Joint.RIGHT_SHOULDER])
+        c, s = np.cos(np.pi / 3), np.sin(np.pi / 3)
+        tilt = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])  # about camera x
+        j[Joint.LEFT_SHOULDER] = 2.0 * (pelvis + tilt @ (mid - pelvis)) - j[Joint.RIGHT_SHOULDER]
+        conf[Joint.LEFT_SHOULDER] = 0.35
+        return j, conf
+
+    without = replace(IMPROVED, shoulder_width_gate=0.0)
+    assert _worst_vouched_after_one_camera_goes_wrong(without, left_shoulder_on_the_wall) > 0.35
+    frames[0] = 0
+    assert _worst_vouched_after_one_camera_goes_wrong(IMPROVED, left_shoulder_on_the_wall) < 0.2

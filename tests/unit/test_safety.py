@@ -13,17 +13,21 @@ import pytest
 
 from skelfuse.config import parse_config
 from skelfuse.errors import ConfigError
+from skelfuse.fusion import kinematics
+from skelfuse.fusion.fuser import EXTRAPOLATED, CameraModel, Fuser
+from skelfuse.fusion.params import IMPROVED
+from skelfuse.observation import FusedFrame
 from skelfuse.safety.assessment import Assessment
 from skelfuse.safety.body import BodyModel, person_capsules, uncertainty_margin
 from skelfuse.safety.commands import NAME_FIELD, CommandVerifier, command_mac
 from skelfuse.safety.flags import Evidence, ZoneFlags
-from skelfuse.safety.judge import FrameFacts, SafetyJudge
+from skelfuse.safety.judge import FrameFacts, SafetyJudge, gather_facts
 from skelfuse.safety.robot import RobotState, parse_robot_state
 from skelfuse.safety.separation import protective_distance, segment_distances
 from skelfuse.safety.settings import RobotConfig
 from skelfuse.safety.states import NO_VALUE_U16, SafetyState, StatusBit
 from skelfuse.safety.zones import SEGMENT_STEP_M, Box, Cylinder, Prism, capsules_to_zone
-from skelfuse.skeleton import N_JOINTS, Joint
+from skelfuse.skeleton import N_JOINTS, Joint, Link
 
 S = SafetyState
 EYE = np.eye(4).tolist()
@@ -87,6 +91,60 @@ def test_body_capsules_reach_beyond_the_joints():
     )
     _, _, r2 = person_capsules(_joints(), body, margin_m=0.3)
     np.testing.assert_allclose(r2 - r, 0.3)
+
+
+def test_an_arm_beyond_a_stale_link_is_a_ball_as_long_as_the_arm():
+    """The left upper arm extrapolated too long: its elbow, wrist and hand become one ball
+    round the left shoulder (the arm's length plus the hand), whatever the extrapolation
+    says; every other capsule stays as it was."""
+    body = BodyModel()
+    j = _joints()
+    lengths = np.array([0.4, 0.1, 0.2, 0.2, 0.3, 0.25, 0.3, 0.25])
+    stale = np.zeros(8, dtype=bool)
+    stale[Link.LEFT_UPPER_ARM] = True
+    reach = kinematics.reach_bounds(stale, lengths)
+    a0, b0, _ = person_capsules(j, body, 0.05)
+    a, b, r = person_capsules(j, body, 0.05, reach)
+    assert a.shape == a0.shape
+    moved = ~(np.isclose(a, a0).all(axis=1) & np.isclose(b, b0).all(axis=1))
+    assert moved.sum() == 3  # upper arm, forearm, hand
+    np.testing.assert_allclose(a[moved], np.tile(j[Joint.LEFT_SHOULDER], (3, 1)))
+    np.testing.assert_allclose(b[moved], a[moved])  # balls
+    arm = 0.3 + 0.25
+    np.testing.assert_allclose(
+        np.sort(r[moved]),
+        np.sort(
+            [
+                body.upper_arm_radius_m + 0.05 + 0.3,
+                body.forearm_radius_m + 0.05 + arm,
+                body.hand_radius_m + 0.05 + arm + body.hand_length_m,
+            ]
+        ),
+    )
+    # a wrist the extrapolation put far away still lies inside the ball it is bounded by
+    j_far = j.copy()
+    j_far[Joint.LEFT_ELBOW] = (5.0, 5.0, 5.0)
+    j_far[Joint.LEFT_WRIST] = (6.0, 5.0, 5.0)
+    a2, _, _ = person_capsules(j_far, body, 0.0, reach)
+    assert np.linalg.norm(a2 - j[Joint.LEFT_SHOULDER], axis=1).min() == 0.0
+    assert np.isclose(a2, 5.0).sum() == 0  # nothing placed where the extrapolation said
+
+
+def test_the_judge_stops_for_an_arm_that_may_reach_into_a_zone():
+    """A person 0.45 m from the protective box, the near arm extrapolated pointing away:
+    CLEAR while the arm is measured, STOP once the frame only bounds it by its length."""
+    judge = SafetyJudge(_cfg())
+    j = _joints(at=(0.35, -0.5))  # right shoulder at x = 0.55, the box from x = 1.0
+    j[Joint.RIGHT_ELBOW] = (0.55, -0.5, 1.2)
+    j[Joint.RIGHT_WRIST] = (0.55, -0.5, 0.95)
+    lengths = np.array([0.4, 0.1, 0.2, 0.2, 0.3, 0.25, 0.3, 0.25])
+    stale = np.zeros(8, dtype=bool)
+    judge.judge(FrameFacts(-1.0, _ok(), j, views={"a": j}))
+    r = judge.judge(FrameFacts(0.0, _ok(), j, kinematics.reach_bounds(stale, lengths)))
+    assert r.zones[0][1] is S.CLEAR
+    stale[Link.RIGHT_UPPER_ARM] = True
+    r = judge.judge(FrameFacts(0.1, _ok(), j, kinematics.reach_bounds(stale, lengths)))
+    assert r.zones[0][1] is S.STOP
 
 
 # --- the flag state machine ------------------------------------------------------------
@@ -513,3 +571,29 @@ def test_an_extrapolated_root_counts_its_age_in_the_margin():
     assert distance[0.0] - distance[0.3] == pytest.approx(
         body.approach_speed_m_s * (0.3 - 0.02), abs=1e-6
     )
+
+
+def test_a_stale_link_is_counted_as_its_reach_not_as_a_flat_margin():
+    """gather_facts: of four extrapolated links, the two extrapolated too long give the
+    judge reach balls and no 10 cm margin each; the other two keep their margin."""
+    stale = np.zeros(8, dtype=bool)
+    stale[[Link.LEFT_UPPER_ARM, Link.LEFT_FOREARM]] = True
+    frame = FusedFrame(
+        t=1.0,
+        valid=True,
+        joints=_joints(),
+        q=np.tile([1.0, 0.0, 0.0, 0.0], (8, 1)),
+        lengths=np.array([0.4, 0.1, 0.2, 0.2, 0.3, 0.25, 0.3, 0.25]),
+        sources=("a", "a", EXTRAPOLATED, EXTRAPOLATED, EXTRAPOLATED, EXTRAPOLATED, "a", "a"),
+        root_source="a",
+        root_t=1.0,
+        stale_links=stale,
+    )
+    fuser = Fuser([CameraModel("a", np.eye(4))], IMPROVED)
+    facts = gather_facts(1.0, fuser, frame, {"a": 1.0}, 0.1)
+    assert facts.extrapolated_links == 2  # the clavicles
+    assert facts.reach is not None
+    anchor, radius = facts.reach
+    assert anchor[Joint.LEFT_WRIST] == Joint.LEFT_SHOULDER
+    assert radius[Joint.LEFT_WRIST] == pytest.approx(0.55)
+    assert anchor[Joint.RIGHT_WRIST] == Joint.RIGHT_WRIST

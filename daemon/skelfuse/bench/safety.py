@@ -12,7 +12,9 @@ judged at each observation's arrival and on a 50 ms heartbeat where none arrives
 the daemon does.
 
 Every fused frame is also compared with the true joints at its capture time: a valid
-fused joint more than ``FAR_M`` from the truth counts as ``far_joint_frames``.
+fused joint more than ``FAR_M`` from the truth, or a joint beyond a stale link more than
+``FAR_M`` outside the reach the frame bounds it by, counts as ``far_joint_frames``
+(:func:`unreported_error_m`).
 
 Truth per frame: the simulated body's own capsules (true joints and radii) against each
 zone, and against the robot's capsules for S_p (with Z_d = 0 and ISO 13855 speeds). An
@@ -79,6 +81,19 @@ EDGE_ZONES = (
 sees only part of them or nothing): a wild skeleton there would be a false CLEAR."""
 FAR_M = 0.5
 """A valid fused joint farther than this from the truth is wild (issue point 4)."""
+
+
+def unreported_error_m(frame: FusedFrame, truth: F64) -> float:
+    """How much farther from the truth a valid fused frame's worst joint is than the frame
+    says it may be: a vouched joint's distance from its true place, a bounded joint's
+    distance outside its reach ball (:meth:`FusedFrame.reach`); NaN joints do not count."""
+    anchor, radius = frame.reach()
+    vouched = anchor == np.arange(anchor.size)
+    error = quaternion.norm(frame.joints - truth)
+    outside = np.maximum(quaternion.norm(truth - frame.joints[anchor]) - radius, 0.0)
+    return float(np.nanmax(np.where(vouched, error, outside)))
+
+
 REST_JOINTS = np.array([1.57, 0.3, 0.3, 0.0, 0.3, 0.0])
 """The arm tucked over its base."""
 
@@ -335,7 +350,7 @@ def run_scenario(sc: Scenario, seed: int) -> dict[str, Any]:
 
     def check_frame(k: int, frame: FusedFrame | None) -> None:
         if frame is not None and frame.valid:
-            error = float(np.nanmax(quaternion.norm(frame.joints - truths[k])))
+            error = unreported_error_m(frame, truths[k])
             if error > FAR_M:
                 far.append(error)
 

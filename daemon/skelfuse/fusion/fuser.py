@@ -57,6 +57,9 @@ _TRUNK_JOINTS = np.isin(
 )
 _FROM_HIPS = np.isin(np.arange(N_JOINTS), [Joint.PELVIS, Joint.SPINE, *_HIPS])
 """The joints a camera's hips place: themselves, the pelvis between them, the spine."""
+_FROM_SHOULDERS = np.isin(np.arange(N_JOINTS), [Joint.SHOULDER_MID, Joint.SPINE])
+"""The joints derived from a camera's two shoulders: their midpoint and the spine."""
+_CLAVICLES = [Link.LEFT_CLAVICLE, Link.RIGHT_CLAVICLE]
 
 
 @dataclass(frozen=True, slots=True)
@@ -141,6 +144,8 @@ class Fuser:
         self._link_measured_t = np.full(N_LINKS, -math.inf)
         """``(L,)`` time of each fused link's last measurement."""
         self._root_source = EXTRAPOLATED
+        self._stale_links: BOOL | None = None
+        """``(L,)`` links extrapolated longer than ``max_extrapolation_s`` (improved 11)."""
         self._valid = False
         self._last_seen = -math.inf
 
@@ -197,6 +202,7 @@ class Fuser:
             sources=self._sources,
             root_source=self._root_source,
             root_t=self._root_measured_t,
+            stale_links=self._stale_links,
         )
 
     def _update_camera(self, i: int, obs: Observation) -> None:
@@ -321,9 +327,12 @@ class Fuser:
         if root is None:
             self._valid = False
             return
-        if p.max_extrapolation_s > 0.0 and self._stale(t):
-            self._valid = False  # nothing seen for a while: no skeleton to vouch for (11)
-            return
+        if p.max_extrapolation_s > 0.0:
+            if self._stale(t):
+                self._valid = False  # nothing seen for a while: no skeleton to vouch for (11)
+                return
+            # A link extrapolated too long only bounds the joints beyond it (FusedFrame.reach).
+            self._stale_links = t - self._link_measured_t > p.max_extrapolation_s
         joints = offsets + root
         if hips_from is not None:
             cam = self._cam_joints[hips_from]
@@ -366,6 +375,10 @@ class Fuser:
             seen[wide > p.max_hip_width_m] &= ~_FROM_HIPS
         if trunk_off is not None:
             seen[trunk_off > p.length_gate] &= ~_TRUNK_JOINTS
+        if p.shoulder_width_gate > 0.0 and self.lengths is not None:
+            width = quaternion.norm(cam[:, Joint.LEFT_SHOULDER] - cam[:, Joint.RIGHT_SHOULDER])
+            off = np.abs(width / self.lengths[_CLAVICLES].sum() - 1.0)
+            seen[off > p.shoulder_width_gate] &= ~_FROM_SHOULDERS
         if p.links_sure_only and p.use_confidence and seen.any(axis=1).sum() < 2:
             seen = seen & (self._cam_conf[fresh] >= p.min_confidence)
         if fresh.size < 2:

@@ -90,6 +90,23 @@ ON_PATH: NDArray[np.bool_] = np.nan_to_num(_PATH) > 0.0
 """``(J, L)``: link l lies on the chain from the pelvis to joint j."""
 
 
+def reach_bounds(stale: NDArray[np.bool_], lengths: F64) -> tuple[NDArray[np.intp], F64]:
+    """Where each joint can still be vouched for when some links are ``stale`` (``(L,)``,
+    unmeasured for too long to trust their extrapolation): joint j lies within
+    ``radius[j]`` of joint ``anchor[j]``. A joint with no stale link on its path from the
+    pelvis is its own anchor (radius 0); beyond the first stale link the anchor is that
+    link's proximal joint and the radius the summed lengths from there (an arm cannot reach
+    farther than it is long, whatever its extrapolation says). The hips follow the pelvis."""
+    anchor = np.arange(N_JOINTS)
+    radius = np.zeros(N_JOINTS)
+    for link in CHAIN_ORDER:
+        p, d = LINK_PROXIMAL[link], LINK_DISTAL[link]
+        if stale[link] or anchor[p] != p:
+            anchor[d] = anchor[p]
+            radius[d] = radius[p] + lengths[link]
+    return anchor, radius
+
+
 def offsets_from_pelvis(q: F64, lengths: F64) -> F64:
     """Joint positions relative to the pelvis from ``(L, 4)`` unit quaternions and lengths.
 

@@ -160,6 +160,11 @@ class FusionParams:
     same wrong depth, so each alone looks plausible). Unknown lengths do not count, except
     when the root is placed anew (no root for ``root_gate_timeout_s``): then only a camera
     that sees the whole trunk at its length may place it."""
+    shoulder_width_gate: float = 0.0
+    """A camera whose shoulders lie farther apart or closer together than the two fused
+    clavicles by more than this fraction of them has no usable shoulder midpoint or spine:
+    one shoulder read the background, and the midpoint between them is off by half of it
+    while the trunk keeps a plausible length; 0 turns it off."""
     max_hip_width_m: float = 0.0
     """A camera whose hips lie farther apart than this has no usable pelvis, spine or hips
     (a hip at the body's edge that read the background is metres off); 0 turns it off."""
@@ -191,6 +196,7 @@ IMPROVED = replace(
     root_sure_joints_only=True,
     max_hip_width_m=0.4,
     trunk_length_check=True,
+    shoulder_width_gate=0.5,
     links_sure_only=True,
     root_torso_votes=1,
     root_confirm=True,

@@ -67,40 +67,68 @@ def uncertainty_margin(
 _J = Joint
 
 
-def person_capsules(joints: F64, body: BodyModel, margin_m: float) -> tuple[F64, F64, F64]:
+def person_capsules(
+    joints: F64,
+    body: BodyModel,
+    margin_m: float,
+    reach: tuple[NDArray[np.intp], F64] | None = None,
+) -> tuple[F64, F64, F64]:
     """Fused world joints ``(J, 3)`` -> capsules ``(a, b, radius)``: ``(C, 3)``, ``(C, 3)``,
     ``(C,)``, every radius inflated by ``margin_m``. Capsules with an unseen end are left
-    out (a valid fused frame has every joint)."""
+    out (a valid fused frame has every joint). ``reach`` (:meth:`FusedFrame.reach`): a
+    capsule ending at a joint the frame only bounds becomes a ball round that joint's
+    anchor, as large as the chain from there plus the part beyond the joint (hand, head)."""
     j = joints
-    segs: list[tuple[F64, F64, float]] = [
-        (j[_J.PELVIS], j[_J.SPINE], body.torso_radius_m),
-        (j[_J.SPINE], j[_J.SHOULDER_MID], body.torso_radius_m),
-        (j[_J.LEFT_HIP], j[_J.RIGHT_HIP], body.torso_radius_m),
+    # (proximal point, distal point, radius, distal joint, length beyond the distal joint)
+    segs: list[tuple[F64, F64, float, int, float]] = [
+        (j[_J.PELVIS], j[_J.SPINE], body.torso_radius_m, _J.SPINE, 0.0),
+        (j[_J.SPINE], j[_J.SHOULDER_MID], body.torso_radius_m, _J.SHOULDER_MID, 0.0),
+        (j[_J.LEFT_HIP], j[_J.RIGHT_HIP], body.torso_radius_m, _J.RIGHT_HIP, 0.0),
     ]
     up = j[_J.SHOULDER_MID] - j[_J.PELVIS]
     n = np.linalg.norm(up)
     up = up / n if n > 1e-6 else np.array([0.0, 0.0, 1.0])
+    head = body.head_height_m
     segs.append(
-        (j[_J.SHOULDER_MID], j[_J.SHOULDER_MID] + body.head_height_m * up, body.head_radius_m)
+        (
+            j[_J.SHOULDER_MID],
+            j[_J.SHOULDER_MID] + head * up,
+            body.head_radius_m,
+            _J.SHOULDER_MID,
+            head,
+        )
     )
     for sh, el, wr, hip in (
         (_J.LEFT_SHOULDER, _J.LEFT_ELBOW, _J.LEFT_WRIST, _J.LEFT_HIP),
         (_J.RIGHT_SHOULDER, _J.RIGHT_ELBOW, _J.RIGHT_WRIST, _J.RIGHT_HIP),
     ):
-        segs.append((j[_J.SHOULDER_MID], j[sh], body.upper_arm_radius_m))
-        segs.append((j[sh], j[el], body.upper_arm_radius_m))
-        segs.append((j[el], j[wr], body.forearm_radius_m))
+        segs.append((j[_J.SHOULDER_MID], j[sh], body.upper_arm_radius_m, sh, 0.0))
+        segs.append((j[sh], j[el], body.upper_arm_radius_m, el, 0.0))
+        segs.append((j[el], j[wr], body.forearm_radius_m, wr, 0.0))
         fore = j[wr] - j[el]
         fl = np.linalg.norm(fore)
+        hand = body.hand_length_m
         if np.isfinite(fl) and fl > 1e-6:
-            segs.append((j[wr], j[wr] + body.hand_length_m * fore / fl, body.hand_radius_m))
+            segs.append((j[wr], j[wr] + hand * fore / fl, body.hand_radius_m, wr, hand))
         else:  # no direction for the hand: a ball of the hand's length round the wrist
-            segs.append((j[wr], j[wr], body.hand_radius_m + body.hand_length_m))
+            segs.append((j[wr], j[wr], body.hand_radius_m + hand, wr, 0.0))
         foot = j[hip].copy()
         foot[2] = 0.0
-        segs.append((j[hip], foot, body.leg_radius_m))
+        segs.append((j[hip], foot, body.leg_radius_m, hip, 0.0))
     a = np.array([s[0] for s in segs])
     b = np.array([s[1] for s in segs])
     r = np.array([s[2] for s in segs]) + margin_m
+    if reach is not None:
+        anchor, radius = reach
+        distal = np.array([s[3] for s in segs])
+        bounded = anchor[distal] != distal
+        if bounded.any():
+            # The ball round the anchor holds the whole capsule: both its ends lie within
+            # the chain's length of the same anchor, and a ball is convex.
+            centre = j[anchor[distal[bounded]]]
+            a[bounded] = centre
+            b[bounded] = centre
+            beyond = np.array([s[4] for s in segs])[bounded]
+            r[bounded] += radius[distal[bounded]] + beyond
     ok = np.isfinite(a).all(axis=1) & np.isfinite(b).all(axis=1)
     return a[ok], b[ok], r[ok]

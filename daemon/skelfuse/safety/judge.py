@@ -39,6 +39,7 @@ from skelfuse.safety.zones import capsules_to_zone
 from skelfuse.skeleton import Joint
 
 F64 = NDArray[np.float64]
+I64 = NDArray[np.intp]
 
 SEPARATION = "separation"
 """The flag name of speed and separation monitoring (not a zone: no telegram zone slot)."""
@@ -90,6 +91,9 @@ class FrameFacts:
     assessment: Assessment
     joints: F64 | None
     """The fused world joints when the fused frame is valid, else None."""
+    reach: tuple[I64, F64] | None = None
+    """:meth:`FusedFrame.reach` of a valid frame: joints beyond a link extrapolated too
+    long count as balls round their anchors (None: every joint vouched for)."""
     extrapolated_links: int = 0
     placed_age_s: float = 0.0
     """How long ago the fused root was last measured (an extrapolated root has moved on
@@ -137,12 +141,21 @@ def gather_facts(
     usable = {n for n, t in camera_last_t.items() if np.isfinite(t)}
     views = {n: v for n, v in fuser.camera_views(now - staleness_s).items() if n in usable}
     joints = frame.joints if frame is not None and valid else None
-    extrapolated = sum(s == EXTRAPOLATED for s in frame.sources) if frame and valid else 0
+    reach = frame.reach() if frame is not None and valid else None
+    extrapolated = 0
+    if frame is not None and valid:
+        # A link extrapolated too long bounds its joints by their reach (``reach``) and adds
+        # no flat margin; the margin stands for the short extrapolations.
+        stale = frame.stale_links if frame.stale_links is not None else [False] * len(frame.sources)
+        extrapolated = sum(
+            s == EXTRAPOLATED and not bool(st) for s, st in zip(frame.sources, stale, strict=True)
+        )
     placed_age = max(0.0, now - frame.root_t) if frame is not None and valid else 0.0
     return FrameFacts(
         now,
         a,
         joints,
+        reach,
         extrapolated,
         placed_age,
         views,
@@ -287,7 +300,7 @@ class SafetyJudge:
             age_s = max(a.data_age_ms / 1000.0, f.placed_age_s)
             margin = uncertainty_margin(self.cfg.body, age_s, f.extrapolated_links, degraded)
             caps = (  # no zone in the set: no capsules to check (a tenth of a frame's cost)
-                person_capsules(f.joints, self.cfg.body, margin)
+                person_capsules(f.joints, self.cfg.body, margin, f.reach)
                 if f.joints is not None and zones
                 else None
             )
@@ -306,7 +319,7 @@ class SafetyJudge:
                 v_r = f.robot.speed_m_s if f.robot.speed_m_s is not None else robot.speed_m_s
                 required, _ = protective_distance(robot, v_r, margin, f.human_speed_m_s)
                 if f.joints is not None:
-                    bare = person_capsules(f.joints, self.cfg.body, 0.0)
+                    bare = person_capsules(f.joints, self.cfg.body, 0.0, f.reach)
                     pts = f.robot.points
                     separation = capsule_separation(*bare, pts[:-1], pts[1:], f.robot.radii)
                     state = (

@@ -82,7 +82,9 @@ class SimSource(SourceDefaults):
             return ""
         w = [Joint.LEFT_WRIST, Joint.RIGHT_WRIST]
         e = np.linalg.norm(frame.joints[w] - truth[w], axis=1) * 100
-        return f"wrist err (sim) L {e[0]:.1f} R {e[1]:.1f} cm"
+        vouched = frame.vouched()[w]
+        side = [f"{e[k]:.1f}" if vouched[k] else "bounded" for k in range(2)]
+        return f"wrist err (sim) L {side[0]} R {side[1]} cm"
 
     def truth_near(self, t: float) -> NDArray[np.float64] | None:
         """The true joints of the frame captured nearest ``t`` (None before any)."""
