@@ -100,6 +100,7 @@ def ablations() -> dict[str, tuple[FusionParams, str]]:
         "- torso vote for the root": (replace(imp, root_torso_votes=0), "improved"),
         "- hip width check": (replace(imp, max_hip_width_m=0.0), "improved"),
         "- trunk length check": (replace(imp, trunk_length_check=False), "improved"),
+        "- shoulder width gate": (replace(imp, shoulder_width_gate=0.0), "improved"),
         "- lone camera's slower trunk gate": (replace(imp, lone_torso_rate_rad_s=0.0), "improved"),
         "- lone camera's fresh-chain votes": (
             replace(imp, root_fresh_chains_only=False),
