@@ -52,8 +52,9 @@ def test_sim_then_fuse_gives_one_line_per_observation(tmp_path):
     err = [
         np.linalg.norm(np.array(f["joints"]["left_wrist"]) - t["joints"]["left_wrist"])
         for f, t in zip(fused, truths, strict=True)
-        if f["valid"]
+        if f["valid"] and "left_wrist" in f["joints"]  # left out while only bounded
     ]
+    assert len(err) > 0.7 * len(valid)
     assert np.median(err) < 0.10
     # the same recording fused twice gives the same bytes
     out2 = tmp_path / "fused2.jsonl"

@@ -18,8 +18,11 @@ thread; the caller never blocks and fusion never stops for it.
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import logging
 import os
+import struct
+import termios
 import threading
 import time
 import tty
@@ -58,10 +61,23 @@ class _PtyPort:
         except BlockingIOError:
             return 0  # nobody reads and the buffer is full: this telegram is dropped
 
-    def close(self) -> None:
+    def close(self, drain_s: float = 0.5) -> None:
+        """Close both ends once the reader has taken what was written (at most ``drain_s``):
+        closing the master hangs the slave up and drops what it had not read yet, the last
+        UNKNOWN telegram on SIGTERM among it."""
+        deadline = time.monotonic() + drain_s
+        with contextlib.suppress(OSError):
+            while _unread(self._slave) > 0 and time.monotonic() < deadline:
+                time.sleep(0.005)
         for fd in (self.master, self._slave):
             with contextlib.suppress(OSError):
                 os.close(fd)
+
+
+def _unread(fd: int) -> int:
+    """Bytes waiting in a terminal's input queue (FIONREAD)."""
+    n: int = struct.unpack("i", fcntl.ioctl(fd, termios.FIONREAD, b"\0\0\0\0"))[0]
+    return n
 
 
 def fail_safe(telegram: Telegram, now_s: float) -> Telegram:
