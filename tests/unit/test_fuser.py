@@ -482,3 +482,36 @@ def test_a_shoulder_that_read_the_background_does_not_tilt_the_trunk():
     assert _worst_vouched_after_one_camera_goes_wrong(without, left_shoulder_on_the_wall) > 0.35
     frames[0] = 0
     assert _worst_vouched_after_one_camera_goes_wrong(IMPROVED, left_shoulder_on_the_wall) < 0.2
+
+
+def _worst_right_wrist_after_both_cameras_swap(params) -> float:
+    """The right arm raised, the left hanging; both cameras report left and right swapped
+    (OpenPose's bottom-up error) for three frames, one a frame after the other: the two
+    agree on the left arm as the right one. The worst fused right-wrist error after."""
+    cams = cameras(2)
+    obs, truths = recording(cams, seconds=7.0, occlude=False)
+    mirror = np.arange(len(Joint))
+    for a, b in (
+        (Joint.LEFT_SHOULDER, Joint.RIGHT_SHOULDER),
+        (Joint.LEFT_ELBOW, Joint.RIGHT_ELBOW),
+        (Joint.LEFT_WRIST, Joint.RIGHT_WRIST),
+        (Joint.LEFT_HIP, Joint.RIGHT_HIP),
+    ):
+        mirror[a], mirror[b] = b, a
+    f = Fuser(cams, params)
+    worst = 0.0
+    for o, w in zip(obs, truths, strict=True):
+        ci = int(o.camera[-1])
+        if 5.0 + ci / 30.0 <= o.t < 5.0 + (ci + 3) / 30.0:
+            o = Observation(o.t, o.camera, o.joints[mirror])
+        out = f.push(o)
+        if out.valid and o.t >= 5.0:
+            worst = max(
+                worst, float(np.linalg.norm(out.joints[Joint.RIGHT_WRIST] - w[Joint.RIGHT_WRIST]))
+            )
+    return worst
+
+
+def test_two_cameras_swapping_left_and_right_do_not_pull_the_arm_over():
+    assert _worst_right_wrist_after_both_cameras_swap(replace(IMPROVED, mirror_gate=False)) > 0.3
+    assert _worst_right_wrist_after_both_cameras_swap(IMPROVED) < 0.15

@@ -95,6 +95,7 @@ def ablations() -> dict[str, tuple[FusionParams, str]]:
         "- centre correction in lifting": (imp, "paper"),
         "- camera agreement": (replace(imp, agree_angle_rad=0.0), "improved"),
         "- fused rate gate": (replace(imp, fused_rate_rad_s=0.0), "improved"),
+        "- mirror gate": (replace(imp, mirror_gate=False), "improved"),
         "- extrapolation limit": (replace(imp, max_extrapolation_s=0.0), "improved"),
         "- root from sure joints only": (replace(imp, root_sure_joints_only=False), "improved"),
         "- torso vote for the root": (replace(imp, root_torso_votes=0), "improved"),

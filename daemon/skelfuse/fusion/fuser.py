@@ -60,6 +60,19 @@ _FROM_HIPS = np.isin(np.arange(N_JOINTS), [Joint.PELVIS, Joint.SPINE, *_HIPS])
 _FROM_SHOULDERS = np.isin(np.arange(N_JOINTS), [Joint.SHOULDER_MID, Joint.SPINE])
 """The joints derived from a camera's two shoulders: their midpoint and the spine."""
 _CLAVICLES = [Link.LEFT_CLAVICLE, Link.RIGHT_CLAVICLE]
+_MIRROR = np.array(
+    [
+        Link.SPINE,
+        Link.NECK,
+        Link.RIGHT_CLAVICLE,
+        Link.LEFT_CLAVICLE,
+        Link.RIGHT_UPPER_ARM,
+        Link.RIGHT_FOREARM,
+        Link.LEFT_UPPER_ARM,
+        Link.LEFT_FOREARM,
+    ]
+)
+"""Each link's left/right mirror (the trunk's links are their own)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -288,7 +301,11 @@ class Fuser:
                 rate[_TRUNK] = p.lone_torso_rate_rad_s  # one camera's trunk at its view's edge
             reach = np.minimum(rate * (t - self._link_measured_t), math.pi)
             cos_half = np.abs(np.einsum("cld,ld->cl", q, self._q))
-            ok &= agreed | (cos_half > np.cos(0.5 * reach))
+            near = cos_half > np.cos(0.5 * reach)
+            ok &= agreed | near
+            if p.mirror_gate:  # two cameras that swapped left and right agree on a mirror
+                mirrored = np.abs(np.einsum("cld,ld->cl", q, self._q[_MIRROR])) > cos_half
+                ok &= near | ~mirrored
         ok &= joint_ok[:, LINK_PROXIMAL] & joint_ok[:, LINK_DISTAL]
         prev = self._q if self._q is not None else self._first_reference(fresh, q, ok)
         if prev is None:

@@ -88,6 +88,11 @@ class FusionParams:
     while the link is extrapolated, so it recovers; 0 turns it off. (A slower limit for the
     torso links than for the arms was tried: fewer spikes in one task, more lag in real
     motion.)"""
+    mirror_gate: bool = False
+    """A candidate beyond the fused rate gate's reach that lies nearer the fused link's
+    left/right mirror than the link itself is a swap, not fast motion, even where two
+    cameras agree on it (two cameras that swapped left and right a frame apart agree on
+    the other arm). Needs ``fused_rate_rad_s``."""
     lone_torso_rate_rad_s: float = 0.0
     """Where only one camera sees the person, the fused rate gate of the torso links (spine,
     neck) uses this slower rate: a trunk turns far slower than a forearm, and one camera's
@@ -192,6 +197,7 @@ IMPROVED = replace(
     agree_angle_rad=0.5,
     fused_rate_rad_s=20.0,
     lone_torso_rate_rad_s=6.0,
+    mirror_gate=True,
     max_extrapolation_s=0.2,
     root_sure_joints_only=True,
     max_hip_width_m=0.4,
