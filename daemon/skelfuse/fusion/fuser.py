@@ -305,7 +305,7 @@ class Fuser:
             ok &= agreed | near
             if p.mirror_gate:  # two cameras that swapped left and right agree on a mirror
                 mirrored = np.abs(np.einsum("cld,ld->cl", q, self._q[_MIRROR])) > cos_half
-                ok &= near | ~mirrored
+                ok &= near | ~(mirrored & mirrored[:, _MIRROR])  # both sides swapped
         ok &= joint_ok[:, LINK_PROXIMAL] & joint_ok[:, LINK_DISTAL]
         prev = self._q if self._q is not None else self._first_reference(fresh, q, ok)
         if prev is None:

@@ -90,9 +90,10 @@ class FusionParams:
     motion.)"""
     mirror_gate: bool = False
     """A candidate beyond the fused rate gate's reach that lies nearer the fused link's
-    left/right mirror than the link itself is a swap, not fast motion, even where two
-    cameras agree on it (two cameras that swapped left and right a frame apart agree on
-    the other arm). Needs ``fused_rate_rad_s``."""
+    left/right mirror than the link itself, while the same camera's mirror candidate does
+    the same, is a swap, not fast motion, even where two cameras agree on it (two cameras
+    that swapped left and right a frame apart agree on the other arm). Needs
+    ``fused_rate_rad_s``."""
     lone_torso_rate_rad_s: float = 0.0
     """Where only one camera sees the person, the fused rate gate of the torso links (spine,
     neck) uses this slower rate: a trunk turns far slower than a forearm, and one camera's
