@@ -13,6 +13,7 @@ nesting is capped, and the payload's size is checked before any parsing. Every f
 from __future__ import annotations
 
 import json
+import re
 from typing import Any
 
 CONTROL_LIMIT = 64 * 1024
@@ -48,26 +49,26 @@ def _int(text: str) -> int | float:
     return int(text) if len(text) <= 15 else float(text)
 
 
-def _depth(text: str) -> int:
-    """Deepest nesting of ``[`` and ``{`` outside strings (a linear scan, no recursion)."""
-    depth = deepest = 0
-    in_string = escaped = False
-    for ch in text:
-        if in_string:
-            if escaped:
-                escaped = False
-            elif ch == "\\":
-                escaped = True
-            elif ch == '"':
-                in_string = False
-        elif ch == '"':
-            in_string = True
-        elif ch in "[{":
+_STRUCTURE = re.compile(r'"(?:[^"\\]+|\\.)*"?|[\[\]{}]')
+"""A string (skipped whole, escapes and all) or one bracket."""
+
+
+def _too_deep(text: str) -> bool:
+    """Whether ``[`` and ``{`` nest deeper than :data:`MAX_DEPTH` outside strings. Nesting
+    cannot be deeper than the number of openers, which settles most payloads without a
+    scan; the others are scanned bracket by bracket (no recursion)."""
+    if text.count("[") + text.count("{") <= MAX_DEPTH:
+        return False
+    depth = 0
+    for m in _STRUCTURE.finditer(text):
+        token = m.group()
+        if token in "[{":
             depth += 1
-            deepest = max(deepest, depth)
-        elif ch in "]}":
+            if depth > MAX_DEPTH:
+                return True
+        elif token in "]}":
             depth -= 1
-    return deepest
+    return False
 
 
 def load_json(payload: str | bytes, source: str, limit: int = CONTROL_LIMIT) -> Any:
@@ -80,7 +81,7 @@ def load_json(payload: str | bytes, source: str, limit: int = CONTROL_LIMIT) -> 
             payload = payload.decode("utf-8")
         except UnicodeDecodeError as e:
             raise PayloadError(f"{source}: not UTF-8 (byte {e.start})") from None
-    if _depth(payload) > MAX_DEPTH:
+    if _too_deep(payload):
         raise PayloadError(f"{source}: nested deeper than {MAX_DEPTH} levels")
     try:
         return json.loads(payload, parse_int=_int)

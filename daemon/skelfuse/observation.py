@@ -99,6 +99,22 @@ def _number(v: Any) -> TypeGuard[int | float]:
     return isinstance(v, int | float) and not isinstance(v, bool)
 
 
+_REAL = (int, float)
+
+
+def _finite3(x: Any, y: Any, z: Any) -> bool:
+    """Three finite JSON numbers (not booleans): the per-joint check of every observation
+    line, written for speed (``v - v`` is 0 for a finite number, NaN for inf and NaN)."""
+    return (
+        type(x) in _REAL
+        and type(y) in _REAL
+        and type(z) in _REAL
+        and x - x == 0
+        and y - y == 0
+        and z - z == 0
+    )
+
+
 def parse_observation(
     text: str | bytes, source: str, line: int, cameras: Sequence[str] | None = None
 ) -> Observation:
@@ -134,11 +150,7 @@ def parse_observation(
             raise bad(f"joints.{name}", f"a joint name ({', '.join(JOINT_BY_KEY)})", name)
         if value is None:
             continue
-        if (
-            not isinstance(value, list)
-            or len(value) != 3
-            or not all(_number(x) and math.isfinite(x) for x in value)
-        ):
+        if not (isinstance(value, list) and len(value) == 3 and _finite3(*value)):
             raise bad(f"joints.{name}", "[x, y, z] of finite numbers (metres) or null", value)
         joints[joint] = value
     depth_step = obj.get("depth_step")

@@ -201,6 +201,21 @@ def test_the_three_json_traps_are_payload_errors():
     assert big["t"] == float("inf")
 
 
+def test_nesting_counts_brackets_outside_strings_only():
+    """Deep nesting is refused however many brackets come before it; brackets inside
+    strings (escaped quotes and all) never count."""
+    deep = "[" * (MAX_DEPTH + 1) + "]" * (MAX_DEPTH + 1)
+    for text in (deep, '["[[[[", ' + deep + "]", '{"a": "\\\"", "b": ' + deep + "}"):
+        with pytest.raises(PayloadError, match="nested deeper"):
+            load_json(text, "x")
+    for text in (
+        json.dumps({"name": "[{" * 100}),
+        json.dumps(["\"[[[[" * 20, [[1]]]),
+        "[" * MAX_DEPTH + "]" * MAX_DEPTH,
+    ):
+        assert load_json(text, "x") == json.loads(text)
+
+
 toml_keys = st.sampled_from(
     ["cell", "cameras", "fusion", "zones", "safety", "robot", "serial", "daemon", "zenoh", "x"]
 )

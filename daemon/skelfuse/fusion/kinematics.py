@@ -99,6 +99,8 @@ def reach_bounds(stale: NDArray[np.bool_], lengths: F64) -> tuple[NDArray[np.int
     farther than it is long, whatever its extrapolation says). The hips follow the pelvis."""
     anchor = np.arange(N_JOINTS)
     radius = np.zeros(N_JOINTS)
+    if not stale.any():
+        return anchor, radius
     for link in CHAIN_ORDER:
         p, d = LINK_PROXIMAL[link], LINK_DISTAL[link]
         if stale[link] or anchor[p] != p:

@@ -440,7 +440,5 @@ def _to_world(to_world: Any, joints: Any) -> Any:
 
 
 def _lengths_ok(lengths: Any) -> bool:
-    finite = lengths[np.isfinite(lengths)]
-    return bool(((finite > 0.0) & (finite < MAX_LINK_LENGTH_M)).all()) and math.isfinite(
-        float(np.sum(finite))
-    )
+    """Fused link lengths in (0, MAX_LINK_LENGTH_M) where known (NaN: not captured)."""
+    return not bool(((lengths <= 0.0) | (lengths >= MAX_LINK_LENGTH_M)).any())

@@ -3,6 +3,7 @@ strict parsing into frozen values, every mistake named with its dotted key."""
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -42,6 +43,11 @@ MAX_RADIUS_M = 2.0
 """A robot capsule radius above this is refused."""
 
 
+@functools.lru_cache(maxsize=16)
+def _box(lo: tuple[float, ...], hi: tuple[float, ...]) -> tuple[Any, Any]:
+    return np.array(lo, dtype=np.float64), np.array(hi, dtype=np.float64)
+
+
 @dataclass(frozen=True, slots=True)
 class Bounds:
     """``[cell] bounds``: the box (world frame, m) every joint and robot point must lie in.
@@ -54,11 +60,15 @@ class Bounds:
     max: tuple[float, float, float] = (10.0, 10.0, 10.0)
 
     def outside(self, points: Any) -> Any:
-        """Per point ``(N, 3)``: True where a finite point lies outside (NaN rows: False)."""
+        """Per point ``(N, 3)``: True where a finite point lies outside (NaN rows: False).
+        Runs on every observation: NaN compares False, so finiteness is checked only
+        when something lies outside."""
         p = np.asarray(points, dtype=np.float64)
-        lo, hi = np.asarray(self.min), np.asarray(self.max)
-        with np.errstate(invalid="ignore"):
-            return np.isfinite(p).all(axis=1) & ((p < lo) | (p > hi)).any(axis=1)
+        lo, hi = _box(self.min, self.max)
+        out = ((p < lo) | (p > hi)).any(axis=1)
+        if out.any():
+            out &= np.isfinite(p).all(axis=1)
+        return out
 
     def describe(self) -> str:
         return f"inside the cell bounds {list(self.min)}..{list(self.max)} m"
