@@ -9,7 +9,6 @@ cameras are stale.
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 import time
@@ -20,6 +19,7 @@ from typing import IO, Any
 
 import numpy as np
 
+from skelfuse import jsonout
 from skelfuse.config import CellConfig
 from skelfuse.errors import InputError
 from skelfuse.fusion.fuser import Fuser
@@ -59,7 +59,7 @@ def fuse_stream(
     start = time.perf_counter()
     lines = valid = 0
     write = dst.write
-    dumps = json.JSONEncoder(separators=(",", ":")).encode
+    dumps = jsonout.dumps
     zones = _OfflineZones(cfg, chain) if cfg.safety.zones else None
     for obs in read_observations(src, source_name, names):
         if zones is not None:

@@ -205,12 +205,12 @@ def test_nesting_counts_brackets_outside_strings_only():
     """Deep nesting is refused however many brackets come before it; brackets inside
     strings (escaped quotes and all) never count."""
     deep = "[" * (MAX_DEPTH + 1) + "]" * (MAX_DEPTH + 1)
-    for text in (deep, '["[[[[", ' + deep + "]", '{"a": "\\\"", "b": ' + deep + "}"):
+    for text in (deep, '["[[[[", ' + deep + "]", '{"a": "\\"", "b": ' + deep + "}"):
         with pytest.raises(PayloadError, match="nested deeper"):
             load_json(text, "x")
     for text in (
         json.dumps({"name": "[{" * 100}),
-        json.dumps(["\"[[[[" * 20, [[1]]]),
+        json.dumps(['"[[[[' * 20, [[1]]]),
         "[" * MAX_DEPTH + "]" * MAX_DEPTH,
     ):
         assert load_json(text, "x") == json.loads(text)
