@@ -1,0 +1,278 @@
+"""Several people: each camera's people matched to person tracks (issue "several people").
+
+A pure core, numbers in and numbers out, no clock but the frames' times: at each update
+the people one or more cameras saw (world-frame joints) are matched to the tracks by a
+gated cost on the torso joints (pelvis, hips, shoulders, shoulder midpoint) against each
+track's constant-velocity prediction, one camera at a time, with
+``scipy.optimize.linear_sum_assignment``. A camera's own tracker id (``track`` in the
+people form) only breaks near-ties; it never overrides geometry.
+
+- A person no track takes starts a *tentative* track; it is *confirmed* after
+  ``confirm_frames`` updates that saw it, or at once when two cameras see it in one update.
+- A track unseen for ``lost_timeout_s`` is *lost* (not matched again: whoever comes back
+  gets a new id), and dropped ``lost_timeout_s`` later. Ids are never reused.
+- A camera's person that fits two tracks within ``ambiguity_m`` of each other, or two of
+  one camera's people that fit one track so, is ambiguous: the tracks involved are listed
+  in the update's ``ambiguous`` (the safety chain treats the zones within reach of them as
+  UNKNOWN); their matches stand, so nobody is dropped.
+
+Not wired into the fuser or the daemon yet: each track's own fuser state, the people form
+of the observation line and the safety judgement per person come next (docs/fusion.md).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import linear_sum_assignment
+
+from skelfuse.skeleton import Joint
+
+F64 = NDArray[np.float64]
+
+TORSO = np.array(
+    [
+        Joint.PELVIS,
+        Joint.LEFT_HIP,
+        Joint.RIGHT_HIP,
+        Joint.SHOULDER_MID,
+        Joint.LEFT_SHOULDER,
+        Joint.RIGHT_SHOULDER,
+    ],
+    dtype=np.intp,
+)
+"""The joints that say who is who: a torso moves slowly and is rarely hidden whole."""
+
+State = Literal["tentative", "confirmed", "lost"]
+
+_UNMATCHABLE = 1e6
+"""Cost of a pair outside the gate (the assignment may still pick it; it is then refused)."""
+
+
+@dataclass(frozen=True, slots=True)
+class SeenPerson:
+    """One person in one camera's frame: world-frame joints ``(J, 3)`` (NaN = not seen)
+    and the camera's own tracker id, if it has one."""
+
+    joints: F64
+    hint: int | None = None
+
+
+@dataclass(slots=True)
+class Track:
+    """One person followed over time."""
+
+    id: int
+    state: State
+    torso: F64
+    """``(K, 3)`` torso joints at the last match (NaN where none was ever seen)."""
+    velocity: F64
+    """``(3,)`` m/s, the torso's smoothed velocity."""
+    last_t: float
+    """Time of the last update that saw the track."""
+    hits: int = 1
+    """Updates that saw it."""
+    seen_by: tuple[str, ...] = ()
+    """Cameras that saw it in its last update."""
+    lost_t: float = math.nan
+    """When it was declared lost."""
+    hints: dict[str, int] = field(default_factory=dict)
+    """Per camera, the tracker id that camera last gave this person."""
+
+    def predicted(self, t: float, max_speed_m_s: float) -> F64:
+        """The torso carried to ``t`` at its velocity (capped at ``max_speed_m_s``)."""
+        speed = float(np.linalg.norm(self.velocity))
+        v = self.velocity if speed <= max_speed_m_s else self.velocity * (max_speed_m_s / speed)
+        out: F64 = self.torso + v * max(t - self.last_t, 0.0)
+        return out
+
+
+@dataclass(frozen=True, slots=True)
+class PeopleUpdate:
+    """What one update decided."""
+
+    matches: dict[tuple[str, int], int]
+    """(camera, index of the person in that camera's list) -> track id."""
+    ambiguous: tuple[int, ...]
+    """Track ids whose assignment was ambiguous in this update."""
+    started: tuple[int, ...]
+    """Ids of the tracks this update started."""
+    lost: tuple[int, ...]
+    """Ids of the tracks this update declared lost."""
+    dropped: tuple[int, ...]
+    """Ids of the lost tracks this update forgot."""
+
+
+@dataclass(frozen=True, slots=True)
+class PeopleParams:
+    """Association settings (``[fusion]``'s people keys when wired)."""
+
+    gate_m: float = 0.5
+    """Largest mean torso-joint distance at which a person can be a track."""
+    max_speed_m_s: float = 2.0
+    """A person's walking speed bound: the gate grows by it while a track goes unseen, and
+    a track's predicted velocity is capped at it."""
+    ambiguity_m: float = 0.15
+    """Two costs closer than this cannot tell who is who."""
+    hint_bonus_m: float = 0.02
+    """How much a matching camera tracker id lowers a cost (ties only)."""
+    confirm_frames: int = 3
+    lost_timeout_s: float = 2.0
+    velocity_smoothing: float = 0.5
+    """Weight of the newest velocity estimate (0..1)."""
+
+
+def _nanmean(a: F64) -> F64:
+    """Mean over the first axis ignoring NaN rows (NaN where every row is NaN), quietly."""
+    ok = np.isfinite(a)
+    n = ok.sum(axis=0)
+    total = np.where(ok, a, 0.0).sum(axis=0)
+    out: F64 = np.where(n > 0, total / np.maximum(n, 1), np.nan)
+    return out
+
+
+def torso_cost(person: F64, predicted: F64) -> float:
+    """Mean distance over the torso joints seen in both (inf when none is)."""
+    d = np.linalg.norm(person[TORSO] - predicted, axis=1)
+    d = d[np.isfinite(d)]
+    return float(d.mean()) if d.size else math.inf
+
+
+class PeopleTracker:
+    """Person tracks over time; one :meth:`update` per fusion tick."""
+
+    def __init__(self, params: PeopleParams | None = None) -> None:
+        self.params = params or PeopleParams()
+        self.tracks: dict[int, Track] = {}
+        self._next_id = 0
+
+    def active(self) -> list[Track]:
+        """Tentative and confirmed tracks, by id."""
+        return [k for _, k in sorted(self.tracks.items()) if k.state != "lost"]
+
+    def update(self, t: float, seen: Mapping[str, Sequence[SeenPerson]]) -> PeopleUpdate:
+        """Match every camera's people at time ``t`` to the tracks (cameras in name order)."""
+        matches: dict[tuple[str, int], int] = {}
+        ambiguous: set[int] = set()
+        started: list[int] = []
+        seen_now: dict[int, list[tuple[str, F64]]] = {}
+        for camera in sorted(seen):
+            people = list(seen[camera])
+            if not people:
+                continue
+            tracks = self.active()
+            cost = self._costs(t, camera, people, tracks)
+            taken: set[int] = set()
+            if tracks:
+                rows, cols = linear_sum_assignment(cost)
+                for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
+                    if cost[r, c] >= _UNMATCHABLE:
+                        continue
+                    k = tracks[c].id
+                    matches[(camera, r)] = k
+                    taken.add(r)
+                    seen_now.setdefault(k, []).append((camera, people[r].joints))
+                    if people[r].hint is not None:
+                        tracks[c].hints[camera] = people[r].hint
+                ambiguous |= self._ambiguous(cost, tracks)
+            for r, person in enumerate(people):
+                if r in taken or not np.isfinite(person.joints[TORSO]).any():
+                    continue  # no torso: nothing to follow (the judge counts it unplaced)
+                k = self._start(t, camera, person)
+                matches[(camera, r)] = k
+                started.append(k)
+                seen_now[k] = [(camera, person.joints)]
+        for k, views in seen_now.items():
+            self._refresh(self.tracks[k], t, views, k in started)
+        lost, dropped = self._expire(t)
+        return PeopleUpdate(matches, tuple(sorted(ambiguous)), tuple(started), lost, dropped)
+
+    # --- the steps of an update ----------------------------------------------------------
+    def _costs(self, t: float, camera: str, people: list[SeenPerson], tracks: list[Track]) -> F64:
+        """``(P, T)``: gated torso costs, a matching tracker id slightly cheaper."""
+        p = self.params
+        cost = np.full((len(people), len(tracks)), _UNMATCHABLE)
+        for c, track in enumerate(tracks):
+            predicted = track.predicted(t, p.max_speed_m_s)
+            gate = p.gate_m + p.max_speed_m_s * max(t - track.last_t, 0.0)
+            for r, person in enumerate(people):
+                d = torso_cost(person.joints, predicted)
+                if d > gate:
+                    continue
+                if person.hint is not None and track.hints.get(camera) == person.hint:
+                    d = max(d - p.hint_bonus_m, 0.0)
+                cost[r, c] = d
+        return cost
+
+    def _ambiguous(self, cost: F64, tracks: list[Track]) -> set[int]:
+        """Tracks that one person fits about as well as another track, or that two people
+        of the camera fit about as well as each other."""
+        margin = self.params.ambiguity_m
+        out: set[int] = set()
+        inside = cost < _UNMATCHABLE
+        for r in range(cost.shape[0]):  # one person, two tracks
+            cols = np.flatnonzero(inside[r])
+            close = cols[cost[r, cols] - cost[r, cols].min() < margin] if cols.size else cols
+            if close.size > 1:
+                out |= {tracks[c].id for c in close.tolist()}
+        for c in range(cost.shape[1]):  # one track, two people
+            rows = np.flatnonzero(inside[:, c])
+            if rows.size > 1:
+                best = cost[rows, c].min()
+                if int((cost[rows, c] - best < margin).sum()) > 1:
+                    out.add(tracks[c].id)
+        return out
+
+    def _start(self, t: float, camera: str, person: SeenPerson) -> int:
+        k = self._next_id
+        self._next_id += 1
+        self.tracks[k] = Track(
+            id=k,
+            state="tentative",
+            torso=person.joints[TORSO].copy(),
+            velocity=np.zeros(3),
+            last_t=t,
+            hits=0,
+            seen_by=(camera,),
+            hints={camera: person.hint} if person.hint is not None else {},
+        )
+        return k
+
+    def _refresh(self, track: Track, t: float, views: list[tuple[str, F64]], new: bool) -> None:
+        """A track seen at ``t`` by ``views`` (camera, joints): torso, velocity, state."""
+        p = self.params
+        stack = np.stack([j[TORSO] for _, j in views])  # (V, K, 3)
+        torso = _nanmean(stack)  # a joint no camera saw stays NaN
+        torso = np.where(np.isfinite(torso), torso, track.torso)
+        dt = t - track.last_t
+        if not new and dt > 1e-6:
+            step = _nanmean(torso - track.torso) / dt
+            if np.isfinite(step).all():
+                w = p.velocity_smoothing
+                track.velocity = (1.0 - w) * track.velocity + w * step
+        track.torso = torso
+        track.last_t = t
+        track.hits += 1
+        track.seen_by = tuple(sorted({c for c, _ in views}))
+        if track.state == "tentative" and (
+            track.hits >= p.confirm_frames or len(track.seen_by) > 1
+        ):
+            track.state = "confirmed"
+
+    def _expire(self, t: float) -> tuple[tuple[int, ...], tuple[int, ...]]:
+        p = self.params
+        lost, dropped = [], []
+        for k, track in list(self.tracks.items()):
+            if track.state != "lost" and t - track.last_t > p.lost_timeout_s:
+                track.state = "lost"
+                track.lost_t = t
+                lost.append(k)
+            elif track.state == "lost" and t - track.lost_t > p.lost_timeout_s:
+                del self.tracks[k]
+                dropped.append(k)
+        return tuple(lost), tuple(dropped)

@@ -1,0 +1,111 @@
+"""Several people, the association core (fusion/people.py): tracks that keep their ids
+when people cross, confirmation, loss, ids never reused, ambiguity as doubt, tracker ids
+as tie-breakers only."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from skelfuse.fusion.people import PeopleParams, PeopleTracker, SeenPerson
+from skelfuse.sim.body import PersonShape, pose
+from skelfuse.skeleton import Joint
+
+SHAPE = PersonShape()
+
+
+def _person(x: float, y: float, rng: np.random.Generator | None = None) -> np.ndarray:
+    j = pose(SHAPE, np.array([x, y]), np.pi / 2)[: len(Joint)]
+    if rng is not None:
+        j = j + rng.normal(0.0, 0.02, j.shape)
+    return j
+
+
+def test_two_people_crossing_keep_their_ids():
+    """Two people walk past each other at 1 m/s each, 0.6 m apart, seen by two cameras
+    with 2 cm noise: two tracks, each person always the same one, both confirmed."""
+    rng = np.random.default_rng(0)
+    tracker = PeopleTracker()
+    ids: dict[int, set[int]] = {0: set(), 1: set()}
+    for k in range(180):
+        t = k / 30.0
+        a = (-1.5 + t, 1.0)  # left to right
+        b = (1.5 - t, 1.6)  # right to left, 0.6 m further
+        seen = {
+            cam: [SeenPerson(_person(*a, rng)), SeenPerson(_person(*b, rng))][:: 1 - 2 * ci]
+            for ci, cam in enumerate(("left", "right"))  # the right camera lists them reversed
+        }
+        up = tracker.update(t, seen)
+        ids[0].add(up.matches[("left", 0)])
+        ids[0].add(up.matches[("right", 1)])
+        ids[1].add(up.matches[("left", 1)])
+        ids[1].add(up.matches[("right", 0)])
+        assert up.ambiguous == ()
+    assert len(ids[0]) == 1
+    assert len(ids[1]) == 1
+    assert ids[0] != ids[1]
+    assert [k.state for k in tracker.active()] == ["confirmed", "confirmed"]
+
+
+def test_a_newcomer_is_confirmed_at_once_by_two_cameras_or_after_k_frames_by_one():
+    tracker = PeopleTracker(PeopleParams(confirm_frames=3))
+    j = _person(0.0, 1.0)
+    up = tracker.update(0.0, {"left": [SeenPerson(j)], "right": [SeenPerson(j + 0.01)]})
+    assert up.started == (0,)
+    assert up.matches == {("left", 0): 0, ("right", 0): 0}  # one person, not two
+    assert tracker.tracks[0].state == "confirmed"
+    assert tracker.tracks[0].seen_by == ("left", "right")
+    solo = PeopleTracker(PeopleParams(confirm_frames=3))
+    states = [
+        solo.update(k / 30.0, {"left": [SeenPerson(j)]}) and solo.tracks[0].state for k in range(3)
+    ]
+    assert states == ["tentative", "tentative", "confirmed"]
+
+
+def test_a_track_unseen_is_lost_then_dropped_and_ids_are_never_reused():
+    tracker = PeopleTracker(PeopleParams(lost_timeout_s=1.0))
+    j = _person(0.0, 1.0)
+    for k in range(5):
+        tracker.update(k / 30.0, {"left": [SeenPerson(j)]})
+    up = tracker.update(1.0, {"left": []})
+    assert up.lost == ()
+    up = tracker.update(1.2, {"left": []})
+    assert up.lost == (0,)
+    assert tracker.active() == []
+    up = tracker.update(1.5, {"left": [SeenPerson(j)]})  # back where they were: a new id
+    assert up.started == (1,)
+    up = tracker.update(2.3, {"left": [SeenPerson(j)]})
+    assert up.dropped == (0,)
+    assert sorted(tracker.tracks) == [1]
+
+
+def test_two_people_too_close_to_tell_apart_are_ambiguous():
+    tracker = PeopleTracker()
+    a, b = _person(0.0, 1.0), _person(0.4, 1.0)
+    for k in range(5):
+        up = tracker.update(k / 30.0, {"left": [SeenPerson(a), SeenPerson(b)]})
+    assert up.ambiguous == ()
+    near_a, near_b = _person(0.15, 1.0), _person(0.25, 1.0)  # they close in
+    up = tracker.update(5 / 30.0, {"left": [SeenPerson(near_a), SeenPerson(near_b)]})
+    assert up.ambiguous == (0, 1)
+    assert len(set(up.matches.values())) == 2  # both still followed, neither dropped
+
+
+def test_a_cameras_tracker_id_breaks_a_tie_and_never_overrides_geometry():
+    tracker = PeopleTracker()
+    left, right = _person(-0.3, 1.0), _person(0.3, 1.0)
+    for k in range(3):
+        tracker.update(k / 30.0, {"cam": [SeenPerson(left, hint=7), SeenPerson(right, hint=9)]})
+    tie = _person(0.0, 1.0)  # as far from both tracks
+    up = tracker.update(3 / 30.0, {"cam": [SeenPerson(tie, hint=9)]})
+    assert up.matches[("cam", 0)] == 1
+    up = tracker.update(4 / 30.0, {"cam": [SeenPerson(_person(-0.3, 1.0), hint=9)]})
+    assert up.matches[("cam", 0)] == 0  # the hint says 9, the torso says the left track
+
+
+def test_a_person_without_a_torso_starts_no_track():
+    tracker = PeopleTracker()
+    hand = np.full((len(Joint), 3), np.nan)
+    hand[Joint.RIGHT_WRIST] = (0.0, 1.0, 1.0)
+    up = tracker.update(0.0, {"left": [SeenPerson(hand)]})
+    assert up.matches == {}
+    assert tracker.tracks == {}
