@@ -45,6 +45,9 @@ class Observation:
     seq: int | None = None
     """Frames published before this one for this camera since its writer started (the camera
     node counts from 0, +1 per frame); None = not published (a recording, a local camera)."""
+    people: tuple[PersonView, ...] | None = None
+    """The people form: every person the camera saw (``joints``, ``confidence`` and
+    ``depth_step`` are the first of them, ``persons`` their number); None = single form."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -115,23 +118,124 @@ def _finite3(x: Any, y: Any, z: Any) -> bool:
     )
 
 
+MAX_PEOPLE_IN_LINE = 16
+"""The most people one observation line may list (a camera sees far fewer)."""
+
+
+@dataclass(frozen=True, slots=True)
+class PersonView:
+    """One person in one camera frame (the people form of an observation line)."""
+
+    joints: F64
+    """``(J, 3)`` float64, metres, camera frame; NaN = not seen."""
+    confidence: F64 | None = None
+    depth_step: float | None = None
+    track: int | None = None
+    """The camera's own tracker id: a hint that may switch, never an identity."""
+
+
+class _Fields:
+    """The field checks of one observation line; every refusal names the line and field."""
+
+    def __init__(self, source: str, line: int) -> None:
+        self.source, self.line = source, line
+
+    def bad(self, field: str, expected: str, got: Any) -> InputError:
+        return InputError(
+            self.source, f"field {quote(field)}: expected {expected}, got {quote(got)}", self.line
+        )
+
+    def person(self, obj: dict[str, Any], prefix: str) -> PersonView:
+        """``joints``, ``confidence``, ``depth_step`` of one person (``prefix`` names where)."""
+        raw = obj.get("joints")
+        if not isinstance(raw, dict):
+            raise self.bad(f"{prefix}joints", "an object from joint name to [x, y, z] or null", raw)
+        joints = np.full((N_JOINTS, 3), np.nan)
+        for name, value in raw.items():
+            joint = JOINT_BY_KEY.get(name)
+            if joint is None:
+                raise self.bad(
+                    f"{prefix}joints.{name}", f"a joint name ({', '.join(JOINT_BY_KEY)})", name
+                )
+            if value is None:
+                continue
+            if not (isinstance(value, list) and len(value) == 3 and _finite3(*value)):
+                raise self.bad(
+                    f"{prefix}joints.{name}", "[x, y, z] of finite numbers (metres) or null", value
+                )
+            joints[joint] = value
+        depth_step = obj.get("depth_step")
+        if depth_step is not None and (
+            not _number(depth_step) or not math.isfinite(depth_step) or depth_step < 0
+        ):
+            raise self.bad(
+                f"{prefix}depth_step",
+                "a non-negative finite number of metres or absent",
+                depth_step,
+            )
+        conf_raw = obj.get("confidence")
+        confidence = None
+        if conf_raw is not None:
+            if not isinstance(conf_raw, dict):
+                raise self.bad(f"{prefix}confidence", "an object from joint name to 0..1", conf_raw)
+            confidence = np.full(N_JOINTS, np.nan)
+            for name, value in conf_raw.items():
+                joint = JOINT_BY_KEY.get(name)
+                if joint is None:
+                    raise self.bad(f"{prefix}confidence.{name}", "a joint name", name)
+                if not _number(value) or not 0.0 <= value <= 1.0:
+                    raise self.bad(f"{prefix}confidence.{name}", "a number in [0, 1]", value)
+                confidence[joint] = value
+        track = obj.get("track")
+        if track is not None and (
+            not isinstance(track, int) or isinstance(track, bool) or not 0 <= track < MAX_SEQ
+        ):
+            raise self.bad(f"{prefix}track", "the camera's tracker id (a whole number >= 0)", track)
+        return PersonView(
+            joints, confidence, None if depth_step is None else float(depth_step), track
+        )
+
+    def people(self, obj: dict[str, Any]) -> tuple[PersonView, ...]:
+        """The people form: ``people``, a list of persons, alone (no ``joints``, no
+        ``persons``: the list is the count)."""
+        for single in ("joints", "persons", "confidence", "depth_step"):
+            if single in obj:
+                raise self.bad(
+                    single, "absent beside 'people' (one form or the other)", obj[single]
+                )
+        raw = obj["people"]
+        if not isinstance(raw, list) or len(raw) > MAX_PEOPLE_IN_LINE:
+            raise self.bad("people", f"a list of at most {MAX_PEOPLE_IN_LINE} persons", raw)
+        out = []
+        for i, person in enumerate(raw):
+            if not isinstance(person, dict):
+                raise self.bad(f"people[{i}]", "a person object with 'joints'", person)
+            unknown = set(person) - {"joints", "confidence", "depth_step", "track"}
+            if unknown:
+                name = sorted(unknown)[0]
+                raise self.bad(
+                    f"people[{i}].{name}", "one of joints, confidence, depth_step, track", name
+                )
+            out.append(self.person(person, f"people[{i}]."))
+        return tuple(out)
+
+
 def parse_observation(
     text: str | bytes, source: str, line: int, cameras: Sequence[str] | None = None
 ) -> Observation:
-    """Parse one observation line; ``cameras`` (if given) are the names the config knows."""
+    """Parse one observation line; ``cameras`` (if given) are the names the config knows.
+
+    The single form (top-level ``joints``) is one person; the people form (``people``)
+    lists every person the camera saw, the first of them also as the single-form fields
+    and their number as ``persons`` (docs/formats.md)."""
     try:
         obj = load_json(text, "line", OBSERVATION_LIMIT)
     except PayloadError as e:
         raise InputError(source, str(e).removeprefix("line: "), line) from None
     if not isinstance(obj, dict):
         raise InputError(source, f"expected a JSON object, got {type(obj).__name__}", line)
-
-    def bad(field: str, expected: str, got: Any) -> InputError:
-        got_text = quote(got)
-        return InputError(
-            source, f"field {quote(field)}: expected {expected}, got {got_text}", line
-        )
-
+    fields = _Fields(source, line)
+    bad = fields.bad
     t = obj.get("t")
     if not _number(t) or not math.isfinite(t):
         raise bad("t", "a finite number of seconds", t)
@@ -140,45 +244,21 @@ def parse_observation(
         raise bad("camera", "a camera name (string)", cam)
     if cameras is not None and cam not in cameras:
         raise bad("camera", f"one of the config's cameras ({', '.join(cameras)})", cam)
-    raw = obj.get("joints")
-    if not isinstance(raw, dict):
-        raise bad("joints", "an object from joint name to [x, y, z] or null", raw)
-    joints = np.full((N_JOINTS, 3), np.nan)
-    for name, value in raw.items():
-        joint = JOINT_BY_KEY.get(name)
-        if joint is None:
-            raise bad(f"joints.{name}", f"a joint name ({', '.join(JOINT_BY_KEY)})", name)
-        if value is None:
-            continue
-        if not (isinstance(value, list) and len(value) == 3 and _finite3(*value)):
-            raise bad(f"joints.{name}", "[x, y, z] of finite numbers (metres) or null", value)
-        joints[joint] = value
-    depth_step = obj.get("depth_step")
-    if depth_step is not None and (
-        not _number(depth_step) or not math.isfinite(depth_step) or depth_step < 0
-    ):
-        raise bad("depth_step", "a non-negative finite number of metres or absent", depth_step)
-    conf_raw = obj.get("confidence")
-    confidence = None
-    if conf_raw is not None:
-        if not isinstance(conf_raw, dict):
-            raise bad("confidence", "an object from joint name to 0..1", conf_raw)
-        confidence = np.full(N_JOINTS, np.nan)
-        for name, value in conf_raw.items():
-            joint = JOINT_BY_KEY.get(name)
-            if joint is None:
-                raise bad(f"confidence.{name}", "a joint name", name)
-            if not _number(value) or not 0.0 <= value <= 1.0:
-                raise bad(f"confidence.{name}", "a number in [0, 1]", value)
-            confidence[joint] = value
+    people: tuple[PersonView, ...] | None = None
+    if "people" in obj:
+        people = fields.people(obj)
+        first = people[0] if people else PersonView(np.full((N_JOINTS, 3), np.nan))
+        persons: Any = len(people)
+    else:
+        first = fields.person(obj, "")
+        persons = obj.get("persons")
+        if persons is not None and (
+            not isinstance(persons, int) or isinstance(persons, bool) or persons < 0
+        ):
+            raise bad("persons", "a count of people >= 0 or absent", persons)
     depth_valid = obj.get("depth_valid")
     if depth_valid is not None and (not _number(depth_valid) or not 0.0 <= depth_valid <= 1.0):
         raise bad("depth_valid", "a share in [0, 1] or absent", depth_valid)
-    persons = obj.get("persons")
-    if persons is not None and (
-        not isinstance(persons, int) or isinstance(persons, bool) or persons < 0
-    ):
-        raise bad("persons", "a count of people >= 0 or absent", persons)
     seq = obj.get("seq")
     if seq is not None and (
         not isinstance(seq, int) or isinstance(seq, bool) or not 0 <= seq < MAX_SEQ
@@ -189,17 +269,30 @@ def parse_observation(
     return Observation(
         t=float(t),
         camera=cam,
-        joints=joints,
-        depth_step=None if depth_step is None else float(depth_step),
-        confidence=confidence,
+        joints=first.joints,
+        depth_step=first.depth_step,
+        confidence=first.confidence,
         depth_valid=None if depth_valid is None else float(depth_valid),
         persons=persons,
         seq=seq,
+        people=people,
     )
 
 
 def _vec(p: F64) -> list[float] | None:
     return None if not np.all(np.isfinite(p)) else [float(x) for x in p]
+
+
+def _person_dict(person: PersonView) -> dict[str, Any]:
+    out: dict[str, Any] = {"joints": {j.key: _vec(person.joints[j]) for j in Joint}}
+    if person.depth_step is not None:
+        out["depth_step"] = person.depth_step
+    if person.confidence is not None:
+        c = person.confidence
+        out["confidence"] = {j.key: float(c[j]) for j in Joint if np.isfinite(c[j])}
+    if person.track is not None:
+        out["track"] = person.track
+    return out
 
 
 def observation_to_json(obs: Observation) -> str:
@@ -208,21 +301,15 @@ def observation_to_json(obs: Observation) -> str:
     Floats are written in full (Python's shortest round-trip form), so a recording
     replays to exactly the fused output the daemon produced from it.
     """
-    obj: dict[str, Any] = {
-        "t": obs.t,
-        "camera": obs.camera,
-        "joints": {j.key: _vec(obs.joints[j]) for j in Joint},
-    }
-    if obs.depth_step is not None:
-        obj["depth_step"] = obs.depth_step
-    if obs.confidence is not None:
-        obj["confidence"] = {
-            j.key: float(obs.confidence[j]) for j in Joint if np.isfinite(obs.confidence[j])
-        }
+    obj: dict[str, Any] = {"t": obs.t, "camera": obs.camera}
+    if obs.people is None:
+        obj.update(_person_dict(PersonView(obs.joints, obs.confidence, obs.depth_step)))
+        if obs.persons is not None:
+            obj["persons"] = obs.persons
+    else:
+        obj["people"] = [_person_dict(person) for person in obs.people]
     if obs.depth_valid is not None:
         obj["depth_valid"] = obs.depth_valid
-    if obs.persons is not None:
-        obj["persons"] = obs.persons
     if obs.seq is not None:
         obj["seq"] = obs.seq
     return jsonout.dumps(obj)

@@ -96,3 +96,55 @@ def test_depth_valid_and_persons_round_trip_and_are_checked():
         )
         with pytest.raises(InputError, match=re.escape(f"field '{field}': expected {expected}")):
             parse_observation(text, "mem", 1)
+
+
+def _people_line(people, **kw):
+    obj = {"t": 2.0, "camera": "left", "people": people}
+    obj.update(kw)
+    return json.dumps(obj)
+
+
+def test_the_people_form_lists_every_person_the_first_as_the_single_form():
+    a = {"joints": {"pelvis": [0.0, 0.1, 2.0]}, "track": 4, "confidence": {"pelvis": 0.9}}
+    b = {"joints": {"pelvis": [0.5, 0.1, 2.5], "left_wrist": None}, "depth_step": 0.02}
+    obs = parse_observation(_people_line([a, b], depth_valid=0.8), "rec", 1)
+    assert obs.persons == 2  # more than one in a camera: the chain's "crowded" rule
+    assert obs.people is not None
+    assert [p.track for p in obs.people] == [4, None]
+    np.testing.assert_array_equal(obs.joints[Joint.PELVIS], [0.0, 0.1, 2.0])
+    assert obs.confidence is not None
+    assert obs.confidence[Joint.PELVIS] == 0.9
+    assert obs.people[1].depth_step == 0.02
+    assert np.isnan(obs.people[1].joints[Joint.LEFT_WRIST]).all()
+    back = parse_observation(observation_to_json(obs), "rec", 1)  # written in the same form
+    assert back.people is not None
+    assert [p.track for p in back.people] == [4, None]
+    np.testing.assert_array_equal(back.people[1].joints, obs.people[1].joints)
+    assert back.depth_valid == 0.8
+    nobody = parse_observation(_people_line([]), "rec", 2)
+    assert nobody.persons == 0
+    assert np.isnan(nobody.joints).all()
+
+
+@pytest.mark.parametrize(
+    ("people", "extra", "field"),
+    [
+        ([], {"joints": {}}, "joints"),  # both forms in one line
+        ([], {"persons": 1}, "persons"),
+        ({"joints": {}}, {}, "people"),
+        ([{"joints": {}}] * 17, {}, "people"),
+        (["x"], {}, "people[0]"),
+        ([{"joints": {}}, {"joints": {"knee": [0, 0, 1]}}], {}, "people[1].joints.knee"),
+        ([{"joints": {"pelvis": [0, 0, float("nan")]}}], {}, "people[0].joints.pelvis"),
+        ([{"joints": {}, "track": -1}], {}, "people[0].track"),
+        ([{"joints": {}, "track": True}], {}, "people[0].track"),
+        ([{"joints": {}, "id": 3}], {}, "people[0].id"),
+        ([{"track": 3}], {}, "people[0].joints"),
+    ],
+)
+def test_bad_people_name_the_line_and_the_person(people, extra, field):
+    with pytest.raises(InputError) as e:
+        parse_observation(_people_line(people, **extra), "rec.jsonl", 7)
+    assert "rec.jsonl" in str(e.value)
+    assert "7" in str(e.value)
+    assert f"'{field}'" in str(e.value)

@@ -54,6 +54,21 @@ observation_like = st.fixed_dictionaries(
         "depth_step": numbers,
         "depth_valid": numbers,
         "persons": st.one_of(numbers, json_values),
+        "people": st.one_of(
+            st.lists(
+                st.fixed_dictionaries(
+                    {},
+                    optional={
+                        "joints": st.dictionaries(joint_names, joint_values, max_size=4),
+                        "track": st.one_of(numbers, json_values),
+                        "depth_step": numbers,
+                        "x": json_values,
+                    },
+                ),
+                max_size=20,
+            ),
+            json_values,
+        ),
     },
 )
 
