@@ -83,6 +83,8 @@ class SerialConfig:
     baudrate: int = 115200
     connection_id: int = 1
     """Telegram bytes 4-5: the PLC checks it, so a cable to the wrong cell shows."""
+    telegram_version: int = 1
+    """1 (default) or 2: version 2 carries the number of people in view in byte 25."""
 
 
 DEFAULT_LISTEN = ("tcp/127.0.0.1:7447",)
@@ -418,7 +420,7 @@ def _serial(raw: Any, problems: _Problems, base: Path | None) -> SerialConfig:
     if not isinstance(raw, dict):
         problems.add("serial", "a table", raw)
         return SerialConfig()
-    problems.unknown("serial.", raw, {"port", "baudrate", "connection_id"})
+    problems.unknown("serial.", raw, {"port", "baudrate", "connection_id", "telegram_version"})
     port = raw.get("port", "pty")
     if not isinstance(port, str) or not port:
         problems.add("serial.port", "a device path, a pyserial URL or 'pty'", port)
@@ -433,7 +435,11 @@ def _serial(raw: Any, problems: _Problems, base: Path | None) -> SerialConfig:
     if not isinstance(conn, int) or isinstance(conn, bool) or not 0 <= conn <= 0xFFFF:
         problems.add("serial.connection_id", "an integer 0..65535", conn)
         conn = 1
-    return SerialConfig(port, baud, conn)
+    version = raw.get("telegram_version", 1)
+    if not isinstance(version, int) or isinstance(version, bool) or version not in (1, 2):
+        problems.add("serial.telegram_version", "1 or 2", version)
+        version = 1
+    return SerialConfig(port, baud, conn, version)
 
 
 def _zenoh(raw: Any, problems: _Problems, base: Path | None) -> ZenohConfig:

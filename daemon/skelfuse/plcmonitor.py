@@ -15,7 +15,7 @@ from typing import TextIO
 
 import serial
 
-from skelfuse.outputs.telegram import Telegram, TelegramChecker
+from skelfuse.outputs.telegram import PERSONS_UNKNOWN, Telegram, TelegramChecker
 from skelfuse.safety.states import SafetyState, StatusBit
 
 EXIT_FAULTS, EXIT_WATCHDOG = 1, 3
@@ -26,9 +26,12 @@ def describe(t: Telegram) -> str:
     bits = ",".join(b.name.lower() for b in StatusBit if b in t.status and b.name) or "-"
     zones = "".join("CWSU"[t.zone(i)] for i in range(8))
     age = "none" if t.data_age_ms == 0xFFFF else f"{t.data_age_ms} ms"
+    people = ""
+    if t.version >= 2:
+        people = "  people " + ("?" if t.persons == PERSONS_UNKNOWN else str(t.persons))
     return (
         f"seq {t.sequence:5d}  {SafetyState(t.state).name:7s}  age {age:>7s}  status {bits}  "
-        f"zones {zones}  cameras {t.cameras_ok}/{t.cameras_configured}  "
+        f"zones {zones}  cameras {t.cameras_ok}/{t.cameras_configured}{people}  "
         f"digest {t.config_digest:04x}"
     )
 

@@ -14,6 +14,7 @@ from daemon_process import CONFIG, ROOT, Daemon, zenoh_peer
 
 from skelfuse.bench.latency import free_port
 from skelfuse.observation import parse_observation
+from skelfuse.outputs.telegram import PERSONS_UNKNOWN
 from skelfuse.safety.states import SafetyState, StatusBit
 
 
@@ -194,6 +195,27 @@ def test_zenoh_skeletons_validate_have_no_gap_and_replay_exactly(tmp_path: Path)
         assert line["t"] == m["t"]
         assert line["joints"] == m["persons"][0]["joints"]
         assert line["links"] == m["persons"][0]["links"]
+
+
+def test_telegram_version_2_says_how_many_people_are_in_view(tmp_path: Path):
+    """``[serial] telegram_version = 2``: byte 25 counts the people placed (the simulated
+    person: 1), 255 while the daemon cannot vouch (start-up, the last word on SIGTERM)."""
+    cfg = tmp_path / "cell.toml"
+    cfg.write_text(
+        CONFIG.read_text() + "\n[serial]\ntelegram_version = 2\n\n[zenoh]\nlisten = []\n"
+    )
+    d = Daemon(tmp_path, config=cfg)
+    ok = d.pump_until(lambda: any(t.state is SafetyState.CLEAR for t in d.telegrams))
+    d.pump(0.5)
+    d.stop()
+    assert ok
+    assert not d.checker.faults.keys() - {"garbage"}, d.checker.faults
+    assert {t.version for t in d.telegrams} == {2}
+    assert d.telegrams[0].persons == PERSONS_UNKNOWN  # start-up: it cannot vouch yet
+    clear = [t.persons for t in d.telegrams if t.state is SafetyState.CLEAR]
+    assert set(clear) <= {0, 1}
+    assert 1 in clear
+    assert d.telegrams[-1].persons == PERSONS_UNKNOWN
 
 
 def test_watch_shows_the_cell_live_with_rates(tmp_path: Path):

@@ -35,6 +35,7 @@ def test_every_problem_is_reported_at_once_with_dotted_keys():
             {"to_world": [[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]},
         ],
         "fusion": {"mode": "fast", "staleness_s": "long", "lengths": {"window": 1}},
+        "serial": {"telegram_version": 1.0},
     }
     with pytest.raises(ConfigError) as e:
         parse_config(data, "cell.toml")
@@ -48,6 +49,7 @@ def test_every_problem_is_reported_at_once_with_dotted_keys():
         "fusion.mode: expected one of paper, improved, got 'fast'",
         "fusion.staleness_s: expected a non-negative number, got 'long'",
         "fusion.lengths.window: expected an integer >= 2",
+        "serial.telegram_version: expected 1 or 2, got 1.0",
     ]:
         assert expected in msg, expected
     assert msg.startswith("cell.toml: ")

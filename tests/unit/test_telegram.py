@@ -68,7 +68,7 @@ def test_layout_matches_the_documented_offsets():
     ("offset", "value", "fault"),
     [
         (0, 0x00, "magic"),
-        (2, 2, "version"),
+        (2, 3, "version"),
         (3, 31, "length"),
         (20, 0x55, "crc"),
         (31, 0x00, "crc"),
@@ -110,3 +110,51 @@ def test_checker_finds_telegrams_in_a_stream_and_counts_faults():
     assert c.faults["data_age"] == 1
     assert not c.watchdog_expired(0.1)
     assert c.watchdog_expired(0.03 + 0.151)
+
+
+def _documented_vectors() -> list[bytes]:
+    from pathlib import Path
+
+    text = (Path(__file__).parents[2] / "docs" / "plc-telegram.md").read_text()
+    return [bytes.fromhex(line) for line in text.splitlines() if line.startswith("53 46 0")]
+
+
+def test_the_documented_test_vectors_decode_to_their_description():
+    v1, v2 = _documented_vectors()
+    a = Telegram.unpack(v1, 7)
+    assert (a.version, a.persons, a.state, a.sequence, a.config_digest) == (
+        1,
+        0,
+        SafetyState.UNKNOWN,
+        65535,
+        0xBEEF,
+    )
+    b = Telegram.unpack(v2, 7)
+    assert (b.version, b.persons, b.state, b.cameras_ok) == (2, 2, SafetyState.STOP, 2)
+    assert b.zone(0) is SafetyState.CLEAR
+    assert b.zone(1) is SafetyState.STOP
+    assert b.pack() == v2
+    assert a.pack() == v1
+
+
+def test_version_2_carries_the_people_count_and_version_1_keeps_byte_25_reserved():
+    two = telegram(version=2, persons=3).pack()
+    assert two[2] == 2
+    assert two[25] == 3
+    assert Telegram.unpack(two).persons == 3
+    one = telegram(persons=3).pack()  # version 1 never sends it
+    assert one[25] == 0
+    forged = bytearray(one)
+    forged[25] = 3
+    forged[28:32] = struct.pack("<I", binascii.crc32(bytes(forged[:28])))
+    with pytest.raises(TelegramError) as e:
+        Telegram.unpack(bytes(forged))
+    assert e.value.fault == "reserved"
+    with pytest.raises(ValueError, match="persons"):
+        telegram(version=2, persons=256).pack()
+    with pytest.raises(ValueError, match="version"):
+        telegram(version=3).pack()
+    checker = TelegramChecker(connection_id=7)
+    got = checker.feed(telegram(1).pack() + telegram(2, version=2, persons=1).pack(), 0.0)
+    assert [t.version for t in got] == [1, 2]
+    assert not checker.faults

@@ -32,7 +32,7 @@ from typing import Protocol
 
 import serial
 
-from skelfuse.outputs.telegram import LENGTH, Telegram
+from skelfuse.outputs.telegram import LENGTH, PERSONS_UNKNOWN, Telegram
 from skelfuse.safety.states import NO_VALUE_U16, SafetyState, StatusBit
 
 log = logging.getLogger("skelfuse.serial")
@@ -82,7 +82,8 @@ def _unread(fd: int) -> int:
 
 def fail_safe(telegram: Telegram, now_s: float) -> Telegram:
     """``telegram`` turned into a fail-safe one: UNKNOWN, every zone UNKNOWN, no data age,
-    the fail-safe bit, stamped ``now_s`` (the sender's monotonic seconds)."""
+    the fail-safe bit, people unknown (version 2), stamped ``now_s`` (the sender's
+    monotonic seconds)."""
     return replace(
         telegram,
         state=SafetyState.UNKNOWN,
@@ -90,6 +91,7 @@ def fail_safe(telegram: Telegram, now_s: float) -> Telegram:
         data_age_ms=NO_VALUE_U16,
         status=telegram.status | StatusBit.FAIL_SAFE,
         timestamp_ms=int(now_s * 1000.0) & 0xFFFFFFFF,
+        persons=PERSONS_UNKNOWN if telegram.version >= 2 else 0,
     )
 
 

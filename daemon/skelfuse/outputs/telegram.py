@@ -1,4 +1,7 @@
-"""The serial safety telegram, version 1: 32 bytes, little-endian, CRC-32 protected.
+"""The serial safety telegram, versions 1 and 2: 32 bytes, little-endian, CRC-32 protected.
+
+Version 2 (opt-in, ``[serial] telegram_version = 2``) differs in one byte: byte 25,
+reserved (0) in version 1, is the number of people in view (255 = unknown).
 
 Pure: values in, bytes out and back, no I/O and no clock. The layout is documented for
 PLC programmers in ``docs/plc-telegram.md``. :class:`TelegramChecker` is the receiver's
@@ -22,12 +25,17 @@ if TYPE_CHECKING:  # types only: the chain's modules import the states above
 
 MAGIC = b"SF"
 VERSION = 1
+"""The default version: PLC programs written to version 1 keep working."""
+VERSIONS = (1, 2)
 LENGTH = 32
+PERSONS_UNKNOWN = 255
+"""Version 2's byte 25 when the daemon cannot say how many people are in view."""
 
 _LAYOUT = struct.Struct("<2sBBHHIHBBHHHBBBBH")
 """Bytes 0-27: magic, version, length, connection_id, sequence, timestamp_ms, data_age_ms,
 state, status, zone_states, min_separation_mm, required_separation_mm, cameras_ok,
-cameras_configured, zone_set, reserved, config_digest. Then the CRC-32 (u32) of them."""
+cameras_configured, zone_set, reserved (version 2: persons), config_digest. Then the
+CRC-32 (u32) of them."""
 _CRC = struct.Struct("<I")
 assert _LAYOUT.size + _CRC.size == LENGTH
 
@@ -60,6 +68,9 @@ class Telegram:
     cameras_configured: int = 0
     zone_set: int = 0
     config_digest: int = 0
+    version: int = VERSION
+    persons: int = 0
+    """Version 2: people in view, 0-254, 255 = unknown (version 1 sends 0, reserved)."""
 
     def pack(self) -> bytes:
         """The 32 bytes on the wire; raises ValueError naming a field out of range."""
@@ -75,18 +86,21 @@ class Telegram:
             ("cameras_configured", self.cameras_configured, 8),
             ("zone_set", self.zone_set, 8),
             ("config_digest", self.config_digest, 16),
+            ("persons", self.persons, 8),
         ):
             if not 0 <= value < (1 << bits):
                 raise ValueError(
                     f"telegram field {name}: expected 0..{(1 << bits) - 1}, got {value}"
                 )
+        if self.version not in VERSIONS:
+            raise ValueError(f"telegram field version: expected 1 or 2, got {self.version}")
         if self.status & ~0x3F:
             raise ValueError(
                 f"telegram field status: bits 6-7 must be 0, got {int(self.status):#x}"
             )
         body = _LAYOUT.pack(
             MAGIC,
-            VERSION,
+            self.version,
             LENGTH,
             self.connection_id,
             self.sequence,
@@ -100,7 +114,7 @@ class Telegram:
             self.cameras_ok,
             self.cameras_configured,
             self.zone_set,
-            0,
+            self.persons if self.version >= 2 else 0,
             self.config_digest,
         )
         return body + _CRC.pack(binascii.crc32(body))
@@ -131,8 +145,8 @@ class Telegram:
         ) = _LAYOUT.unpack_from(data)
         if magic != MAGIC:
             raise TelegramError("magic", f"expected {MAGIC!r}, got {magic!r}")
-        if version != VERSION:
-            raise TelegramError("version", f"expected {VERSION}, got {version}")
+        if version not in VERSIONS:
+            raise TelegramError("version", f"expected 1 or 2, got {version}")
         if length != LENGTH:
             raise TelegramError("length", f"length field: expected {LENGTH}, got {length}")
         (crc,) = _CRC.unpack_from(data, _LAYOUT.size)
@@ -142,7 +156,7 @@ class Telegram:
             raise TelegramError("connection_id", f"expected {connection_id}, got {conn}")
         if state > SafetyState.UNKNOWN:
             raise TelegramError("state", f"expected 0..3, got {state}")
-        if status & 0xC0 or reserved:
+        if status & 0xC0 or (reserved and version == 1):
             raise TelegramError("reserved", "reserved bits or byte are not 0")
         return Telegram(
             conn,
@@ -158,6 +172,8 @@ class Telegram:
             cams,
             zone_set,
             digest,
+            version,
+            reserved if version >= 2 else 0,
         )
 
     def zone(self, slot: int) -> SafetyState:
@@ -183,9 +199,11 @@ def telegram_of(
     now_s: float,
     digest: int,
     state: SafetyState | None = None,
+    version: int = VERSION,
 ) -> Telegram:
     """The telegram of one verdict at monotonic ``now_s`` (the serial link stamps its
-    sequence number); ``state`` overrides the judged state (UNKNOWN on the way out)."""
+    sequence number); ``state`` overrides the judged state (UNKNOWN on the way out, when
+    the people count is unknown too)."""
     status = assessment.status
     if report.latched:
         status |= StatusBit.LATCHED
@@ -209,6 +227,12 @@ def telegram_of(
         cameras_configured=assessment.cameras_configured,
         zone_set=report.zone_set_index,
         config_digest=digest,
+        version=version,
+        persons=(
+            PERSONS_UNKNOWN
+            if report.persons is None or state is not None
+            else min(report.persons, PERSONS_UNKNOWN - 1)
+        ),
     )
 
 

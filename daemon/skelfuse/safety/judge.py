@@ -61,6 +61,8 @@ class SafetyReport:
     reason: str = "ok"
     fail_safe: bool = False
     """UNKNOWN because the daemon cannot vouch (not because of what it saw)."""
+    persons: int | None = None
+    """People placed in view (telegram version 2's byte 25); None: cannot say."""
 
     def to_dict(self) -> dict[str, Any]:
         """The body of the ``skelfuse.zones/1`` message (without ``seq`` and ``t``)."""
@@ -358,6 +360,7 @@ class SafetyJudge:
             tuple(self.flags.latched()),
             reason,
             doubt is not None,
+            None if doubt is not None else int(f.joints is not None),
         )
 
 

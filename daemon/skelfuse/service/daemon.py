@@ -252,6 +252,7 @@ class Daemon:
             self._clock(),
             self._digest,
             state,
+            self.cfg.serial.telegram_version,
         )
 
     def _last_verdict(self) -> Verdict:
