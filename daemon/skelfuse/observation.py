@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import IO, Any, TypeGuard
 
 import numpy as np
@@ -146,7 +146,8 @@ class _Fields:
         )
 
     def person(self, obj: dict[str, Any], prefix: str) -> PersonView:
-        """``joints``, ``confidence``, ``depth_step`` of one person (``prefix`` names where)."""
+        """``joints``, ``confidence``, ``depth_step`` of one person (``prefix`` names where;
+        the single form's other fields are ignored, as every unknown field is)."""
         raw = obj.get("joints")
         if not isinstance(raw, dict):
             raise self.bad(f"{prefix}joints", "an object from joint name to [x, y, z] or null", raw)
@@ -186,14 +187,7 @@ class _Fields:
                 if not _number(value) or not 0.0 <= value <= 1.0:
                     raise self.bad(f"{prefix}confidence.{name}", "a number in [0, 1]", value)
                 confidence[joint] = value
-        track = obj.get("track")
-        if track is not None and (
-            not isinstance(track, int) or isinstance(track, bool) or not 0 <= track < MAX_SEQ
-        ):
-            raise self.bad(f"{prefix}track", "the camera's tracker id (a whole number >= 0)", track)
-        return PersonView(
-            joints, confidence, None if depth_step is None else float(depth_step), track
-        )
+        return PersonView(joints, confidence, None if depth_step is None else float(depth_step))
 
     def people(self, obj: dict[str, Any]) -> tuple[PersonView, ...]:
         """The people form: ``people``, a list of persons, alone (no ``joints``, no
@@ -216,7 +210,14 @@ class _Fields:
                 raise self.bad(
                     f"people[{i}].{name}", "one of joints, confidence, depth_step, track", name
                 )
-            out.append(self.person(person, f"people[{i}]."))
+            track = person.get("track")
+            if track is not None and (
+                not isinstance(track, int) or isinstance(track, bool) or not 0 <= track < MAX_SEQ
+            ):
+                raise self.bad(
+                    f"people[{i}].track", "the camera's tracker id (a whole number >= 0)", track
+                )
+            out.append(replace(self.person(person, f"people[{i}]."), track=track))
         return tuple(out)
 
 

@@ -182,8 +182,8 @@ def derive_joints(joints: NDArray[np.float64], copy: bool = True) -> NDArray[np.
 
 def derive_confidence(confidence: NDArray[np.float64]) -> NDArray[np.float64]:
     """``(J,)`` confidences with pelvis, shoulder midpoint and spine filled where NaN: the
-    mean of their sources', as :func:`skelfuse.lifting.lift_landmarks` derives BlazePose
-    visibilities (unset, a derived joint counted as sure whatever its sources)."""
+    mean of their two sources' (the spine's: of the pelvis and the shoulder midpoint), so a
+    derived joint is no surer than what it is made of (unset, it counted as sure)."""
     out = confidence.copy()
     sources = (
         (Joint.PELVIS, (Joint.LEFT_HIP, Joint.RIGHT_HIP)),

@@ -323,6 +323,7 @@ class Fuser:
         best = np.argmin(dist, axis=0)  # (L,)
         measured = np.isfinite(dist[best, _LINKS])
         self._link_measured_t[measured] = t
+        stale = t - self._link_measured_t > p.max_extrapolation_s  # past the limit (11)
         z = q_aligned[best, _LINKS]
         if p.blend_angle_rad > 0.0:
             z = self._blend(q_aligned, ok, z, fresh)
@@ -340,7 +341,7 @@ class Fuser:
             for b, m in zip(best.tolist(), measured.tolist(), strict=True)
         )
         offsets = kinematics.offsets_from_pelvis(q_fused, lf)
-        root, hips_from = self._place_root(t, fresh, joint_ok, offsets, alone, trunk_off)
+        root, hips_from = self._place_root(t, fresh, joint_ok, offsets, alone, trunk_off, stale)
         if root is None:
             self._valid = False
             return
@@ -349,7 +350,7 @@ class Fuser:
                 self._valid = False  # nothing seen for a while: no skeleton to vouch for (11)
                 return
             # A link extrapolated too long only bounds the joints beyond it (FusedFrame.reach).
-            self._stale_links = t - self._link_measured_t > p.max_extrapolation_s
+            self._stale_links = stale
         joints = offsets + root
         if hips_from is not None:
             cam = self._cam_joints[hips_from]
@@ -446,10 +447,12 @@ class Fuser:
         offsets: F64,
         alone: bool,
         trunk_off: F64 | None,
+        stale: BOOL,
     ) -> tuple[F64 | None, int | None]:
         """The pelvis position: Sec. 2.6, or (improved) from all well-seen joints.
         ``alone``: one camera sees the person; ``trunk_off``: each camera's trunk length
-        error (None: not checked).
+        error (None: not checked); ``stale``: ``(L,)`` links unmeasured for longer than
+        ``max_extrapolation_s``.
 
         Returns the root and the camera whose hips are shown beside it (None: none).
         """
@@ -469,7 +472,6 @@ class Fuser:
             if p.root_sure_joints_only and p.use_confidence:
                 ok = ok & (self._cam_conf[fresh][:, _CHAIN_JOINTS] >= p.min_confidence)
             if p.root_fresh_chains_only and alone:  # a vote is as good as its chain's offsets
-                stale = t - self._link_measured_t > p.max_extrapolation_s
                 ok = ok & ~(_ON_PATH & stale).any(axis=1)
             if trunk_off is not None and t - self._root_measured_t > p.root_gate_timeout_s:
                 # placed anew: only by a camera that sees the whole trunk at its length

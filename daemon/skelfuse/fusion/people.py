@@ -75,7 +75,7 @@ class Track:
     """``(3,)`` m/s, the torso's smoothed velocity."""
     last_t: float
     """Time of the last update that saw the track."""
-    hits: int = 1
+    hits: int = 0
     """Updates that saw it."""
     seen_by: tuple[str, ...] = ()
     """Cameras that saw it in its last update."""
@@ -237,7 +237,6 @@ class PeopleTracker:
             torso=person.joints[TORSO].copy(),
             velocity=np.zeros(3),
             last_t=t,
-            hits=0,
             seen_by=(camera,),
             hints={camera: person.hint} if person.hint is not None else {},
         )
