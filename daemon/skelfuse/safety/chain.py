@@ -239,18 +239,23 @@ class SafetyChain:
                 f"the fusion clock (limit {self.future_s * 1e3:.0f} ms)",
             )
             return None
-        world = _to_world(self._to_world[obs.camera], obs.joints)
-        out = self.cfg.bounds.outside(world)
-        if out.any():
-            j = Joint(int(np.flatnonzero(out)[0]))
-            self.refuse(
-                camera,
-                "out-of-bounds",
-                f"field 'joints.{j.key}': expected "
-                f"{self.cfg.bounds.describe()}, got {world[j].round(3).tolist()} "
-                "(world)",
-            )
-            return None
+        to_world = self._to_world[obs.camera]
+        people = [("", obs.joints)]  # every person a line lists is held to the cell bounds
+        if obs.people is not None:
+            people = [(f"people[{i}].", p.joints) for i, p in enumerate(obs.people)]
+        for prefix, joints in people:
+            world = _to_world(to_world, joints)
+            out = self.cfg.bounds.outside(world)
+            if out.any():
+                j = Joint(int(np.flatnonzero(out)[0]))
+                self.refuse(
+                    camera,
+                    "out-of-bounds",
+                    f"field '{prefix}joints.{j.key}': expected "
+                    f"{self.cfg.bounds.describe()}, got {world[j].round(3).tolist()} "
+                    "(world)",
+                )
+                return None
         frame = self.fuser.push(obs)
         if frame.valid and not _lengths_ok(frame.lengths):
             self.refuse(
