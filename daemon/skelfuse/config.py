@@ -27,6 +27,7 @@ from skelfuse.fusion.lengths import LengthCaptureParams
 from skelfuse.fusion.params import DEFAULT_MODE, MODES, FusionParams, preset
 from skelfuse.geometry import transforms
 from skelfuse.lifting import Intrinsics
+from skelfuse.observation import MAX_PEOPLE_IN_LINE
 from skelfuse.safety.settings import Bounds, SafetyConfig, parse_safety
 from skelfuse.safety.zones import zone_corners
 
@@ -191,7 +192,8 @@ _SOURCES = ("sim", "oak", "replay", "zenoh", "video", "frames")
 _INTRINSICS_KEYS = {"width", "height", "fx", "fy", "cx", "cy"}
 _FUSION_FIELDS = {f.name for f in fields(FusionParams)} - {"lengths"}
 _LENGTH_FIELDS = {f.name for f in fields(LengthCaptureParams)}
-_SIM_KEYS = {"seed", "trackers", "task", "touches_per_wrist", "speed"}
+_SIM_KEYS = {"seed", "trackers", "task", "touches_per_wrist", "speed", "people"}
+MAX_SIM_PEOPLE = 4
 
 
 def _matrix(value: Any, key: str, problems: _Problems) -> F64 | None:
@@ -375,6 +377,11 @@ def _fusion(raw: Any, problems: _Problems) -> FusionParams:
     for name in ("tick_hz", "staleness_s"):
         if name in overrides and overrides[name] <= 0:
             problems.add(f"fusion.{name}", "a positive number", overrides[name])
+            del overrides[name]
+    for name, top in (("max_people", MAX_PEOPLE_IN_LINE), ("confirm_frames", 100)):
+        v = raw.get(name)
+        if name in overrides and not (isinstance(v, int) and 1 <= v <= top):
+            problems.add(f"fusion.{name}", f"a whole number 1..{top}", v)
             del overrides[name]
     lengths = base.lengths
     if "lengths" in raw:
@@ -626,6 +633,11 @@ def parse_config(data: dict[str, Any], source: str, path: Path | None = None) ->
         sim = {}
     else:
         problems.unknown("sim.", sim, _SIM_KEYS)
+        people = sim.get("people", 1)
+        if not (isinstance(people, int) and not isinstance(people, bool)) or not (
+            1 <= people <= MAX_SIM_PEOPLE
+        ):
+            problems.add("sim.people", f"a whole number 1..{MAX_SIM_PEOPLE}", people)
     base = path.parent if path is not None else None
     serial_cfg = _serial(data.get("serial", {}), problems, base)
     daemon_cfg = _daemon(data.get("daemon", {}), problems)

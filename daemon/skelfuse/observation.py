@@ -248,8 +248,6 @@ def parse_observation(
     people: tuple[PersonView, ...] | None = None
     if "people" in obj:
         people = fields.people(obj)
-        first = people[0] if people else PersonView(np.full((N_JOINTS, 3), np.nan))
-        persons: Any = len(people)
     else:
         first = fields.person(obj, "")
         persons = obj.get("persons")
@@ -267,16 +265,41 @@ def parse_observation(
         raise bad(
             "seq", f"the writer's frame count, a whole number 0..{MAX_SEQ - 1}, or absent", seq
         )
+    depth = None if depth_valid is None else float(depth_valid)
+    if people is not None:
+        return people_observation(float(t), cam, people, depth, seq)
     return Observation(
         t=float(t),
         camera=cam,
         joints=first.joints,
         depth_step=first.depth_step,
         confidence=first.confidence,
-        depth_valid=None if depth_valid is None else float(depth_valid),
+        depth_valid=depth,
         persons=persons,
         seq=seq,
-        people=people,
+    )
+
+
+def people_observation(
+    t: float,
+    camera: str,
+    people: Sequence[PersonView],
+    depth_valid: float | None = None,
+    seq: int | None = None,
+) -> Observation:
+    """A people-form observation: the first person also as the single-form fields and
+    their number as ``persons`` (what the camera monitor and the recorder read)."""
+    first = people[0] if people else PersonView(np.full((N_JOINTS, 3), np.nan))
+    return Observation(
+        t=t,
+        camera=camera,
+        joints=first.joints,
+        depth_step=first.depth_step,
+        confidence=first.confidence,
+        depth_valid=depth_valid,
+        persons=len(people),
+        seq=seq,
+        people=tuple(people),
     )
 
 

@@ -17,16 +17,14 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import IO, Any
 
-import numpy as np
-
 from skelfuse import jsonout
 from skelfuse.config import CellConfig
 from skelfuse.errors import InputError
+from skelfuse.fusion.crowd import no_frame, persons_to_list
 from skelfuse.fusion.fuser import Fuser
 from skelfuse.fusion.params import Mode, preset
-from skelfuse.observation import FusedFrame, fused_to_dict, read_observations
+from skelfuse.observation import fused_to_dict, read_observations
 from skelfuse.safety.chain import SafetyChain
-from skelfuse.skeleton import N_JOINTS, N_LINKS
 
 
 @dataclass(frozen=True, slots=True)
@@ -69,29 +67,20 @@ def fuse_stream(
                 lines += 1
         frame = chain.observe(obs, obs.t)
         if frame is None:
-            shown = chain.frame if chain.frame is not None else _NOTHING
+            shown = chain.frame if chain.frame is not None else no_frame(obs.t)
             out = {**fused_to_dict(replace(shown, t=obs.t)), "refused": chain.last_refusal}
         else:
             out = fused_to_dict(frame)
             valid += frame.valid
+        out["persons"] = persons_to_list(
+            chain.persons(obs.t), (frame, out) if frame is not None else None
+        )
         if zones is not None:
             out["zones"] = zones.at(obs.t)
         write(dumps(out))
         write("\n")
         lines += 1
     return FuseStats(lines, valid, time.perf_counter() - start)
-
-
-_NOTHING = FusedFrame(
-    0.0,
-    False,
-    np.full((N_JOINTS, 3), np.nan),
-    np.full((N_LINKS, 4), np.nan),
-    np.full(N_LINKS, np.nan),
-    ("",) * N_LINKS,
-    "",
-)
-"""The fused state before the first observation."""
 
 
 class _OfflineZones:

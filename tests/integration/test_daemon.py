@@ -166,7 +166,7 @@ def test_zenoh_skeletons_validate_have_no_gap_and_replay_exactly(tmp_path: Path)
     skeletons = [json.loads(p) for k, e, p in got if k == "skelfuse/sim/skeleton"]
     statuses = [json.loads(p) for k, e, p in got if k == "skelfuse/sim/status"]
     assert {e for k, e, _ in got if k.endswith("skeleton")} == {
-        "application/json;skelfuse.skeleton/1"
+        "application/json;skelfuse.skeleton/2"
     }
     assert len(skeletons) > 100
     assert statuses

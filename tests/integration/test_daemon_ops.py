@@ -234,7 +234,9 @@ def test_zones_in_the_telegram_and_on_zenoh_and_a_latch_refuses_switches_and_res
     assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
     stop_msgs = [m for m in got if m["state"] == "stop"]
     assert stop_msgs
-    assert stop_msgs[-1]["zones"] == [{"name": "table", "state": "stop", "distance_m": 0.0}]
+    assert stop_msgs[-1]["zones"] == [
+        {"name": "table", "state": "stop", "distance_m": 0.0, "persons": [0]}
+    ]
     assert stop_msgs[-1]["latched"] == ["table"]
     assert {m["zone_set"] for m in got} == {"run"}
 

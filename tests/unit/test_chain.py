@@ -4,7 +4,6 @@ bounds, internal errors, a wall-clock step, the serial thread's own UNKNOWN on a
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import time
@@ -16,7 +15,7 @@ import pytest
 
 from skelfuse.config import parse_config
 from skelfuse.errors import ConfigError
-from skelfuse.observation import Observation, parse_observation
+from skelfuse.observation import Observation
 from skelfuse.outputs.serial_link import SerialLink
 from skelfuse.outputs.telegram import Telegram, TelegramChecker
 from skelfuse.safety.chain import SafetyChain
@@ -351,45 +350,3 @@ def test_the_calibrated_bit_follows_the_recorded_residuals():
     assert v.report.reason == "camera b: calibration residual 0.080 m over 0.050 m"
     with pytest.raises(ConfigError, match="calibration_residual_m"):
         chain_with(-1.0)
-
-
-def test_a_people_form_line_with_two_people_is_unknown_and_every_person_is_bounded():
-    """The people form before multi-person fusion: two people seen by one camera make the
-    cell UNKNOWN (never CLEAR), and a second person outside the cell bounds refuses the
-    whole line, named, however good the first."""
-    chain = SafetyChain(_cfg([_zone("z", "run", 3.0)]))
-    person = Person()
-    verdict = _feed(chain, person, 0.0, 0.0, 3.0)
-    assert verdict.report.state is S.CLEAR
-    other = person.at(1.2)
-    for k in range(10):
-        t = 3.0 + k / 30
-        line = json.dumps(
-            {
-                "t": t,
-                "camera": "a",
-                "people": [
-                    {"joints": {j.key: person.at(0.0)[j].tolist() for j in Joint}},
-                    {"joints": {j.key: other[j].tolist() for j in Joint}},
-                ],
-            }
-        )
-        chain.observe(parse_observation(line, "zenoh", 1), t)
-        verdict = chain.verdict(t, t)
-        assert verdict.report.state is S.UNKNOWN
-    assert "more than one person seen by a" in verdict.report.reason
-    far = other.copy()
-    far[Joint.LEFT_WRIST] = (1e6, 0.0, 1.0)
-    line = json.dumps(
-        {
-            "t": 3.5,
-            "camera": "b",
-            "people": [
-                {"joints": {j.key: person.at(0.0)[j].tolist() for j in Joint}},
-                {"joints": {j.key: far[j].tolist() for j in Joint}},
-            ],
-        }
-    )
-    assert chain.observe(parse_observation(line, "zenoh", 2), 3.5) is None
-    assert chain.refused[("camera b", "out-of-bounds")] == 1
-    assert "people[1].joints.left_wrist" in chain.last_refusal

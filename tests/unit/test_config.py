@@ -34,8 +34,15 @@ def test_every_problem_is_reported_at_once_with_dotted_keys():
             {"name": "a", "to_world": EYE, "sorce": "oak"},
             {"to_world": [[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]},
         ],
-        "fusion": {"mode": "fast", "staleness_s": "long", "lengths": {"window": 1}},
+        "fusion": {
+            "mode": "fast",
+            "staleness_s": "long",
+            "lengths": {"window": 1},
+            "max_people": 17,
+            "confirm_frames": 2.5,
+        },
         "serial": {"telegram_version": 1.0},
+        "sim": {"people": 5},
     }
     with pytest.raises(ConfigError) as e:
         parse_config(data, "cell.toml")
@@ -50,6 +57,9 @@ def test_every_problem_is_reported_at_once_with_dotted_keys():
         "fusion.staleness_s: expected a non-negative number, got 'long'",
         "fusion.lengths.window: expected an integer >= 2",
         "serial.telegram_version: expected 1 or 2, got 1.0",
+        "fusion.max_people: expected a whole number 1..16, got 17",
+        "fusion.confirm_frames: expected a whole number 1..100, got 2.5",
+        "sim.people: expected a whole number 1..4, got 5",
     ]:
         assert expected in msg, expected
     assert msg.startswith("cell.toml: ")

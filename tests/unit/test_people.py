@@ -109,3 +109,22 @@ def test_a_person_without_a_torso_starts_no_track():
     up = tracker.update(0.0, {"left": [SeenPerson(hand)]})
     assert up.matches == {}
     assert tracker.tracks == {}
+
+
+def test_a_view_read_at_the_wrong_depth_still_matches_its_track_when_rays_are_weighed():
+    """A depth camera places a joint well across its ray and badly along it (a joint read
+    at an occluder's or the background's depth): with the camera's centre given, a view
+    1 m off along the ray is still its person's track; without it, a stranger."""
+    camera = np.array([0.0, -0.5, 1.5])
+    j = _person(0.0, 2.0)
+    ray = j[Joint.PELVIS] - camera
+    off = j + ray / np.linalg.norm(ray)  # everything 1 m further along the pelvis ray
+    weighed, plain = PeopleTracker(), PeopleTracker()
+    for tracker in (weighed, plain):
+        for k in range(3):
+            tracker.update(k / 30.0, {"cam": [SeenPerson(j)]}, {"cam": camera})
+    up = weighed.update(3 / 30.0, {"cam": [SeenPerson(off)]}, {"cam": camera})
+    assert up.started == ()
+    assert up.matches == {("cam", 0): 0}
+    up = plain.update(3 / 30.0, {"cam": [SeenPerson(off)]})
+    assert up.started == (1,)

@@ -159,3 +159,27 @@ def test_the_dynamic_task_steps_from_one_wrist_to_the_other_without_a_jump():
     assert speed.max() < 5.0
     assert (m.test_wrist == Joint.LEFT_WRIST).any()
     assert (m.test_wrist == Joint.RIGHT_WRIST).any()
+
+
+def test_several_people_are_listed_per_frame_hide_each_other_and_have_their_truth():
+    """Two passers-by crossing behind the worker: people-form observations with the
+    person's number as the camera's tracker id, everyone's truth per observation, and
+    frames where a camera finds fewer people than there are (someone hidden)."""
+    motion = tasks.dynamic_task(1, 1, seed=0).window(0, 6 * 60)
+    others = [tasks.passer_by(k, motion.times.size) for k in (1, 2)]
+    run = simulate(motion, SimCell(), ["mediapipe_2d"], ["improved"], others=others)
+    run = run[("mediapipe_2d", "improved")]
+    assert len(run.people_truth) == len(run.observations)
+    counts = [len(o.people or ()) for o in run.observations]
+    assert max(counts) == 3
+    assert min(counts) < 3  # hidden or out of view now and then
+    for obs, truth in zip(run.observations, run.people_truth, strict=True):
+        assert obs.people is not None
+        assert obs.persons == len(obs.people)
+        assert {p.track for p in obs.people} <= {0, 1, 2}
+        assert len(truth) == 3
+        np.testing.assert_array_equal(truth[0], run.truth[run.observations.index(obs)])
+    # the passers-by walk the other way from each other, 0.6 m apart
+    a, b = others[0].body[:, Joint.PELVIS], others[1].body[:, Joint.PELVIS]
+    assert np.allclose(b[:, 1] - a[:, 1], 0.6, atol=0.03)  # sway: 1 cm each
+    assert np.sign(np.diff(a[:90, 0])).max() > 0 > np.sign(np.diff(b[:90, 0])).min()

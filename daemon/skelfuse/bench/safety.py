@@ -49,7 +49,14 @@ from skelfuse.safety.zones import Box, capsules_to_zone
 from skelfuse.sim import robot as sim_robot
 from skelfuse.sim.body import PersonShape, capsules, pose
 from skelfuse.sim.cell import SimCell, default_cameras, simulate
-from skelfuse.sim.tasks import RATE_HZ, ROBOT_BASE, Motion
+from skelfuse.sim.tasks import (
+    RATE_HZ,
+    ROBOT_BASE,
+    ROBOT_REST_JOINTS,
+    Motion,
+    motion_of,
+    walk_motion,
+)
 from skelfuse.skeleton import Joint
 
 F64 = NDArray[np.float64]
@@ -94,7 +101,7 @@ def unreported_error_m(frame: FusedFrame, truth: F64) -> float:
     return float(np.nanmax(np.where(vouched, error, outside)))
 
 
-REST_JOINTS = np.array([1.57, 0.3, 0.3, 0.0, 0.3, 0.0])
+REST_JOINTS = ROBOT_REST_JOINTS
 """The arm tucked over its base."""
 
 
@@ -111,51 +118,6 @@ class Scenario:
 
 
 # --- motions ---------------------------------------------------------------------------
-def _motion(name: str, bodies: list[F64], robot_joints: list[F64] | None = None) -> Motion:
-    n = len(bodies)
-    rj = np.array(robot_joints) if robot_joints is not None else np.tile(REST_JOINTS, (n, 1))
-    none = np.full(n, -1, dtype=np.int64)
-    return Motion(
-        name,
-        np.arange(n) / RATE_HZ,
-        np.array(bodies),
-        rj,
-        np.full((n, 3), np.nan),
-        none,
-        np.zeros(n, bool),
-        np.zeros(n, np.int64),
-    )
-
-
-def _path(points: list[tuple[float, float]], speed: float, dwell: list[float]) -> list[F64]:
-    """Pelvis xy samples walking through ``points`` at ``speed``, dwelling at each."""
-    out: list[F64] = []
-    for i, p in enumerate(points):
-        out += [np.array(p, float)] * max(1, int(dwell[i] * RATE_HZ))
-        if i + 1 < len(points):
-            a, b = np.array(p, float), np.array(points[i + 1], float)
-            n = max(1, int(np.linalg.norm(b - a) / speed * RATE_HZ))
-            out += [a + (b - a) * (k + 1) / n for k in range(n)]
-    return out
-
-
-def _walk(
-    name: str,
-    points: list[tuple[float, float]],
-    dwell: list[float],
-    rng: np.random.Generator,
-    speed: float = 1.2,
-) -> Motion:
-    shape = PersonShape()
-    xy = _path(points, speed, dwell)
-    sway = rng.uniform(0, 2 * np.pi, 2)
-    bodies = []
-    for k, p in enumerate(xy):
-        s = 0.01 * np.sin(2 * np.pi * np.array([0.23, 0.31]) * k / RATE_HZ + sway)
-        bodies.append(pose(shape, p, FACING, 0.05, sway=np.array([s[0], s[1], 0.0])))
-    return _motion(name, bodies)
-
-
 def _reach(rng: np.random.Generator, cycles: int) -> Motion:
     """Standing just outside the robot zone, the right hand reaches in and back."""
     shape = PersonShape()
@@ -169,7 +131,7 @@ def _reach(rng: np.random.Generator, cycles: int) -> Motion:
         ):
             w = rest + s * (target - rest)
             bodies.append(pose(shape, at, FACING, 0.1 * s, right_target=w))
-    return _motion("reach_in", bodies)
+    return motion_of("reach_in", bodies)
 
 
 def _robot_approach(rng: np.random.Generator, cycles: int) -> tuple[Motion, list[F64]]:
@@ -186,7 +148,7 @@ def _robot_approach(rng: np.random.Generator, cycles: int) -> tuple[Motion, list
             bodies.append(pose(shape, at, FACING, 0.05))
             # from pointing away (-y, rest) to pointing at the person (+y), reaching out
             joints.append(np.array([-1.57 + s * 3.14, 0.3 + s * reach, 0.3 - 0.2 * s, 0, 0.3, 0]))
-    return _motion("robot_approach", bodies, joints), joints
+    return motion_of("robot_approach", bodies, joints), joints
 
 
 def scenarios(seed: int, scale: int) -> list[Scenario]:
@@ -196,15 +158,15 @@ def scenarios(seed: int, scale: int) -> list[Scenario]:
     far, inside = (0.9, 1.9), (0.0, 0.15)  # far: in every camera's view, outside all zones
     pts = [far, (0.4, 1.2), inside, (0.4, 1.2)] * scale + [far]
     out.append(
-        Scenario("walk_in", _walk("walk_in", pts, [1.0, 0.3, 2.0, 0.3] * scale + [1.0], rng))
+        Scenario("walk_in", walk_motion("walk_in", pts, [1.0, 0.3, 2.0, 0.3] * scale + [1.0], rng))
     )
     out.append(Scenario("reach_in", _reach(rng, 12 * scale)))
     pts = [far, inside] * scale + [far]
     dw = [1.0, 5.0] * scale + [1.0]
-    m = _walk("hidden_inside", pts, dw, rng)
+    m = walk_motion("hidden_inside", pts, dw, rng)
     hide = [(a + 1.0, a + 4.0) for a, _ in _inside_windows(m)]  # hidden while inside
     out.append(Scenario("hidden_inside", m, hidden=hide))
-    m = _walk("camera_faults", pts, dw, rng)
+    m = walk_motion("camera_faults", pts, dw, rng)
     wins = _inside_windows(m)
     out.append(
         Scenario(
@@ -219,7 +181,7 @@ def scenarios(seed: int, scale: int) -> list[Scenario]:
     m, _ = _robot_approach(rng, 8 * scale)
     out.append(Scenario("robot_approach", m, separation=True))
     past = [(-1.0, 1.75), (1.0, 1.75)] * scale + [(-1.0, 1.75)]
-    out.append(Scenario("walk_past", _walk("walk_past", past, [0.5] * len(past), rng, 1.0)))
+    out.append(Scenario("walk_past", walk_motion("walk_past", past, [0.5] * len(past), rng, 1.0)))
     out.append(Scenario("edge_walk", edge_walk(rng, scale), zones=ZONES + EDGE_ZONES))
     return out
 
@@ -232,7 +194,7 @@ def edge_walk(rng: np.random.Generator, scale: int) -> Motion:
     for _ in range(scale):
         for y in (1.2, 1.75, 2.4):
             pts += [(-3.0, y), (3.0, y), (-3.0, y)]
-    return _walk("edge_walk", pts, [0.5] * len(pts), rng, 1.0)
+    return walk_motion("edge_walk", pts, [0.5] * len(pts), rng, 1.0)
 
 
 def _inside_windows(m: Motion) -> list[tuple[float, float]]:

@@ -66,6 +66,12 @@ class FusionParams:
     lengths: LengthCaptureParams = field(default_factory=LengthCaptureParams)
     lost_timeout_s: float = 2.0
     """Person unseen this long: forget the link lengths, capture again (may be someone else)."""
+    max_people: int = 4
+    """People-form lines: the most people followed at once; more in view makes every zone
+    UNKNOWN (sources detect one more, so that it can be seen)."""
+    confirm_frames: int = 3
+    """People-form lines: frames that must see a newcomer before their track is confirmed
+    (at once when two cameras see them)."""
     # --- improved mode ---------------------------------------------------------------
     root_from_all_joints: bool = False
     """Place the chain from every well-seen joint of every fresh camera (robust mean) instead

@@ -8,16 +8,20 @@ track's constant-velocity prediction, one camera at a time, with
 people form) only breaks near-ties; it never overrides geometry.
 
 - A person no track takes starts a *tentative* track; it is *confirmed* after
-  ``confirm_frames`` updates that saw it, or at once when two cameras see it in one update.
+  ``confirm_frames`` updates that saw it, or at once when two cameras see it within
+  ``fresh_s`` of each other.
 - A track unseen for ``lost_timeout_s`` is *lost* (not matched again: whoever comes back
   gets a new id), and dropped ``lost_timeout_s`` later. Ids are never reused.
 - A camera's person that fits two tracks within ``ambiguity_m`` of each other, or two of
   one camera's people that fit one track so, is ambiguous: the tracks involved are listed
   in the update's ``ambiguous`` (the safety chain treats the zones within reach of them as
   UNKNOWN); their matches stand, so nobody is dropped.
+- Two fresh tracks that no camera sees together, closer than ``duplicate_m``, may be one
+  person seen twice (a camera that moved places its people beside everybody else's):
+  listed in ``suspects`` with the time they were first so; the safety chain treats them as
+  ambiguous, and every zone as UNKNOWN once that has lasted ``duplicate_s``.
 
-Not wired into the fuser or the daemon yet: each track's own fuser state, the people form
-of the observation line and the safety judgement per person come next (docs/fusion.md).
+Each track's own fuser is :class:`skelfuse.fusion.crowd.CrowdFuser`'s.
 """
 
 from __future__ import annotations
@@ -78,7 +82,16 @@ class Track:
     hits: int = 0
     """Updates that saw it."""
     seen_by: tuple[str, ...] = ()
-    """Cameras that saw it in its last update."""
+    """Cameras that saw it within ``fresh_s`` of its last update."""
+    camera_t: dict[str, float] = field(default_factory=dict)
+    """Per camera, when it last saw the track."""
+    ambiguous_t: float = -math.inf
+    """When an update last found its assignment ambiguous."""
+    torso_t: float = math.nan
+    """The time ``torso`` is of (NaN: ``last_t``)."""
+    followed_t: float = -math.inf
+    """When :meth:`PeopleTracker.follow` last gave the torso from the person's fused
+    skeleton (while recent, one camera's view no longer moves it)."""
     lost_t: float = math.nan
     """When it was declared lost."""
     hints: dict[str, int] = field(default_factory=dict)
@@ -88,7 +101,8 @@ class Track:
         """The torso carried to ``t`` at its velocity (capped at ``max_speed_m_s``)."""
         speed = float(np.linalg.norm(self.velocity))
         v = self.velocity if speed <= max_speed_m_s else self.velocity * (max_speed_m_s / speed)
-        out: F64 = self.torso + v * max(t - self.last_t, 0.0)
+        since = self.last_t if math.isnan(self.torso_t) else self.torso_t
+        out: F64 = self.torso + v * max(t - since, 0.0)
         return out
 
 
@@ -125,6 +139,14 @@ class PeopleParams:
     lost_timeout_s: float = 2.0
     velocity_smoothing: float = 0.5
     """Weight of the newest velocity estimate (0..1)."""
+    fresh_s: float = 0.1
+    """Cameras that saw a track this recently see it now (``[fusion] staleness_s``)."""
+    duplicate_m: float = 1.0
+    """Two tracks no camera sees together closer than this may be one person seen twice."""
+    along_ray_weight: float = 0.25
+    """With camera origins: how much a distance along the camera's ray counts."""
+    first_id: int = 0
+    """The first track's id (the daemon gives 0 to the person of single-form lines)."""
 
 
 def _nanmean(a: F64) -> F64:
@@ -136,11 +158,33 @@ def _nanmean(a: F64) -> F64:
     return out
 
 
-def torso_cost(person: F64, predicted: F64) -> float:
-    """Mean distance over the torso joints seen in both (inf when none is)."""
-    d = np.linalg.norm(person[TORSO] - predicted, axis=1)
+def torso_cost(
+    person: F64, predicted: F64, origin: F64 | None = None, along_weight: float = 1.0
+) -> float:
+    """Median distance of a person's ``(J, 3)`` torso joints to a track's ``(K, 3)`` over
+    the joints seen in both (inf when none is). ``origin``: the camera's centre (world);
+    the part of each distance along the camera's ray counts ``along_weight`` times (a
+    depth camera places a joint well across its ray and badly along it: a joint read at
+    an occluder's or the background's depth moves along the ray only)."""
+    seen = person[TORSO]
+    if origin is None:
+        return torso_distance(seen, predicted)
+    diff = predicted - seen
+    ray = seen - origin
+    ray = ray / np.linalg.norm(ray, axis=1, keepdims=True)
+    along = np.einsum("kd,kd->k", diff, ray)
+    across = diff - along[:, None] * ray
+    d = np.sqrt(np.einsum("kd,kd->k", across, across) + (along_weight * along) ** 2)
     d = d[np.isfinite(d)]
-    return float(d.mean()) if d.size else math.inf
+    return float(np.median(d)) if d.size else math.inf
+
+
+def torso_distance(a: F64, b: F64) -> float:
+    """Median distance of two ``(K, 3)`` torsos over the joints known in both (inf: none):
+    one joint read at the wrong depth does not move it."""
+    d = np.linalg.norm(a - b, axis=1)
+    d = d[np.isfinite(d)]
+    return float(np.median(d)) if d.size else math.inf
 
 
 class PeopleTracker:
@@ -149,24 +193,34 @@ class PeopleTracker:
     def __init__(self, params: PeopleParams | None = None) -> None:
         self.params = params or PeopleParams()
         self.tracks: dict[int, Track] = {}
-        self._next_id = 0
+        self.suspects: dict[tuple[int, int], float] = {}
+        """(id, id) of two tracks that may be one person seen twice -> since when."""
+        self._next_id = self.params.first_id
 
     def active(self) -> list[Track]:
         """Tentative and confirmed tracks, by id."""
         return [k for _, k in sorted(self.tracks.items()) if k.state != "lost"]
 
-    def update(self, t: float, seen: Mapping[str, Sequence[SeenPerson]]) -> PeopleUpdate:
-        """Match every camera's people at time ``t`` to the tracks (cameras in name order)."""
+    def update(
+        self,
+        t: float,
+        seen: Mapping[str, Sequence[SeenPerson]],
+        origins: Mapping[str, F64] | None = None,
+    ) -> PeopleUpdate:
+        """Match every camera's people at time ``t`` to the tracks (cameras in name order);
+        ``origins``: each camera's centre in the world, for costs that weigh the depth
+        along its rays less (:func:`torso_cost`)."""
         matches: dict[tuple[str, int], int] = {}
         ambiguous: set[int] = set()
         started: list[int] = []
-        seen_now: dict[int, list[tuple[str, F64]]] = {}
+        seen_now: dict[int, list[tuple[str, F64, F64 | None]]] = {}
         for camera in sorted(seen):
             people = list(seen[camera])
             if not people:
                 continue
             tracks = self.active()
-            cost = self._costs(t, camera, people, tracks)
+            origin = None if origins is None else origins.get(camera)
+            cost = self._costs(t, camera, people, tracks, origin)
             taken: set[int] = set()
             if tracks:
                 rows, cols = linear_sum_assignment(cost)
@@ -176,24 +230,35 @@ class PeopleTracker:
                     k = tracks[c].id
                     matches[(camera, r)] = k
                     taken.add(r)
-                    seen_now.setdefault(k, []).append((camera, people[r].joints))
+                    seen_now.setdefault(k, []).append((camera, people[r].joints, origin))
                     if people[r].hint is not None:
                         tracks[c].hints[camera] = people[r].hint
-                ambiguous |= self._ambiguous(cost, tracks)
+                found = self._ambiguous(cost, tracks)
+                for k in found:
+                    self.tracks[k].ambiguous_t = t
+                ambiguous |= found
             for r, person in enumerate(people):
                 if r in taken or not np.isfinite(person.joints[TORSO]).any():
                     continue  # no torso: nothing to follow (the judge counts it unplaced)
                 k = self._start(t, camera, person)
                 matches[(camera, r)] = k
                 started.append(k)
-                seen_now[k] = [(camera, person.joints)]
+                seen_now[k] = [(camera, person.joints, None)]
         for k, views in seen_now.items():
             self._refresh(self.tracks[k], t, views, k in started)
         lost, dropped = self._expire(t)
+        self._suspect(t)
         return PeopleUpdate(matches, tuple(sorted(ambiguous)), tuple(started), lost, dropped)
 
     # --- the steps of an update ----------------------------------------------------------
-    def _costs(self, t: float, camera: str, people: list[SeenPerson], tracks: list[Track]) -> F64:
+    def _costs(
+        self,
+        t: float,
+        camera: str,
+        people: list[SeenPerson],
+        tracks: list[Track],
+        origin: F64 | None = None,
+    ) -> F64:
         """``(P, T)``: gated torso costs, a matching tracker id slightly cheaper."""
         p = self.params
         cost = np.full((len(people), len(tracks)), _UNMATCHABLE)
@@ -201,7 +266,7 @@ class PeopleTracker:
             predicted = track.predicted(t, p.max_speed_m_s)
             gate = p.gate_m + p.max_speed_m_s * max(t - track.last_t, 0.0)
             for r, person in enumerate(people):
-                d = torso_cost(person.joints, predicted)
+                d = torso_cost(person.joints, predicted, origin, p.along_ray_weight)
                 if d > gate:
                     continue
                 if person.hint is not None and track.hints.get(camera) == person.hint:
@@ -238,30 +303,80 @@ class PeopleTracker:
             velocity=np.zeros(3),
             last_t=t,
             seen_by=(camera,),
+            camera_t={camera: t},
             hints={camera: person.hint} if person.hint is not None else {},
         )
         return k
 
-    def _refresh(self, track: Track, t: float, views: list[tuple[str, F64]], new: bool) -> None:
-        """A track seen at ``t`` by ``views`` (camera, joints): torso, velocity, state."""
+    def _refresh(
+        self, track: Track, t: float, views: list[tuple[str, F64, F64 | None]], new: bool
+    ) -> None:
+        """A track seen at ``t`` by ``views`` (camera, joints, camera centre or None): torso,
+        velocity, state."""
         p = self.params
-        stack = np.stack([j[TORSO] for _, j in views])  # (V, K, 3)
-        torso = _nanmean(stack)  # a joint no camera saw stays NaN
-        torso = np.where(np.isfinite(torso), torso, track.torso)
-        dt = t - track.last_t
-        if not new and dt > 1e-6:
-            step = _nanmean(torso - track.torso) / dt
-            if np.isfinite(step).all():
-                w = p.velocity_smoothing
-                track.velocity = (1.0 - w) * track.velocity + w * step
-        track.torso = torso
+        if t - track.followed_t > p.fresh_s and not new:  # not followed by its fused skeleton
+            moved = [self._toward(track, t, j[TORSO], origin) for _, j, origin in views]
+            torso = _nanmean(np.stack(moved))
+            self._move(track, t, np.where(np.isfinite(torso), torso, track.torso))
         track.last_t = t
         track.hits += 1
-        track.seen_by = tuple(sorted({c for c, _ in views}))
+        for camera, _, _ in views:
+            track.camera_t[camera] = t
+        track.seen_by = tuple(sorted(c for c, s in track.camera_t.items() if t - s <= p.fresh_s))
         if track.state == "tentative" and (
             track.hits >= p.confirm_frames or len(track.seen_by) > 1
         ):
             track.state = "confirmed"
+
+    def _toward(self, track: Track, t: float, seen: F64, origin: F64 | None) -> F64:
+        """``(K, 3)``: where one camera's view ``seen`` puts the track's torso. Across the
+        camera's ray all the way; along it (depth, which an occluder or the background can
+        be read for) by ``along_ray_weight`` of the way and at most as far as a person
+        walks in the time; NaN where the view has no joint."""
+        p = self.params
+        at = track.predicted(t, p.max_speed_m_s)
+        at = np.where(np.isfinite(at), at, seen)
+        diff = seen - at
+        if origin is None:
+            out: F64 = at + diff
+            return out
+        ray = seen - origin
+        ray = ray / np.linalg.norm(ray, axis=1, keepdims=True)
+        along = np.einsum("kd,kd->k", diff, ray)
+        since = track.last_t if math.isnan(track.torso_t) else track.torso_t
+        step = p.along_ray_weight * along
+        limit = 0.05 + p.max_speed_m_s * max(t - since, 0.0)
+        step = np.clip(step, -limit, limit)
+        out = at + (diff - along[:, None] * ray) + step[:, None] * ray
+        return out
+
+    def _move(self, track: Track, t: float, torso: F64) -> None:
+        """Put the track's torso at ``torso`` as of ``t``, its velocity smoothed."""
+        since = track.last_t if math.isnan(track.torso_t) else track.torso_t
+        dt = t - since
+        if dt > 1e-6:
+            step = _nanmean(torso - track.torso) / dt
+            if np.isfinite(step).all():
+                w = self.params.velocity_smoothing
+                track.velocity = (1.0 - w) * track.velocity + w * step
+        track.torso = torso
+        track.torso_t = t
+
+    def follow(self, k: int, t: float, joints: F64) -> None:
+        """Track ``k``'s person as fused at ``t`` (world joints ``(J, 3)``): their torso, a
+        steadier place to predict from than the latest camera's view (which may have read
+        an occluder's depth)."""
+        track = self.tracks.get(k)
+        torso = joints[TORSO]
+        if track is None or track.state == "lost" or not np.isfinite(torso).all():
+            return
+        if t - track.followed_t > self.params.fresh_s:
+            track.velocity = np.zeros(3)  # from views until now: start afresh
+            track.torso_t = math.nan
+            track.torso, track.torso_t = torso.copy(), t
+        else:
+            self._move(track, t, torso.copy())
+        track.followed_t = t
 
     def _expire(self, t: float) -> tuple[tuple[int, ...], tuple[int, ...]]:
         p = self.params
@@ -275,3 +390,16 @@ class PeopleTracker:
                 del self.tracks[k]
                 dropped.append(k)
         return tuple(lost), tuple(dropped)
+
+    def _suspect(self, t: float) -> None:
+        """Update :attr:`suspects`: fresh tracks no camera sees together, close together."""
+        p = self.params
+        fresh = [k for k in self.active() if t - k.last_t <= p.fresh_s]
+        now: set[tuple[int, int]] = set()
+        for i, a in enumerate(fresh):
+            for b in fresh[i + 1 :]:
+                if set(a.seen_by) & set(b.seen_by):
+                    continue
+                if torso_distance(a.torso, b.torso) < p.duplicate_m:
+                    now.add((a.id, b.id))
+        self.suspects = {pair: self.suspects.get(pair, t) for pair in sorted(now)}

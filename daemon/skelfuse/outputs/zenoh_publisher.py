@@ -10,13 +10,15 @@ Puts use congestion control DROP, so a slow or absent subscriber never blocks th
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 from dataclasses import replace
 from typing import Any
 
 import zenoh
 
 from skelfuse import jsonout
-from skelfuse.observation import FusedFrame, Observation, fused_to_dict, observation_to_json
+from skelfuse.fusion.crowd import FusedPerson, persons_to_list
+from skelfuse.observation import FusedFrame, Observation, observation_to_json
 from skelfuse.wire import (
     OBSERVATION_SCHEMA,
     SKELETON_SCHEMA,
@@ -35,17 +37,19 @@ log = logging.getLogger("skelfuse.zenoh")
 
 
 def skeleton_message(
-    frame: FusedFrame, seq: int, data_age_ms: int | None, zone_set: str = ""
+    frame: FusedFrame,
+    persons: Sequence[FusedPerson],
+    seq: int,
+    data_age_ms: int | None,
+    zone_set: str = "",
 ) -> dict[str, Any]:
-    """The ``skelfuse.skeleton/1`` payload of one fused frame (one person until multi-person)."""
-    body = fused_to_dict(frame)
-    person = {"id": 0, "valid": body["valid"], "joints": body["joints"], "links": body["links"]}
+    """The ``skelfuse.skeleton/2`` payload after one fused frame: every person followed."""
     return {
         "seq": seq,
-        "t": body["t"],
+        "t": round(frame.t, 6),
         "data_age_ms": data_age_ms,
         "zone_set": zone_set,
-        "persons": [person],
+        "persons": persons_to_list(persons),
     }
 
 
@@ -109,14 +113,20 @@ class ZenohPublisher:
     def _json(payload: dict[str, Any]) -> bytes:
         return jsonout.dumpb(payload)
 
-    def publish_skeleton(self, frame: FusedFrame, data_age_ms: int | None, zone_set: str) -> None:
+    def publish_skeleton(
+        self,
+        frame: FusedFrame,
+        persons: Sequence[FusedPerson],
+        data_age_ms: int | None,
+        zone_set: str,
+    ) -> None:
         if self._skeleton is not None:
-            msg = skeleton_message(frame, self.seq, data_age_ms, zone_set)
+            msg = skeleton_message(frame, persons, self.seq, data_age_ms, zone_set)
             self._put(self._skeleton, self._json(msg))
             self.seq += 1
 
     def publish_zones(self, t: float, body: dict[str, Any]) -> None:
-        """The ``skelfuse.zones/1`` message (``docs/schemas/zones.json``)."""
+        """The ``skelfuse.zones/2`` message (``docs/schemas/zones.json``)."""
         if self._zones is not None:
             self._put(self._zones, self._json({"seq": self._zones_seq, "t": round(t, 6), **body}))
             self._zones_seq += 1

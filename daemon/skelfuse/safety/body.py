@@ -28,6 +28,13 @@ F64 = NDArray[np.float64]
 APPROACH_SPEED_M_S = 2.0
 """ISO 13855 approach speed of a hand or arm (2.0 m/s; the walking-body value is 1.6)."""
 
+LARGE_ADULT_LINKS_M: F64 = np.array([0.30, 0.30, 0.22, 0.22, 0.40, 0.33, 0.40, 0.33])
+"""Link lengths (m, link order) at least a 99th-percentile adult's (DIN 33402-2 and
+ISO 7250-1: shoulder-elbow about 0.39 m, elbow-wrist 0.30 m, half the biacromial breadth
+0.22 m, pelvis to shoulders 0.55 m): how far an unseen part may reach from the last joint
+seen of a person whose lengths are not captured yet."""
+LARGE_ADULT_LINKS_M.setflags(write=False)
+
 
 @dataclass(frozen=True, slots=True)
 class BodyModel:

@@ -30,6 +30,7 @@ import numpy as np
 
 from skelfuse.config import CellConfig
 from skelfuse.credentials import read_secret_file
+from skelfuse.fusion.crowd import CrowdFuser, FusedPerson, no_frame
 from skelfuse.fusion.fuser import Fuser
 from skelfuse.jsonin import PayloadError, quote
 from skelfuse.logs import fields, worth_logging
@@ -47,6 +48,10 @@ NOT_A_SAFETY_SOURCE = "video/frames cameras are not a safety source (no depth)"
 """The reason of every verdict in a cell with RGB-only cameras (no depth to vouch with)."""
 MAX_LINK_LENGTH_M = 1.5
 """A fused link longer than this is not a person's (every human link is shorter)."""
+DOUBLE_VIEW_S = 1.0
+"""Two people no camera sees together, within a metre of each other for this long: one
+person seen twice by cameras that disagree (a moved camera) is as likely, so every zone is
+UNKNOWN; before that only the zones near them are (they count as ambiguous)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -127,6 +132,8 @@ class SafetyChain:
     def __init__(self, cfg: CellConfig, fuser: Fuser | None = None) -> None:
         self.cfg = cfg
         self.fuser = fuser if fuser is not None else Fuser(cfg.camera_models(), cfg.fusion)
+        self.crowd = CrowdFuser(cfg.camera_models(), self.fuser.params)
+        """The people form's fusion (the fuser above takes single-form lines)."""
         self.monitor = self._monitor(cfg)
         self.judge = SafetyJudge(cfg.safety)
         self.resets = reset_verifier(cfg)
@@ -144,6 +151,11 @@ class SafetyChain:
         """(handler, monotonic time) of the last internal error."""
         self._prev: tuple[float, Any] | None = None
         self._human_speed = 0.0
+        self._single: FusedFrame | None = None
+        """The single form's newest fused frame (None: no single-form line yet)."""
+        self._prev_people: dict[int, tuple[float, Any]] = {}
+        self._speeds: dict[int, float] = {}
+        """Measured speed (fastest joint, m/s) of each person of the people form, by id."""
         self._derive(cfg)
 
     def _derive(self, cfg: CellConfig) -> None:
@@ -256,28 +268,69 @@ class SafetyChain:
                     "(world)",
                 )
                 return None
-        frame = self.fuser.push(obs)
-        if frame.valid and not _lengths_ok(frame.lengths):
-            self.refuse(
-                "fusion",
-                "out-of-bounds",
-                "fused link lengths outside (0, "
-                f"{MAX_LINK_LENGTH_M}) m: {quote(frame.lengths.round(3).tolist())}",
-            )
-            frame = replace(frame, valid=False)
+        if obs.people is None:
+            frame = self._single = self._checked(self.fuser.push(obs))
+            if frame.valid:
+                self._human_speed = fastest_joint_speed(self._prev, frame.t, frame.joints)
+                self._prev = (frame.t, frame.joints)
+        else:
+            frame = self._people(obs)
         self.frame = frame
-        if frame.valid:
-            self._human_speed = fastest_joint_speed(self._prev, frame.t, frame.joints)
-            self._prev = (frame.t, frame.joints)
         self.monitor.frame(
             obs.camera,
             obs.t,
             now if arrived is None else arrived,
             obs.joints,
             obs.depth_valid,
-            obs.persons,
+            obs.persons if obs.people is None else None,  # the people form says who is who
         )
         return frame
+
+    def _checked(self, frame: FusedFrame, who: str = "") -> FusedFrame:
+        """A fused frame whose link lengths are no person's is refused (made invalid)."""
+        if frame.valid and not _lengths_ok(frame.lengths):
+            self.refuse(
+                "fusion",
+                "out-of-bounds",
+                f"fused link lengths{who} outside (0, "
+                f"{MAX_LINK_LENGTH_M}) m: {quote(frame.lengths.round(3).tolist())}",
+            )
+            return replace(frame, valid=False)
+        return frame
+
+    def _people(self, obs: Observation) -> FusedFrame:
+        """A people-form line through the crowd fusion: every person's frame checked,
+        their speeds measured; returns the confirmed valid person with the lowest id."""
+        primary: FusedFrame | None = None
+        speeds: dict[int, float] = {}
+        prev: dict[int, tuple[float, Any]] = {}
+        for person in self.crowd.push(obs):
+            frame = self._checked(person.frame, f" of person {person.id}")
+            if frame is not person.frame:
+                self.crowd.invalidate(person.id)
+            if not frame.valid:
+                continue
+            speeds[person.id] = fastest_joint_speed(
+                self._prev_people.get(person.id), frame.t, frame.joints
+            )
+            prev[person.id] = (frame.t, frame.joints)
+            if primary is None and person.state == "confirmed":
+                primary = frame
+        self._speeds, self._prev_people = speeds, prev
+        return primary if primary is not None else no_frame(obs.t)
+
+    def persons(self, now: float) -> tuple[FusedPerson, ...]:
+        """Everybody the fusion follows at ``now``: the single form's person (id 0) while
+        single-form lines come, then every track of the people form."""
+        out: list[FusedPerson] = []
+        if self._single is not None:
+            since = now - self.cfg.fusion.staleness_s
+            views = {
+                n: v for n, v in self.fuser.camera_views(since).items() if np.isfinite(v).any()
+            }
+            out.append(FusedPerson(0, "confirmed", self._single, tuple(sorted(views)), views))
+        out.extend(self.crowd.persons(now))
+        return tuple(out)
 
     def robot_message(self, payload: str | bytes, now: float) -> str | None:
         """A ``robot/state`` message: None when taken, else why it was refused."""
@@ -370,8 +423,10 @@ class SafetyChain:
         self.judge, self.resets, self.cfg = judge, resets, new
         if restart_fusion:
             self.fuser = Fuser(new.camera_models(), new.fusion)
+            self.crowd = CrowdFuser(new.camera_models(), new.fusion)
             self.monitor = self._monitor(new)
             self.frame, self._prev, self._human_speed = None, None, 0.0
+            self._single, self._prev_people, self._speeds = None, {}, {}
         if not new.safety.robot.enabled:
             self.robot = None
         self._derive(new)
@@ -396,10 +451,14 @@ class SafetyChain:
         robot = static_robot(robot_cfg, now) if robot_cfg.source == "static" else self.robot
         handler = self.internal_error(mono)
         error = source_error or handler
+        single = self._single
+        beside = self.crowd.t > -math.inf  # beside the people form it counts while seen
+        if beside and not self.fuser.camera_views(now - self.cfg.fusion.staleness_s):
+            single = None
         facts = gather_facts(
             now,
             self.fuser,
-            self.frame,
+            single,
             self.monitor.last_t(unusable),
             self.cfg.fusion.staleness_s,
             robot,
@@ -409,8 +468,16 @@ class SafetyChain:
             self._cannot_vouch or _doubt(doubts),
             mono,
             self._uncalibrated,
+            self.crowd.persons(now),
+            self._speeds,
+            self._crowd_doubt(now),
         )
         return Verdict(facts.assessment, self.judge.judge(facts))
+
+    def _crowd_doubt(self, now: float) -> str | None:
+        """Too many people, or two tracks that may be one person seen twice for a second."""
+        crowd = self.crowd
+        return crowd.crowded(now, self.cfg.fusion.max_people) or crowd.doubled(now, DOUBLE_VIEW_S)
 
 
 def calibration_problem(cfg: CellConfig) -> str | None:

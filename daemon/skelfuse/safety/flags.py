@@ -11,8 +11,10 @@ person is seen inside or near it. Then:
   a WARN during the hold, then CLEAR: WARN once ``hold_s`` has passed since the STOP, CLEAR
   once it has passed since the WARN);
 - **lost inside**: a person last seen inside or near a zone (within the warning margin)
-  and then not seen at all leaves that zone UNKNOWN until the person is seen again (the
-  evidence then says where), or an operator resets it;
+  and then not placed at all leaves that zone UNKNOWN until as many people as were placed
+  when they went are placed again (the evidence then says where: a person hidden in a zone
+  may come back under another id, and a track dropped or a fuser restarted leaves the
+  memory as it is), or an operator resets it;
 - **start held**: a zone with no history (at start, a zone set switched in, a zone a
   reload adds) starts UNKNOWN and is released like any other: not CLEAR until its own
   evidence has been clear for ``hold_s``;
@@ -23,9 +25,23 @@ person is seen inside or near it. Then:
 from __future__ import annotations
 
 import math
+from collections.abc import Collection
 from dataclasses import dataclass, field
 
 from skelfuse.safety.states import SafetyState
+
+SOMEONE = -1
+"""The id of a person in view whom the judge cannot place: they could be anyone, near
+every zone."""
+
+People = bool | Collection[int]
+"""Who: ids of people, or a bool for the one person of single-form lines (True: id 0)."""
+
+
+def _ids(who: People) -> frozenset[int]:
+    if isinstance(who, bool):
+        return frozenset({0}) if who else frozenset()
+    return frozenset(who)
 
 
 @dataclass(frozen=True, slots=True)
@@ -33,8 +49,8 @@ class Evidence:
     """What one frame's data says about one zone."""
 
     state: SafetyState
-    near: bool = False
-    """A person seen inside the zone or within its warning margin."""
+    near: People = False
+    """People seen inside the zone or within its warning margin."""
 
 
 _LEVELS = (SafetyState.CLEAR, SafetyState.WARN, SafetyState.STOP)
@@ -49,8 +65,10 @@ class _Zone:
     """Per level: since when (seconds, monotonic) every evidence has been at it or better."""
     latched: bool = False
     lost_inside: bool = False
-    near: bool = False
-    """Last time the person was seen: inside or near this zone."""
+    near: frozenset[int] = frozenset()
+    """The people placed inside or near this zone in the last frame."""
+    expected: int = 0
+    """While lost inside: people that must be placed again to release it."""
     evidence: SafetyState = SafetyState.UNKNOWN
 
     def advance(self, now: float, state: SafetyState, hold_s: float) -> None:
@@ -80,9 +98,11 @@ class ZoneFlags:
     hold_s: float = 0.5
     latching: frozenset[str] = frozenset()
     _zones: dict[str, _Zone] = field(default_factory=dict)
-    lost_unplaced: bool = False
+    lost_unplaced: int = 0
     """A person was lost from view near a zone that a reload removed: every zone stays
-    UNKNOWN until someone is seen again."""
+    UNKNOWN until this many people are placed again (0: none lost so)."""
+    _placed: frozenset[int] = frozenset()
+    """The people placed in the last frame."""
 
     def __post_init__(self) -> None:
         self._zones = {n: _Zone() for n in self.names}
@@ -95,27 +115,38 @@ class ZoneFlags:
         zone that is not kept leaves every zone UNKNOWN until seen again."""
         out = ZoneFlags(names, hold_s, latching)
         out.lost_unplaced = self.lost_unplaced
+        out._placed = self._placed
         for name, z in self._zones.items():
             if name in keep and name in out._zones:
                 out._zones[name] = z
             elif z.lost_inside:
-                out.lost_unplaced = True
+                out.lost_unplaced = max(out.lost_unplaced, z.expected)
         return out
 
     def update(
-        self, now: float, evidence: dict[str, Evidence], person_seen: bool
+        self, now: float, evidence: dict[str, Evidence], placed: People
     ) -> dict[str, SafetyState]:
-        """Advance every zone to ``now`` (seconds, monotonic); returns each zone's state."""
-        if person_seen:
-            self.lost_unplaced = False
+        """Advance every zone to ``now`` (seconds, monotonic); returns each zone's state.
+        ``placed``: the people placed in this frame (:data:`SOMEONE` for one in view but
+        not placed, who could be any of them)."""
+        ids = _ids(placed)
+        anyone = SOMEONE in ids  # an unplaced person in view may be whoever was near
+        before = len(self._placed)
+        self._placed = ids
+        if self.lost_unplaced and len(ids) >= self.lost_unplaced:
+            self.lost_unplaced = 0
         out = {}
         for name, z in self._zones.items():
             ev = evidence.get(name, Evidence(SafetyState.UNKNOWN))
-            if person_seen:
-                z.lost_inside = False  # seen again: the evidence says where
-                z.near = ev.near
-            elif z.near:
-                z.lost_inside = True  # last seen in or near it, now not seen at all
+            left = z.near - ids  # placed near it last frame, not placed now
+            gone = not anyone and bool(left) and (left != {SOMEONE} or not ids)
+            if gone:  # last placed in or near it, now not placed at all
+                z.lost_inside = True
+                z.expected = max(z.expected, before, 1)
+            elif z.lost_inside and len(ids) >= z.expected:
+                z.lost_inside = False  # as many placed again: the evidence says where
+                z.expected = 0
+            z.near = _ids(ev.near) if ids else frozenset()
             z.evidence = ev.state  # what the data says now (a reset needs it CLEAR)
             doubt = z.lost_inside or self.lost_unplaced
             z.advance(now, max(ev.state, SafetyState.UNKNOWN) if doubt else ev.state, self.hold_s)
@@ -142,7 +173,9 @@ class ZoneFlags:
                 f"zone {name!r} is not clear now ({z.evidence.name}): a reset only "
                 "clears a zone that is clear"
             )
-        z.latched = z.lost_inside = z.near = False
+        z.latched = z.lost_inside = False
+        z.near = frozenset()
+        z.expected = 0
         z.held = SafetyState.CLEAR
         z.ok_since = dict.fromkeys(_LEVELS, -math.inf)  # clear now, by the operator's word
         return None

@@ -4,15 +4,23 @@ The judge is the pure core of the safety stage (a clock comes in as ``now``). It
 
 1. **Can the daemon vouch?** (:func:`skelfuse.safety.assessment.assess`): start-up, every
    camera stale, no calibration, an internal error -> every zone UNKNOWN.
-2. **Is the picture consistent?** A person in view whom fusion cannot place (still
-   capturing link lengths, or lost by the fuser), or cameras whose views of the pelvis
-   disagree by more than ``[safety] disagreement_m`` (two people, or a camera that moved)
-   -> every zone UNKNOWN. Separation monitoring on and the robot state stale -> UNKNOWN.
-3. **Where is the person?** The body capsules (:mod:`skelfuse.safety.body`) inflated by the
-   frame's uncertainty margin; each zone's distance to them: entered (<= 0) is STOP in a
-   protective zone and WARN in a warning zone; near is within the warning margin.
-   Nobody in view: CLEAR, unless someone was lost there (the flags' memory).
-4. **Separation** (ISO/TS 15066): STOP under S_p, WARN under S_p + the warning margin.
+2. **Is the picture consistent?** A person in view whom fusion cannot place (single form:
+   still capturing link lengths, or lost by the fuser; people form: no pelvis seen), or
+   cameras whose views of one person's pelvis disagree by more than ``[safety]
+   disagreement_m`` (single form: two people, or a camera that moved), more people than
+   ``[fusion] max_people``, two people no camera sees together who stay within a metre
+   (one person seen twice?) -> every zone UNKNOWN. Separation monitoring on and the robot
+   state stale -> UNKNOWN.
+3. **Where is everybody?** Each person's body capsules (:mod:`skelfuse.safety.body`)
+   inflated by that person's uncertainty margin (people form: a person whose track is not
+   confirmed and fused yet is placed by one camera's own view with the degraded margin,
+   unseen parts as balls of a large adult's reach); each zone's distance to the nearest:
+   entered (<= 0) is STOP in a protective zone and WARN in a warning zone; near is within
+   the warning margin. Two people too close to tell apart: the zones within the warning
+   margin plus :data:`AMBIGUITY_REACH_M` of either are UNKNOWN. Nobody in view: CLEAR,
+   unless someone was lost there (the flags' memory).
+4. **Separation** (ISO/TS 15066): STOP under S_p, WARN under S_p + the warning margin, for
+   the person nearest to it (each with their own margin and speed).
 5. **Flags** (:mod:`skelfuse.safety.flags`): assert at once, hold, latch, lost-inside.
 
 The overall state is the worst of the zones and the separation.
@@ -20,29 +28,35 @@ The overall state is the worst of the zones and the separation.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from skelfuse.fusion import kinematics
+from skelfuse.fusion.crowd import FusedPerson
 from skelfuse.fusion.fuser import EXTRAPOLATED, Fuser
 from skelfuse.observation import FusedFrame
 from skelfuse.safety.assessment import Assessment, assess
-from skelfuse.safety.body import person_capsules, uncertainty_margin
-from skelfuse.safety.flags import Evidence, ZoneFlags
+from skelfuse.safety.body import LARGE_ADULT_LINKS_M, person_capsules, uncertainty_margin
+from skelfuse.safety.flags import SOMEONE, Evidence, ZoneFlags
 from skelfuse.safety.robot import RobotState
 from skelfuse.safety.separation import capsule_separation, protective_distance
 from skelfuse.safety.settings import SafetyConfig, ZoneConfig
 from skelfuse.safety.states import SafetyState
 from skelfuse.safety.zones import capsules_to_zone
-from skelfuse.skeleton import Joint
+from skelfuse.skeleton import LINK_DISTAL, LINK_PROXIMAL, Joint
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.intp]
 
 SEPARATION = "separation"
 """The flag name of speed and separation monitoring (not a zone: no telegram zone slot)."""
+AMBIGUITY_REACH_M = 0.5
+"""How far a skeleton fused from two people mixed up may lie from either (the tracker's
+gate): the zones this close to an ambiguous person are UNKNOWN."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -62,10 +76,14 @@ class SafetyReport:
     fail_safe: bool = False
     """UNKNOWN because the daemon cannot vouch (not because of what it saw)."""
     persons: int | None = None
-    """People placed in view (telegram version 2's byte 25); None: cannot say."""
+    """Confirmed people placed in view (telegram version 2's byte 25); None: cannot say."""
+    zone_persons: tuple[tuple[int, ...], ...] = ()
+    """Per zone (as ``zones``): ids of the people placed inside it or within its warning
+    margin (empty where none, or unknown)."""
 
     def to_dict(self) -> dict[str, Any]:
-        """The body of the ``skelfuse.zones/1`` message (without ``seq`` and ``t``)."""
+        """The body of the ``skelfuse.zones/2`` message (without ``seq`` and ``t``)."""
+        near = self.zone_persons or ((),) * len(self.zones)
         return {
             "zone_set": self.zone_set,
             "state": self.state.name.lower(),
@@ -74,8 +92,9 @@ class SafetyReport:
                     "name": n,
                     "state": s.name.lower(),
                     "distance_m": None if d is None else round(d, 4),
+                    "persons": list(ids),
                 }
-                for n, s, d in self.zones
+                for (n, s, d), ids in zip(self.zones, near, strict=True)
             ],
             "separation_m": None if self.separation_m is None else round(self.separation_m, 4),
             "required_separation_m": None if self.required_m is None else round(self.required_m, 4),
@@ -109,6 +128,107 @@ class FrameFacts:
     """Fresh cameras that see more than one person."""
     mono: float | None = None
     """Monotonic seconds for the holds and the flag machine (None: ``now``, offline)."""
+    people: list[PersonFacts] = field(default_factory=list)
+    """The people of people-form lines (the fields above are the single form's person)."""
+    crowd_doubt: str | None = None
+    """Why the people form cannot be vouched for (too many people, a person seen twice)."""
+
+
+@dataclass(frozen=True, slots=True)
+class PersonFacts:
+    """One person of people-form lines, as the judge needs them."""
+
+    id: int
+    joints: F64 | None
+    """World joints to judge them by (fused, or one camera's own view); None: not placed
+    (hidden from every camera, or seen without a pelvis: ``in_view`` says which)."""
+    reach: tuple[I64, F64] | None = None
+    extrapolated_links: int = 0
+    placed_age_s: float = 0.0
+    from_view: bool = False
+    """Placed by one camera's view, not fused: judged with the degraded margin."""
+    in_view: bool = False
+    """A fresh camera sees some of them."""
+    views: dict[str, F64] = field(default_factory=dict)
+    confirmed: bool = False
+    ambiguous: bool = False
+    speed_m_s: float = 0.0
+    offset_m: float = 0.0
+    """Added to the margin: how far the placement's pelvis may lie from the true one."""
+
+
+def _extrapolated(frame: FusedFrame) -> int:
+    """Links extrapolated but not too long: each adds the flat margin (a link extrapolated
+    too long bounds its joints by their reach instead, :meth:`FusedFrame.reach`)."""
+    stale = frame.stale_links if frame.stale_links is not None else [False] * len(frame.sources)
+    return sum(
+        s == EXTRAPOLATED and not bool(st) for s, st in zip(frame.sources, stale, strict=True)
+    )
+
+
+def person_facts(person: FusedPerson, now: float, speed_m_s: float = 0.0) -> PersonFacts:
+    """What the judge needs of one person of the people form: fused and confirmed, by
+    their fused skeleton; else by the camera view that sees most of them (unseen links as
+    balls of :data:`LARGE_ADULT_LINKS_M` round the pelvis side of the chain); else not
+    placed."""
+    frame = person.frame
+    in_view = bool(person.views)
+    if person.state == "confirmed" and frame.valid:
+        return PersonFacts(
+            person.id,
+            frame.joints,
+            frame.reach(),
+            _extrapolated(frame),
+            max(0.0, now - frame.root_t),
+            in_view=in_view,
+            views=person.views,
+            confirmed=True,
+            ambiguous=person.ambiguous,
+            speed_m_s=speed_m_s,
+        )
+    if not in_view or person.state == "lost":
+        return PersonFacts(person.id, None, ambiguous=person.ambiguous)
+    view: F64 = max(person.views.values(), key=lambda v: int(np.isfinite(v[:, 0]).sum())).copy()
+    seen: NDArray[np.bool_] = np.all(np.isfinite(view), axis=1)
+    offset = 0.0
+    if not seen[Joint.PELVIS]:
+        # No pelvis: the whole chain hangs from the first joint seen of the torso, and the
+        # pelvis may lie as far from it as a large adult's chain between them.
+        anchor = next((j for j in _ANCHORS if seen[j]), None)
+        if anchor is None:
+            return PersonFacts(person.id, None, in_view=True, views=person.views)
+        view[:] = view[anchor]
+        seen[:] = False
+        seen[Joint.PELVIS] = True
+        offset = _FROM_PELVIS_M[anchor]
+    for hip in (Joint.LEFT_HIP, Joint.RIGHT_HIP):
+        if not seen[hip]:
+            view[hip] = view[Joint.PELVIS]
+    unseen_links = ~(seen[LINK_PROXIMAL] & seen[LINK_DISTAL])
+    return PersonFacts(
+        person.id,
+        view,
+        kinematics.reach_bounds(unseen_links, LARGE_ADULT_LINKS_M),
+        from_view=True,
+        in_view=True,
+        views=person.views,
+        ambiguous=person.ambiguous,
+        offset_m=offset,
+    )
+
+
+_ANCHORS = (
+    Joint.SHOULDER_MID,
+    Joint.SPINE,
+    Joint.LEFT_SHOULDER,
+    Joint.RIGHT_SHOULDER,
+    Joint.LEFT_HIP,
+    Joint.RIGHT_HIP,
+)
+"""Where a view without a pelvis is hung from, best first."""
+_FROM_PELVIS_M = np.nan_to_num(kinematics.ON_PATH.astype(float)) @ LARGE_ADULT_LINKS_M
+_FROM_PELVIS_M[[Joint.LEFT_HIP, Joint.RIGHT_HIP]] = 0.2  # half a large adult's hip width
+"""Per joint: how far from the pelvis a large adult's chain can hold it."""
 
 
 def gather_facts(
@@ -124,34 +244,39 @@ def gather_facts(
     cannot_vouch: str | None = None,
     mono: float | None = None,
     uncalibrated: str | None = None,
+    persons: Sequence[FusedPerson] = (),
+    speeds: dict[int, float] | None = None,
+    crowd_doubt: str | None = None,
 ) -> FrameFacts:
     """The facts of one instant, the same way in the daemon and offline: ``camera_last_t``
     has -inf for cameras the source cannot vouch for; ``uncalibrated``: why the extrinsics
-    cannot be trusted (None: calibrated)."""
+    cannot be trusted (None: calibrated); ``persons``: the people of people-form lines
+    and ``speeds`` their measured speeds (m/s) by id."""
     valid = frame is not None and frame.valid
+    usable = {n for n, t in camera_last_t.items() if np.isfinite(t)}
+    crowd = []
+    for person in persons:
+        if any(n not in usable for n in person.views):
+            person = replace(person, views={n: v for n, v in person.views.items() if n in usable})
+        crowd.append(person_facts(person, now, (speeds or {}).get(person.id, 0.0)))
+    fused = [p.frame for p in persons if p.state == "confirmed" and p.frame.valid]
+    if valid and frame is not None:
+        fused.append(frame)
     a = assess(
         now=now,
         camera_last_t=camera_last_t,
         staleness_s=staleness_s,
-        fused_valid=valid,
+        fused_valid=bool(fused),
         calibrated=uncalibrated is None,
         uncalibrated=uncalibrated,
-        extrapolating=bool(frame is not None and valid and EXTRAPOLATED in frame.sources),
+        extrapolating=any(EXTRAPOLATED in f.sources for f in fused),
         internal_error=internal_error,
         cannot_vouch=cannot_vouch,
     )
-    usable = {n for n, t in camera_last_t.items() if np.isfinite(t)}
     views = {n: v for n, v in fuser.camera_views(now - staleness_s).items() if n in usable}
     joints = frame.joints if frame is not None and valid else None
     reach = frame.reach() if frame is not None and valid else None
-    extrapolated = 0
-    if frame is not None and valid:
-        # A link extrapolated too long bounds its joints by their reach (``reach``) and adds
-        # no flat margin; the margin stands for the short extrapolations.
-        stale = frame.stale_links if frame.stale_links is not None else [False] * len(frame.sources)
-        extrapolated = sum(
-            s == EXTRAPOLATED and not bool(st) for s, st in zip(frame.sources, stale, strict=True)
-        )
+    extrapolated = _extrapolated(frame) if frame is not None and valid else 0
     placed_age = max(0.0, now - frame.root_t) if frame is not None and valid else 0.0
     return FrameFacts(
         now,
@@ -165,6 +290,8 @@ def gather_facts(
         human_speed_m_s,
         list(crowded or []),
         mono,
+        crowd,
+        crowd_doubt,
     )
 
 
@@ -259,82 +386,132 @@ class SafetyJudge:
             return a.reason
         if f.crowded:
             return (
-                f"more than one person seen by {', '.join(f.crowded)} "
-                "(multi-person fusion does not exist yet)"
+                f"more than one person seen by {', '.join(f.crowded)} in single-form lines "
+                "(the camera cannot say who is who; the people form can)"
             )
+        if f.crowd_doubt is not None:
+            return f.crowd_doubt
         seen = [v for v in f.views.values() if np.isfinite(v).any()]
         if f.joints is None and seen:
             return "a person is in view whom fusion cannot place yet"
-        pelvis = {
-            n: v[Joint.PELVIS] for n, v in f.views.items() if np.isfinite(v[Joint.PELVIS]).all()
-        }
-        names = sorted(pelvis)
-        for i, m in enumerate(names):
-            for n in names[i + 1 :]:
-                gap = float(np.linalg.norm(pelvis[m] - pelvis[n]))
-                if gap > self.cfg.disagreement_m:
-                    return (
-                        f"cameras {m} and {n} disagree about the person by {gap:.2f} m "
-                        "(two people, or a camera moved)"
-                    )
+        unplaced = [p.id for p in f.people if p.joints is None and p.in_view]
+        if unplaced:
+            return f"person {unplaced[0]} is in view but no camera places their pelvis"
+        for who, views in [
+            ("the person", f.views),
+            *((f"person {p.id}", p.views) for p in f.people),
+        ]:
+            gap = _disagreement(views, self.cfg.disagreement_m)
+            if gap is not None:
+                m, n, d = gap
+                return (
+                    f"cameras {m} and {n} disagree about {who} by {d:.2f} m "
+                    "(two people, or a camera moved)"
+                )
         robot = self.cfg.robot
         if robot.enabled and (f.robot is None or f.now - f.robot.t > robot.staleness_ms / 1000.0):
             return "robot state stale" if f.robot is not None else "no robot state yet"
         return None
+
+    def _placed(self, f: FrameFacts) -> list[_Placed]:
+        """Everybody to judge this instant, each with their own margin."""
+        a = f.assessment
+        degraded = a.cameras_ok < a.cameras_configured
+        age_s = a.data_age_ms / 1000.0
+        body = self.cfg.body
+        out = []
+        if f.joints is not None:
+            margin = uncertainty_margin(
+                body, max(age_s, f.placed_age_s), f.extrapolated_links, degraded
+            )
+            out.append(_Placed(0, f.joints, f.reach, margin, True, False, f.human_speed_m_s))
+        for p in f.people:
+            if p.joints is None:
+                continue
+            margin = p.offset_m + uncertainty_margin(
+                body, max(age_s, p.placed_age_s), p.extrapolated_links, degraded or p.from_view
+            )
+            out.append(
+                _Placed(p.id, p.joints, p.reach, margin, p.confirmed, p.ambiguous, p.speed_m_s)
+            )
+        return out
 
     def judge(self, f: FrameFacts) -> SafetyReport:
         zones = self.zones()
         doubt = self._doubt(f)
         evidence: dict[str, Evidence] = {}
         distances: dict[str, float | None] = {z.name: None for z in zones}
+        near_ids: dict[str, tuple[int, ...]] = {z.name: () for z in zones}
         separation = required = None
-        person = f.joints is not None and doubt is None
-        in_view = any(np.isfinite(v).any() for v in f.views.values())
+        placed: list[_Placed] = []
+        in_view = any(np.isfinite(v).any() for v in f.views.values()) or any(
+            p.in_view for p in f.people
+        )
         if doubt is not None:
             # Someone is in view but where is not known: near every zone, so that losing
             # them leaves every zone waiting (lost inside); no data at all: nothing new.
             near = in_view and f.assessment.state is not SafetyState.UNKNOWN
-            evidence = {n: Evidence(SafetyState.UNKNOWN, near=near) for n in distances}
-            person = near
+            who = frozenset({SOMEONE}) if near else frozenset()
+            evidence = {n: Evidence(SafetyState.UNKNOWN, near=who) for n in distances}
+            placed_ids: frozenset[int] = who
         else:
-            a = f.assessment
-            degraded = a.cameras_ok < a.cameras_configured
-            age_s = max(a.data_age_ms / 1000.0, f.placed_age_s)
-            margin = uncertainty_margin(self.cfg.body, age_s, f.extrapolated_links, degraded)
-            caps = (  # no zone in the set: no capsules to check (a tenth of a frame's cost)
-                person_capsules(f.joints, self.cfg.body, margin, f.reach)
-                if f.joints is not None and zones
-                else None
+            placed = self._placed(f)
+            placed_ids = frozenset(p.id for p in placed)
+            caps = (
+                [  # no zone in the set: no capsules to check (a tenth of a frame's cost)
+                    person_capsules(p.joints, self.cfg.body, p.margin, p.reach) for p in placed
+                ]
+                if zones
+                else []
             )
+            warn = self.cfg.warning_margin_m
             for z in zones:
-                if caps is None:
-                    evidence[z.name] = Evidence(SafetyState.CLEAR)
-                    continue
-                d = capsules_to_zone(*caps, z.shape)
-                distances[z.name] = max(d, 0.0)
                 entered = SafetyState.STOP if z.level == "protective" else SafetyState.WARN
-                evidence[z.name] = Evidence(
-                    entered if d <= 0.0 else SafetyState.CLEAR, near=d <= self.cfg.warning_margin_m
-                )
+                state, close, nearest = SafetyState.CLEAR, [], None
+                for person, cap in zip(placed, caps, strict=True):
+                    d = capsules_to_zone(*cap, z.shape)
+                    nearest = d if nearest is None else min(nearest, d)
+                    if d <= 0.0:
+                        state = max(state, entered)
+                    if d <= warn:
+                        close.append(person.id)
+                    if person.ambiguous and d <= warn + AMBIGUITY_REACH_M:
+                        state = SafetyState.UNKNOWN
+                if nearest is not None:
+                    distances[z.name] = max(nearest, 0.0)
+                near_ids[z.name] = tuple(close)
+                evidence[z.name] = Evidence(state, near=frozenset(close))
             robot = self.cfg.robot
             if robot.enabled and f.robot is not None:
+                evidence[SEPARATION] = Evidence(SafetyState.CLEAR)
                 v_r = f.robot.speed_m_s if f.robot.speed_m_s is not None else robot.speed_m_s
-                required, _ = protective_distance(robot, v_r, margin, f.human_speed_m_s)
-                if f.joints is not None:
-                    bare = person_capsules(f.joints, self.cfg.body, 0.0, f.reach)
-                    pts = f.robot.points
-                    separation = capsule_separation(*bare, pts[:-1], pts[1:], f.robot.radii)
-                    state = (
+                pts = f.robot.points
+                worst = None
+                for person in placed:
+                    need, _ = protective_distance(robot, v_r, person.margin, person.speed_m_s)
+                    bare = person_capsules(person.joints, self.cfg.body, 0.0, person.reach)
+                    gap = capsule_separation(*bare, pts[:-1], pts[1:], f.robot.radii)
+                    if worst is None or gap - need < worst[0] - worst[1]:
+                        worst = (gap, need)
+                if worst is None:  # nobody placed: S_p of the bare margin, no separation
+                    a = f.assessment
+                    margin = uncertainty_margin(
+                        self.cfg.body,
+                        a.data_age_ms / 1000.0,
+                        0,
+                        a.cameras_ok < a.cameras_configured,
+                    )
+                    required, _ = protective_distance(robot, v_r, margin, 0.0)
+                else:
+                    separation, required = worst
+                    evidence[SEPARATION] = Evidence(
                         SafetyState.STOP
                         if separation < required
                         else SafetyState.WARN
                         if separation < required + robot.warning_margin_m
                         else SafetyState.CLEAR
                     )
-                else:
-                    state = SafetyState.CLEAR
-                evidence[SEPARATION] = Evidence(state)
-        states = self.flags.update(f.now if f.mono is None else f.mono, evidence, person)
+        states = self.flags.update(f.now if f.mono is None else f.mono, evidence, placed_ids)
         zone_rows = tuple((z.name, states[z.name], distances[z.name]) for z in zones)
         overall = max(states.values(), default=SafetyState.CLEAR)
         if doubt is not None:
@@ -346,10 +523,21 @@ class SafetyJudge:
             if overall is SafetyState.UNKNOWN and f.assessment.state is SafetyState.UNKNOWN
             else "ok"
         )
+        if reason == "ok" and overall is SafetyState.UNKNOWN:
+            reason = (
+                f"held: a zone stays UNKNOWN until its evidence has been clear for "
+                f"{self.cfg.hold_s * 1e3:.0f} ms (start, a zone set switched in, after doubt)"
+            )
+        ambiguous = [p.id for p in placed if p.ambiguous]
         if doubt is None and self.flags.lost_inside():
             reason = "person lost from view in or near " + ", ".join(self.flags.lost_inside())
         elif doubt is None and self.flags.lost_unplaced:
             reason = "person lost from view near a zone the reload removed"
+        elif doubt is None and ambiguous and overall is SafetyState.UNKNOWN:
+            reason = (
+                f"people {', '.join(map(str, ambiguous))} too close to tell apart "
+                "(the zones near them UNKNOWN)"
+            )
         return SafetyReport(
             overall,
             self.zone_set,
@@ -360,8 +548,34 @@ class SafetyJudge:
             tuple(self.flags.latched()),
             reason,
             doubt is not None,
-            None if doubt is not None else int(f.joints is not None),
+            None if doubt is not None else sum(p.confirmed for p in placed),
+            tuple(near_ids[z.name] for z in zones),
         )
+
+
+@dataclass(frozen=True, slots=True)
+class _Placed:
+    """A person the judge places this instant."""
+
+    id: int
+    joints: F64
+    reach: tuple[I64, F64] | None
+    margin: float
+    confirmed: bool
+    ambiguous: bool
+    speed_m_s: float
+
+
+def _disagreement(views: dict[str, F64], limit_m: float) -> tuple[str, str, float] | None:
+    """The first two cameras whose views of the pelvis lie more than ``limit_m`` apart."""
+    pelvis = {n: v[Joint.PELVIS] for n, v in views.items() if np.isfinite(v[Joint.PELVIS]).all()}
+    names = sorted(pelvis)
+    for i, m in enumerate(names):
+        for n in names[i + 1 :]:
+            gap = float(np.linalg.norm(pelvis[m] - pelvis[n]))
+            if gap > limit_m:
+                return m, n, gap
+    return None
 
 
 def fastest_joint_speed(prev: tuple[float, F64] | None, t: float, joints: F64) -> float:

@@ -350,7 +350,9 @@ class Daemon:
         self.serial.offer(self._telegram(verdict), tag=arrived)
         t_telegram = clock()
         if self.net.publisher is not None:
-            self._guard("zenoh output", self.net.publish_fused, frame, obs, verdict, self._wall())
+            wall = self._wall()
+            persons = self.chain.persons(wall) if frame is not None else ()
+            self._guard("zenoh output", self.net.publish_fused, frame, persons, obs, verdict, wall)
             if self.on_published is not None:
                 self.on_published(arrived, time.monotonic())
         t_out = clock()
@@ -391,7 +393,6 @@ class Daemon:
         verdict = self._last_verdict()
         uptime = now - self._started
         states = self._watch.states or self._states()
-        frame = self.chain.frame
         line = status_line(
             uptime,
             self._fused.rate(now),
@@ -400,8 +401,8 @@ class Daemon:
             self.serial.state,
             self.serial.sent,
             sum(self.chain.refused.values()),
-            frame,
-            self.source.note(frame),
+            self.chain.persons(self._wall()),
+            self.source.note,
         )
         self.notifier.notify(f"STATUS={line}")
         self._watch.drops({n: q.dropped for n, q in self.source.queues.items()})

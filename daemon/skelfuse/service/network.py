@@ -5,10 +5,11 @@ it with back-off when it cannot open or is lost (fusion and the PLC line never w
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from skelfuse.config import CellConfig
+from skelfuse.fusion.crowd import FusedPerson
 from skelfuse.jsonin import quote
 from skelfuse.observation import FusedFrame, Observation
 from skelfuse.outputs.zenoh_publisher import ZenohPublisher
@@ -113,7 +114,12 @@ class Network:
         self.state = "closed"
 
     def publish_fused(
-        self, frame: FusedFrame | None, obs: Observation, verdict: Verdict, wall: float
+        self,
+        frame: FusedFrame | None,
+        persons: Sequence[FusedPerson],
+        obs: Observation,
+        verdict: Verdict,
+        wall: float,
     ) -> None:
         """After one fused frame: the skeleton (when the frame fused), the zones, and the
         camera's frame unless its node published it already."""
@@ -123,7 +129,7 @@ class Network:
         a, report = verdict.assessment, verdict.report
         if frame is not None:
             age = None if a.data_age_ms == NO_VALUE_U16 else a.data_age_ms
-            pub.publish_skeleton(frame, age, report.zone_set)
+            pub.publish_skeleton(frame, persons, age, report.zone_set)
         pub.publish_zones(wall, report.to_dict())
         if frame is not None and obs.camera not in self.remote:
             pub.publish_observation(obs)

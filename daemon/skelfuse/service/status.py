@@ -5,11 +5,12 @@ hands over; the fusion rate is measured over the real interval between two statu
 from __future__ import annotations
 
 import logging
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 from skelfuse import __version__
+from skelfuse.fusion.crowd import FusedPerson
 from skelfuse.fusion.fuser import EXTRAPOLATED
 from skelfuse.logs import fields
 from skelfuse.monitoring import CameraState
@@ -58,18 +59,29 @@ def status_line(
     serial: str,
     sent: int,
     refused: int,
-    frame: FusedFrame | None,
-    note: str = "",
+    persons: Sequence[FusedPerson],
+    note: Callable[[FusedFrame], str] | None = None,
 ) -> str:
-    """The one-line summary; ``note``: what the source adds (the simulator's error)."""
+    """The one-line summary; per person followed (not lost) their links and what the source
+    adds (``note``: the simulator's wrist error); the single form's person unnamed."""
     report = verdict.report
     cams = " ".join(f"{n}:{s if s != 'streaming' else 'ok'}" for n, s in states.items())
-    links = link_letters(frame)
+    people = []
+    for p in persons:
+        if p.state == "lost":
+            continue
+        links = link_letters(p.frame)
+        said = note(p.frame) if note is not None and p.frame.valid else ""
+        body = f"{f'links {links}' if links else ''}{f'  {said}' if said else ''}"
+        if p.id == 0:
+            people.append(body)
+        else:
+            people.append(f"person {p.id} {p.state[0]}{f' {body}' if body else ''}")
+    shown = "".join(f"  {x}" for x in people if x)
     return (
         f"up {uptime:6.1f} s  {rate:5.1f} fused/s  state {report.state.name}  "
         f"{report.reason}  cameras {cams}  serial {serial}  telegrams {sent}"
-        f"{f'  refused {refused}' if refused else ''}{f'  links {links}' if links else ''}"
-        f"{f'  {note}' if note else ''}"
+        f"{f'  refused {refused}' if refused else ''}{shown}"
     )
 
 

@@ -12,7 +12,7 @@ from numpy.typing import NDArray
 from skelfuse import lifting
 from skelfuse.geometry.transforms import look_at
 from skelfuse.lifting import Intrinsics, LiftingParams
-from skelfuse.observation import Observation
+from skelfuse.observation import Observation, PersonView, people_observation
 from skelfuse.sim import robot
 from skelfuse.sim.body import PersonShape, capsules, joint_radius
 from skelfuse.sim.raycast import DepthNoise, RayCastDepth
@@ -95,6 +95,9 @@ class SimRun:
     """Per observation: ``(J, 3)`` true joints, world frame, at its capture time."""
     sample: list[int] = field(default_factory=list)
     """Per observation: the motion sample nearest its capture time."""
+    people_truth: list[tuple[F64, ...]] = field(default_factory=list)
+    """Several people (``simulate(..., others=...)``): per observation, every person's
+    true joints, person 0 (the worker) first; empty with one person."""
 
     def sort_by_arrival(self) -> None:
         order = np.argsort(self.arrival, kind="stable")
@@ -102,13 +105,18 @@ class SimRun:
         self.truth = [self.truth[i] for i in order]
         self.sample = [self.sample[i] for i in order]
         self.arrival = [self.arrival[i] for i in order]
+        if self.people_truth:
+            self.people_truth = [self.people_truth[i] for i in order]
 
 
 def scene(
-    cell: SimCell, body: F64, robot_joints: F64
+    cell: SimCell, body: F64, robot_joints: F64, others: Sequence[F64] = ()
 ) -> tuple[tuple[F64, F64, F64], tuple[F64, F64]]:
-    """Capsule arrays and background planes of the scene at one instant."""
+    """Capsule arrays and background planes of the scene at one instant (``others``: the
+    body points of more people, each occluding and occluded like the first)."""
     caps = capsules(body, cell.shape) + robot.capsules(robot_joints, ROBOT_BASE)
+    for other in others:
+        caps += capsules(other, cell.shape)
     a = np.array([c[0] for c in caps])
     b = np.array([c[1] for c in caps])
     r = np.array([c[2] for c in caps])
@@ -124,10 +132,15 @@ def simulate(
     liftings: Sequence[str] = LIFTINGS,
     seed: int = 0,
     progress: Callable[[float], None] | None = None,
+    others: Sequence[Motion] = (),
 ) -> dict[tuple[str, str], SimRun]:
     """Run the cameras over a motion; one :class:`SimRun` per (tracker, lifting).
 
     All modes read one ray-cast depth view per camera frame, so they see the same depth.
+    ``others``: more people (their body points; the robot follows ``motion``), which makes
+    every observation a people-form one listing each person the camera finds (some joint
+    seen), in an order shuffled per frame, with the person's number as the camera's
+    tracker id; ``SimRun.people_truth`` then holds everyone's truth.
     """
     models: list[TrackerModel] = [TRACKERS[t] for t in trackers]
     runs = {(m.name, lf): SimRun(m.name, lf) for m in models for lf in liftings}
@@ -145,7 +158,8 @@ def simulate(
         if drop_rng.random() < cam.drop_fraction:
             continue
         body, rj, sample = motion.at(t)
-        caps, planes = scene(cell, body, rj)
+        bodies = [o.at(t)[0] for o in others]
+        caps, planes = scene(cell, body, rj, bodies)
         view = RayCastDepth(
             cam.intrinsics,
             cam.to_world,
@@ -155,6 +169,7 @@ def simulate(
             (seed * 1_000_003 + ci) * 10_000_019 + k,
         )
         truth = body[:N_JOINTS].copy()
+        truths = (truth, *(b[:N_JOINTS].copy() for b in bodies))
         for mi, model in enumerate(models):
             if k % model.frame_divisor:
                 continue
@@ -163,14 +178,32 @@ def simulate(
             step = lifting.depth_step_score(out.pixels, view, cam.intrinsics, cell.lifting)
             arrival = t + model.latency_s + float(rng.uniform(0.0, 0.01))
             lifted = _lift(model, out, view, cam, cell)
+            seen = [(0, out, step, lifted)]
+            for p, other in enumerate(truths[1:], start=1):
+                rng_p = np.random.default_rng([seed, mi, ci, k, p])
+                out_p = observe(model, other, cam.to_world, view, cam.intrinsics, radius, rng_p)
+                step_p = lifting.depth_step_score(out_p.pixels, view, cam.intrinsics, cell.lifting)
+                seen.append((p, out_p, step_p, _lift(model, out_p, view, cam, cell)))
+            if others:
+                order = rng.permutation(len(seen))
+                seen = [seen[i] for i in order]
             for lf in liftings:
-                joints = lifted[lf]
-                obs = Observation(t, cam.name, joints, step, out.confidence)
+                if others:
+                    people = [
+                        PersonView(joints[lf], o.confidence, s, track=p)
+                        for p, o, s, joints in seen
+                        if np.isfinite(joints[lf]).any()
+                    ]
+                    obs = people_observation(t, cam.name, people)
+                else:
+                    obs = Observation(t, cam.name, lifted[lf], step, out.confidence)
                 run = runs[(model.name, lf)]
                 run.observations.append(obs)
                 run.arrival.append(arrival)
                 run.truth.append(truth)
                 run.sample.append(sample)
+                if others:
+                    run.people_truth.append(truths)
     for run in runs.values():
         run.sort_by_arrival()
     if progress is not None:

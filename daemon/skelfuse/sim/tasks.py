@@ -309,3 +309,72 @@ def bvh_task(
         np.ones(n, dtype=bool),
         np.zeros(n, dtype=np.int64),
     )
+
+
+# --- walking people ----------------------------------------------------------------------
+ROBOT_REST_JOINTS = np.array([1.57, 0.3, 0.3, 0.0, 0.3, 0.0])
+"""The arm at rest, pointing away from the people."""
+
+
+def motion_of(name: str, bodies: list[F64], robot_joints: list[F64] | None = None) -> Motion:
+    """A motion of body samples at :data:`RATE_HZ` (the robot at rest unless given), with
+    no touch targets."""
+    n = len(bodies)
+    rj = np.array(robot_joints) if robot_joints is not None else np.tile(ROBOT_REST_JOINTS, (n, 1))
+    none = np.full(n, -1, dtype=np.int64)
+    return Motion(
+        name,
+        np.arange(n) / RATE_HZ,
+        np.array(bodies),
+        rj,
+        np.full((n, 3), np.nan),
+        none,
+        np.zeros(n, bool),
+        np.zeros(n, np.int64),
+    )
+
+
+def walk_path(points: list[tuple[float, float]], speed: float, dwell: list[float]) -> list[F64]:
+    """Pelvis xy samples walking through ``points`` at ``speed``, dwelling at each."""
+    out: list[F64] = []
+    for i, p in enumerate(points):
+        out += [np.array(p, float)] * max(1, int(dwell[i] * RATE_HZ))
+        if i + 1 < len(points):
+            a, b = np.array(p, float), np.array(points[i + 1], float)
+            n = max(1, int(np.linalg.norm(b - a) / speed * RATE_HZ))
+            out += [a + (b - a) * (k + 1) / n for k in range(n)]
+    return out
+
+
+def walk_motion(
+    name: str,
+    points: list[tuple[float, float]],
+    dwell: list[float],
+    rng: np.random.Generator,
+    speed: float = 1.2,
+) -> Motion:
+    """A person walking through ``points`` (pelvis xy) facing the robot, swaying a little."""
+    return motion_of(name, _walking(walk_path(points, speed, dwell), rng))
+
+
+def _walking(xy: list[F64], rng: np.random.Generator) -> list[F64]:
+    """Body points along pelvis positions ``xy`` (one per sample), facing the robot."""
+    shape = PersonShape()
+    sway = rng.uniform(0, 2 * np.pi, 2)
+    bodies = []
+    for k, p in enumerate(xy):
+        s = 0.01 * np.sin(2 * np.pi * np.array([0.23, 0.31]) * k / RATE_HZ + sway)
+        bodies.append(pose(shape, p, FACING_ROBOT, 0.05, sway=np.array([s[0], s[1], 0.0])))
+    return bodies
+
+
+def passer_by(k: int, samples: int, seed: int = 0) -> Motion:
+    """Person ``k`` (1, 2, ...) of a busy cell: walks across behind the worker and back,
+    0.6 m further from the robot than person ``k - 1`` and the other way, so that
+    neighbours pass each other and hide each other from the cameras; ``samples`` long."""
+    rng = np.random.default_rng([seed, 7, k])
+    y = 1.9 + 0.6 * (k - 1)
+    ends = [(-2.2, y), (2.2, y)] if k % 2 else [(2.2, y), (-2.2, y)]
+    loop = walk_path([*ends, ends[0]], 0.9 + 0.1 * k, [0.8, 0.8, 0.0])
+    xy = (loop * (samples // len(loop) + 1))[:samples]
+    return motion_of(f"passer_{k}", _walking(xy, rng))

@@ -4,6 +4,10 @@ A driver thread simulates the dynamic task a few seconds ahead, chunk by chunk, 
 each observation to its camera's queue at its arrival time (capture time + the tracker's
 latency), with capture times on the wall clock (Unix seconds), as a real camera would.
 Ground truth stays available for the status line (``note``: the wrist error).
+
+``[sim] people = N`` (1-4): person 0 works at the table (the dynamic task), the others walk
+across the cell behind them and back, passing and hiding each other (:func:`passer_by`);
+every camera frame is then a people-form observation.
 """
 
 from __future__ import annotations
@@ -19,9 +23,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from skelfuse.config import CellConfig
-from skelfuse.observation import FusedFrame
+from skelfuse.observation import FusedFrame, Observation
 from skelfuse.sim.cell import SimCamera, SimCell, SimRun, simulate
-from skelfuse.sim.tasks import RATE_HZ, dynamic_task
+from skelfuse.sim.tasks import RATE_HZ, dynamic_task, passer_by
 from skelfuse.skeleton import Joint
 from skelfuse.sources import FrameQueue, SourceDefaults
 
@@ -53,6 +57,7 @@ class SimSource(SourceDefaults):
         self.cell = sim_cell(cfg)
         self.tracker = str(cfg.sim.get("trackers", ["mediapipe_2d"])[0])
         self.seed = int(cfg.sim.get("seed", 0))
+        self.people = int(cfg.sim.get("people", 1))
         self.speed = speed
         self._wall = wall
         self.stall = dict(stall or {})
@@ -60,7 +65,8 @@ class SimSource(SourceDefaults):
         ``CAMERA@freeze`` -> from then on it repeats one frame's joints bit for bit (streams
         but does not see); ``CAMERA@blind`` -> from then on its depth is mostly empty."""
         self.queues = {c.name: FrameQueue(c.name, wakeup=wakeup) for c in self.cell.cameras}
-        self._truth: deque[tuple[float, NDArray[np.float64]]] = deque(maxlen=300)
+        self._truth: deque[tuple[float, tuple[NDArray[np.float64], ...]]] = deque(maxlen=300)
+        """(capture time, every person's true joints) of the latest frames."""
         self._stop = threading.Event()
         self.finished = threading.Event()
         """Never set: the simulated cell plays on until stopped."""
@@ -76,18 +82,21 @@ class SimSource(SourceDefaults):
             self._thread.join(2.0)
 
     def note(self, frame: FusedFrame | None) -> str:
-        """The fused wrists' error against the truth nearest the frame (cm)."""
-        truth = None if frame is None or not frame.valid else self.truth_near(frame.t)
-        if frame is None or truth is None:
+        """The fused wrists' error against the truth nearest the frame (cm): of the person
+        whose true pelvis is nearest the fused one."""
+        people = None if frame is None or not frame.valid else self.truth_near(frame.t)
+        if frame is None or people is None:
             return ""
+        pelvis = frame.joints[Joint.PELVIS]
+        truth = min(people, key=lambda p: float(np.linalg.norm(p[Joint.PELVIS] - pelvis)))
         w = [Joint.LEFT_WRIST, Joint.RIGHT_WRIST]
         e = np.linalg.norm(frame.joints[w] - truth[w], axis=1) * 100
         vouched = frame.vouched()[w]
         side = [f"{e[k]:.1f}" if vouched[k] else "bounded" for k in range(2)]
         return f"wrist err (sim) L {side[0]} R {side[1]} cm"
 
-    def truth_near(self, t: float) -> NDArray[np.float64] | None:
-        """The true joints of the frame captured nearest ``t`` (None before any)."""
+    def truth_near(self, t: float) -> tuple[NDArray[np.float64], ...] | None:
+        """Every person's true joints at the frame captured nearest ``t`` (None before any)."""
         best = None
         for tt, joints in reversed(self._truth):
             if best is None or abs(tt - t) < abs(best[0] - t):
@@ -108,11 +117,20 @@ class SimSource(SourceDefaults):
             cycle = 0
             while not self._stop.is_set():
                 motion = dynamic_task(1, 1, seed=self.seed + cycle)
+                n = motion.times.size
+                others = [passer_by(k, n, self.seed + cycle) for k in range(1, self.people)]
                 step = int(CHUNK_S * RATE_HZ)
-                for i in range(0, motion.times.size - step, step):
+                for i in range(0, n - step, step):
                     seed = self.seed * 1000 + cycle * 100 + i
                     part = motion.window(i, i + step)
-                    run = simulate(part, self.cell, [self.tracker], ["improved"], seed=seed)
+                    run = simulate(
+                        part,
+                        self.cell,
+                        [self.tracker],
+                        ["improved"],
+                        seed=seed,
+                        others=[o.window(i, i + step) for o in others],
+                    )
                     while not self._stop.is_set():
                         try:
                             chunks.put(run[(self.tracker, "improved")], timeout=0.1)
@@ -137,7 +155,7 @@ class SimSource(SourceDefaults):
             producer.join(1.0)  # it checks the stop flag between chunks
 
     def _deliver(self, chunks: queue.Queue[SimRun]) -> None:
-        frozen: dict[str, NDArray[np.float64]] = {}
+        frozen: dict[str, Observation] = {}
         start: float | None = None
         sim_clock = 0.0
         while not self._stop.is_set():
@@ -147,7 +165,8 @@ class SimSource(SourceDefaults):
                 continue
             if start is None:
                 start = self._wall()
-            frames = zip(run.observations, run.truth, run.arrival, strict=True)
+            people = run.people_truth or [(t,) for t in run.truth]
+            frames = zip(run.observations, people, run.arrival, strict=True)
             for obs, truth, arrival in frames:
                 due = start + (sim_clock + arrival) / self.speed
                 while not self._stop.is_set():
@@ -162,7 +181,7 @@ class SimSource(SourceDefaults):
                 if stalled_at is not None and since >= stalled_at:
                     continue
                 if since >= self.stall.get(f"{obs.camera}@freeze", np.inf):
-                    obs = replace(obs, joints=frozen.setdefault(obs.camera, obs.joints))
+                    obs = replace(frozen.setdefault(obs.camera, obs), t=obs.t)
                 if since >= self.stall.get(f"{obs.camera}@blind", np.inf):
                     obs = replace(obs, depth_valid=0.05)
                 t_wall = start + (sim_clock + obs.t) / self.speed

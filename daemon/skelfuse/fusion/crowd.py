@@ -1,0 +1,244 @@
+"""Several people fused: people-form observations in, one fused skeleton per person out.
+
+Each camera frame's people are carried into the world frame and matched to the person
+tracks (:class:`~skelfuse.fusion.people.PeopleTracker`); each track then has a fuser of
+its own (:class:`~skelfuse.fusion.fuser.Fuser`: length capture, filters and the per-link
+choice, the paper's method per person), fed that camera's view of the person, or nothing
+(all joints unseen) when the camera's frame did not show them, so that a camera's old
+view of somebody who left it never counts as fresh.
+
+A pure core like the fuser: no I/O and no clock but the observations' times.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from skelfuse.fusion.fuser import CameraModel, Fuser
+from skelfuse.fusion.params import FusionParams
+from skelfuse.fusion.people import PeopleParams, PeopleTracker, SeenPerson, State
+from skelfuse.observation import FusedFrame, Observation, PersonView, fused_to_dict
+from skelfuse.skeleton import N_JOINTS, N_LINKS, derive_confidence, derive_joints
+
+F64 = NDArray[np.float64]
+
+FIRST_TRACK_ID = 1
+"""Track ids start here: id 0 is the person of single-form observation lines."""
+
+_UNSEEN = np.full((N_JOINTS, 3), np.nan)
+_UNSEEN.setflags(write=False)
+
+
+@dataclass(frozen=True, slots=True)
+class FusedPerson:
+    """One person as the fusion knows them at one instant."""
+
+    id: int
+    state: State
+    frame: FusedFrame
+    """The person's own fused skeleton (``valid`` False while their lengths are captured,
+    and when nothing was seen of them for longer than the fusion may extrapolate)."""
+    seen_by: tuple[str, ...]
+    """Cameras that saw the person within the staleness window."""
+    views: dict[str, F64]
+    """Per camera that saw them within the staleness window, the world joints ``(J, 3)``
+    it was sure of (NaN = not seen or not sure): what the judge places a person not fused
+    yet by, and compares."""
+    ambiguous: bool = False
+    """Too close to another person to say who is who (assignment ambiguous lately, or a
+    possible double of a person another camera sees)."""
+
+
+class CrowdFuser:
+    """The people-form fusion of one cell; one :meth:`push` per observation."""
+
+    def __init__(self, cameras: Sequence[CameraModel], params: FusionParams) -> None:
+        self.cameras = list(cameras)
+        self.params = params
+        self.tracker = PeopleTracker(
+            PeopleParams(
+                confirm_frames=max(1, params.confirm_frames),
+                lost_timeout_s=params.lost_timeout_s,
+                fresh_s=params.staleness_s,
+                first_id=FIRST_TRACK_ID,
+            )
+        )
+        self._index = {c.name: i for i, c in enumerate(cameras)}
+        self._fusers: dict[int, Fuser] = {}
+        self._frames: dict[int, FusedFrame] = {}
+        self._views: dict[int, dict[str, tuple[float, F64]]] = {}
+        """Per track, per camera: (time, world joints it was sure of) of its newest view."""
+        self._counts: dict[str, tuple[float, int]] = {}
+        """Per camera: (time, people) of its newest frame."""
+        self.t = -math.inf
+        """Time of the newest observation pushed."""
+
+    def push(self, obs: Observation) -> tuple[FusedPerson, ...]:
+        """Consume one people-form observation (a single-form one counts as one person)."""
+        i = self._index.get(obs.camera)
+        if i is None:
+            names = ", ".join(c.name for c in self.cameras)
+            raise ValueError(f"unknown camera {obs.camera!r}; known: {names}")
+        people = obs.people
+        if people is None:
+            people = (PersonView(obs.joints, obs.confidence, obs.depth_step),)
+        to_world = self.cameras[i].to_world
+        R, p = to_world[:3, :3], to_world[:3, 3]
+        seen = [
+            SeenPerson(self._sure(derive_joints(person.joints @ R.T + p), person), person.track)
+            for person in people
+        ]
+        up = self.tracker.update(obs.t, {obs.camera: seen}, {obs.camera: p})
+        self._counts[obs.camera] = (obs.t, len(people))
+        self.t = max(self.t, obs.t)
+        by_track = {k: r for (_, r), k in up.matches.items()}
+        for k in up.dropped:
+            self._fusers.pop(k, None)
+            self._frames.pop(k, None)
+            self._views.pop(k, None)
+        for k, track in self.tracker.tracks.items():
+            if track.state == "lost":
+                frame = self._frames.get(k)
+                if frame is not None and frame.valid:
+                    self._frames[k] = replace(frame, valid=False)
+                continue
+            fuser = self._fusers.get(k)
+            if fuser is None:
+                fuser = self._fusers[k] = Fuser(self.cameras, self.params)
+            r = by_track.get(k)
+            views = self._views.setdefault(k, {})
+            if r is None:  # this frame of the camera did not show them
+                views.pop(obs.camera, None)
+                view = Observation(obs.t, obs.camera, _UNSEEN, depth_valid=obs.depth_valid)
+            else:
+                views[obs.camera] = (obs.t, seen[r].joints)
+                person = people[r]
+                view = Observation(
+                    obs.t,
+                    obs.camera,
+                    person.joints,
+                    person.depth_step,
+                    person.confidence,
+                    obs.depth_valid,
+                )
+            frame = self._frames[k] = fuser.push(view)
+            if frame.valid and frame.t - frame.root_t <= self.params.staleness_s:
+                self.tracker.follow(k, frame.t, frame.joints)
+        return self.persons()
+
+    def _sure(self, world: F64, person: PersonView) -> F64:
+        """The joints association may go by: with ``use_confidence``, those the camera is
+        sure of (a joint hidden behind someone else is read at the occluder's depth, so
+        it would place its person on the occluder's track)."""
+        p = self.params
+        if person.confidence is None or not p.use_confidence or p.min_confidence <= 0.0:
+            return world
+        conf = derive_confidence(person.confidence)
+        world[~(conf >= p.min_confidence)] = np.nan  # unknown confidence (NaN) is not sure
+        return world
+
+    def invalidate(self, k: int) -> None:
+        """Mark person ``k``'s newest frame invalid (the safety chain refused it)."""
+        frame = self._frames.get(k)
+        if frame is not None:
+            self._frames[k] = replace(frame, valid=False)
+
+    def persons(self, now: float | None = None) -> tuple[FusedPerson, ...]:
+        """Every track (lost ones until dropped), by id; ``now`` (default: the newest
+        observation's time) sets which camera views are fresh."""
+        p = self.params
+        t = self.t if now is None else now
+        doubles = {k for pair in self.tracker.suspects for k in pair}
+        out = []
+        for k, track in sorted(self.tracker.tracks.items()):
+            frame = self._frames.get(k)
+            if frame is None:
+                continue
+            since = t - p.staleness_s
+            views = {n: v for n, (s, v) in self._views.get(k, {}).items() if s >= since}
+            out.append(
+                FusedPerson(
+                    k,
+                    track.state,
+                    frame,
+                    tuple(sorted(views)) if track.state != "lost" else (),
+                    views if track.state != "lost" else {},
+                    t - track.ambiguous_t <= p.staleness_s or k in doubles,
+                )
+            )
+        return tuple(out)
+
+    def crowded(self, now: float, max_people: int) -> str | None:
+        """Why there are more people in view than the fusion follows (None: not so): a
+        fresh camera's frame listing more than ``max_people``, or more active tracks."""
+        p = self.params
+        over = [
+            f"camera {c} sees {n}"
+            for c, (t, n) in sorted(self._counts.items())
+            if n > max_people and 0.0 <= now - t < p.staleness_s
+        ]
+        active = len(self.tracker.active())
+        if active > max_people:
+            over.append(f"{active} people followed")
+        if not over:
+            return None
+        return f"more people in view than [fusion] max_people = {max_people} ({'; '.join(over)})"
+
+    def doubled(self, now: float, hold_s: float) -> str | None:
+        """Why the cell cannot be vouched for because two tracks that no camera sees
+        together have stayed within ``duplicate_m`` for ``hold_s`` (a moved camera, or two
+        people each hidden from the other's camera); None: not so."""
+        tracks = self.tracker.tracks
+        for (a, b), since in self.tracker.suspects.items():
+            if now - since >= hold_s:
+                cams_a = ", ".join(tracks[a].seen_by)
+                cams_b = ", ".join(tracks[b].seen_by)
+                return (
+                    f"people {a} (seen by {cams_a}) and {b} (seen by {cams_b}) stay within "
+                    f"{self.tracker.params.duplicate_m:.1f} m and no camera sees both: one "
+                    "person seen twice (a camera moved?) or two each hidden from a camera"
+                )
+        return None
+
+
+def persons_to_list(
+    persons: Sequence[FusedPerson], done: tuple[FusedFrame, dict[str, Any]] | None = None
+) -> list[dict[str, Any]]:
+    """The ``persons`` array of the fused line and the skeleton message (docs/formats.md);
+    ``done``: a frame already written (:func:`fused_to_dict`) and its body, not redone."""
+    out = []
+    for person in persons:
+        if done is not None and person.frame is done[0]:
+            body = done[1]
+        else:
+            body = fused_to_dict(person.frame)
+        out.append(
+            {
+                "id": person.id,
+                "state": person.state,
+                "valid": body["valid"],
+                "joints": body["joints"],
+                "links": body["links"],
+                "seen_by": list(person.seen_by),
+            }
+        )
+    return out
+
+
+def no_frame(t: float) -> FusedFrame:
+    """A fused frame with nothing in it (before any observation, or nobody followed)."""
+    return FusedFrame(
+        t,
+        False,
+        np.full((N_JOINTS, 3), np.nan),
+        np.full((N_LINKS, 4), np.nan),
+        np.full(N_LINKS, np.nan),
+        ("",) * N_LINKS,
+        "",
+    )

@@ -1,0 +1,222 @@
+"""Several people through the one safety chain (people-form lines, fusion/crowd.py): each
+person fused and judged, a passer-by no longer stops the cell, a person hidden inside a
+zone holds it whatever happens to the ids, and every doubt of the association (too many
+people, too close to tell apart, one person seen twice, a person without a pelvis) makes
+zones UNKNOWN, never CLEAR."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+from test_chain import Person, S, _cfg, _zone
+
+from skelfuse.config import load_config
+from skelfuse.observation import parse_observation
+from skelfuse.safety.chain import SafetyChain, Verdict
+from skelfuse.sim.cell import SimCell, simulate
+from skelfuse.sim.tasks import dynamic_task, passer_by
+from skelfuse.skeleton import Joint
+
+ROOT = Path(__file__).resolve().parents[2]
+Scene = Callable[[float], dict[str, list[np.ndarray]]]
+
+
+def _line(t: float, camera: str, people: list[np.ndarray], n: int = 1):
+    body = {
+        "t": t,
+        "camera": camera,
+        "people": [
+            {"joints": {j.key: (None if np.isnan(p[j]).any() else p[j].tolist()) for j in Joint}}
+            for p in people
+        ],
+    }
+    return parse_observation(json.dumps(body), "test", n)
+
+
+def _run(chain: SafetyChain, scene: Scene, t0: float, t1: float) -> list[tuple[float, Verdict]]:
+    """Both cameras' people-form lines at 30 Hz from t0 to t1, a verdict after each."""
+    out = []
+    for t in np.arange(t0, t1, 1 / 30):
+        for camera, people in scene(float(t)).items():
+            chain.observe(_line(float(t), camera, people), float(t))
+            out.append((float(t), chain.verdict(float(t), float(t))))
+    return out
+
+
+def _both(*people: np.ndarray) -> dict[str, list[np.ndarray]]:
+    return {"a": list(people), "b": list(people)}
+
+
+def test_a_second_person_outside_every_zone_leaves_the_cell_clear():
+    """Two people 1.2 m apart, both outside the zone: CLEAR once held (today's single form
+    made it UNKNOWN), two confirmed people, each with their own fused skeleton."""
+    chain = SafetyChain(_cfg([_zone("z", "run", 3.0, latch=False)]))
+    person = Person()
+    runs = _run(chain, lambda t: _both(person.at(0.0), person.at(1.2)), 0.0, 4.0)
+    t, last = runs[-1]
+    assert last.report.state is S.CLEAR
+    assert last.report.persons == 2
+    persons = chain.persons(t)
+    assert [(p.id, p.state, p.frame.valid) for p in persons] == [
+        (1, "confirmed", True),
+        (2, "confirmed", True),
+    ]
+    gap = persons[1].frame.joints[Joint.PELVIS] - persons[0].frame.joints[Joint.PELVIS]
+    assert abs(gap[0] - 1.2) < 0.05
+    assert {v.report.state for t, v in runs if t >= 1.0} == {S.CLEAR}
+
+
+def test_each_person_is_judged_and_the_zone_names_who_is_in_it():
+    """One person walks into the zone while the other stays out: STOP, the zone lists the
+    one inside; the distance is the nearest person's."""
+    chain = SafetyChain(_cfg([_zone("z", "run", 3.0, latch=False)]))
+    person = Person()
+    _run(chain, lambda t: _both(person.at(0.0), person.at(-1.0)), 0.0, 3.0)
+    runs = _run(chain, lambda t: _both(person.at(3.0), person.at(-1.0)), 3.0, 5.0)
+    report = runs[-1][1].report
+    assert report.state is S.STOP
+    assert report.zones[0][2] == 0.0
+    inside = chain.persons(runs[-1][0])
+    ids = {p.id for p in inside if abs(p.frame.joints[Joint.PELVIS][0] - 3.0) < 0.2}
+    assert report.zone_persons == (tuple(sorted(ids)),)
+    assert report.to_dict()["zones"][0]["persons"] == sorted(ids)
+
+
+def test_a_newcomer_seen_by_one_camera_is_stopped_at_once_inside_a_zone():
+    """Person 2 appears inside the zone, seen by camera a only: their track is tentative
+    and not fused, yet the zone is STOP from the first frame that sees them (placed by
+    that camera's view with the degraded margin)."""
+    chain = SafetyChain(_cfg([_zone("z", "run", 3.0, latch=False)]))
+    person = Person()
+    _run(chain, lambda t: _both(person.at(0.0)), 0.0, 3.0)
+    runs = _run(
+        chain, lambda t: {"a": [person.at(0.0), person.at(3.0)], "b": [person.at(0.0)]}, 3.0, 3.05
+    )
+    states = [v.report.state for _, v in runs]
+    assert states[0] is S.STOP
+    assert set(states) == {S.STOP}
+
+
+def test_a_person_hidden_inside_a_zone_holds_it_though_somebody_else_is_seen():
+    """Person A inside the zone is hidden from both cameras while person B stays in view far
+    away: the zone stays UNKNOWN (lost inside; B being seen says nothing of A) until as
+    many people are placed again, here A back outside under a new id; then CLEAR."""
+    chain = SafetyChain(_cfg([_zone("z", "run", 3.0, latch=False)]))
+    person = Person()
+    _run(chain, lambda t: _both(person.at(3.0), person.at(0.0)), 0.0, 3.0)
+    hidden = _run(chain, lambda t: _both(person.at(0.0)), 3.0, 8.0)  # A's track lost, dropped
+    assert S.CLEAR not in {v.report.state for _, v in hidden}
+    assert {v.report.state for t, v in hidden if t > 3.5} == {S.UNKNOWN}
+    assert "lost from view in or near z" in hidden[-1][1].report.reason
+    assert [p.id for p in chain.persons(hidden[-1][0])] == [2]  # A's track dropped
+    back = _run(chain, lambda t: _both(person.at(0.0), person.at(1.5)), 8.0, 10.0)
+    assert back[-1][1].report.state is S.CLEAR
+
+
+def test_more_people_than_max_people_make_every_zone_unknown():
+    cfg = _cfg([_zone("z", "run", 5.0, latch=False)], fusion={"max_people": 2})
+    chain = SafetyChain(cfg)
+    person = Person()
+    runs = _run(chain, lambda t: _both(person.at(0.0), person.at(1.0), person.at(-1.0)), 0.0, 1.0)
+    report = runs[-1][1].report
+    assert {v.report.state for _, v in runs} == {S.UNKNOWN}
+    assert "max_people = 2" in report.reason
+    assert "camera a sees 3" in report.reason
+
+
+def test_two_people_too_close_to_tell_apart_make_the_zones_near_them_unknown():
+    """Two people 0.2 m apart beside one zone, a far zone elsewhere: the near zone UNKNOWN
+    (who is who is a guess), the far one CLEAR."""
+    chain = SafetyChain(
+        _cfg([_zone("near", "run", 1.2, latch=False), _zone("far", "run", -4.0, latch=False)])
+    )
+    person = Person()
+    _run(chain, lambda t: _both(person.at(0.0), person.at(-1.6)), 0.0, 3.0)
+    close = _run(chain, lambda t: _both(person.at(0.0), person.at(0.15)), 3.0, 3.5)
+    report = close[-1][1].report
+    states = dict((n, s) for n, s, _ in report.zones)
+    assert states["near"] is S.UNKNOWN
+    assert states["far"] is S.CLEAR
+    assert "too close to tell apart" in report.reason
+
+
+def test_one_camera_that_moved_places_its_people_twice_and_the_cell_goes_unknown():
+    """Camera b's extrinsics are 0.8 m off: its view of the one person starts a second
+    track that no camera shares; near zones UNKNOWN at once, every zone within a second
+    and a half (named), never CLEAR meanwhile near them."""
+    chain = SafetyChain(_cfg([_zone("z", "run", 4.0, latch=False)]))
+    person = Person()
+    _run(chain, lambda t: _both(person.at(0.0)), 0.0, 3.0)
+    moved = _run(chain, lambda t: {"a": [person.at(0.0)], "b": [person.at(0.8)]}, 3.0, 5.0)
+    report = moved[-1][1].report
+    assert report.state is S.UNKNOWN
+    assert "no camera sees both" in report.reason
+
+
+def test_a_person_seen_without_a_pelvis_is_a_large_ball_round_what_was_seen():
+    """A newcomer whose hips no camera is sure of (only the shoulders seen) is hung from
+    the shoulder midpoint: every part of them within a large adult's chain of it, plus how
+    far the pelvis may lie from it. The zone 1.5 m away STOPs; the one 8 m away stays
+    CLEAR."""
+    chain = SafetyChain(
+        _cfg([_zone("near", "run", 4.0, latch=False), _zone("far", "run", -6.0, latch=False)])
+    )
+    person = Person()
+    _run(chain, lambda t: _both(person.at(0.0)), 0.0, 3.0)
+    torso_only = person.at(2.0)
+    for j in (Joint.PELVIS, Joint.LEFT_HIP, Joint.RIGHT_HIP, Joint.SPINE):
+        torso_only[j] = np.nan
+    runs = _run(
+        chain, lambda t: {"a": [person.at(0.0), torso_only.copy()], "b": [person.at(0.0)]}, 3, 3.5
+    )
+    report = runs[-1][1].report
+    states = {n: s for n, s, _ in report.zones}
+    assert states == {"near": S.STOP, "far": S.CLEAR}
+    assert {v.report.zones[0][1] for _, v in runs} == {S.STOP}
+
+
+def test_every_person_of_a_people_form_line_is_held_to_the_cell_bounds():
+    """A second person outside the cell bounds refuses the whole line, named, however good
+    the first."""
+    chain = SafetyChain(_cfg([_zone("z", "run", 3.0)]))
+    person = Person()
+    far = person.at(1.2)
+    far[Joint.LEFT_WRIST] = (1e6, 0.0, 1.0)
+    assert chain.observe(_line(0.0, "b", [person.at(0.0), far], 2), 0.0) is None
+    assert chain.refused[("camera b", "out-of-bounds")] == 1
+    assert "people[1].joints.left_wrist" in chain.last_refusal
+
+
+def test_three_people_in_the_simulated_cell_keep_their_ids_and_nobody_is_doubled():
+    """The simulated cell with a worker at the table and two people crossing behind them
+    (hiding each other and the worker from the cameras in the ray cast): three tracks,
+    one per person the whole time (each true person matched by hindsight to one id),
+    each fused with wrists near their own truth."""
+    cfg = load_config(ROOT / "config" / "skelfuse.toml")
+    motion = dynamic_task(1, 1, seed=0).window(0, 8 * 60)
+    others = [passer_by(k, motion.times.size) for k in (1, 2)]
+    run = simulate(motion, SimCell(), ["mediapipe_2d"], ["improved"], others=others)
+    run = run[("mediapipe_2d", "improved")]
+    assert {len(o.people or ()) for o in run.observations} >= {2, 3}
+    chain = SafetyChain(cfg)
+    ids: dict[int, set[int]] = {0: set(), 1: set(), 2: set()}
+    errors = []
+    for obs, truth in zip(run.observations, run.people_truth, strict=True):
+        chain.observe(obs, obs.t)
+        for person in chain.persons(obs.t):
+            if person.state != "confirmed" or not person.frame.valid:
+                continue
+            pelvis = person.frame.joints[Joint.PELVIS]
+            who = int(np.argmin([np.linalg.norm(tr[Joint.PELVIS] - pelvis) for tr in truth]))
+            ids[who].add(person.id)
+            w = [Joint.LEFT_WRIST, Joint.RIGHT_WRIST]
+            vouched = person.frame.vouched()[w]
+            e = np.linalg.norm(person.frame.joints[w] - truth[who][w], axis=1)[vouched]
+            errors.extend(e.tolist())
+    assert [len(ids[k]) for k in range(3)] == [1, 1, 1]
+    assert len(set().union(*ids.values())) == 3
+    assert sorted(chain.crowd.tracker.tracks) == sorted(set().union(*ids.values()))
+    assert np.median(errors) < 0.08
