@@ -12,7 +12,7 @@ from skelfuse.sim.config import ZONES_EXAMPLE, render
 
 if __name__ == "__main__":
     folder = Path(sys.argv[1]) if len(sys.argv) > 1 else Path("config")
-    cell = render(default_cameras(2))
+    cell = render(default_cameras(2), people=2)
     for name, text in (("skelfuse.toml", cell), ("zones-example.toml", cell + ZONES_EXAMPLE)):
         (folder / name).write_text(text)
         print(f"wrote {folder / name}")

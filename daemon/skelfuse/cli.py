@@ -125,7 +125,18 @@ def _cmd_check_config(a: argparse.Namespace) -> int:
 def _cmd_sim(a: argparse.Namespace) -> int:
     from skelfuse.simrecord import record
 
-    record(a.out, a.task, a.tracker, a.lifting, a.touches, a.seed, a.cameras, a.truth, a.config)
+    record(
+        a.out,
+        a.task,
+        a.tracker,
+        a.lifting,
+        a.touches,
+        a.seed,
+        a.cameras,
+        a.truth,
+        a.config,
+        a.people,
+    )
     return EXIT_OK
 
 
@@ -175,6 +186,11 @@ def _cmd_bench(a: argparse.Namespace) -> int:
         interval = a.interval_s or (4.0 if a.quick else 60.0)
         data = soak.run(a.out, minutes, interval, reload_every_s=2.0 if a.quick else 10.0)
         return EXIT_OK if data["flat"] or a.quick else EXIT_INTERNAL
+    if a.which == "people":
+        from skelfuse.bench import people
+
+        people.run(a.out, quick=a.quick, seed=a.seed)
+        return EXIT_OK
     if a.which == "latency":
         from skelfuse.bench import latency
 
@@ -419,6 +435,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--touches", type=int, default=2, help="static task: touches per wrist")
     s.add_argument("--cameras", type=int, default=2, help="number of cameras (1-8)")
     s.add_argument("--seed", type=int, default=0)
+    s.add_argument(
+        "--people",
+        type=int,
+        default=1,
+        help="1-4: the task's person and passers-by behind them (people-form lines)",
+    )
     s.add_argument("--config", type=Path, help="also write the matching cell config here")
     s.set_defaults(func=_cmd_sim)
 
@@ -435,8 +457,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     k.set_defaults(func=_cmd_calibrate)
 
-    b = sub.add_parser("bench", help="benchmarks: accuracy, speed, latency, safety, pose, soak")
-    b.add_argument("which", choices=["accuracy", "speed", "latency", "safety", "pose", "soak"])
+    b = sub.add_parser(
+        "bench", help="benchmarks: accuracy, speed, latency, safety, people, pose, soak"
+    )
+    b.add_argument(
+        "which", choices=["accuracy", "speed", "latency", "safety", "people", "pose", "soak"]
+    )
     b.add_argument("--minutes", type=float, help="soak: how long (30)")
     b.add_argument("--interval-s", type=float, help="soak: seconds between samples (60)")
     b.add_argument(

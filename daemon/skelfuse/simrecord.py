@@ -6,6 +6,10 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
+from numpy.typing import NDArray
+
+from skelfuse.config import MAX_SIM_PEOPLE
 from skelfuse.errors import FatalError
 from skelfuse.observation import observation_to_json
 from skelfuse.sim import tasks
@@ -36,20 +40,25 @@ def record(
     cameras: int,
     truth: Path | None,
     config: Path | None,
+    people: int = 1,
 ) -> None:
-    """Simulate and write the observations in arrival order (the order fusion consumes)."""
+    """Simulate and write the observations in arrival order (the order fusion consumes);
+    ``people`` > 1: passers-by behind the task's person, people-form lines."""
     try:
         cams = default_cameras(cameras)
     except ValueError as e:
         raise FatalError(f"--cameras: {e}") from None
+    if not 1 <= people <= MAX_SIM_PEOPLE:
+        raise FatalError(f"--people: expected 1..{MAX_SIM_PEOPLE}, got {people}")
     cell = SimCell(cameras=tuple(cams))
     motion = motion_for(task, touches, seed)
+    others = [tasks.passer_by(k, motion.times.size, seed) for k in range(1, people)]
 
     def progress(f: float) -> None:
         sys.stderr.write(f"\rsimulating {motion.name}: {100 * f:5.1f} %")
         sys.stderr.flush()
 
-    runs = simulate(motion, cell, [tracker], [lifting], seed, progress)
+    runs = simulate(motion, cell, [tracker], [lifting], seed, progress, others)
     sys.stderr.write("\n")
     run = runs[(tracker, lifting)]
     with out.open("w") as f:
@@ -57,11 +66,13 @@ def record(
             f.write(observation_to_json(obs) + "\n")
     if truth is not None:
         with truth.open("w") as f:
-            for obs, joints, sample in zip(run.observations, run.truth, run.sample, strict=True):
-                row = {
+            everyone = run.people_truth or [()] * len(run.observations)
+            rows = zip(run.observations, run.truth, run.sample, everyone, strict=True)
+            for obs, joints, sample, all_truth in rows:
+                row: dict[str, object] = {
                     "t": round(obs.t, 6),
                     "camera": obs.camera,
-                    "joints": {j.key: [round(float(x), 6) for x in joints[j]] for j in Joint},
+                    "joints": _joints(joints),
                     "target": None
                     if motion.test_wrist[sample] < 0
                     else [round(float(x), 6) for x in motion.target[sample]],
@@ -70,7 +81,15 @@ def record(
                     else Joint(int(motion.test_wrist[sample])).key,
                     "evaluate": bool(motion.evaluate[sample]),
                 }
+                if all_truth:
+                    row["people"] = [
+                        {"id": k, "joints": _joints(person)} for k, person in enumerate(all_truth)
+                    ]
                 f.write(json.dumps(row, separators=(",", ":")) + "\n")
     if config is not None:
-        config.write_text(render(cams))
+        config.write_text(render(cams, people=people))
     print(f"wrote {len(run.observations)} observations to {out}", file=sys.stderr)
+
+
+def _joints(joints: NDArray[np.float64]) -> dict[str, list[float]]:
+    return {j.key: [round(float(x), 6) for x in joints[j]] for j in Joint}

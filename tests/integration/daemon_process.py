@@ -21,6 +21,13 @@ ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / "config" / "skelfuse.toml"
 
 
+def one_person_config() -> str:
+    """The built-in cell's config with the worker alone (``[sim] people`` left out): for
+    tests of timing that a passer-by's views would blur."""
+    lines = CONFIG.read_text().splitlines(keepends=True)
+    return "".join(x for x in lines if not x.startswith("people ="))
+
+
 def zenoh_peer(port: int) -> zenoh.Session:
     """A real Zenoh peer on loopback that connects to ``port`` (no scouting)."""
     conf = zenoh.Config()

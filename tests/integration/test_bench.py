@@ -104,6 +104,11 @@ def test_safety_quick_has_no_false_clear_and_stops_within_a_frame(tmp_path: Path
         "robot_approach",
         "walk_past",
         "edge_walk",
+        "worker_and_passer",
+        "two_walk_past",
+        "two_swap",
+        "enter_while_hidden",
+        "side_by_side",
     }
     assert data["false_clear"] == 0
     assert data["far_joint_frames"] == 0  # no valid fused joint 0.5 m off in any scenario
@@ -114,6 +119,32 @@ def test_safety_quick_has_no_false_clear_and_stops_within_a_frame(tmp_path: Path
     assert summary["walk_past"]["entries"] == 0
     assert summary["walk_past"]["false_stop"] == 0
     png = (tmp_path / "safety.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_people_quick_keeps_every_id_and_writes_json_and_plot(tmp_path: Path):
+    """``bench people --quick``: people crossing behind the worker, 2 and 4 cameras: no id
+    switch, no duplicate, every person fused near their truth, the worker as well as when
+    alone; the figures in JSON, the tracks in a PNG."""
+    r = bench("people", "--quick", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "[people] 1/" in r.stderr  # progress
+    data = json.loads((tmp_path / "people.json").read_text())
+    assert set(data["scenes"]) == {
+        "2 people x 2 cameras",
+        "3 people x 2 cameras",
+        "4 people x 4 cameras",
+    }
+    for name, scene in data["scenes"].items():
+        assert scene["id_switches"] == 0, name
+        assert scene["duplicates"] == 0, name
+        assert scene["ids_used"] <= len(scene["per_person"]) + 1, name
+        for person in scene["per_person"]:
+            assert person["wrist_error_cm"] is not None, (name, person)
+            assert person["wrist_error_cm"] < 10.0, (name, person)
+        assert scene["worker_vs_alone"] <= 1.2, name
+    assert set(data["alone"]) == {"1 person x 2 cameras", "1 person x 4 cameras"}
+    png = (tmp_path / "people.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
 
 

@@ -62,6 +62,49 @@ def test_sim_then_fuse_gives_one_line_per_observation(tmp_path):
     assert out.read_bytes() == out2.read_bytes()
 
 
+def test_sim_with_people_then_fuse_follows_each_person_by_id(tmp_path):
+    """``skelfuse sim --people 3``: people-form lines and everyone's truth; ``skelfuse
+    fuse`` lists every person followed with a stable id, and each confirmed person's wrist
+    lies near one true person's."""
+    obs, truth = tmp_path / "obs.jsonl", tmp_path / "truth.jsonl"
+    args = ("sim", "--task", "dynamic", "--people", "3", "--out", str(obs), "--truth", str(truth))
+    r = skelfuse(*args)
+    assert r.returncode == 0, r.stderr
+    lines = [json.loads(x) for x in obs.read_text().splitlines()]
+    assert all("people" in x and "joints" not in x for x in lines)
+    truths = [json.loads(x) for x in truth.read_text().splitlines()]
+    assert [p["id"] for p in truths[0]["people"]] == [0, 1, 2]
+    assert truths[0]["people"][0]["joints"] == truths[0]["joints"]
+    out = tmp_path / "fused.jsonl"
+    r = skelfuse("fuse", "--config", str(CONFIG), "--in", str(obs), "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    fused = [json.loads(x) for x in out.read_text().splitlines()]
+    assert len(fused) == len(lines)
+    late = fused[len(fused) // 2 :]
+    who: dict[int, set[int]] = {}  # fused id -> the true people it was nearest to
+    near = []
+    for f, t in zip(late, truths[len(fused) // 2 :], strict=True):
+        for p in f["persons"]:
+            assert set(p) == {"id", "state", "valid", "joints", "links", "seen_by"}
+            if p["state"] != "confirmed" or not p["valid"]:
+                continue
+            pelvis = np.array(p["joints"]["pelvis"])
+            d = [np.linalg.norm(pelvis - q["joints"]["pelvis"]) for q in t["people"]]
+            who.setdefault(p["id"], set()).add(int(np.argmin(d)))
+            if "left_wrist" in p["joints"]:
+                w = np.array(p["joints"]["left_wrist"])
+                near.append(min(np.linalg.norm(w - q["joints"]["left_wrist"]) for q in t["people"]))
+    assert set().union(*who.values()) == {0, 1, 2}  # everyone followed
+    assert all(len(people) == 1 for people in who.values())  # no id covers two people
+    assert np.median(near) < 0.10
+    top = [f for f in late if f["valid"]]
+    assert top
+    assert all(f["joints"] for f in top)
+    r = skelfuse("sim", "--out", str(tmp_path / "x.jsonl"), "--people", "5")
+    assert r.returncode == 2
+    assert "--people: expected 1..4, got 5" in r.stderr
+
+
 def test_bad_recording_exits_2_naming_file_line_and_field(tmp_path):
     obs = tmp_path / "obs.jsonl"
     obs.write_text(

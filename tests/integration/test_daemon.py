@@ -47,7 +47,8 @@ def test_daemon_sends_checked_telegrams_and_talks_to_systemd(tmp_path: Path):
     assert d.messages[-1] == "STOPPING=1" or "STOPPING=1" in joined
     # the recording is a valid observation file that skelfuse fuse replays
     lines = record.read_text().splitlines()
-    assert len(lines) > 200
+    assert len(lines) > 150  # 3 s and more of two cameras at about 30 Hz
+    assert all('"people"' in x for x in lines)  # the built-in cell: two people
     out = tmp_path / "fused.jsonl"
     cmd = ["fuse", "--config", str(CONFIG), "--in", str(record), "--out", str(out)]
     r = subprocess.run([sys.executable, "-m", "skelfuse", *cmd], capture_output=True, text=True)
@@ -55,6 +56,7 @@ def test_daemon_sends_checked_telegrams_and_talks_to_systemd(tmp_path: Path):
     fused = [json.loads(x) for x in out.read_text().splitlines()]
     assert len(fused) == len(lines)
     assert any(f["valid"] for f in fused)
+    assert {p["id"] for f in fused for p in f["persons"] if p["state"] == "confirmed"} >= {1, 2}
 
 
 def test_a_stalled_camera_degrades_and_all_stalled_is_unknown(tmp_path: Path):

@@ -1,7 +1,7 @@
 """Camera frames bound to their node: an impostor on a camera's key, with TLS and without.
 
-The real camera node publishes the simulated cell, where the person stands in a protective
-zone (STOP). The impostor copies every real frame of ``left`` three times, 3 m further
+The real camera node publishes the simulated cell (the worker alone: single-form lines),
+where the person stands in a protective zone (STOP). The impostor copies every real frame of ``left`` three times, 3 m further
 away (outside the zone), stamped newer, numbered on from the real ``seq`` and carrying the
 node's name: if any copy were fused the zone could clear. Real processes, real Zenoh on
 loopback, real certificates from ``skelfuse keys init``.
@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import zenoh
-from daemon_process import CONFIG, Daemon, camera_node
+from daemon_process import Daemon, camera_node, one_person_config
 
 from skelfuse import keys
 from skelfuse.bench.latency import free_port
@@ -103,10 +103,10 @@ def _status(session: zenoh.Session, d: Daemon) -> dict[str, Any]:
 
 def _cells(tmp_path: Path, zenoh_fusion: str = "", zenoh_node: str = "") -> tuple[Path, Path]:
     fusion = tmp_path / "fusion.toml"
-    remote = CONFIG.read_text().replace('source = "sim"', 'source = "zenoh"\nnode = "box1"')
+    remote = one_person_config().replace('source = "sim"', 'source = "zenoh"\nnode = "box1"')
     fusion.write_text(remote + ZONE + zenoh_fusion)
     node = tmp_path / "node.toml"
-    node.write_text(CONFIG.read_text() + '\n[daemon]\nnode = "box1"\n' + zenoh_node)
+    node.write_text(one_person_config() + '\n[daemon]\nnode = "box1"\n' + zenoh_node)
     return fusion, node
 
 

@@ -153,3 +153,65 @@ def test_one_detector_at_a_time_across_cameras(model: BlazePose):
     assert ran
     assert pose is not None
     assert not pose.from_detector
+
+
+def test_several_people_each_get_their_own_region_and_are_tracked():
+    """Three young women side by side (COCO 000536): three people, each once, their hips
+    apart; the next frame tracks all three without the detector, which runs again only
+    after ``detect_every`` frames to look for newcomers."""
+    image = read_rgb(_photo("COCO_val2014_000000000536.jpg"))
+    model = BlazePose(BUILT, max_people=5, detect_every=4)
+    poses = model.people(image)
+    assert len(poses) == 3
+    assert all(p.presence > 0.8 and p.from_detector for p in poses)
+    hips = sorted(float(p.keypoints[[23, 24], 0].mean()) for p in poses)
+    assert min(np.diff(hips)) > 50  # three people, not one found thrice
+    assert model.detector_runs == 1
+    again = model.people(image)
+    assert len(again) == 3
+    assert not any(p.from_detector for p in again)
+    assert model.detector_runs == 1
+    for _ in range(3):
+        model.people(image)
+    assert model.detector_runs == 2  # the periodic look for newcomers
+    assert len(model.tracked) == 3  # who was tracked is not found twice
+    single = BlazePose(BUILT)
+    assert single(image) is not None
+    assert len(single.tracked) == 1
+
+
+def test_a_camera_that_cannot_take_the_detector_turn_still_tracks_its_people():
+    from skelfuse.pose.blazepose import DetectorTurn
+
+    image = read_rgb(_photo("COCO_val2014_000000000536.jpg"))
+    model = BlazePose(BUILT, max_people=5, detect_every=1)
+    turn = DetectorTurn()
+    ran, poses = turn.run_people(model, image)
+    assert ran
+    assert len(poses) == 3
+    with turn._lock:  # another camera is detecting; this one wants to look for newcomers
+        ran, poses = turn.run_people(model, image)
+    assert ran
+    assert len(poses) == 3  # tracked all the same
+    assert model.detector_runs == 1
+    assert turn.skipped == 0
+
+
+def test_pose_lists_every_person_of_a_group_photo():
+    photo = _photo("COCO_val2014_000000000536.jpg")
+    r = subprocess.run(
+        [sys.executable, "-m", "skelfuse", "pose", str(photo), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 0, r.stderr
+    (line,) = [json.loads(x) for x in r.stdout.splitlines()]
+    assert len(line["persons"]) == 3
+    r = subprocess.run(
+        [sys.executable, "-m", "skelfuse", "pose", str(photo)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert "3 people (presence" in r.stdout

@@ -55,8 +55,10 @@ def test_the_daemon_runs_on_the_real_video_with_the_real_model(tmp_path: Path):
     with record.open() as f:
         obs = list(read_observations(f, str(record), ["webcam"]))
     assert len(obs) > 150  # 205 frames, a few skipped at most
-    found = [o for o in obs if o.persons == 1]
+    found = [o for o in obs if (o.persons or 0) >= 1]
     assert len(found) > 0.9 * len(obs)  # tracking holds across the video
+    assert all(o.people is not None for o in obs)  # the host model sends the people form
+    assert any((o.persons or 0) >= 2 for o in obs)  # a passer-by behind, found too
     pelvis = np.array([o.joints[0] for o in found])
     assert np.nanmedian(pelvis[:, 2]) == pytest.approx(2.5, abs=0.3)  # placed at distance_m
     assert d.telegrams
@@ -81,4 +83,5 @@ def test_frames_source_reads_image_files(tmp_path: Path):
     assert code == 0, d.stderr
     lines = [json.loads(x) for x in record.read_text().splitlines()]
     assert len(lines) == len(list(coco.glob("*.jpg")))  # one observation per image
-    assert sum(x.get("persons", 0) for x in lines) >= 10  # people in most of the photos
+    assert sum(len(x["people"]) for x in lines) >= 10  # people in most of the photos
+    assert max(len(x["people"]) for x in lines) >= 2  # the group photos

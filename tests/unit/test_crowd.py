@@ -158,11 +158,11 @@ def test_one_camera_that_moved_places_its_people_twice_and_the_cell_goes_unknown
 
 def test_a_person_seen_without_a_pelvis_is_a_large_ball_round_what_was_seen():
     """A newcomer whose hips no camera is sure of (only the shoulders seen) is hung from
-    the shoulder midpoint: every part of them within a large adult's chain of it, plus how
-    far the pelvis may lie from it. The zone 1.5 m away STOPs; the one 8 m away stays
-    CLEAR."""
+    the shoulder midpoint: every part of them within a large adult's body of it (a wrist
+    0.95 m, the hand's ball 0.26 m more, the margins 0.1 m). The zone 0.9 m away STOPs;
+    the one 2 m away, beyond any hand, stays CLEAR."""
     chain = SafetyChain(
-        _cfg([_zone("near", "run", 4.0, latch=False), _zone("far", "run", -6.0, latch=False)])
+        _cfg([_zone("near", "run", 3.4, latch=False), _zone("far", "run", 4.5, latch=False)])
     )
     person = Person()
     _run(chain, lambda t: _both(person.at(0.0)), 0.0, 3.0)
@@ -175,6 +175,7 @@ def test_a_person_seen_without_a_pelvis_is_a_large_ball_round_what_was_seen():
     report = runs[-1][1].report
     states = {n: s for n, s, _ in report.zones}
     assert states == {"near": S.STOP, "far": S.CLEAR}
+    assert 0.65 < report.zones[1][2] < 0.72  # 2 m less the hand's bound, 1.31 m
     assert {v.report.zones[0][1] for _, v in runs} == {S.STOP}
 
 

@@ -597,3 +597,27 @@ def test_a_stale_link_is_counted_as_its_reach_not_as_a_flat_margin():
     assert anchor[Joint.LEFT_WRIST] == Joint.LEFT_SHOULDER
     assert radius[Joint.LEFT_WRIST] == pytest.approx(0.55)
     assert anchor[Joint.RIGHT_WRIST] == Joint.RIGHT_WRIST
+
+
+def test_joints_of_a_body_are_no_farther_apart_than_the_chain_between_them():
+    lengths = np.array([0.3, 0.3, 0.2, 0.2, 0.4, 0.3, 0.4, 0.3])
+    d = kinematics.chain_distances(lengths, 0.1)
+    assert d[Joint.LEFT_WRIST, Joint.RIGHT_WRIST] == pytest.approx(2 * (0.2 + 0.4 + 0.3))
+    assert d[Joint.LEFT_HIP, Joint.RIGHT_HIP] == pytest.approx(0.2)
+    assert d[Joint.LEFT_HIP, Joint.LEFT_WRIST] == pytest.approx(0.1 + 0.3 + 0.3 + 0.9)
+    np.testing.assert_array_equal(d, d.T)
+    assert (np.diag(d) == 0).all()
+
+
+def test_a_leg_whose_hip_is_only_bounded_reaches_the_floor_below_the_anchor():
+    """Everything hung from one seen joint: each leg becomes a capsule from that joint
+    straight down to the floor, as thick as the hip's bound, so a floor-level zone beside
+    the feet is entered, while a high one farther away is not."""
+    anchor = np.array([0.0, 0.0, 1.4])
+    j = np.tile(anchor, (N_JOINTS, 1))
+    reach = (np.full(N_JOINTS, int(Joint.SHOULDER_MID)), np.full(N_JOINTS, 0.6))
+    a, b, r = person_capsules(j, BodyModel(), 0.0, reach)
+    floor = Box((0.5, -0.2, 0.0), (0.9, 0.2, 0.1))  # 0.5 m aside, at the feet
+    assert capsules_to_zone(a, b, r, floor) <= 0.0
+    high = Box((1.2, -0.2, 0.0), (1.6, 0.2, 2.0))
+    assert capsules_to_zone(a, b, r, high) > 0.0

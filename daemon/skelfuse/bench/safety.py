@@ -38,7 +38,7 @@ from skelfuse.bench._report import table, write_json
 from skelfuse.config import CameraConfig, CellConfig
 from skelfuse.fusion.params import preset
 from skelfuse.geometry import quaternion
-from skelfuse.observation import FusedFrame, Observation
+from skelfuse.observation import FusedFrame, Observation, people_observation
 from skelfuse.safety.chain import SafetyChain
 from skelfuse.safety.judge import SafetyReport
 from skelfuse.safety.robot import RobotState
@@ -55,6 +55,7 @@ from skelfuse.sim.tasks import (
     ROBOT_REST_JOINTS,
     Motion,
     motion_of,
+    passer_by,
     walk_motion,
 )
 from skelfuse.skeleton import Joint
@@ -115,6 +116,10 @@ class Scenario:
     """Per camera: windows (s) in which it delivers nothing."""
     separation: bool = False
     zones: tuple[ZoneConfig, ...] = ZONES
+    others: list[Motion] = field(default_factory=list)
+    """More people (people-form lines then): the truth is everyone's, ``hidden`` hides
+    person ``hidden_person`` only."""
+    hidden_person: int = 0
 
 
 # --- motions ---------------------------------------------------------------------------
@@ -183,7 +188,53 @@ def scenarios(seed: int, scale: int) -> list[Scenario]:
     past = [(-1.0, 1.75), (1.0, 1.75)] * scale + [(-1.0, 1.75)]
     out.append(Scenario("walk_past", walk_motion("walk_past", past, [0.5] * len(past), rng, 1.0)))
     out.append(Scenario("edge_walk", edge_walk(rng, scale), zones=ZONES + EDGE_ZONES))
+    out += people_scenarios(rng, scale)
     return out
+
+
+def people_scenarios(rng: np.random.Generator, scale: int) -> list[Scenario]:
+    """Two people (issue "several people"): a passer-by behind a worker who reaches into
+    the robot zone; two people walking past each other outside every zone; two people
+    swapping places, one of them then walking into the robot zone; one standing in the
+    robot zone hidden by the robot while the other walks into the approach strip; two
+    side by side at the edge of the approach strip, stepping in and out in turn."""
+    out = []
+    worker = _reach(rng, 12 * scale)
+    n = worker.times.size
+    out.append(
+        Scenario("worker_and_passer", worker, others=[passer_by(1, n, int(rng.integers(99)))])
+    )
+    a = passer_by(1, n // 2, int(rng.integers(99)))
+    out.append(
+        Scenario("two_walk_past", a, others=[passer_by(2, a.times.size, int(rng.integers(99)))])
+    )
+    lane_a = [(-0.9, 1.25), (0.9, 1.25), (0.0, 0.15), (-0.9, 1.25)] * scale
+    lane_b = [(0.9, 1.85), (-0.9, 1.85), (-0.9, 1.85), (0.9, 1.85)] * scale
+    dwell = [1.0, 1.0, 2.0, 1.0] * scale
+    a = walk_motion("swap_a", lane_a, dwell, rng, 1.0)
+    b = _padded(walk_motion("swap_b", lane_b, dwell, rng, 1.0), a.times.size)
+    out.append(Scenario("two_swap", a, others=[b]))
+    inside = [(1.6, 1.9), (0.0, 0.15), (0.0, 0.15), (1.6, 1.9)] * scale
+    a = walk_motion("hidden_a", inside, [0.5, 6.0, 0.5, 0.5] * scale, rng, 1.2)
+    hide = [(w0 + 1.0, w0 + 4.0) for w0, _ in _inside_windows(a)]
+    enter = [(-1.6, 1.9), (-0.3, 0.7), (-1.6, 1.9)] * scale
+    b = _padded(walk_motion("enter_b", enter, [2.0, 3.0, 1.0] * scale, rng, 1.0), a.times.size)
+    out.append(Scenario("enter_while_hidden", a, hidden=hide, others=[b]))
+    left = [(-0.3, 1.1), (-0.3, 0.8), (-0.3, 1.1), (-0.3, 1.1)] * scale
+    right = [(0.3, 1.1), (0.3, 1.1), (0.3, 0.8), (0.3, 1.1)] * scale
+    steps = [1.5, 1.5, 1.5, 1.5] * scale
+    a = walk_motion("side_a", left, steps, rng, 0.6)
+    b = _padded(walk_motion("side_b", right, steps, rng, 0.6), a.times.size)
+    out.append(Scenario("side_by_side", a, others=[b]))
+    return out
+
+
+def _padded(m: Motion, n: int) -> Motion:
+    """``m`` cut or held at its last sample to ``n`` samples (to run beside another)."""
+    if m.times.size >= n:
+        return m.window(0, n)
+    bodies = list(m.body) + [m.body[-1]] * (n - m.times.size)
+    return motion_of(m.name, bodies)
 
 
 def edge_walk(rng: np.random.Generator, scale: int) -> Motion:
@@ -215,14 +266,21 @@ def _inside_windows(m: Motion) -> list[tuple[float, float]]:
 
 # --- truth -----------------------------------------------------------------------------
 def _truth(
-    m: Motion, shape: PersonShape, separation: bool, zones: tuple[ZoneConfig, ...]
+    m: Motion,
+    shape: PersonShape,
+    separation: bool,
+    zones: tuple[ZoneConfig, ...],
+    others: list[Motion] | None = None,
 ) -> tuple[NDArray[np.bool_], F64]:
-    """Per motion sample: inside each zone ``(N, Z)``, and the true separation (m)."""
+    """Per motion sample: anyone inside each zone ``(N, Z)``, and the true separation of
+    the nearest person (m)."""
     n = m.times.size
     inside = np.zeros((n, len(zones)), bool)
     sep = np.full(n, np.inf)
     for k in range(n):
         caps = capsules(m.body[k], shape)
+        for other in others or []:
+            caps += capsules(other.body[min(k, other.times.size - 1)], shape)
         a = np.array([c[0] for c in caps])
         b = np.array([c[1] for c in caps])
         r = np.array([c[2] for c in caps])
@@ -285,10 +343,10 @@ def chain_reports(
 def run_scenario(sc: Scenario, seed: int) -> dict[str, Any]:
     cfg = _cell_config(sc.separation, sc.zones)
     cell = SimCell(cameras=tuple(default_cameras(2)))
-    run = simulate(sc.motion, cell, ["mediapipe_2d"], ["improved"], seed=seed)[
+    run = simulate(sc.motion, cell, ["mediapipe_2d"], ["improved"], seed=seed, others=sc.others)[
         ("mediapipe_2d", "improved")
     ]
-    inside, sep = _truth(sc.motion, cell.shape, sc.separation, sc.zones)
+    inside, sep = _truth(sc.motion, cell.shape, sc.separation, sc.zones, sc.others)
     s_p_true, _ = protective_distance(ROBOT, ROBOT.speed_m_s, 0.0)
 
     def robot_at(now: float) -> RobotState:
@@ -301,18 +359,19 @@ def run_scenario(sc: Scenario, seed: int) -> dict[str, Any]:
         )
 
     events, truths = [], []
-    for obs, arrival, truth in zip(run.observations, run.arrival, run.truth, strict=True):
+    everyone = run.people_truth or [(t,) for t in run.truth]
+    for obs, arrival, truth in zip(run.observations, run.arrival, everyone, strict=True):
         if _in(sc.camera_down.get(obs.camera, []), obs.t):
             continue
         if _in(sc.hidden, obs.t):
-            obs = Observation(obs.t, obs.camera, np.full_like(obs.joints, np.nan), None, None)
+            obs = _hide(obs, sc.hidden_person)
         events.append((arrival, obs))
         truths.append(truth)
     far: list[float] = []
 
     def check_frame(k: int, frame: FusedFrame | None) -> None:
         if frame is not None and frame.valid:
-            error = unreported_error_m(frame, truths[k])
+            error = min(unreported_error_m(frame, truth) for truth in truths[k])
             if error > FAR_M:
                 far.append(error)
 
@@ -322,6 +381,14 @@ def run_scenario(sc: Scenario, seed: int) -> dict[str, Any]:
     out["far_joint_frames"] = len(far)
     out["worst_joint_error_m"] = max(far, default=None)
     return out
+
+
+def _hide(obs: Observation, person: int) -> Observation:
+    """The frame without ``person`` (a single-form frame: without anybody)."""
+    if obs.people is None:
+        return Observation(obs.t, obs.camera, np.full_like(obs.joints, np.nan), None, None)
+    kept = [p for p in obs.people if p.track != person]
+    return people_observation(obs.t, obs.camera, kept, obs.depth_valid)
 
 
 def _score(

@@ -53,6 +53,9 @@ class FusedPerson:
     ambiguous: bool = False
     """Too close to another person to say who is who (assignment ambiguous lately, or a
     possible double of a person another camera sees)."""
+    torso: F64 | None = None
+    """``(K, 3)`` the association's torso of them (:data:`skelfuse.fusion.people.TORSO`
+    joints; moved by views across each camera's ray and only slowly along it), or None."""
 
 
 class CrowdFuser:
@@ -170,6 +173,7 @@ class CrowdFuser:
                     tuple(sorted(views)) if track.state != "lost" else (),
                     views if track.state != "lost" else {},
                     t - track.ambiguous_t <= p.staleness_s or k in doubles,
+                    track.torso.copy(),
                 )
             )
         return tuple(out)

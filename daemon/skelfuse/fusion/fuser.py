@@ -73,6 +73,11 @@ _MIRROR = np.array(
     ]
 )
 """Each link's left/right mirror (the trunk's links are their own)."""
+_NO_JOINTS = np.full((N_JOINTS, 3), np.nan)
+_NO_LINKS = np.full((N_LINKS, 4), np.nan)
+_NO_LENGTHS = np.full(N_LINKS, np.nan)
+for _a in (_NO_JOINTS, _NO_LINKS, _NO_LENGTHS):
+    _a.setflags(write=False)
 
 
 @dataclass(frozen=True, slots=True)
@@ -220,12 +225,18 @@ class Fuser:
 
     def _update_camera(self, i: int, obs: Observation) -> None:
         p = self.params
-        world = derive_joints(obs.joints @ self._R[i].T + self._p[i], copy=False)
-        q, lengths = kinematics.inverse(world)
-        theta = quaternion.angle_from_reference(q)
+        if np.isfinite(obs.joints).any():
+            world = derive_joints(obs.joints @ self._R[i].T + self._p[i], copy=False)
+            q, lengths = kinematics.inverse(world)
+            theta = quaternion.angle_from_reference(q)
+        else:  # nobody in this frame (what every step below gives for it, without the work)
+            world, q = _NO_JOINTS, _NO_LINKS
+            lengths = theta = _NO_LENGTHS
         finite = np.isfinite(lengths)
         dt = obs.t - self._cam_t[i]
-        if 0.0 < dt <= 4.0 * p.staleness_s:
+        if not finite.any():
+            self._cam_rates_ok[i] = False
+        elif 0.0 < dt <= 4.0 * p.staleness_s:
             # Gates from this camera's own successive frames (Sec. 2.4); NaN compares False.
             theta_rate = np.abs(theta - self._cam_theta[i])
             prev = self._cam_q[i]

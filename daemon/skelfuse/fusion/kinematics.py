@@ -109,6 +109,22 @@ def reach_bounds(stale: NDArray[np.bool_], lengths: F64) -> tuple[NDArray[np.int
     return anchor, radius
 
 
+def chain_distances(lengths: F64, hip_m: float) -> F64:
+    """``(J, J)``: how far apart two joints can be, along the body (the links of lengths
+    ``lengths``, each hip ``hip_m`` from the pelvis)."""
+    d = np.full((N_JOINTS, N_JOINTS), np.inf)
+    np.fill_diagonal(d, 0.0)
+    edges = [
+        (int(LINK_PROXIMAL[k]), int(LINK_DISTAL[k]), float(lengths[k])) for k in range(N_LINKS)
+    ]
+    edges += [(int(Joint.PELVIS), int(h), hip_m) for h in (Joint.LEFT_HIP, Joint.RIGHT_HIP)]
+    for a, b, w in edges:
+        d[a, b] = d[b, a] = min(d[a, b], w)
+    for k in range(N_JOINTS):  # Floyd-Warshall on eleven joints
+        d = np.minimum(d, d[:, k : k + 1] + d[k : k + 1, :])
+    return d
+
+
 def offsets_from_pelvis(q: F64, lengths: F64) -> F64:
     """Joint positions relative to the pelvis from ``(L, 4)`` unit quaternions and lengths.
 

@@ -143,6 +143,12 @@ class PeopleParams:
     """Cameras that saw a track this recently see it now (``[fusion] staleness_s``)."""
     duplicate_m: float = 1.0
     """Two tracks no camera sees together closer than this may be one person seen twice."""
+    max_gate_m: float = 1.0
+    """The gate grows with the time a track goes unseen up to this (a track hidden for
+    long does not take whoever walks past where it was)."""
+    unseen_cost_m_s: float = 0.5
+    """Added to a cost per second the track went unseen: a person goes to the track seen
+    lately rather than to one hidden near them."""
     along_ray_weight: float = 0.25
     """With camera origins: how much a distance along the camera's ray counts."""
     first_id: int = 0
@@ -158,33 +164,35 @@ def _nanmean(a: F64) -> F64:
     return out
 
 
-def torso_cost(
-    person: F64, predicted: F64, origin: F64 | None = None, along_weight: float = 1.0
-) -> float:
-    """Median distance of a person's ``(J, 3)`` torso joints to a track's ``(K, 3)`` over
-    the joints seen in both (inf when none is). ``origin``: the camera's centre (world);
-    the part of each distance along the camera's ray counts ``along_weight`` times (a
-    depth camera places a joint well across its ray and badly along it: a joint read at
-    an occluder's or the background's depth moves along the ray only)."""
-    seen = person[TORSO]
+def torso_costs(
+    people: F64, predicted: F64, origin: F64 | None = None, along_weight: float = 1.0
+) -> F64:
+    """``(P, T)``: median distance of each person's torso joints ``(P, K, 3)`` to each
+    track's ``(T, K, 3)`` over the joints seen in both (inf where none is). ``origin``: the
+    camera's centre (world); the part of each distance along the camera's ray counts
+    ``along_weight`` times (a depth camera places a joint well across its ray and badly
+    along it: a joint read at an occluder's or the background's depth moves along the ray
+    only)."""
+    diff = predicted[None] - people[:, None]  # (P, T, K, 3)
     if origin is None:
-        return torso_distance(seen, predicted)
-    diff = predicted - seen
-    ray = seen - origin
-    ray = ray / np.linalg.norm(ray, axis=1, keepdims=True)
-    along = np.einsum("kd,kd->k", diff, ray)
-    across = diff - along[:, None] * ray
-    d = np.sqrt(np.einsum("kd,kd->k", across, across) + (along_weight * along) ** 2)
-    d = d[np.isfinite(d)]
-    return float(np.median(d)) if d.size else math.inf
+        d = np.sqrt(np.einsum("ptkd,ptkd->ptk", diff, diff))
+    else:
+        ray = people - origin
+        ray = ray / np.linalg.norm(ray, axis=-1, keepdims=True)  # (P, K, 3)
+        along = np.einsum("ptkd,pkd->ptk", diff, ray)
+        d = np.sqrt(np.maximum(np.einsum("ptkd,ptkd->ptk", diff, diff) - along**2, 0.0))
+        d = np.sqrt(d**2 + (along_weight * along) ** 2)
+    return _finite_median(d)
 
 
-def torso_distance(a: F64, b: F64) -> float:
-    """Median distance of two ``(K, 3)`` torsos over the joints known in both (inf: none):
-    one joint read at the wrong depth does not move it."""
-    d = np.linalg.norm(a - b, axis=1)
-    d = d[np.isfinite(d)]
-    return float(np.median(d)) if d.size else math.inf
+def _finite_median(d: F64) -> F64:
+    """Median over the last axis of the finite values (inf where there are none)."""
+    ordered = np.sort(d, axis=-1)  # NaN sorts last
+    n = np.isfinite(d).sum(axis=-1)
+    lo = np.take_along_axis(ordered, np.maximum((n - 1) // 2, 0)[..., None], -1)[..., 0]
+    hi = np.take_along_axis(ordered, (n // 2)[..., None] - (n == 0)[..., None], -1)[..., 0]
+    out: F64 = np.where(n > 0, 0.5 * (lo + hi), np.inf)
+    return out
 
 
 class PeopleTracker:
@@ -196,6 +204,11 @@ class PeopleTracker:
         self.suspects: dict[tuple[int, int], float] = {}
         """(id, id) of two tracks that may be one person seen twice -> since when."""
         self._next_id = self.params.first_id
+
+    @property
+    def ids_used(self) -> int:
+        """Tracks started so far (ids are never reused)."""
+        return self._next_id - self.params.first_id
 
     def active(self) -> list[Track]:
         """Tentative and confirmed tracks, by id."""
@@ -209,7 +222,7 @@ class PeopleTracker:
     ) -> PeopleUpdate:
         """Match every camera's people at time ``t`` to the tracks (cameras in name order);
         ``origins``: each camera's centre in the world, for costs that weigh the depth
-        along its rays less (:func:`torso_cost`)."""
+        along its rays less (:func:`torso_costs`)."""
         matches: dict[tuple[str, int], int] = {}
         ambiguous: set[int] = set()
         started: list[int] = []
@@ -261,17 +274,22 @@ class PeopleTracker:
     ) -> F64:
         """``(P, T)``: gated torso costs, a matching tracker id slightly cheaper."""
         p = self.params
-        cost = np.full((len(people), len(tracks)), _UNMATCHABLE)
-        for c, track in enumerate(tracks):
-            predicted = track.predicted(t, p.max_speed_m_s)
-            gate = p.gate_m + p.max_speed_m_s * max(t - track.last_t, 0.0)
-            for r, person in enumerate(people):
-                d = torso_cost(person.joints, predicted, origin, p.along_ray_weight)
-                if d > gate:
-                    continue
-                if person.hint is not None and track.hints.get(camera) == person.hint:
-                    d = max(d - p.hint_bonus_m, 0.0)
-                cost[r, c] = d
+        if not tracks:
+            return np.full((len(people), 0), _UNMATCHABLE)
+        predicted = np.stack([k.predicted(t, p.max_speed_m_s) for k in tracks])
+        seen = np.stack([person.joints[TORSO] for person in people])
+        d = torso_costs(seen, predicted, origin, p.along_ray_weight)
+        unseen = np.maximum(t - np.array([k.last_t for k in tracks]), 0.0)
+        gate = np.minimum(p.gate_m + p.max_speed_m_s * unseen, p.max_gate_m)
+        inside = d <= gate[None]
+        d = d + p.unseen_cost_m_s * unseen[None]  # a track seen now beats one unseen a while
+        for r, person in enumerate(people):
+            if person.hint is None:
+                continue
+            for c, track in enumerate(tracks):
+                if track.hints.get(camera) == person.hint:
+                    d[r, c] = max(d[r, c] - p.hint_bonus_m, 0.0)
+        cost: F64 = np.where(inside, d, _UNMATCHABLE)
         return cost
 
     def _ambiguous(self, cost: F64, tracks: list[Track]) -> set[int]:
@@ -396,10 +414,11 @@ class PeopleTracker:
         p = self.params
         fresh = [k for k in self.active() if t - k.last_t <= p.fresh_s]
         now: set[tuple[int, int]] = set()
-        for i, a in enumerate(fresh):
-            for b in fresh[i + 1 :]:
-                if set(a.seen_by) & set(b.seen_by):
-                    continue
-                if torso_distance(a.torso, b.torso) < p.duplicate_m:
+        if len(fresh) > 1:
+            torsos = np.stack([k.torso for k in fresh])
+            close = torso_costs(torsos, torsos) < p.duplicate_m  # (T, T)
+            for i, j in zip(*np.nonzero(np.triu(close, 1)), strict=True):
+                a, b = fresh[int(i)], fresh[int(j)]
+                if not set(a.seen_by) & set(b.seen_by):
                     now.add((a.id, b.id))
         self.suspects = {pair: self.suspects.get(pair, t) for pair in sorted(now)}

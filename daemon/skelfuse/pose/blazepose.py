@@ -9,6 +9,13 @@ MediaPipe, the next frame's crop comes from the current landmarks (helpers 33 an
 play the detector's two keypoints), and the detector runs again only when the pose
 presence drops under 0.5.
 
+Several people (``max_people`` > 1): every detection over the score threshold, after
+non-maximum suppression (boxes overlapping by IoU > 0.3 are one person), up to
+``max_people``, gets its own region and landmark run; each region is tracked as above (a
+tracked region is not detected again), and the detector runs when a region was lost or
+every ``detect_every`` frames, to find newcomers; a detection over a tracked region is
+that person, not a new one.
+
 onnxruntime sessions use explicit thread counts and no spinning: two sessions spinning
 against each other on 2 cores cost 4x (``../shared/ENVIRONMENT.md``).
 """
@@ -30,6 +37,12 @@ DETECTOR_SIZE = 224
 LANDMARK_SIZE = 256
 MIN_DETECTION_SCORE = 0.5
 MIN_PRESENCE = 0.5
+SAME_PERSON_IOU = 0.3
+"""Two detector boxes overlapping more are one person (non-maximum suppression)."""
+SAME_PERSON_HIPS = 0.2
+"""A region whose hip centre lies within this share of the larger region's side of
+another's is the same person (people side by side have crops that overlap a lot, hips
+that do not)."""
 ROI_SCALE = 1.25
 """The crop's half side is this times the keypoints' distance (side 2.5 x distance)."""
 
@@ -104,6 +117,11 @@ class Region:
         side = 2.0 * ROI_SCALE * math.hypot(dx, dy)
         return Region(float(hip[0]), float(hip[1]), side, rotation)
 
+    def same_person(self, other: Region) -> bool:
+        """Whether two regions hold one person (:data:`SAME_PERSON_HIPS`)."""
+        gap = math.hypot(self.cx - other.cx, self.cy - other.cy)
+        return gap < SAME_PERSON_HIPS * max(self.side, other.side)
+
     def to_image(self, uv: F64, size: int) -> F64:
         """Crop pixels ``(N, 2)`` of a ``size`` square -> image pixels."""
         c, s = math.cos(self.rotation), math.sin(self.rotation)
@@ -168,16 +186,33 @@ def _session(path: Path, threads: int):  # type: ignore[no-untyped-def]
     return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
 
 
+def _inside(point: F64, box: tuple[float, float, float, float]) -> bool:
+    return bool(box[0] <= point[0] <= box[2] and box[1] <= point[1] <= box[3])
+
+
+def iou(a: tuple[float, float, float, float], b: tuple[float, float, float, float]) -> float:
+    """Intersection over union of two boxes (x0, y0, x1, y1)."""
+    w = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    h = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    inter = w * h
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return inter / union if union > 0.0 else 0.0
+
+
 @dataclass
 class BlazePose:
-    """Detector + landmark network with MediaPipe-style tracking (one person)."""
+    """Detector + landmark network with MediaPipe-style tracking, of up to ``max_people``."""
 
     models: Path
     threads: int = 1
-    region: Region | None = None
-    """The tracked region for the next frame (None: run the detector)."""
+    max_people: int = 1
+    detect_every: int = 15
+    """With several people: frames between detector runs that look for newcomers."""
+    tracked: list[Region] = field(default_factory=list)
+    """The tracked regions for the next frame (empty: run the detector)."""
     detector_runs: int = 0
     frames: int = 0
+    _since_detect: int = 0
     _anchors: F64 = field(default_factory=anchors)
 
     def __post_init__(self) -> None:
@@ -187,23 +222,56 @@ class BlazePose:
         self._det = _session(self.models / "pose_detection.onnx", self.threads)
         self._lm = _session(self.models / "pose_landmark_full.onnx", self.threads)
 
+    @property
+    def region(self) -> Region | None:
+        """The first tracked region (None: the detector runs next)."""
+        return self.tracked[0] if self.tracked else None
+
     def reset(self) -> None:
-        self.region = None
+        self.tracked = []
+
+    def wants_detector(self) -> bool:
+        """Whether the next frame runs the detector: nobody tracked, or (several people)
+        time to look for newcomers."""
+        if not self.tracked:
+            return True
+        return self.max_people > 1 and self._since_detect >= self.detect_every
 
     def detect(self, image: NDArray[np.uint8]) -> Region | None:
         """The detector on the whole image: the best person's region, or None."""
+        found = self.detect_all(image, 1)
+        return found[0][0] if found else None
+
+    def detect_all(
+        self, image: NDArray[np.uint8], limit: int
+    ) -> list[tuple[Region, tuple[float, float, float, float]]]:
+        """The detector on the whole image: up to ``limit`` people's (region, box), best
+        first, after non-maximum suppression; the box (x0, y0, x1, y1, image pixels) is
+        the detector's, round the head."""
         square, scale, ox, oy = letterbox(image, DETECTOR_SIZE)
         signed = square * 2.0 - 1.0  # the detector takes RGB in [-1, 1]
         raw, logits = self._det.run(None, {self._det.get_inputs()[0].name: signed[None]})
         self.detector_runs += 1
+        self._since_detect = 0
         scores = _sigmoid(logits[0, :, 0].astype(np.float64))
-        best = int(np.argmax(scores))
-        if scores[best] < MIN_DETECTION_SCORE:
-            return None
-        a = self._anchors[best] * DETECTOR_SIZE
-        kp = raw[0, best, 4:8].astype(np.float64).reshape(2, 2) + a  # square pixels
-        kp_img = kp * scale + np.array([ox, oy])
-        return Region.from_keypoints(kp_img[0], kp_img[1])
+        order = np.argsort(-scores)
+        out: list[tuple[Region, tuple[float, float, float, float]]] = []
+        boxes: list[tuple[float, float, float, float]] = []
+        offset = np.array([ox, oy])
+        for i in order.tolist():
+            if scores[i] < MIN_DETECTION_SCORE or len(out) >= limit:
+                break
+            a = self._anchors[i] * DETECTOR_SIZE
+            values = raw[0, i].astype(np.float64)
+            cx, cy = (values[:2] + a) * scale + offset  # square pixels -> image
+            w, h = values[2:4] * scale
+            box = (cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2)
+            if any(iou(box, b) > SAME_PERSON_IOU for b in boxes):
+                continue  # the same person, found by another anchor
+            boxes.append(box)
+            kp = (values[4:8].reshape(2, 2) + a) * scale + offset
+            out.append((Region.from_keypoints(kp[0], kp[1]), box))
+        return out
 
     def landmarks(self, image: NDArray[np.uint8], region: Region) -> tuple[float, F64, F64, F64]:
         """The landmark network on a region: presence, ``(39, 5)`` raw in image pixels,
@@ -219,26 +287,53 @@ class BlazePose:
         return presence, px, world, px[33:35, :2]
 
     def __call__(self, image: NDArray[np.uint8]) -> Pose | None:
-        """The person in an RGB ``(H, W, 3)`` uint8 frame, or None; tracks across calls."""
+        """The (first) person in an RGB ``(H, W, 3)`` uint8 frame, or None."""
+        poses = self.people(image)
+        return poses[0] if poses else None
+
+    def people(self, image: NDArray[np.uint8], may_detect: bool = True) -> list[Pose]:
+        """Everybody (up to ``max_people``) in an RGB ``(H, W, 3)`` uint8 frame; tracks
+        across calls. ``may_detect`` False: only the tracked regions (another camera
+        holds the detector's turn)."""
         self.frames += 1
-        from_detector = self.region is None
-        region = self.region if self.region is not None else self.detect(image)
-        if region is None:
-            return None
+        wanted = self.wants_detector()
+        poses: list[Pose] = []
+        kept: list[Region] = []
+        lost = False
+        for region in self.tracked:
+            pose, follow = self._landmarks_in(image, region, False)
+            if pose is None:
+                lost = True
+                continue
+            if any(follow.same_person(r) for r in kept):
+                continue  # two regions have come onto one person: keep one
+            poses.append(pose)
+            kept.append(follow)
+        if may_detect and (lost or wanted) and len(kept) < self.max_people:
+            for region, box in self.detect_all(image, self.max_people):
+                if len(kept) >= self.max_people:
+                    break
+                if any(_inside(p.keypoints[0, :2], box) for p in poses):
+                    continue  # a tracked person: their nose lies in the detector's box
+                pose, follow = self._landmarks_in(image, region, True)
+                if pose is not None:
+                    poses.append(pose)
+                    kept.append(follow)
+        self.tracked = kept
+        self._since_detect += 1  # the frame of a detection counts as the first since
+        return poses
+
+    def _landmarks_in(
+        self, image: NDArray[np.uint8], region: Region, from_detector: bool
+    ) -> tuple[Pose | None, Region]:
+        """The landmarks in a region: the pose (None: nobody there) and the region to
+        track next."""
         presence, px, world, helpers = self.landmarks(image, region)
-        if presence < MIN_PRESENCE and not from_detector:
-            region = self.detect(image)  # tracking lost: find the person again
-            from_detector = True
-            if region is None:
-                self.region = None
-                return None
-            presence, px, world, helpers = self.landmarks(image, region)
         if presence < MIN_PRESENCE:
-            self.region = None
-            return None
-        self.region = Region.from_keypoints(helpers[0], helpers[1])
+            return None, region
         keypoints = np.concatenate([px[:33, :2], _sigmoid(px[:33, 3:4])], axis=1)
-        return Pose(presence, keypoints, world[:33], region, from_detector)
+        pose = Pose(presence, keypoints, world[:33], region, from_detector)
+        return pose, Region.from_keypoints(helpers[0], helpers[1])
 
 
 class DetectorTurn:
@@ -249,14 +344,22 @@ class DetectorTurn:
         self.skipped = 0
 
     def run(self, model: BlazePose, image: NDArray[np.uint8]) -> tuple[bool, Pose | None]:
-        """(ran, pose): a tracking camera runs at once; one that needs the detector waits
-        for no one: when another camera holds the turn, this frame is skipped."""
-        if model.region is not None:
-            return True, model(image)
+        """(ran, pose) of the first person: :meth:`run_people` for one."""
+        ran, poses = self.run_people(model, image)
+        return ran, poses[0] if poses else None
+
+    def run_people(self, model: BlazePose, image: NDArray[np.uint8]) -> tuple[bool, list[Pose]]:
+        """(ran, poses): a camera that needs no detector runs at once; one that does waits
+        for no one: when another camera holds the turn, it tracks whom it tracks and looks
+        for newcomers on a later frame, and with nobody tracked the frame is skipped."""
+        if not model.wants_detector():
+            return True, model.people(image)
         if not self._lock.acquire(blocking=False):
+            if model.tracked:
+                return True, model.people(image, may_detect=False)
             self.skipped += 1
-            return False, None
+            return False, []
         try:
-            return True, model(image)
+            return True, model.people(image)
         finally:
             self._lock.release()

@@ -45,6 +45,10 @@ _BONES = (
 )
 
 
+MAX_PEOPLE = 8
+"""The most people ``skelfuse pose`` lists in one image."""
+
+
 def read_rgb(path: Path) -> NDArray[np.uint8]:
     """An image file as RGB uint8 ``(H, W, 3)``; InputError naming the file otherwise."""
     from PIL import Image, UnidentifiedImageError
@@ -116,20 +120,27 @@ def draw(image: NDArray[np.uint8], poses: list[Pose], out: Path) -> None:
 def run(
     paths: list[Path], models: Path, as_json: bool, draw_to: Path | None, out: TextIO = sys.stdout
 ) -> int:
-    """``skelfuse pose``: every image in turn (each alone: no tracking between files)."""
-    model = BlazePose(models)
+    """``skelfuse pose``: every image in turn (each alone: no tracking between files),
+    every person in it (up to :data:`MAX_PEOPLE`)."""
+    model = BlazePose(models, max_people=MAX_PEOPLE)
     for path in paths:
         image = read_rgb(path)
         model.reset()
-        pose = model(image)
-        poses = [] if pose is None else [pose]
+        poses = model.people(image)
         if as_json:
             h, w = image.shape[:2]
             persons = [pose_to_dict(p) for p in poses]
             line = {"image": str(path), "width": int(w), "height": int(h), "persons": persons}
             out.write(json.dumps(line, separators=(",", ":")) + "\n")
         else:
-            found = f"a person (presence {pose.presence:.2f})" if pose is not None else "nobody"
+            presences = ", ".join(f"{p.presence:.2f}" for p in poses)
+            found = (
+                "nobody"
+                if not poses
+                else f"a person (presence {presences})"
+                if len(poses) == 1
+                else f"{len(poses)} people (presence {presences})"
+            )
             out.write(f"{path}: {image.shape[1]}x{image.shape[0]}, {found}\n")
         if draw_to is not None:
             target = (

@@ -34,6 +34,8 @@ ISO 7250-1: shoulder-elbow about 0.39 m, elbow-wrist 0.30 m, half the biacromial
 0.22 m, pelvis to shoulders 0.55 m): how far an unseen part may reach from the last joint
 seen of a person whose lengths are not captured yet."""
 LARGE_ADULT_LINKS_M.setflags(write=False)
+LARGE_ADULT_HALF_HIP_M = 0.2
+"""From the pelvis to a hip joint, at least a large adult's (hip breadth about 0.4 m)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -74,6 +76,10 @@ def uncertainty_margin(
 _J = Joint
 
 
+_LEG_SEGMENTS = np.array([False] * 4 + [False, False, False, False, True] * 2)
+"""Which of :func:`person_capsules`' segments are legs (hip straight down to the floor)."""
+
+
 def person_capsules(
     joints: F64,
     body: BodyModel,
@@ -84,7 +90,9 @@ def person_capsules(
     ``(C,)``, every radius inflated by ``margin_m``. Capsules with an unseen end are left
     out (a valid fused frame has every joint). ``reach`` (:meth:`FusedFrame.reach`): a
     capsule ending at a joint the frame only bounds becomes a ball round that joint's
-    anchor, as large as the chain from there plus the part beyond the joint (hand, head)."""
+    anchor, as large as the chain from there plus the part beyond the joint (hand, head);
+    a leg whose hip is only bounded, a capsule from the anchor straight down to the floor
+    as thick as that bound (a straight leg below any place of the hip lies in it)."""
     j = joints
     # (proximal point, distal point, radius, distal joint, length beyond the distal joint)
     segs: list[tuple[F64, F64, float, int, float]] = [
@@ -135,6 +143,8 @@ def person_capsules(
             centre = j[anchor[distal[bounded]]]
             a[bounded] = centre
             b[bounded] = centre
+            legs = _LEG_SEGMENTS[bounded]
+            b[bounded] = np.where(legs[:, None], centre * [1.0, 1.0, 0.0], centre)
             beyond = np.array([s[4] for s in segs])[bounded]
             r[bounded] += radius[distal[bounded]] + beyond
     ok = np.isfinite(a).all(axis=1) & np.isfinite(b).all(axis=1)

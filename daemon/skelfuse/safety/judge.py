@@ -38,16 +38,22 @@ from numpy.typing import NDArray
 from skelfuse.fusion import kinematics
 from skelfuse.fusion.crowd import FusedPerson
 from skelfuse.fusion.fuser import EXTRAPOLATED, Fuser
+from skelfuse.fusion.people import TORSO
 from skelfuse.observation import FusedFrame
 from skelfuse.safety.assessment import Assessment, assess
-from skelfuse.safety.body import LARGE_ADULT_LINKS_M, person_capsules, uncertainty_margin
+from skelfuse.safety.body import (
+    LARGE_ADULT_HALF_HIP_M,
+    LARGE_ADULT_LINKS_M,
+    person_capsules,
+    uncertainty_margin,
+)
 from skelfuse.safety.flags import SOMEONE, Evidence, ZoneFlags
 from skelfuse.safety.robot import RobotState
 from skelfuse.safety.separation import capsule_separation, protective_distance
 from skelfuse.safety.settings import SafetyConfig, ZoneConfig
 from skelfuse.safety.states import SafetyState
 from skelfuse.safety.zones import capsules_to_zone
-from skelfuse.skeleton import LINK_DISTAL, LINK_PROXIMAL, Joint
+from skelfuse.skeleton import LINK_DISTAL, LINK_PROXIMAL, N_JOINTS, Joint
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.intp]
@@ -153,8 +159,6 @@ class PersonFacts:
     confirmed: bool = False
     ambiguous: bool = False
     speed_m_s: float = 0.0
-    offset_m: float = 0.0
-    """Added to the margin: how far the placement's pelvis may lie from the true one."""
 
 
 def _extrapolated(frame: FusedFrame) -> int:
@@ -188,33 +192,55 @@ def person_facts(person: FusedPerson, now: float, speed_m_s: float = 0.0) -> Per
         )
     if not in_view or person.state == "lost":
         return PersonFacts(person.id, None, ambiguous=person.ambiguous)
-    view: F64 = max(person.views.values(), key=lambda v: int(np.isfinite(v[:, 0]).sum())).copy()
+    ranked = sorted(person.views.values(), key=lambda v: -int(np.isfinite(v[:, 0]).sum()))
+    view: F64 = np.full((N_JOINTS, 3), np.nan)
+    for v in ranked:  # the view that sees most, its gaps filled from the others
+        v = _at_torso(v, person.torso)
+        gaps = ~np.isfinite(view).all(axis=1)
+        view[gaps] = v[gaps]
     seen: NDArray[np.bool_] = np.all(np.isfinite(view), axis=1)
-    offset = 0.0
-    if not seen[Joint.PELVIS]:
-        # No pelvis: the whole chain hangs from the first joint seen of the torso, and the
-        # pelvis may lie as far from it as a large adult's chain between them.
+    if seen[Joint.PELVIS]:
+        for hip in (Joint.LEFT_HIP, Joint.RIGHT_HIP):
+            far = np.linalg.norm(view[hip] - view[Joint.PELVIS]) > LARGE_ADULT_HALF_HIP_M
+            if not seen[hip] or far:
+                view[hip] = view[Joint.PELVIS]
+        # A link longer than a large adult's has an end read at another depth (an
+        # occluder, the background): the joints beyond it count as unseen, bounded.
+        length = np.linalg.norm(view[LINK_DISTAL] - view[LINK_PROXIMAL], axis=1)
+        plausible = length <= LARGE_ADULT_LINKS_M
+        unseen_links = ~(seen[LINK_PROXIMAL] & seen[LINK_DISTAL] & plausible)
+        reach = kinematics.reach_bounds(unseen_links, LARGE_ADULT_LINKS_M)
+    else:
+        # No pelvis: every joint lies within a large adult's body length of the first
+        # torso joint seen (the legs hang from there to the floor).
         anchor = next((j for j in _ANCHORS if seen[j]), None)
         if anchor is None:
             return PersonFacts(person.id, None, in_view=True, views=person.views)
         view[:] = view[anchor]
-        seen[:] = False
-        seen[Joint.PELVIS] = True
-        offset = _FROM_PELVIS_M[anchor]
-    for hip in (Joint.LEFT_HIP, Joint.RIGHT_HIP):
-        if not seen[hip]:
-            view[hip] = view[Joint.PELVIS]
-    unseen_links = ~(seen[LINK_PROXIMAL] & seen[LINK_DISTAL])
+        reach = (np.full(N_JOINTS, int(anchor)), _ALONG_BODY_M[anchor].copy())
     return PersonFacts(
         person.id,
         view,
-        kinematics.reach_bounds(unseen_links, LARGE_ADULT_LINKS_M),
+        reach,
         from_view=True,
         in_view=True,
         views=person.views,
         ambiguous=person.ambiguous,
-        offset_m=offset,
     )
+
+
+def _at_torso(view: F64, torso: F64 | None) -> F64:
+    """One camera's view moved to the association's torso: its depth may be an occluder's
+    or the background's, which the association's torso follows only slowly."""
+    if torso is None or not np.isfinite(view[TORSO]).any():
+        return view
+    with np.errstate(invalid="ignore"):
+        d = torso - view[TORSO]
+    ok = np.isfinite(d).all(axis=1)
+    if not ok.any():
+        return view
+    out: F64 = view + np.median(d[ok], axis=0)
+    return out
 
 
 _ANCHORS = (
@@ -226,9 +252,8 @@ _ANCHORS = (
     Joint.RIGHT_HIP,
 )
 """Where a view without a pelvis is hung from, best first."""
-_FROM_PELVIS_M = np.nan_to_num(kinematics.ON_PATH.astype(float)) @ LARGE_ADULT_LINKS_M
-_FROM_PELVIS_M[[Joint.LEFT_HIP, Joint.RIGHT_HIP]] = 0.2  # half a large adult's hip width
-"""Per joint: how far from the pelvis a large adult's chain can hold it."""
+_ALONG_BODY_M = kinematics.chain_distances(LARGE_ADULT_LINKS_M, LARGE_ADULT_HALF_HIP_M)
+"""``(J, J)``: how far apart two joints of a large adult can be."""
 
 
 def gather_facts(
@@ -428,7 +453,7 @@ class SafetyJudge:
         for p in f.people:
             if p.joints is None:
                 continue
-            margin = p.offset_m + uncertainty_margin(
+            margin = uncertainty_margin(
                 body, max(age_s, p.placed_age_s), p.extrapolated_links, degraded or p.from_view
             )
             out.append(

@@ -25,8 +25,15 @@ trackers = ["mediapipe_2d"]
 """
 
 
-def render(cameras: Sequence[SimCamera], header: str = HEADER) -> str:
-    """A cell config (TOML) for simulated cameras."""
+def render(cameras: Sequence[SimCamera], header: str = HEADER, people: int = 1) -> str:
+    """A cell config (TOML) for simulated cameras; ``people``: ``[sim] people`` (the
+    daemon's simulated cell: a worker and ``people - 1`` passers-by)."""
+    if people > 1:
+        header = header.replace(
+            'trackers = ["mediapipe_2d"]\n',
+            'trackers = ["mediapipe_2d"]\n'
+            f"people = {people}         # the worker at the table and passers-by behind\n",
+        )
     out = [header]
     for cam in cameras:
         rows = ",\n".join("  [" + ", ".join(f"{x:.9f}" for x in row) + "]" for row in cam.to_world)

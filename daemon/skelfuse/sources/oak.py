@@ -36,7 +36,7 @@ from skelfuse.errors import FatalError
 from skelfuse.lifting import Intrinsics, LiftingParams, lift_landmarks
 from skelfuse.logs import fields, worth_logging
 from skelfuse.monitoring import CameraState
-from skelfuse.observation import Observation
+from skelfuse.observation import Observation, PersonView, people_observation
 from skelfuse.pose.blazepose import DetectorTurn
 from skelfuse.sources import FrameQueue, ThreadPerCamera
 
@@ -55,33 +55,33 @@ GROUP_TIMEOUT = datetime.timedelta(milliseconds=500)
 
 
 class HostPose(Protocol):
-    """Host inference: BGR image -> BlazePose 33 landmarks ``(33, 2)`` px and ``(33,)``
-    visibility, or None when nobody is found."""
+    """Host inference: BGR image -> per person found, BlazePose's 33 landmarks ``(33, 2)``
+    px and ``(33,)`` visibility (empty when nobody is found)."""
 
     def __call__(
         self, bgr: NDArray[np.uint8]
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None: ...
+    ) -> list[tuple[NDArray[np.float64], NDArray[np.float64]]]: ...
 
 
 class TurnTakenError(Exception):
     """This frame was not inferred (another camera holds the detector turn)."""
 
 
-def host_blazepose(turn: DetectorTurn | None = None) -> HostPose:
-    """BlazePose on the host for an OAK camera without an on-camera network (BGR frames);
-    with ``turn``, one detector at a time across cameras (a skipped frame raises
-    :class:`TurnTakenError`: it is not "nobody seen")."""
+def host_blazepose(turn: DetectorTurn | None = None, max_people: int = 1) -> HostPose:
+    """BlazePose on the host for an OAK camera without an on-camera network (BGR frames),
+    up to ``max_people`` people; with ``turn``, one detector at a time across cameras (a
+    skipped frame raises :class:`TurnTakenError`: it is not "nobody seen")."""
     from skelfuse.pose.blazepose import BlazePose
     from skelfuse.pose.build import models_dir
 
-    model = BlazePose(models_dir())
+    model = BlazePose(models_dir(), max_people=max_people)
     turn = turn or DetectorTurn()
 
-    def run(bgr: NDArray[np.uint8]) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
-        ran, pose = turn.run(model, np.ascontiguousarray(bgr[:, :, ::-1]))
+    def run(bgr: NDArray[np.uint8]) -> list[tuple[NDArray[np.float64], NDArray[np.float64]]]:
+        ran, poses = turn.run_people(model, np.ascontiguousarray(bgr[:, :, ::-1]))
         if not ran:
             raise TurnTakenError
-        return None if pose is None else (pose.keypoints[:, :2], pose.keypoints[:, 2])
+        return [(pose.keypoints[:, :2], pose.keypoints[:, 2]) for pose in poses]
 
     return run
 
@@ -150,9 +150,9 @@ def observation_from_group(
 ) -> Observation:
     """One synchronised device message group -> one observation (camera frame, metres).
 
-    Keypoints from the group's ``nn`` tensor when present, else from ``pose`` on the RGB
-    image; a frame where nobody is found is an observation with every joint unseen (the
-    camera streams, it sees no one).
+    Keypoints from the group's ``nn`` tensor when present (one person: the single form;
+    nobody found, every joint unseen: the camera streams, it sees no one), else from
+    ``pose`` on the RGB image: every person it finds, in the people form.
     """
     rgb, depth = group["rgb"], group["depth"]
     depth_mm = np.asarray(depth.getFrame())
@@ -162,25 +162,23 @@ def observation_from_group(
             f"{intrinsics.width}x{intrinsics.height} (depth aligned to RGB)"
         )
     t = device_time_to_unix(rgb.getTimestamp(), monotonic, wall)
-    found: tuple[NDArray[np.float64], NDArray[np.float64]] | None
-    nn = _group_get(group, "nn")
-    if nn is not None:
-        px, vis, presence = decode_landmark_tensor(nn, intrinsics.width, intrinsics.height)
-        found = (px, vis) if presence >= min_presence else None
-    elif pose is not None:
-        found = pose(rgb.getCvFrame())
-    else:
-        raise ValueError(f"camera {camera}: no on-camera network output and no host pose model")
-    joints, confidence, step = lift_landmarks(
-        None if found is None else found[0],
-        None if found is None else found[1],
-        depth_mm,
-        intrinsics,
-        params,
-        min_visibility,
-    )
     depth_valid = float(np.count_nonzero(depth_mm)) / depth_mm.size  # 0 = no depth there
-    persons = int(found is not None)  # one pose per frame (single-person models)
+    nn = _group_get(group, "nn")
+    if nn is None and pose is None:
+        raise ValueError(f"camera {camera}: no on-camera network output and no host pose model")
+    if nn is None:
+        assert pose is not None
+        people = [
+            PersonView(*lift_landmarks(px, vis, depth_mm, intrinsics, params, min_visibility))
+            for px, vis in pose(rgb.getCvFrame())
+        ]
+        return people_observation(t, camera, people, depth_valid)
+    px, vis, presence = decode_landmark_tensor(nn, intrinsics.width, intrinsics.height)
+    found = presence >= min_presence
+    joints, confidence, step = lift_landmarks(
+        px if found else None, vis if found else None, depth_mm, intrinsics, params, min_visibility
+    )
+    persons = int(found)  # the on-camera network is single-person
     return Observation(t, camera, joints, step, confidence, depth_valid, persons)
 
 
@@ -254,7 +252,8 @@ class OakSource(ThreadPerCamera):
         """The daemon's clock (SteadyWall): device times are mapped onto it."""
         host = [c.name for c in self.cameras if c.nn_archive is None]
         self.turn = DetectorTurn()  # shared: one detector run at a time across cameras
-        factory = pose_factory or (lambda: host_blazepose(self.turn))
+        most = cfg.fusion.max_people + 1  # one more than followed: too many can be seen
+        factory = pose_factory or (lambda: host_blazepose(self.turn, most))
         try:  # one model per camera: each tracks its own person
             self._poses: dict[str, HostPose | None] = {
                 c.name: factory() if c.nn_archive is None else None for c in self.cameras

@@ -29,7 +29,7 @@ from skelfuse.config import CameraConfig, CellConfig
 from skelfuse.errors import FatalError
 from skelfuse.lifting import Intrinsics
 from skelfuse.logs import fields
-from skelfuse.observation import Observation
+from skelfuse.observation import PersonView, people_observation
 from skelfuse.pose.blazepose import BlazePose, DetectorTurn, Pose
 from skelfuse.pose.images import read_rgb, video_frames
 from skelfuse.safety.chain import NOT_A_SAFETY_SOURCE
@@ -87,8 +87,10 @@ class RgbSource(ThreadPerCamera):
         self.queues = {c.name: FrameQueue(c.name, wakeup=wakeup) for c in self.cameras}
         folder = models or models_dir()
         try:
+            most = cfg.fusion.max_people + 1  # one more than followed: too many can be seen
             self._models = {
-                c.name: (model_factory or (lambda: BlazePose(folder)))() for c in self.cameras
+                c.name: (model_factory or (lambda: BlazePose(folder, max_people=most)))()
+                for c in self.cameras
             }
         except FileNotFoundError as e:
             raise FatalError(f"{e} (the video/frames source runs the host pose model)") from None
@@ -118,16 +120,10 @@ class RgbSource(ThreadPerCamera):
                     return
                 t = self._wall()
                 intr = cam.intrinsics or default_intrinsics(image.shape[1], image.shape[0])
-                ran, pose = self.turn.run(model, image)
+                ran, poses = self.turn.run_people(model, image)
                 if ran:
-                    if pose is None:
-                        joints, conf = np.full((N_JOINTS, 3), np.nan), None
-                    else:
-                        joints, conf = place_pose(pose, intr, cam.distance_m)
-                    persons = 0 if pose is None else 1
-                    self.queues[cam.name].put(
-                        Observation(t, cam.name, joints, None, conf, None, persons)
-                    )
+                    people = [PersonView(*place_pose(pose, intr, cam.distance_m)) for pose in poses]
+                    self.queues[cam.name].put(people_observation(t, cam.name, people))
                 next_t += period
                 self._stop.wait(max(0.0, next_t - self._wall()))
             log.info("camera %s: end of its frames", cam.name, extra=fields(camera=cam.name))

@@ -1,0 +1,310 @@
+"""``skelfuse bench people``: several people in the simulated cell (issue "several people").
+
+Each scene is the worker at the table (the dynamic task) and ``people - 1`` passers-by
+walking across behind them and back (:func:`skelfuse.sim.tasks.passer_by`), neighbours
+0.6 m apart walking opposite ways, so they pass and hide each other (and the worker) from
+the cameras in the ray cast; 2 or 4 cameras. The people-form observations go through the
+daemon's :class:`~skelfuse.fusion.crowd.CrowdFuser`; after every observation the
+confirmed, valid fused people are matched to the people in view (a camera listed them in
+the last 0.1 s with at least 8 of their 11 joints: a person at the edge of every view,
+a few joints seen, is not counted as in view) by assignment on the pelvis (gated at
+0.5 m), and scored:
+
+- **wrist error** per person (vouched wrists of the matched fused person), against the
+  better single camera's own view of that person (the camera's people matched to the truth
+  by hindsight: the simulator's tracker id) and against the single-person figure of the
+  same task (the worker alone, the single form, the single-person fuser);
+- **id switches** (a person's matched id changes), **fragmentations** (a person in view
+  unmatched, then matched again), **duplicates** (a confirmed fused person with nobody
+  within 0.5 m for more than 0.2 s), **missed** (share of in-view time unmatched),
+  **coverage** (share of in-view time after a person's first 2 s matched with both wrists
+  vouched);
+- the **cost** of one observation (association and every person's fuser) against
+  people x cameras.
+
+Writes ``people.json`` and ``people.png`` (each scene's people over time, coloured by
+fused id, the truth in grey).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import linear_sum_assignment
+
+from skelfuse.bench._report import Progress, table, write_json
+from skelfuse.fusion.crowd import CrowdFuser, FusedPerson
+from skelfuse.fusion.fuser import CameraModel, Fuser
+from skelfuse.fusion.params import IMPROVED
+from skelfuse.sim.cell import SimCell, SimRun, default_cameras, simulate
+from skelfuse.sim.tasks import RATE_HZ, dynamic_task, passer_by
+from skelfuse.skeleton import Joint
+
+F64 = NDArray[np.float64]
+WRISTS = [Joint.LEFT_WRIST, Joint.RIGHT_WRIST]
+MATCH_M = 0.5
+"""A fused person counts as a true one within this pelvis distance."""
+DUPLICATE_S = 0.2
+SETTLE_S = 2.0
+"""Coverage counts from a person's first 2 s in view on."""
+IN_VIEW_S = 0.1
+IN_VIEW_JOINTS = 8
+"""A camera's view of a person counts as seeing them with at least this many joints."""
+
+
+@dataclass(frozen=True, slots=True)
+class Scene:
+    people: int
+    cameras: int
+
+    @property
+    def name(self) -> str:
+        return f"{self.people} people x {self.cameras} cameras"
+
+
+SCENES = (Scene(2, 2), Scene(3, 2), Scene(4, 2), Scene(2, 4), Scene(4, 4))
+ALONE = (Scene(1, 2), Scene(1, 4))
+"""The worker alone: the single-person figure and the cost baseline."""
+
+
+def _run(scene: Scene, seconds: float, seed: int) -> SimRun:
+    motion = dynamic_task(1, 1, seed=seed)
+    n = min(motion.times.size, int(seconds * RATE_HZ))
+    motion = motion.window(0, n)
+    others = [passer_by(k, n, seed) for k in range(1, scene.people)]
+    cell = SimCell(cameras=tuple(default_cameras(scene.cameras)))
+    runs = simulate(motion, cell, ["mediapipe_2d"], ["improved"], seed=seed, others=others)
+    return runs[("mediapipe_2d", "improved")]
+
+
+def _models(scene: Scene) -> list[CameraModel]:
+    return [CameraModel(c.name, c.to_world) for c in default_cameras(scene.cameras)]
+
+
+def _alone(scene: Scene, run: SimRun) -> dict[str, Any]:
+    """The worker alone through the single-person fuser: wrist error and cost."""
+    fuser = Fuser(_models(scene), IMPROVED)
+    errors: list[float] = []
+    start = time.perf_counter()
+    for obs, truth in zip(run.observations, run.truth, strict=True):
+        frame = fuser.push(obs)
+        if frame.valid:
+            ok = frame.vouched()[WRISTS]
+            errors += np.linalg.norm(frame.joints[WRISTS] - truth[WRISTS], axis=1)[ok].tolist()
+    cost = (time.perf_counter() - start) / max(len(run.observations), 1)
+    return {"wrist_error_cm": _cm(errors), "cost_ms": cost * 1e3}
+
+
+def _cm(errors: list[float]) -> float | None:
+    return round(100.0 * float(np.mean(errors)), 2) if errors else None
+
+
+def _score(scene: Scene, run: SimRun) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Fuse one scene; the figures, and the traces the plot draws."""
+    models = _models(scene)
+    to_world = {m.name: m.to_world for m in models}
+    crowd = CrowdFuser(models, IMPROVED)
+    n = scene.people
+    seen_at = np.full(n, -math.inf)
+    first_seen = np.full(n, math.nan)
+    fused_err: list[list[float]] = [[] for _ in range(n)]
+    camera_err: dict[str, list[list[float]]] = {m.name: [[] for _ in range(n)] for m in models}
+    last_id: list[int | None] = [None] * n
+    gap = [False] * n
+    switches = fragments = 0
+    in_view = matched = covered = settled = 0
+    lonely: dict[int, float] = {}
+    duplicates: set[int] = set()
+    trace: dict[int, list[tuple[float, float]]] = {}
+    truth_trace: list[tuple[float, list[float]]] = []
+    spent = 0.0
+    for obs, truths in zip(run.observations, run.people_truth, strict=True):
+        start = time.perf_counter()
+        persons = crowd.push(obs)
+        spent += time.perf_counter() - start
+        t = obs.t
+        R, p = to_world[obs.camera][:3, :3], to_world[obs.camera][:3, 3]
+        for view in obs.people or ():
+            k = int(view.track or 0)
+            if int(np.isfinite(view.joints[:, 0]).sum()) >= IN_VIEW_JOINTS:
+                seen_at[k] = t
+            if math.isnan(first_seen[k]):
+                first_seen[k] = t
+            world = view.joints[WRISTS] @ R.T + p
+            e = np.linalg.norm(world - truths[k][WRISTS], axis=1)
+            camera_err[obs.camera][k] += e[np.isfinite(e)].tolist()
+        visible = [k for k in range(n) if t - seen_at[k] <= IN_VIEW_S]
+        fused = [q for q in persons if q.state == "confirmed" and q.frame.valid]
+        cost = np.full((len(visible), len(fused)), 1e6)
+        for a, k in enumerate(visible):
+            for b, q in enumerate(fused):
+                d = float(np.linalg.norm(q.frame.joints[Joint.PELVIS] - truths[k][Joint.PELVIS]))
+                if d <= MATCH_M:
+                    cost[a, b] = d
+        pairs: dict[int, FusedPerson] = {}
+        if visible and fused:
+            rows, cols = linear_sum_assignment(cost)
+            pairs = {
+                visible[r]: fused[c] for r, c in zip(rows, cols, strict=True) if cost[r, c] < 1e6
+            }
+        for k in visible:
+            in_view += 1
+            match = pairs.get(k)
+            late = t - first_seen[k] >= SETTLE_S
+            settled += late
+            if match is None:
+                gap[k] = last_id[k] is not None
+                continue
+            matched += 1
+            if last_id[k] is not None and match.id != last_id[k]:
+                switches += 1
+            elif gap[k]:
+                fragments += 1
+            last_id[k], gap[k] = match.id, False
+            ok = match.frame.vouched()[WRISTS]
+            err = np.linalg.norm(match.frame.joints[WRISTS] - truths[k][WRISTS], axis=1)
+            fused_err[k] += err[ok].tolist()
+            covered += bool(late and ok.all())
+        near_truth = {q.id for q in pairs.values()}
+        for q in fused:
+            pelvis = q.frame.joints[Joint.PELVIS]
+            alone = all(np.linalg.norm(pelvis - tr[Joint.PELVIS]) > MATCH_M for tr in truths)
+            if q.id in near_truth or not alone:
+                lonely.pop(q.id, None)
+            elif t - lonely.setdefault(q.id, t) > DUPLICATE_S:
+                duplicates.add(q.id)
+            trace.setdefault(q.id, []).append((t, float(pelvis[0])))
+        truth_trace.append((t, [float(tr[Joint.PELVIS][0]) for tr in truths]))
+    per_person = []
+    for k in range(n):
+        cams = [v for e in camera_err.values() if (v := _cm(e[k])) is not None]
+        best = min(cams, default=None)
+        mine = _cm(fused_err[k])
+        per_person.append(
+            {
+                "person": k,
+                "wrist_error_cm": mine,
+                "better_single_camera_cm": best,
+                "below_better_camera": None if best is None or mine is None else mine < best,
+            }
+        )
+    figures = {
+        "observations": len(run.observations),
+        "ids_used": crowd.tracker.ids_used,
+        "id_switches": switches,
+        "fragmentations": fragments,
+        "duplicates": len(duplicates),
+        "missed_share": round(1.0 - matched / in_view, 4) if in_view else None,
+        "coverage": round(covered / settled, 4) if settled else None,
+        "per_person": per_person,
+        "cost_ms": round(spent / max(len(run.observations), 1) * 1e3, 4),
+    }
+    return figures, {"fused": trace, "truth": truth_trace}
+
+
+def run(out: Path, quick: bool = False, seed: int = 0) -> dict[str, Any]:
+    """Every scene; writes ``people.json`` and ``people.png`` under ``out``."""
+    seconds = 8.0 if quick else 30.0
+    scenes = SCENES[:2] + SCENES[-1:] if quick else SCENES
+    progress = Progress("people", len(scenes) + len(ALONE))
+    alone: dict[int, dict[str, Any]] = {}
+    for scene in ALONE:
+        alone[scene.cameras] = _alone(scene, _run(scene, seconds, seed))
+        progress.step(f"{scene.name} (the worker alone)")
+    results: dict[str, Any] = {}
+    traces: dict[str, Any] = {}
+    for scene in scenes:
+        figures, traces[scene.name] = _score(scene, _run(scene, seconds, seed))
+        single = alone[scene.cameras]
+        worker = figures["per_person"][0]["wrist_error_cm"]
+        figures["worker_vs_alone"] = (
+            round(worker / single["wrist_error_cm"], 3)
+            if worker is not None and single["wrist_error_cm"]
+            else None
+        )
+        figures["cost_vs_alone"] = round(figures["cost_ms"] / single["cost_ms"], 2)
+        results[scene.name] = figures
+        progress.step(
+            f"{scene.name}: switches {figures['id_switches']}, duplicates "
+            f"{figures['duplicates']}, coverage {figures['coverage']}"
+        )
+    data = {
+        "seed": seed,
+        "seconds": seconds,
+        "quick": quick,
+        "alone": {f"1 person x {c} cameras": v for c, v in alone.items()},
+        "scenes": results,
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "people.json", data)
+    _plot(out / "people.png", traces)
+    rows = [
+        [
+            name,
+            r["id_switches"],
+            r["fragmentations"],
+            r["duplicates"],
+            r["missed_share"],
+            r["coverage"],
+            " / ".join(str(p["wrist_error_cm"]) for p in r["per_person"]),
+            r["worker_vs_alone"],
+            r["cost_vs_alone"],
+        ]
+        for name, r in results.items()
+    ]
+    print(
+        table(
+            [
+                "scene",
+                "switches",
+                "fragments",
+                "duplicates",
+                "missed",
+                "coverage",
+                "wrist err cm (per person)",
+                "worker/alone",
+                "cost/alone",
+            ],
+            rows,
+        )
+    )
+    print(f"wrote {out / 'people.json'} and {out / 'people.png'}")
+    return data
+
+
+def _plot(path: Path, traces: dict[str, Any]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(len(traces), 1, figsize=(9, 2.2 * len(traces)), squeeze=False)
+    colours = plt.get_cmap("tab10")
+    for ax, (name, tr) in zip(axes[:, 0], traces.items(), strict=True):
+        if tr["truth"]:
+            t = [x[0] for x in tr["truth"]]
+            xs = np.array([x[1] for x in tr["truth"]])
+            for k in range(xs.shape[1]):
+                ax.plot(t, xs[:, k], color="0.75", lw=3, zorder=1)
+        for k, points in sorted(tr["fused"].items()):
+            ax.scatter(
+                [x[0] for x in points],
+                [x[1] for x in points],
+                s=1.5,
+                color=colours(k % 10),
+                label=f"id {k}",
+                zorder=2,
+            )
+        ax.set_title(name, fontsize=9)
+        ax.set_ylabel("pelvis x (m)")
+        ax.legend(fontsize=6, markerscale=4, loc="upper right", ncol=6)
+    axes[-1, 0].set_xlabel("time (s); grey: the truth, dots: fused people by id")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
