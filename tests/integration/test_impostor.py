@@ -1,9 +1,10 @@
 """Camera frames bound to their node: an impostor on a camera's key, with TLS and without.
 
 The real camera node publishes the simulated cell (the worker alone: single-form lines),
-where the person stands in a protective zone (STOP). The impostor copies every real frame of ``left`` three times, 3 m further
-away (outside the zone), stamped newer, numbered on from the real ``seq`` and carrying the
-node's name: if any copy were fused the zone could clear. Real processes, real Zenoh on
+where the person stands in a protective zone (STOP). The impostor copies every real frame
+of ``left`` three times, 3 m further away (outside the zone), stamped newer, numbered on
+from the real ``seq`` and carrying the node's name: if any copy were fused the zone could
+clear. Real processes, real Zenoh on
 loopback, real certificates from ``skelfuse keys init``.
 """
 
