@@ -11,9 +11,10 @@ a few joints seen, is not counted as in view) by assignment on the pelvis (gated
 0.5 m), and scored:
 
 - **wrist error** per person (vouched wrists of the matched fused person), against the
-  better single camera's own view of that person (the camera's people matched to the truth
-  by hindsight: the simulator's tracker id) and against the single-person figure of the
-  same task (the worker alone, the single form, the single-person fuser);
+  better single camera's own view of that person at the same times (the camera's people
+  matched to the truth by hindsight: the simulator's tracker id; every wrist it reports)
+  and against the single-person figure of the same task (the worker alone, the single
+  form, the single-person fuser);
 - **id switches** (a person's matched id changes), **fragmentations** (a person in view
   unmatched, then matched again), **duplicates** (a confirmed fused person with nobody
   within 0.5 m for more than 0.2 s), **missed** (share of in-view time unmatched),
@@ -130,15 +131,14 @@ def _score(scene: Scene, run: SimRun) -> tuple[dict[str, Any], dict[str, Any]]:
         spent += time.perf_counter() - start
         t = obs.t
         R, p = to_world[obs.camera][:3, :3], to_world[obs.camera][:3, 3]
+        camera_wrists: dict[int, F64] = {}
         for view in obs.people or ():
             k = int(view.track or 0)
             if int(np.isfinite(view.joints[:, 0]).sum()) >= IN_VIEW_JOINTS:
                 seen_at[k] = t
             if math.isnan(first_seen[k]):
                 first_seen[k] = t
-            world = view.joints[WRISTS] @ R.T + p
-            e = np.linalg.norm(world - truths[k][WRISTS], axis=1)
-            camera_err[obs.camera][k] += e[np.isfinite(e)].tolist()
+            camera_wrists[k] = view.joints[WRISTS] @ R.T + p
         visible = [k for k in range(n) if t - seen_at[k] <= IN_VIEW_S]
         fused = [q for q in persons if q.state == "confirmed" and q.frame.valid]
         cost = np.full((len(visible), len(fused)), 1e6)
@@ -162,6 +162,9 @@ def _score(scene: Scene, run: SimRun) -> tuple[dict[str, Any], dict[str, Any]]:
                 gap[k] = last_id[k] is not None
                 continue
             matched += 1
+            if k in camera_wrists:  # the camera's own view, at the times the person is fused
+                e = np.linalg.norm(camera_wrists[k] - truths[k][WRISTS], axis=1)
+                camera_err[obs.camera][k] += e[np.isfinite(e)].tolist()
             if last_id[k] is not None and match.id != last_id[k]:
                 switches += 1
             elif gap[k]:
