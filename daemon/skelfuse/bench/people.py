@@ -15,8 +15,10 @@ a few joints seen, is not counted as in view) by assignment on the pelvis (gated
   matched to the truth by hindsight: the simulator's tracker id; every wrist it reports)
   and against the single-person figure of the same task (the worker alone, the single
   form, the single-person fuser);
-- **id switches** (a person's matched id changes), **fragmentations** (a person in view
-  unmatched, then matched again), **duplicates** (a confirmed fused person with nobody
+- **id switches** (a person's matched id changes to one another person had, or while
+  their old track is still followed), **new ids** (a person matched again under a new id
+  after their old track was lost: no re-identification), **fragmentations** (a person in
+  view unmatched, then matched again), **duplicates** (a confirmed fused person with nobody
   within 0.5 m for more than 0.2 s), **missed** (share of in-view time unmatched),
   **coverage** (share of in-view time after a person's first 2 s matched with both wrists
   vouched);
@@ -118,7 +120,9 @@ def _score(scene: Scene, run: SimRun) -> tuple[dict[str, Any], dict[str, Any]]:
     camera_err: dict[str, list[list[float]]] = {m.name: [[] for _ in range(n)] for m in models}
     last_id: list[int | None] = [None] * n
     gap = [False] * n
-    switches = fragments = 0
+    switches = fragments = renewed = 0
+    owner: dict[int, int] = {}
+    """Fused id -> the true person it was first matched to."""
     in_view = matched = covered = settled = 0
     lonely: dict[int, float] = {}
     duplicates: set[int] = set()
@@ -165,10 +169,17 @@ def _score(scene: Scene, run: SimRun) -> tuple[dict[str, Any], dict[str, Any]]:
             if k in camera_wrists:  # the camera's own view, at the times the person is fused
                 e = np.linalg.norm(camera_wrists[k] - truths[k][WRISTS], axis=1)
                 camera_err[obs.camera][k] += e[np.isfinite(e)].tolist()
-            if last_id[k] is not None and match.id != last_id[k]:
-                switches += 1
-            elif gap[k]:
+            before = last_id[k]
+            if before is not None and match.id != before:
+                alive = crowd.tracker.tracks.get(before)
+                taken = owner.get(match.id, k) != k
+                if taken or (alive is not None and alive.state != "lost"):
+                    switches += 1
+                else:
+                    renewed += 1
+            if gap[k]:
                 fragments += 1
+            owner.setdefault(match.id, k)
             last_id[k], gap[k] = match.id, False
             ok = match.frame.vouched()[WRISTS]
             err = np.linalg.norm(match.frame.joints[WRISTS] - truths[k][WRISTS], axis=1)
@@ -201,6 +212,7 @@ def _score(scene: Scene, run: SimRun) -> tuple[dict[str, Any], dict[str, Any]]:
         "observations": len(run.observations),
         "ids_used": crowd.tracker.ids_used,
         "id_switches": switches,
+        "new_ids": renewed,
         "fragmentations": fragments,
         "duplicates": len(duplicates),
         "missed_share": round(1.0 - matched / in_view, 4) if in_view else None,
@@ -251,6 +263,7 @@ def run(out: Path, quick: bool = False, seed: int = 0) -> dict[str, Any]:
         [
             name,
             r["id_switches"],
+            r["new_ids"],
             r["fragmentations"],
             r["duplicates"],
             r["missed_share"],
@@ -266,6 +279,7 @@ def run(out: Path, quick: bool = False, seed: int = 0) -> dict[str, Any]:
             [
                 "scene",
                 "switches",
+                "new ids",
                 "fragments",
                 "duplicates",
                 "missed",
