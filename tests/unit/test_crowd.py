@@ -221,3 +221,23 @@ def test_three_people_in_the_simulated_cell_keep_their_ids_and_nobody_is_doubled
     assert len(set().union(*ids.values())) == 3
     assert sorted(chain.crowd.tracker.tracks) == sorted(set().union(*ids.values()))
     assert np.median(errors) < 0.08
+
+
+def test_a_reload_that_restarts_fusion_keeps_the_lost_person_and_never_reuses_an_id():
+    """Person 1 hidden inside the zone when a reload restarts the fusion (new tracks, new
+    fusers): the zone still waits for them; the people seen afterwards get new ids, none
+    used before in the run."""
+    cfg = _cfg([_zone("z", "run", 3.0, latch=False)])
+    chain = SafetyChain(cfg)
+    person = Person()
+    _run(chain, lambda t: _both(person.at(3.0), person.at(0.0)), 0.0, 3.0)
+    before = {p.id for p in chain.persons(3.0)}
+    assert before == {1, 2}
+    _run(chain, lambda t: _both(person.at(0.0)), 3.0, 3.5)  # person at 3.0 hidden
+    assert chain.reconfigure(cfg, restart_fusion=True) is None
+    runs = _run(chain, lambda t: _both(person.at(0.0)), 3.5, 5.0)
+    assert {v.report.state for _, v in runs} == {S.UNKNOWN}
+    assert "lost from view in or near z" in runs[-1][1].report.reason
+    after = {p.id for p in chain.persons(5.0)}
+    assert after
+    assert not after & before

@@ -61,7 +61,11 @@ class FusedPerson:
 class CrowdFuser:
     """The people-form fusion of one cell; one :meth:`push` per observation."""
 
-    def __init__(self, cameras: Sequence[CameraModel], params: FusionParams) -> None:
+    def __init__(
+        self, cameras: Sequence[CameraModel], params: FusionParams, first_id: int = FIRST_TRACK_ID
+    ) -> None:
+        """``first_id``: the first track's id (a fusion restarted in a running daemon goes
+        on from the old one's next, so that no id is used twice in a run)."""
         self.cameras = list(cameras)
         self.params = params
         self.tracker = PeopleTracker(
@@ -69,7 +73,7 @@ class CrowdFuser:
                 confirm_frames=max(1, params.confirm_frames),
                 lost_timeout_s=params.lost_timeout_s,
                 fresh_s=params.staleness_s,
-                first_id=FIRST_TRACK_ID,
+                first_id=first_id,
             )
         )
         self._index = {c.name: i for i, c in enumerate(cameras)}

@@ -210,6 +210,11 @@ class PeopleTracker:
         """Tracks started so far (ids are never reused)."""
         return self._next_id - self.params.first_id
 
+    @property
+    def next_id(self) -> int:
+        """The id the next track will get."""
+        return self._next_id
+
     def active(self) -> list[Track]:
         """Tentative and confirmed tracks, by id."""
         return [k for _, k in sorted(self.tracks.items()) if k.state != "lost"]

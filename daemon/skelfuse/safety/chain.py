@@ -423,7 +423,7 @@ class SafetyChain:
         self.judge, self.resets, self.cfg = judge, resets, new
         if restart_fusion:
             self.fuser = Fuser(new.camera_models(), new.fusion)
-            self.crowd = CrowdFuser(new.camera_models(), new.fusion)
+            self.crowd = CrowdFuser(new.camera_models(), new.fusion, self.crowd.tracker.next_id)
             self.monitor = self._monitor(new)
             self.frame, self._prev, self._human_speed = None, None, 0.0
             self._single, self._prev_people, self._speeds = None, {}, {}
