@@ -21,10 +21,14 @@ def _summary(key: str, payload: str) -> str:
     except json.JSONDecodeError:
         return f"{key}: not JSON ({len(payload)} bytes)"
     if key.endswith("/skeleton"):
-        p = msg.get("persons") or [{}]
-        w = p[0].get("joints", {}).get("left_wrist")
-        wrist = "-" if w is None else "[" + ", ".join(f"{x:.2f}" for x in w) + "]"
-        return f"skeleton seq {msg.get('seq')} valid {p[0].get('valid')} left wrist {wrist}"
+        people = []
+        for p in msg.get("persons") or []:
+            w = p.get("joints", {}).get("left_wrist")
+            wrist = "-" if w is None else "[" + ", ".join(f"{x:.2f}" for x in w) + "]"
+            people.append(
+                f"person {p.get('id')} {p.get('state')} valid {p.get('valid')} left wrist {wrist}"
+            )
+        return f"skeleton seq {msg.get('seq')}: " + ("; ".join(people) or "nobody")
     if key.endswith("/status"):
         return f"status {msg.get('state')} ({msg.get('reason')}) serial {msg.get('serial')}"
     return f"{key}: {payload[:80]}"

@@ -237,6 +237,7 @@ def test_watch_shows_the_cell_live_with_rates(tmp_path: Path):
     assert watcher.returncode == 0, err
     skel = [x for x in out.splitlines() if "skeleton seq" in x]
     assert skel, out
+    assert any("person 1 confirmed" in x or "person 2 confirmed" in x for x in skel), out
     rates = [float(x.split("/s")[0]) for x in skel]
     assert max(rates) > 20  # about 60 fused frames a second from two 30 Hz cameras
     assert any("status" in x for x in out.splitlines())
