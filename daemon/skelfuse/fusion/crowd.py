@@ -44,8 +44,6 @@ class FusedPerson:
     frame: FusedFrame
     """The person's own fused skeleton (``valid`` False while their lengths are captured,
     and when nothing was seen of them for longer than the fusion may extrapolate)."""
-    seen_by: tuple[str, ...]
-    """Cameras that saw the person within the staleness window."""
     views: dict[str, F64]
     """Per camera that saw them within the staleness window, the world joints ``(J, 3)``
     it was sure of (NaN = not seen or not sure): what the judge places a person not fused
@@ -56,6 +54,11 @@ class FusedPerson:
     torso: F64 | None = None
     """``(K, 3)`` the association's torso of them (:data:`skelfuse.fusion.people.TORSO`
     joints; moved by views across each camera's ray and only slowly along it), or None."""
+
+    @property
+    def seen_by(self) -> tuple[str, ...]:
+        """Cameras that saw the person within the staleness window."""
+        return tuple(sorted(self.views))
 
 
 class CrowdFuser:
@@ -111,9 +114,7 @@ class CrowdFuser:
             self._views.pop(k, None)
         for k, track in self.tracker.tracks.items():
             if track.state == "lost":
-                frame = self._frames.get(k)
-                if frame is not None and frame.valid:
-                    self._frames[k] = replace(frame, valid=False)
+                self.invalidate(k)
                 continue
             fuser = self._fusers.get(k)
             if fuser is None:
@@ -151,9 +152,10 @@ class CrowdFuser:
         return world
 
     def invalidate(self, k: int) -> None:
-        """Mark person ``k``'s newest frame invalid (the safety chain refused it)."""
+        """Mark person ``k``'s newest frame invalid (the safety chain refused it, or the
+        track is lost)."""
         frame = self._frames.get(k)
-        if frame is not None:
+        if frame is not None and frame.valid:
             self._frames[k] = replace(frame, valid=False)
 
     def persons(self, now: float | None = None) -> tuple[FusedPerson, ...]:
@@ -162,19 +164,18 @@ class CrowdFuser:
         p = self.params
         t = self.t if now is None else now
         doubles = {k for pair in self.tracker.suspects for k in pair}
+        since = t - p.staleness_s
         out = []
         for k, track in sorted(self.tracker.tracks.items()):
             frame = self._frames.get(k)
             if frame is None:
                 continue
-            since = t - p.staleness_s
             views = {n: v for n, (s, v) in self._views.get(k, {}).items() if s >= since}
             out.append(
                 FusedPerson(
                     k,
                     track.state,
                     frame,
-                    tuple(sorted(views)) if track.state != "lost" else (),
                     views if track.state != "lost" else {},
                     t - track.ambiguous_t <= p.staleness_s or k in doubles,
                     track.torso.copy(),

@@ -75,6 +75,8 @@ class Track:
     state: State
     torso: F64
     """``(K, 3)`` torso joints at the last match (NaN where none was ever seen)."""
+    torso_t: float
+    """The time ``torso`` is of."""
     velocity: F64
     """``(3,)`` m/s, the torso's smoothed velocity."""
     last_t: float
@@ -87,8 +89,6 @@ class Track:
     """Per camera, when it last saw the track."""
     ambiguous_t: float = -math.inf
     """When an update last found its assignment ambiguous."""
-    torso_t: float = math.nan
-    """The time ``torso`` is of (NaN: ``last_t``)."""
     followed_t: float = -math.inf
     """When :meth:`PeopleTracker.follow` last gave the torso from the person's fused
     skeleton (while recent, one camera's view no longer moves it)."""
@@ -101,8 +101,7 @@ class Track:
         """The torso carried to ``t`` at its velocity (capped at ``max_speed_m_s``)."""
         speed = float(np.linalg.norm(self.velocity))
         v = self.velocity if speed <= max_speed_m_s else self.velocity * (max_speed_m_s / speed)
-        since = self.last_t if math.isnan(self.torso_t) else self.torso_t
-        out: F64 = self.torso + v * max(t - since, 0.0)
+        out: F64 = self.torso + v * max(t - self.torso_t, 0.0)
         return out
 
 
@@ -323,6 +322,7 @@ class PeopleTracker:
             id=k,
             state="tentative",
             torso=person.joints[TORSO].copy(),
+            torso_t=t,
             velocity=np.zeros(3),
             last_t=t,
             seen_by=(camera,),
@@ -366,17 +366,15 @@ class PeopleTracker:
         ray = seen - origin
         ray = ray / np.linalg.norm(ray, axis=1, keepdims=True)
         along = np.einsum("kd,kd->k", diff, ray)
-        since = track.last_t if math.isnan(track.torso_t) else track.torso_t
         step = p.along_ray_weight * along
-        limit = 0.05 + p.max_speed_m_s * max(t - since, 0.0)
+        limit = 0.05 + p.max_speed_m_s * max(t - track.torso_t, 0.0)
         step = np.clip(step, -limit, limit)
         out = at + (diff - along[:, None] * ray) + step[:, None] * ray
         return out
 
     def _move(self, track: Track, t: float, torso: F64) -> None:
         """Put the track's torso at ``torso`` as of ``t``, its velocity smoothed."""
-        since = track.last_t if math.isnan(track.torso_t) else track.torso_t
-        dt = t - since
+        dt = t - track.torso_t
         if dt > 1e-6:
             step = _nanmean(torso - track.torso) / dt
             if np.isfinite(step).all():
@@ -395,7 +393,6 @@ class PeopleTracker:
             return
         if t - track.followed_t > self.params.fresh_s:
             track.velocity = np.zeros(3)  # from views until now: start afresh
-            track.torso_t = math.nan
             track.torso, track.torso_t = torso.copy(), t
         else:
             self._move(track, t, torso.copy())

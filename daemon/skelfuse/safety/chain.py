@@ -328,7 +328,7 @@ class SafetyChain:
             views = {
                 n: v for n, v in self.fuser.camera_views(since).items() if np.isfinite(v).any()
             }
-            out.append(FusedPerson(0, "confirmed", self._single, tuple(sorted(views)), views))
+            out.append(FusedPerson(0, "confirmed", self._single, views))
         out.extend(self.crowd.persons(now))
         return tuple(out)
 

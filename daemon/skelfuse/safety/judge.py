@@ -153,12 +153,16 @@ class PersonFacts:
     placed_age_s: float = 0.0
     from_view: bool = False
     """Placed by one camera's view, not fused: judged with the degraded margin."""
-    in_view: bool = False
-    """A fresh camera sees some of them."""
     views: dict[str, F64] = field(default_factory=dict)
+    """Fresh cameras' views of them (empty: hidden from every camera)."""
     confirmed: bool = False
     ambiguous: bool = False
     speed_m_s: float = 0.0
+
+    @property
+    def in_view(self) -> bool:
+        """A fresh camera sees some of them."""
+        return bool(self.views)
 
 
 def _extrapolated(frame: FusedFrame) -> int:
@@ -172,11 +176,10 @@ def _extrapolated(frame: FusedFrame) -> int:
 
 def person_facts(person: FusedPerson, now: float, speed_m_s: float = 0.0) -> PersonFacts:
     """What the judge needs of one person of the people form: fused and confirmed, by
-    their fused skeleton; else by the camera view that sees most of them (unseen links as
-    balls of :data:`LARGE_ADULT_LINKS_M` round the pelvis side of the chain); else not
-    placed."""
+    their fused skeleton; else by their fresh views (the one that sees most, gaps filled
+    from the others, each moved onto the association's torso; unseen or implausibly long
+    links as balls of :data:`LARGE_ADULT_LINKS_M`); else not placed."""
     frame = person.frame
-    in_view = bool(person.views)
     if person.state == "confirmed" and frame.valid:
         return PersonFacts(
             person.id,
@@ -184,13 +187,12 @@ def person_facts(person: FusedPerson, now: float, speed_m_s: float = 0.0) -> Per
             frame.reach(),
             _extrapolated(frame),
             max(0.0, now - frame.root_t),
-            in_view=in_view,
             views=person.views,
             confirmed=True,
             ambiguous=person.ambiguous,
             speed_m_s=speed_m_s,
         )
-    if not in_view or person.state == "lost":
+    if not person.views or person.state == "lost":
         return PersonFacts(person.id, None, ambiguous=person.ambiguous)
     ranked = sorted(person.views.values(), key=lambda v: -int(np.isfinite(v[:, 0]).sum()))
     view: F64 = np.full((N_JOINTS, 3), np.nan)
@@ -215,7 +217,7 @@ def person_facts(person: FusedPerson, now: float, speed_m_s: float = 0.0) -> Per
         # torso joint seen (the legs hang from there to the floor).
         anchor = next((j for j in _ANCHORS if seen[j]), None)
         if anchor is None:
-            return PersonFacts(person.id, None, in_view=True, views=person.views)
+            return PersonFacts(person.id, None, views=person.views)
         view[:] = view[anchor]
         reach = (np.full(N_JOINTS, int(anchor)), _ALONG_BODY_M[anchor].copy())
     return PersonFacts(
@@ -223,7 +225,6 @@ def person_facts(person: FusedPerson, now: float, speed_m_s: float = 0.0) -> Per
         view,
         reach,
         from_view=True,
-        in_view=True,
         views=person.views,
         ambiguous=person.ambiguous,
     )

@@ -174,16 +174,13 @@ def simulate(
             if k % model.frame_divisor:
                 continue
             rng = np.random.default_rng([seed, mi, ci, k])
-            out = observe(model, truth, cam.to_world, view, cam.intrinsics, radius, rng)
-            step = lifting.depth_step_score(out.pixels, view, cam.intrinsics, cell.lifting)
+
+            out, step, lifted = _seen_as(model, truth, view, cam, cell, radius, rng)
             arrival = t + model.latency_s + float(rng.uniform(0.0, 0.01))
-            lifted = _lift(model, out, view, cam, cell)
             seen = [(0, out, step, lifted)]
             for p, other in enumerate(truths[1:], start=1):
                 rng_p = np.random.default_rng([seed, mi, ci, k, p])
-                out_p = observe(model, other, cam.to_world, view, cam.intrinsics, radius, rng_p)
-                step_p = lifting.depth_step_score(out_p.pixels, view, cam.intrinsics, cell.lifting)
-                seen.append((p, out_p, step_p, _lift(model, out_p, view, cam, cell)))
+                seen.append((p, *_seen_as(model, other, view, cam, cell, radius, rng_p)))
             if others:
                 order = rng.permutation(len(seen))
                 seen = [seen[i] for i in order]
@@ -209,6 +206,22 @@ def simulate(
     if progress is not None:
         progress(1.0)
     return runs
+
+
+def _seen_as(
+    model: TrackerModel,
+    joints: F64,
+    view: RayCastDepth,
+    cam: SimCamera,
+    cell: SimCell,
+    radius: F64,
+    rng: np.random.Generator,
+) -> tuple[TrackerOutput, float | None, dict[str, F64]]:
+    """One person's true joints through a tracker mode in one camera frame: the tracker's
+    output, its depth step and its liftings."""
+    out = observe(model, joints, cam.to_world, view, cam.intrinsics, radius, rng)
+    step = lifting.depth_step_score(out.pixels, view, cam.intrinsics, cell.lifting)
+    return out, step, _lift(model, out, view, cam, cell)
 
 
 def _lift(
