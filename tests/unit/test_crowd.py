@@ -11,9 +11,11 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+import pytest
 from test_chain import Person, S, _cfg, _zone
 
 from skelfuse.config import load_config
+from skelfuse.errors import InputError
 from skelfuse.observation import parse_observation
 from skelfuse.safety.chain import SafetyChain, Verdict
 from skelfuse.sim.cell import SimCell, simulate
@@ -241,3 +243,44 @@ def test_a_reload_that_restarts_fusion_keeps_the_lost_person_and_never_reuses_an
     after = {p.id for p in chain.persons(5.0)}
     assert after
     assert not after & before
+
+
+def test_hostile_people_form_lines_never_clear_a_zone_with_someone_inside():
+    """Person 1 stands in the zone (STOP). Then, from camera a: lines stamped an hour
+    ahead that place everybody far away (refused, counted); a line listing 17 people and
+    one listing nobody's joints as strings (parse errors naming the field); the same
+    frame repeated (no gain: the zone stays); a reload that restarts fusion and a zone-set
+    switch mid-intrusion (refused: the zone has latched; the reload keeps the latch). No
+    verdict is CLEAR, and the loop goes on (the chain keeps taking b's frames)."""
+    zones = [_zone("z", "run", 3.0, latch=True), _zone("w", "idle", -4.0, latch=False)]
+    cfg = _cfg(zones)
+    chain = SafetyChain(cfg)
+    person = Person()
+    runs = _run(chain, lambda t: _both(person.at(3.0), person.at(0.0)), 0.0, 3.0)
+    assert runs[-1][1].report.state is S.STOP
+    t = 3.0
+    far = person.at(-8.0)
+    states = []
+    for k in range(30):
+        now = t + k / 30
+        assert chain.observe(_line(now + 3600.0, "a", [far, far]), now) is None  # future
+        frame = _line(now, "b", [person.at(3.0), person.at(0.0)])
+        chain.observe(frame, now)
+        chain.observe(frame, now)  # the same frame again
+        states.append(chain.verdict(now, now).report.state)
+    assert chain.refused[("camera a", "future")] == 30
+    assert S.CLEAR not in states
+    crowd = json.dumps({"t": now, "camera": "a", "people": [{"joints": {}}] * 17})
+    with pytest.raises(InputError, match="field 'people': expected a list of at most 16"):
+        parse_observation(crowd, "zenoh", 7)
+    bad = json.dumps({"t": now, "camera": "a", "people": [{"joints": {"pelvis": "x"}}]})
+    with pytest.raises(InputError, match=r"people\[0\]\.joints\.pelvis"):
+        parse_observation(bad, "zenoh", 8)
+    # a reload (fusion restarted) and a switch to the other set while person 1 is inside
+    assert chain.reconfigure(cfg, restart_fusion=True) is None
+    out = chain.zone_set_message("idle")
+    assert (out.accepted, out.reason) == (False, "latched")
+    runs = _run(chain, lambda t: _both(person.at(3.0), person.at(0.0)), 4.0, 5.0)
+    assert S.CLEAR not in {v.report.state for _, v in runs}
+    assert runs[-1][1].report.state is S.STOP
+    assert runs[-1][1].report.latched == ("z",)
