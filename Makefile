@@ -55,6 +55,7 @@ bench: setup
 	$(BIN)/skelfuse bench speed --out bench-results
 	$(BIN)/skelfuse bench latency --out bench-results
 	$(BIN)/skelfuse bench safety --out bench-results
+	$(BIN)/skelfuse bench radii --out bench-results
 	$(BIN)/skelfuse bench pose --out bench-results
 
 install:

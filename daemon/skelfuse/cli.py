@@ -179,6 +179,12 @@ def _cmd_bench(a: argparse.Namespace) -> int:
 
         data = safety.run(a.out, quick=a.quick, seed=a.seed, frames=a.frames or 100_000)
         return EXIT_OK if data["false_clear"] == 0 else EXIT_INTERNAL
+    if a.which == "radii":
+        from skelfuse.bench import radii
+
+        data = radii.run(a.out, quick=a.quick)
+        covered = data["coverage_configured"]["all"] >= radii.COVERAGE_GOAL
+        return EXIT_OK if covered or a.quick else EXIT_INTERNAL
     if a.which == "soak":
         from skelfuse.bench import soak
 
@@ -458,10 +464,11 @@ def build_parser() -> argparse.ArgumentParser:
     k.set_defaults(func=_cmd_calibrate)
 
     b = sub.add_parser(
-        "bench", help="benchmarks: accuracy, speed, latency, safety, people, pose, soak"
+        "bench", help="benchmarks: accuracy, speed, latency, safety, people, pose, radii, soak"
     )
     b.add_argument(
-        "which", choices=["accuracy", "speed", "latency", "safety", "people", "pose", "soak"]
+        "which",
+        choices=["accuracy", "speed", "latency", "safety", "people", "pose", "radii", "soak"],
     )
     b.add_argument("--minutes", type=float, help="soak: how long (30)")
     b.add_argument("--interval-s", type=float, help="soak: seconds between samples (60)")

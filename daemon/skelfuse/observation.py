@@ -18,7 +18,7 @@ from skelfuse import jsonout
 from skelfuse.errors import InputError
 from skelfuse.fusion import kinematics
 from skelfuse.jsonin import OBSERVATION_LIMIT, PayloadError, load_json, quote
-from skelfuse.skeleton import JOINT_BY_KEY, N_JOINTS, N_LINKS, Joint, Link
+from skelfuse.skeleton import JOINT_BY_KEY, JOINT_SPEED_M_S, N_JOINTS, N_LINKS, Joint, Link
 
 F64 = NDArray[np.float64]
 
@@ -63,7 +63,8 @@ class FusedFrame:
     q: F64
     """``(L, 4)`` link quaternions (w, x, y, z) rotating each link's reference axis onto it."""
     lengths: F64
-    """``(L,)`` fused link lengths, metres (NaN until captured)."""
+    """``(L,)`` the link lengths the chain is built with, metres: captured, or an average
+    adult's until then where ``[fusion] prior_lengths`` (NaN: neither)."""
     sources: tuple[str, ...]
     """Per link: the camera whose quaternion was used, or ``extrapolated``."""
     root_source: str
@@ -74,6 +75,22 @@ class FusedFrame:
     stale_links: NDArray[np.bool_] | None = None
     """``(L,)`` links unmeasured for longer than ``[fusion] max_extrapolation_s``: the joints
     beyond them are not vouched for, only bounded (:meth:`reach`); None: none."""
+
+    joint_err: F64 | None = None
+    """``(J,)`` each joint's error bound (m) as of ``joint_t`` (None: not known)."""
+    joint_t: F64 | None = None
+    """``(J,)`` capture time of the oldest data behind each joint (its root's and links'
+    last measurements, s)."""
+
+    def radius(self, now: float | None = None, speed_m_s: float = JOINT_SPEED_M_S) -> F64:
+        """``(J,)`` how far each joint may be from its place at ``now`` (default: the
+        frame's time): its error bound plus ``speed_m_s`` times its data's age (NaN where
+        not known)."""
+        if self.joint_err is None or self.joint_t is None:
+            return np.full(N_JOINTS, np.nan)
+        at = self.t if now is None else now
+        out: F64 = self.joint_err + speed_m_s * np.maximum(at - self.joint_t, 0.0)
+        return out
 
     def reach(self) -> tuple[NDArray[np.intp], F64]:
         """``(anchor, radius)``, each ``(J,)``: joint j lies within ``radius[j]`` of joint
@@ -342,16 +359,25 @@ def observation_to_json(obs: Observation) -> str:
 def fused_to_dict(frame: FusedFrame) -> dict[str, Any]:
     """A fused frame as the JSON object of ``docs/formats.md``."""
     joints: dict[str, list[float]] = {}
+    radii: dict[str, float] = {}
     links: dict[str, Any] = {}
     if frame.valid:
         seen = frame.vouched().tolist()
         rows = np.round(frame.joints, 6).tolist()
         joints = {k: row for k, ok, row in zip(_JOINT_KEYS, seen, rows, strict=True) if ok}
+        radius = np.round(frame.radius(), 4).tolist()
+        radii = {k: r for k, ok, r in zip(_JOINT_KEYS, seen, radius, strict=True) if ok and r == r}
         qs = np.round(frame.q, 7).tolist()
         lengths = np.round(frame.lengths, 6).tolist()
         for key, q, length, src in zip(_LINK_KEYS, qs, lengths, frame.sources, strict=True):
             links[key] = {"q": q, "length": length, "source": src}
-    return {"t": round(frame.t, 6), "valid": frame.valid, "joints": joints, "links": links}
+    return {
+        "t": round(frame.t, 6),
+        "valid": frame.valid,
+        "joints": joints,
+        "radius": radii,
+        "links": links,
+    }
 
 
 def read_observations(

@@ -23,6 +23,9 @@ from numpy.typing import NDArray
 
 SPINE_FRACTION = 0.8
 """Where the spine joint sits on the pelvis -> shoulder-midpoint segment (0 = pelvis)."""
+JOINT_SPEED_M_S = 2.0
+"""How fast a joint may move (ISO 13855 approach speed of a hand or arm, 2.0 m/s): how
+fast an unmeasured joint's uncertainty grows."""
 
 
 class Joint(IntEnum):

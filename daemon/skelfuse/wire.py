@@ -2,7 +2,7 @@
 
 Sources (the ``zenoh`` camera source), outputs (the publisher) and tools (``watch``,
 ``camera-node``) all speak these, so a key is spelt once. ``<cell>`` is ``[cell] name``.
-Versions live in the encoding (``application/json;skelfuse.skeleton/2``), never in keys.
+Versions live in the encoding (``application/json;skelfuse.skeleton/3``), never in keys.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import zenoh
 
 from skelfuse.config import ZenohConfig
 
-SKELETON_SCHEMA = "skelfuse.skeleton/2"
+SKELETON_SCHEMA = "skelfuse.skeleton/3"
 STATUS_SCHEMA = "skelfuse.status/1"
 OBSERVATION_SCHEMA = "skelfuse.observation/1"
 CLOCK_SCHEMA = "skelfuse.clock/1"

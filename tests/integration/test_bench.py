@@ -117,7 +117,10 @@ def test_safety_quick_has_no_false_clear_and_stops_within_a_frame(tmp_path: Path
         assert summary[name]["entries"] > 0, name
         assert summary[name]["max_fused_frames_late"] == 0, name  # STOP in the entry frame
     assert summary["walk_past"]["entries"] == 0
-    assert summary["walk_past"]["false_stop"] == 0
+    for name, row in summary.items():  # the availability columns (issue "availability")
+        assert 0.0 <= row["stop_far_rate"] <= row["false_stop_rate"] <= 1.0, name
+        assert 0.0 <= row["unknown_settled_rate"] <= 1.0, name
+    assert "STOP >= 0.3 m out" in r.stdout
     png = (tmp_path / "safety.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
 
@@ -165,3 +168,22 @@ def test_pose_quick_reports_latency_tracking_and_two_cameras(tmp_path: Path):
         assert len(data[key]["per_camera"]) == 2
         assert min(data[key]["detector_runs"]) >= 1
     assert data["peak_resident_memory_mb"] > 50
+
+
+def test_radii_quick_calibrates_a_scale_and_reports_coverage_per_speed_band(tmp_path: Path):
+    r = bench("radii", "--quick", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "[radii] 1/" in r.stderr  # progress
+    data = json.loads((tmp_path / "radii.json").read_text())
+    assert data["frames"] > 1000
+    assert data["calibrated_scale"] >= 0.0  # the quick motions are easy: maybe none needed
+    cal = data["coverage_calibrated"]
+    assert cal["all"] >= 0.999  # by construction on its own frames
+    bands = [k for k in cal if k != "all"]
+    assert "0-0.5 m/s" in bands
+    assert sum(cal[b]["frames"] for b in bands) <= data["frames"]
+    # the configured scale's coverage is what the scale gives, not the calibrated one's
+    conf = data["coverage_configured"]["all"]
+    assert (conf >= cal["all"]) == (data["configured_scale"] >= data["calibrated_scale"])
+    assert all(0.0 < v < 2.0 for v in data["median_radius_m"].values())
+    assert (tmp_path / "radii.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

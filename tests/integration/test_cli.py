@@ -85,7 +85,8 @@ def test_sim_with_people_then_fuse_follows_each_person_by_id(tmp_path):
     near = []
     for f, t in zip(late, truths[len(fused) // 2 :], strict=True):
         for p in f["persons"]:
-            assert set(p) == {"id", "state", "valid", "joints", "links", "seen_by"}
+            assert set(p) == {"id", "state", "valid", "joints", "radius", "links", "seen_by"}
+            assert set(p["radius"]) == set(p["joints"])  # a radius for each joint given
             if p["state"] != "confirmed" or not p["valid"]:
                 continue
             pelvis = np.array(p["joints"]["pelvis"])

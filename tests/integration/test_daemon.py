@@ -168,7 +168,7 @@ def test_zenoh_skeletons_validate_have_no_gap_and_replay_exactly(tmp_path: Path)
     skeletons = [json.loads(p) for k, e, p in got if k == "skelfuse/sim/skeleton"]
     statuses = [json.loads(p) for k, e, p in got if k == "skelfuse/sim/status"]
     assert {e for k, e, _ in got if k.endswith("skeleton")} == {
-        "application/json;skelfuse.skeleton/2"
+        "application/json;skelfuse.skeleton/3"
     }
     assert len(skeletons) > 100
     assert statuses
@@ -197,11 +197,15 @@ def test_zenoh_skeletons_validate_have_no_gap_and_replay_exactly(tmp_path: Path)
         assert line["t"] == m["t"]
         assert line["joints"] == m["persons"][0]["joints"]
         assert line["links"] == m["persons"][0]["links"]
+        assert line["radius"] == m["persons"][0]["radius"]
+        assert set(line["radius"]) == set(line["joints"])  # a radius for every joint given
+        assert all(0.0 < r < 2.0 for r in line["radius"].values())
 
 
 def test_telegram_version_2_says_how_many_people_are_in_view(tmp_path: Path):
     """``[serial] telegram_version = 2``: byte 25 counts the people placed (the simulated
-    person: 1), 255 while the daemon cannot vouch (start-up, the last word on SIGTERM)."""
+    cell's two people: 1 or 2 as they are confirmed), 255 while the daemon cannot vouch
+    (start-up, the last word on SIGTERM)."""
     cfg = tmp_path / "cell.toml"
     cfg.write_text(
         CONFIG.read_text() + "\n[serial]\ntelegram_version = 2\n\n[zenoh]\nlisten = []\n"
@@ -215,8 +219,8 @@ def test_telegram_version_2_says_how_many_people_are_in_view(tmp_path: Path):
     assert {t.version for t in d.telegrams} == {2}
     assert d.telegrams[0].persons == PERSONS_UNKNOWN  # start-up: it cannot vouch yet
     clear = [t.persons for t in d.telegrams if t.state is SafetyState.CLEAR]
-    assert set(clear) <= {0, 1}
-    assert 1 in clear
+    assert set(clear) <= {0, 1, 2}
+    assert max(clear) >= 1
     assert d.telegrams[-1].persons == PERSONS_UNKNOWN
 
 

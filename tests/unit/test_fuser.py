@@ -5,6 +5,7 @@ import pytest
 
 from skelfuse.fusion import kinematics
 from skelfuse.fusion.fuser import EXTRAPOLATED, CameraModel, Fuser, _agreeing
+from skelfuse.fusion.lengths import PRIOR_LENGTHS_M
 from skelfuse.fusion.params import IMPROVED, PAPER
 from skelfuse.geometry import quaternion, transforms
 from skelfuse.observation import Observation, fused_to_dict
@@ -141,8 +142,10 @@ def test_everything_stale_is_not_valid_and_a_lost_person_is_captured_again():
     j = o.joints.copy()
     out = f.push(Observation(later, o.camera, j))
     assert not out.valid
-    assert np.isnan(out.lengths).all()  # forgotten: to be captured again
+    assert f.lengths is None  # forgotten: to be captured again (the prior stands in)
+    np.testing.assert_array_equal(out.lengths, PRIOR_LENGTHS_M)
     assert np.isfinite(lengths).all()
+    assert not np.allclose(lengths, PRIOR_LENGTHS_M)
 
 
 def test_axis_tip_gate_rejects_an_upright_spine_and_vector_part_does_not():
@@ -515,3 +518,92 @@ def _worst_right_wrist_after_both_cameras_swap(params) -> float:
 def test_two_cameras_swapping_left_and_right_do_not_pull_the_arm_over():
     assert _worst_right_wrist_after_both_cameras_swap(replace(IMPROVED, mirror_gate=False)) > 0.3
     assert _worst_right_wrist_after_both_cameras_swap(IMPROVED) < 0.15
+
+
+# --- radii (issue "availability") ---------------------------------------------------------
+def test_a_person_is_placed_at_once_on_prior_lengths_and_their_radii_shrink_once_captured():
+    cams = cameras(2)
+    obs, truths = recording(cams, seconds=4.0, occlude=False)
+    f = Fuser(cams, IMPROVED)
+    before, after = [], []
+    first_valid = None
+    for o, w in zip(obs, truths, strict=True):
+        out = f.push(o)
+        if not out.valid:
+            continue
+        first_valid = o.t if first_valid is None else first_valid
+        r = out.radius()
+        err = np.linalg.norm(out.joints - w, axis=1)
+        vouched = out.vouched() & np.isfinite(w).all(axis=1)
+        assert (err[vouched] <= r[vouched]).all()  # every joint within its radius
+        (before if f.lengths is None else after).append(r[Joint.RIGHT_WRIST])
+    assert first_valid is not None
+    assert first_valid < 0.3  # placed within a few frames
+    assert before  # placed on the prior,
+    assert after  # then captured
+    assert np.median(after) < np.median(before) - 0.1  # the prior's spread is gone
+    params = replace(IMPROVED, prior_lengths=False)
+    g = Fuser(cams, params)
+    first = next(o.t for o in obs if g.push(o).valid)
+    assert first > first_valid + 0.3  # without the prior: only after the capture
+
+
+def test_a_joints_radius_grows_while_its_links_are_extrapolated():
+    """The right wrist hidden from both cameras for 0.15 s: its data stays as old as its
+    last measurement and its radius grows by 2 m/s x that age; the left wrist's data stays
+    fresh; once seen again the right wrist's radius is back down."""
+    cams = cameras(2)
+    obs, _ = recording(cams, seconds=6.0, occlude=False)
+    f = Fuser(cams, IMPROVED)
+    rows = []
+    for o in obs:
+        if 5.0 <= o.t < 5.15:
+            j = o.joints.copy()
+            j[Joint.RIGHT_WRIST] = np.nan
+            o = Observation(o.t, o.camera, j)
+        out = f.push(o)
+        if out.t < 4.9 or not out.valid:
+            continue
+        assert out.joint_err is not None
+        assert out.joint_t is not None
+        grown = out.radius() - out.joint_err
+        np.testing.assert_allclose(grown, 2.0 * np.maximum(out.t - out.joint_t, 0.0))
+        rows.append(
+            (
+                out.t,
+                out.joint_t[Joint.RIGHT_WRIST],
+                out.joint_t[Joint.LEFT_WRIST],
+                out.radius()[Joint.RIGHT_WRIST],
+            )
+        )
+    g = np.array(rows)
+    hidden = g[(g[:, 0] > 5.1) & (g[:, 0] < 5.15)]
+    assert len(hidden) > 0
+    assert (hidden[:, 1] < 5.0).all()  # the right wrist's data: from before it was hidden
+    assert (hidden[:, 0] - hidden[:, 2] < 0.05).all()  # the left wrist's: fresh
+    still = g[g[:, 0] < 5.0]
+    later = g[g[:, 0] > 5.5]
+    assert hidden[:, 3].min() > np.median(still[:, 3]) + 0.15
+    assert later[:, 3].max() < hidden[:, 3].min()
+
+
+def test_a_torso_radius_reaches_a_camera_that_sees_the_pelvis_elsewhere():
+    cams = cameras(2)
+    obs, _ = recording(cams, seconds=4.0, occlude=False)
+    f = Fuser(cams, IMPROVED)
+    for o in obs:
+        out = f.push(o)
+    fused = out.joints[Joint.PELVIS]
+    assert out.radius()[Joint.PELVIS] < 0.3
+    # the next frame of one camera sees the pelvis 0.3 m off (within the joint gates)
+    o = obs[-2]
+    T = transforms.invert(next(c for c in cams if c.name == o.camera).to_world)
+    j = o.joints.copy()
+    shift = transforms.apply(T, fused + np.array([0.0, 0.0, 0.2])) - transforms.apply(T, fused)
+    for hip in (Joint.LEFT_HIP, Joint.RIGHT_HIP):
+        j[hip] = j[hip] + shift
+    out = f.push(Observation(o.t + 1 / 30, o.camera, j))
+    _, _, view = f.error_parts()
+    assert view[Joint.PELVIS] >= 0.14  # reaches that camera's pelvis and its own error
+    assert out.joint_err is not None
+    assert out.joint_err[Joint.PELVIS] >= view[Joint.PELVIS]

@@ -7,6 +7,7 @@ import hashlib
 import hmac
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -485,6 +486,7 @@ def test_bad_zone_configs_are_named():
                 "max": [1, -1, 1],
             },
             {"name": "x", "set": "s", "level": "danger", "shape": "sphere"},
+            {"name": "h", "set": "s", "hold_ms": "long", **box},
             *({"name": f"z{i}", "set": "big", **box} for i in range(9)),
         ],
         "safety": {"zone_set": "night", "hold_ms": -5},
@@ -502,6 +504,7 @@ def test_bad_zone_configs_are_named():
         "zones (set 'big'): expected at most 8 zones per set, got 9",
         "safety.zone_set: expected one of the zone sets ['s', 'big'], got 'night'",
         "safety.hold_ms: expected a hold time 0..60000 ms, got -5",
+        "zones[5].hold_ms: expected a hold time 0..60000 ms, got 'long'",
     ]:
         assert expected in msg, expected
 
@@ -575,7 +578,7 @@ def test_an_extrapolated_root_counts_its_age_in_the_margin():
 
 def test_a_stale_link_is_counted_as_its_reach_not_as_a_flat_margin():
     """gather_facts: of four extrapolated links, the two extrapolated too long give the
-    judge reach balls and no 10 cm margin each; the other two keep their margin."""
+    judge reach balls and no flat margin; the other two count on their joints' chains."""
     stale = np.zeros(8, dtype=bool)
     stale[[Link.LEFT_UPPER_ARM, Link.LEFT_FOREARM]] = True
     frame = FusedFrame(
@@ -591,7 +594,10 @@ def test_a_stale_link_is_counted_as_its_reach_not_as_a_flat_margin():
     )
     fuser = Fuser([CameraModel("a", np.eye(4))], IMPROVED)
     facts = gather_facts(1.0, fuser, frame, {"a": 1.0}, 0.1)
-    assert facts.extrapolated_links == 2  # the clavicles
+    # per joint, the extrapolated links not too long on its chain: the clavicle
+    assert facts.extrapolated_links[Joint.RIGHT_WRIST] == 1
+    assert facts.extrapolated_links[Joint.LEFT_SHOULDER] == 1
+    assert facts.extrapolated_links[Joint.PELVIS] == 0
     assert facts.reach is not None
     anchor, radius = facts.reach
     assert anchor[Joint.LEFT_WRIST] == Joint.LEFT_SHOULDER
@@ -621,3 +627,156 @@ def test_a_leg_whose_hip_is_only_bounded_reaches_the_floor_below_the_anchor():
     assert capsules_to_zone(a, b, r, floor) <= 0.0
     high = Box((1.2, -0.2, 0.0), (1.6, 0.2, 2.0))
     assert capsules_to_zone(a, b, r, high) > 0.0
+
+
+# --- per-joint margins (issue "availability") ------------------------------------------
+def test_each_capsule_takes_the_larger_margin_of_its_two_joints():
+    body = BodyModel()
+    j = _joints()
+    _, _, bare = person_capsules(j, body, 0.0)
+    margins = np.full(N_JOINTS, 0.05)
+    margins[Joint.RIGHT_WRIST] = 0.4
+    _, _, r = person_capsules(j, body, margins)
+    grown = np.flatnonzero(~np.isclose(r - bare, 0.05))
+    # the right forearm (elbow-wrist) and the right hand (from the wrist) grow by 0.4
+    assert len(grown) == 2
+    np.testing.assert_allclose((r - bare)[grown], 0.4)
+    # a ball round an anchor takes the anchor's margin, not the bounded joint's
+    stale = np.zeros(8, dtype=bool)
+    stale[Link.RIGHT_UPPER_ARM] = True
+    reach = kinematics.reach_bounds(stale, np.array([0.4, 0.1, 0.2, 0.2, 0.3, 0.25, 0.3, 0.25]))
+    _, _, r_ball = person_capsules(j, body, margins, reach)
+    _, _, r_ball0 = person_capsules(j, body, 0.05, reach)
+    np.testing.assert_allclose(r_ball, r_ball0)
+
+
+def _frame(joints, radius_err, joint_t, t=0.0):
+    return FusedFrame(
+        t=t,
+        valid=True,
+        joints=joints,
+        q=np.tile([1.0, 0.0, 0.0, 0.0], (8, 1)),
+        lengths=np.array([0.4, 0.1, 0.2, 0.2, 0.3, 0.25, 0.3, 0.25]),
+        sources=("a",) * 8,
+        root_source="a",
+        root_t=t,
+        joint_err=radius_err,
+        joint_t=joint_t,
+    )
+
+
+def test_a_fused_radius_grows_with_its_own_joints_age():
+    err = np.full(N_JOINTS, 0.02)
+    t = np.zeros(N_JOINTS)
+    t[Joint.LEFT_ELBOW] = -0.25  # a stale elbow beside a fresh wrist
+    frame = _frame(_joints(), err, t)
+    r = frame.radius(0.05)
+    assert r[Joint.LEFT_WRIST] == pytest.approx(0.02 + 2.0 * 0.05)
+    assert r[Joint.LEFT_ELBOW] == pytest.approx(0.02 + 2.0 * 0.30)
+    assert np.isnan(_frame(_joints(), None, None).radius()).all()
+
+
+def _judged(judge, frame, now, robot=None):
+    """The judge's report on ``frame`` at ``now`` (its joints' data 20 ms old), through
+    gather_facts as the chain does."""
+    fuser = Fuser([CameraModel("a", np.eye(4)), CameraModel("b", np.eye(4))], IMPROVED)
+    f = replace(frame, t=now, root_t=now, joint_t=np.full(N_JOINTS, now - 0.02))
+    return judge.judge(gather_facts(now, fuser, f, {"a": now, "b": now}, 0.1, robot))
+
+
+def test_the_judge_inflates_each_joint_by_its_own_radius_never_below_the_base_margin():
+    """A person 0.45 m from the protective box with the right hand towards it: CLEAR while
+    the fused radii are small (the least margin rules: the zone's distance is the bare
+    capsules' minus the base margin and the data age), STOP when the right wrist's radius
+    says it may be 0.6 m off."""
+    body = BodyModel()
+    j = _joints(at=(0.35, -0.5))
+    j[Joint.RIGHT_ELBOW] = (0.55, -0.5, 1.2)
+    j[Joint.RIGHT_WRIST] = (0.55, -0.5, 0.95)
+    a, b, r0 = person_capsules(j, body, 0.0)
+    bare = capsules_to_zone(a, b, r0, _cfg().zones[0].shape)
+    reports = {}
+    for wrist_err in (0.0, 0.6):
+        judge = SafetyJudge(_cfg())
+        err = np.zeros(N_JOINTS)
+        err[Joint.RIGHT_WRIST] = wrist_err
+        frame = _frame(j, err, np.zeros(N_JOINTS))
+        _judged(judge, frame, 0.0)
+        reports[wrist_err] = _judged(judge, frame, 1.0)
+    least = body.base_margin_m  # above the radii (0 + 2 m/s x 20 ms), camera frames fresh
+    assert reports[0.0].zones[0][1] is S.CLEAR
+    assert reports[0.0].zones[0][2] == pytest.approx(bare - least, abs=0.005)
+    assert reports[0.6].zones[0][1] is S.STOP
+
+
+def test_separation_takes_z_d_from_the_capsule_that_sets_it():
+    """S_p's Z_d is the margin of the capsule nearest its own S_p: a right wrist whose
+    radius grows by 0.3 m raises the required separation by 0.3 m."""
+    robot = {"source": "zenoh", "reaction_time_s": 0.1, "stopping_time_s": 0.1}
+    arm = RobotState(1.0, np.array([[0.55, 1.0, 0.8], [0.55, 1.0, 1.4]]), np.array([0.1]), 0.5)
+    j = _joints(at=(0.35, -0.5))
+    j[Joint.RIGHT_WRIST] = (0.55, 0.2, 1.1)  # the right hand points at the robot
+    required = {}
+    for wrist_err in (0.1, 0.4):
+        judge = SafetyJudge(_cfg(robot=robot))
+        err = np.zeros(N_JOINTS)
+        err[Joint.RIGHT_WRIST] = wrist_err
+        frame = _frame(j, err, np.zeros(N_JOINTS))
+        _judged(judge, frame, 0.98, replace(arm, t=0.98))
+        r = _judged(judge, frame, 1.0, arm)
+        assert r.required_m is not None
+        required[wrist_err] = r.required_m
+    # the wrist's radius plus 2 m/s x its 20 ms of age
+    assert required[0.4] - required[0.1] == pytest.approx(0.3, abs=1e-6)
+
+
+def test_a_zone_with_its_own_hold_releases_after_it_and_the_others_after_the_default():
+    """zones[].hold_ms: the hold runs from the last evidence of a violation, per zone."""
+    cfg = _cfg()
+    zones = list(cfg.zones)
+    # "cell" (run): 100 ms and no restart interlock; "aisle": the default 500 ms
+    zones[0] = replace(zones[0], hold_s=0.1, restart_interlock=False)
+    judge = SafetyJudge(replace(cfg, zones=tuple(zones)))
+    assert judge.flags.holds == {"cell": 0.1}
+    both = {"cell": Evidence(S.STOP, near=True), "aisle": Evidence(S.WARN, near=True)}
+    clear = {"cell": Evidence(S.CLEAR), "aisle": Evidence(S.CLEAR)}
+    judge.flags.update(-1.0, clear, True)
+    judge.flags.update(0.0, clear, True)
+    assert judge.flags.update(1.0, both, True) == {"cell": S.STOP, "aisle": S.WARN}
+    # evidence of a violation again at 1.05: both holds run from the clear evidence after it
+    assert judge.flags.update(1.05, both, True) == {"cell": S.STOP, "aisle": S.WARN}
+    assert judge.flags.update(1.14, clear, True) == {"cell": S.STOP, "aisle": S.WARN}
+    assert judge.flags.update(1.23, clear, True) == {"cell": S.STOP, "aisle": S.WARN}
+    assert judge.flags.update(1.25, clear, True) == {"cell": S.CLEAR, "aisle": S.WARN}
+    assert judge.flags.update(1.63, clear, True)["aisle"] is S.WARN
+    assert judge.flags.update(1.65, clear, True)["aisle"] is S.CLEAR
+    # a reload keeps the holds of the zones it keeps
+    again = judge.reconfigured(replace(cfg, zones=tuple(zones)))
+    assert not isinstance(again, str)
+    assert again.flags.holds == {"cell": 0.1}
+
+
+def test_zone_hold_ms_is_read_from_the_config():
+    data = {
+        "cameras": [{"name": "a", "to_world": EYE}],
+        "zones": [
+            {
+                "name": "p",
+                "level": "protective",
+                "shape": "box",
+                "min": [0, 0, 0],
+                "max": [1, 1, 1],
+                "hold_ms": 150,
+            },
+            {
+                "name": "q",
+                "level": "protective",
+                "shape": "box",
+                "min": [2, 0, 0],
+                "max": [3, 1, 1],
+            },
+        ],
+        "safety": {"hold_ms": 400},
+    }
+    safety = parse_config(data, "cell.toml").safety
+    assert [safety.hold_of(z) for z in safety.zones] == [pytest.approx(0.15), pytest.approx(0.4)]

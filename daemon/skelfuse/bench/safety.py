@@ -12,9 +12,9 @@ judged at each observation's arrival and on a 50 ms heartbeat where none arrives
 the daemon does.
 
 Every fused frame is also compared with the true joints at its capture time: a valid
-fused joint more than ``FAR_M`` from the truth, or a joint beyond a stale link more than
-``FAR_M`` outside the reach the frame bounds it by, counts as ``far_joint_frames``
-(:func:`unreported_error_m`).
+fused joint more than ``FAR_M`` beyond its radius from the truth, or a joint beyond a
+stale link more than ``FAR_M`` outside the reach the frame bounds it by, counts as
+``far_joint_frames`` (:func:`unreported_error_m`).
 
 Truth per frame: the simulated body's own capsules (true joints and radii) against each
 zone, and against the robot's capsules for S_p (with Z_d = 0 and ISO 13855 speeds). An
@@ -93,12 +93,16 @@ FAR_M = 0.5
 
 def unreported_error_m(frame: FusedFrame, truth: F64) -> float:
     """How much farther from the truth a valid fused frame's worst joint is than the frame
-    says it may be: a vouched joint's distance from its true place, a bounded joint's
-    distance outside its reach ball (:meth:`FusedFrame.reach`); NaN joints do not count."""
-    anchor, radius = frame.reach()
+    says it may be: a vouched joint's distance from its true place beyond its fused radius
+    at the frame's time (:meth:`FusedFrame.radius`; none known: its whole distance), a
+    bounded joint's distance outside its reach ball (:meth:`FusedFrame.reach`, grown by
+    its anchor's radius, as the safety chain grows it); NaN joints do not count."""
+    anchor, reach = frame.reach()
     vouched = anchor == np.arange(anchor.size)
-    error = quaternion.norm(frame.joints - truth)
-    outside = np.maximum(quaternion.norm(truth - frame.joints[anchor]) - radius, 0.0)
+    own = np.nan_to_num(frame.radius(), nan=0.0)
+    error = np.maximum(quaternion.norm(frame.joints - truth) - own, 0.0)
+    ball = reach + own[anchor]  # round the anchor, itself within its radius
+    outside = np.maximum(quaternion.norm(truth - frame.joints[anchor]) - ball, 0.0)
     return float(np.nanmax(np.where(vouched, error, outside)))
 
 
@@ -271,11 +275,11 @@ def _truth(
     separation: bool,
     zones: tuple[ZoneConfig, ...],
     others: list[Motion] | None = None,
-) -> tuple[NDArray[np.bool_], F64]:
-    """Per motion sample: anyone inside each zone ``(N, Z)``, and the true separation of
-    the nearest person (m)."""
+) -> tuple[F64, F64]:
+    """Per motion sample: the nearest person's true distance to each zone ``(N, Z)`` (m,
+    0 inside), and the true separation of the nearest person (m)."""
     n = m.times.size
-    inside = np.zeros((n, len(zones)), bool)
+    distance = np.zeros((n, len(zones)))
     sep = np.full(n, np.inf)
     for k in range(n):
         caps = capsules(m.body[k], shape)
@@ -285,13 +289,13 @@ def _truth(
         b = np.array([c[1] for c in caps])
         r = np.array([c[2] for c in caps])
         for zi, z in enumerate(zones):
-            inside[k, zi] = capsules_to_zone(a, b, r, z.shape) <= 0.0
+            distance[k, zi] = max(capsules_to_zone(a, b, r, z.shape), 0.0)
         if separation:
             pts = sim_robot.link_points(m.robot_joints[k], ROBOT_BASE)
             sep[k] = capsule_separation(
                 a, b, r, pts[:-1], pts[1:], np.array(sim_robot.LINK_RADII_M)
             )
-    return inside, sep
+    return distance, sep
 
 
 # --- one scenario through the chain ------------------------------------------------------
@@ -346,7 +350,7 @@ def run_scenario(sc: Scenario, seed: int) -> dict[str, Any]:
     run = simulate(sc.motion, cell, ["mediapipe_2d"], ["improved"], seed=seed, others=sc.others)[
         ("mediapipe_2d", "improved")
     ]
-    inside, sep = _truth(sc.motion, cell.shape, sc.separation, sc.zones, sc.others)
+    distance, sep = _truth(sc.motion, cell.shape, sc.separation, sc.zones, sc.others)
     s_p_true, _ = protective_distance(ROBOT, ROBOT.speed_m_s, 0.0)
 
     def robot_at(now: float) -> RobotState:
@@ -368,6 +372,7 @@ def run_scenario(sc: Scenario, seed: int) -> dict[str, Any]:
         events.append((arrival, obs))
         truths.append(truth)
     far: list[float] = []
+    settled = _settled(events)
 
     def check_frame(k: int, frame: FusedFrame | None) -> None:
         if frame is not None and frame.valid:
@@ -377,7 +382,7 @@ def run_scenario(sc: Scenario, seed: int) -> dict[str, Any]:
 
     reports = chain_reports(cfg, events, robot_at if sc.separation else None, check_frame)
     rows = [(now, data_t, fused, r.state) for now, data_t, fused, r in reports]
-    out = _score(sc, rows, inside, sep, s_p_true, run)
+    out = _score(sc, rows, distance, sep, s_p_true, run, settled, cfg.safety)
     out["far_joint_frames"] = len(far)
     out["worst_joint_error_m"] = max(far, default=None)
     return out
@@ -391,23 +396,74 @@ def _hide(obs: Observation, person: int) -> Observation:
     return people_observation(obs.t, obs.camera, kept, obs.depth_valid)
 
 
+SETTLE_S = 2.0
+"""UNKNOWN while truly clear counts only once everybody in view has been in view this long
+(issue "availability": a newcomer's first seconds are the fusion's to place them)."""
+IN_VIEW_GAP_S = 0.2
+"""A person unseen by every camera for longer than this has left the view."""
+AVAILABILITY_M = 0.3
+"""A STOP while the person's nearest point is at least this far outside every protective
+zone (and not under S_p, nor within a hold after a true violation) is a stop without
+cause."""
+
+
+def _settled(events: list[tuple[float, Observation]]) -> list[bool]:
+    """Per event: everyone in view (a camera showed any joint of them within
+    :data:`IN_VIEW_GAP_S`) has been in view for at least :data:`SETTLE_S`."""
+    last: dict[int, float] = {}
+    since: dict[int, float] = {}
+    out = []
+    for _, obs in events:
+        seen = (
+            [
+                p.track if p.track is not None else 0
+                for p in obs.people
+                if np.isfinite(p.joints).any()
+            ]
+            if obs.people is not None
+            else ([0] if np.isfinite(obs.joints).any() else [])
+        )
+        for who in seen:
+            if obs.t - last.get(who, -math.inf) > IN_VIEW_GAP_S:
+                since[who] = obs.t
+            last[who] = max(last.get(who, -math.inf), obs.t)
+        out.append(
+            all(obs.t - since[w] >= SETTLE_S for w, t in last.items() if obs.t - t <= IN_VIEW_GAP_S)
+        )
+    return out
+
+
 def _score(
-    sc: Scenario, rows: list[Any], inside: NDArray[np.bool_], sep: F64, s_p: float, run: Any
+    sc: Scenario,
+    rows: list[Any],
+    distance: F64,
+    sep: F64,
+    s_p: float,
+    run: Any,
+    settled: list[bool],
+    safety: SafetyConfig,
 ) -> dict[str, Any]:
-    n = inside.shape[0]
+    n = distance.shape[0]
+    protective = [zi for zi, z in enumerate(sc.zones) if z.level == "protective"]
+    inside = distance <= 0.0
+    hold_s = max([safety.hold_of(z) for z in sc.zones], default=safety.hold_s)
 
     def truth_at(t: float) -> tuple[NDArray[np.bool_], bool]:
         k = min(max(round(t * RATE_HZ), 0), n - 1)
         return inside[k], bool(sep[k] < s_p)
 
+    danger = inside[:, protective].any(axis=1) | (sep < s_p)
+    # the time of the last true violation at or before each sample (-inf: none yet)
+    last_danger = np.maximum.accumulate(np.where(danger, np.arange(n) / RATE_HZ, -np.inf))
+    far_out = distance[:, protective].min(axis=1, initial=np.inf) >= AVAILABILITY_M
+
     false_clear = false_stop = false_unknown = fused = 0
+    stop_far = unknown_settled = settled_clear = 0
     entries: list[float] = []
     latency: list[float] = []
     frames_late: list[int] = []
-    protective = [zi for zi, z in enumerate(sc.zones) if z.level == "protective"]
     timeline = []
     # true entries into the protective zone (or under S_p)
-    danger = inside[:, protective].any(axis=1) | (sep < s_p)
     starts = np.flatnonzero(danger[1:] & ~danger[:-1]) + 1
     entries = list(starts / RATE_HZ)
     for now, data_t, is_fused, overall in rows:
@@ -417,14 +473,20 @@ def _score(
         timeline.append((now, bool(ins[protective].any() or under), int(overall)))
         if not is_fused:
             continue
+        k = min(max(round(data_t * RATE_HZ), 0), n - 1)
         fused += 1
         danger_now = bool(ins[protective].any()) or under
+        held = data_t - last_danger[k] <= hold_s  # in the hold after a true violation
         if danger_now and overall in (S.CLEAR, S.WARN):
             false_clear += 1
-        if not danger_now and overall is S.STOP:
+        if not danger_now and not held and overall is S.STOP:
             false_stop += 1
+            stop_far += bool(far_out[k])
         if not danger_now and overall is S.UNKNOWN:
             false_unknown += 1  # the PLC stops too, but because the daemon cannot vouch
+        if not danger_now and settled[fused - 1]:
+            settled_clear += 1
+            unknown_settled += overall is S.UNKNOWN
     cam_latency = float(
         np.median(np.array(run.arrival) - np.array([o.t for o in run.observations]))
     )
@@ -445,6 +507,9 @@ def _score(
         "false_clear": false_clear,
         "false_stop": false_stop,
         "false_unknown": false_unknown,
+        "stop_far": stop_far,
+        "unknown_settled": unknown_settled,
+        "settled_clear": settled_clear,
         "entries": len(entries),
         "entry_to_stop_s": latency,
         "fused_frames_late": frames_late,
@@ -489,6 +554,9 @@ def _report(out_dir: Path, results: list[dict[str, Any]], total: int) -> dict[st
             "false_stop": sum(r["false_stop"] for r in rs),
             "false_stop_rate": sum(r["false_stop"] for r in rs) / max(frames, 1),
             "false_unknown_rate": sum(r["false_unknown"] for r in rs) / max(frames, 1),
+            "stop_far_rate": sum(r["stop_far"] for r in rs) / max(frames, 1),
+            "unknown_settled_rate": sum(r["unknown_settled"] for r in rs)
+            / max(sum(r["settled_clear"] for r in rs), 1),
             "far_joint_frames": sum(r["far_joint_frames"] for r in rs),
             "entries": sum(r["entries"] for r in rs),
             "entry_to_stop_median_ms": float(np.median(lat) * 1e3) if lat else None,
@@ -511,6 +579,8 @@ def _report(out_dir: Path, results: list[dict[str, Any]], total: int) -> dict[st
             s["false_clear"],
             f"{100 * s['false_stop_rate']:.2f} %",
             f"{100 * s['false_unknown_rate']:.2f} %",
+            f"{100 * s['stop_far_rate']:.2f} %",
+            f"{100 * s['unknown_settled_rate']:.2f} %",
             s["far_joint_frames"],
             s["entries"],
             _ms(s["entry_to_stop_median_ms"]),
@@ -528,6 +598,8 @@ def _report(out_dir: Path, results: list[dict[str, Any]], total: int) -> dict[st
                 "false CLEAR",
                 "false STOP",
                 "UNKNOWN when clear",
+                f"STOP >= {AVAILABILITY_M} m out",
+                f"UNKNOWN clear after {SETTLE_S:.0f} s",
                 f"joint > {FAR_M} m off",
                 "entries",
                 "entry->STOP median ms",

@@ -233,6 +233,7 @@ def persons_to_list(
                 "state": person.state,
                 "valid": body["valid"],
                 "joints": body["joints"],
+                "radius": body["radius"],
                 "links": body["links"],
                 "seen_by": list(person.seen_by),
             }

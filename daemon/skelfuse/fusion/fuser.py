@@ -22,7 +22,12 @@ from numpy.typing import NDArray
 
 from skelfuse.fusion import kinematics
 from skelfuse.fusion.filters import AdaptiveSmoother, AlphaBetaGammaFilter, StreamingButterworth
-from skelfuse.fusion.lengths import LengthCapture, pooled_nominal
+from skelfuse.fusion.lengths import (
+    PRIOR_LENGTHS_M,
+    PRIOR_SPREAD_M,
+    LengthCapture,
+    pooled_nominal,
+)
 from skelfuse.fusion.params import FusionParams
 from skelfuse.geometry import quaternion
 from skelfuse.observation import FusedFrame, Observation
@@ -47,6 +52,21 @@ _CHAIN_JOINTS = np.array([j for j in Joint if j not in (Joint.LEFT_HIP, Joint.RI
 _HIPS = [Joint.LEFT_HIP, Joint.RIGHT_HIP]
 _LINKS = np.arange(N_LINKS)
 _ON_PATH = kinematics.ON_PATH[_CHAIN_JOINTS]
+_PATH_SUM = kinematics.ON_PATH.astype(np.float64)
+"""``(J, L)``: summing a per-link value along each joint's chain from the pelvis."""
+_VIEW_BOUNDED = np.isin(
+    np.arange(N_JOINTS),
+    [
+        Joint.PELVIS,
+        Joint.SPINE,
+        Joint.SHOULDER_MID,
+        Joint.LEFT_SHOULDER,
+        Joint.RIGHT_SHOULDER,
+        *_HIPS,
+    ],
+)
+"""The joints whose radius reaches at least to every fresh camera's sure view of them (the
+torso: a view of an arm is too often another person's or the occluder's)."""
 _TORSO = np.isin(
     _CHAIN_JOINTS,
     [Joint.PELVIS, Joint.SPINE, Joint.SHOULDER_MID, Joint.LEFT_SHOULDER, Joint.RIGHT_SHOULDER],
@@ -76,7 +96,8 @@ _MIRROR = np.array(
 _NO_JOINTS = np.full((N_JOINTS, 3), np.nan)
 _NO_LINKS = np.full((N_LINKS, 4), np.nan)
 _NO_LENGTHS = np.full(N_LINKS, np.nan)
-for _a in (_NO_JOINTS, _NO_LINKS, _NO_LENGTHS):
+_NO_ERR = np.zeros(N_JOINTS)
+for _a in (_NO_JOINTS, _NO_LINKS, _NO_LENGTHS, _NO_ERR):
     _a.setflags(write=False)
 
 
@@ -166,6 +187,42 @@ class Fuser:
         """``(L,)`` links extrapolated longer than ``max_extrapolation_s`` (improved 11)."""
         self._valid = False
         self._last_seen = -math.inf
+        # What the fuser knows of its own error (issue "availability"): per link the error
+        # of its tip relative to its base at its last measurement (m) and that measurement's
+        # capture time; the same for the root; per joint their sums along its chain.
+        self._link_err = np.zeros(N_LINKS)
+        self._link_data_t = np.full(N_LINKS, -math.inf)
+        self._root_err = 0.0
+        self._root_data_t = -math.inf
+        self._joint_err: F64 | None = None
+        self._joint_t: F64 | None = None
+        self._pooled_spread: F64 | None = None
+        self._chain_err: F64 = _NO_ERR
+        self._prior_err: F64 = _NO_ERR
+        self._view_err: F64 = _NO_ERR
+
+    def error_parts(self) -> tuple[F64, F64, F64]:
+        """The last valid tick's ``(J,)`` parts of the joints' error bounds (m): the chain's
+        errors before ``radius_scale``, the prior's length bounds (0 once captured), and
+        the cameras' views' reach (0: none); the bound is the larger of ``radius_scale`` x
+        the first plus the second, and the third (``bench radii`` calibrates the scale)."""
+        return self._chain_err, self._prior_err, self._view_err
+
+    def _lengths_now(self) -> F64 | None:
+        """The fused lengths, or the prior's until they are captured (None: neither)."""
+        if self.lengths is not None:
+            return self.lengths
+        return PRIOR_LENGTHS_M if self.params.prior_lengths else None
+
+    def _length_spread(self) -> F64:
+        """``(L,)`` the captured lengths' spread (m; the prior's are bounded apart)."""
+        if self.lengths is None:
+            return np.zeros(N_LINKS)
+        if self._pooled_spread is not None:
+            return self._pooled_spread
+        spreads = [c.spread for c in self._captures if c.spread is not None]
+        out: F64 = np.mean(spreads, axis=0) if spreads else PRIOR_SPREAD_M
+        return out
 
     def _filter(
         self,
@@ -207,21 +264,28 @@ class Fuser:
             raise ValueError(
                 f"camera {obs.camera!r} went back in time: {obs.t} after {self._cam_t[i]}"
             )
-        if self.lengths is not None and obs.t - self._last_seen > self.params.lost_timeout_s:
+        if self._started() and obs.t - self._last_seen > self.params.lost_timeout_s:
             self.reset()  # the person was gone too long: whoever comes next is measured anew
         self._update_camera(i, obs)
         self._advance(obs.t)
+        lengths = self._lengths_now()
         return FusedFrame(
             t=obs.t,
             valid=self._valid,
             joints=self._joints,
             q=self._q if self._q is not None else np.full((N_LINKS, 4), np.nan),
-            lengths=self.lengths if self.lengths is not None else np.full(N_LINKS, np.nan),
+            lengths=lengths if lengths is not None else np.full(N_LINKS, np.nan),
             sources=self._sources,
             root_source=self._root_source,
             root_t=self._root_measured_t,
             stale_links=self._stale_links,
+            joint_err=self._joint_err,
+            joint_t=self._joint_t,
         )
+
+    def _started(self) -> bool:
+        """Someone is being fused (lengths captured, or a skeleton on the prior's)."""
+        return self.lengths is not None or self._q is not None
 
     def _update_camera(self, i: int, obs: Observation) -> None:
         p = self.params
@@ -268,7 +332,9 @@ class Fuser:
             captured = [c.nominal for c in self._captures if c.nominal is not None]
             self.lengths = np.mean(captured, axis=0)  # fused lengths: mean over cameras
         elif self.lengths is None and p.pooled_capture:
-            self.lengths = pooled_nominal(self._captures)
+            pooled = pooled_nominal(self._captures)
+            if pooled is not None:
+                self.lengths, self._pooled_spread = pooled
 
     # --- ticks -------------------------------------------------------------------------
     def _advance(self, t: float) -> None:
@@ -285,23 +351,26 @@ class Fuser:
 
     def _tick(self, t: float) -> None:
         p = self.params
-        if self.lengths is not None and t - self._last_seen > p.lost_timeout_s:
+        if self._started() and t - self._last_seen > p.lost_timeout_s:
             self.reset()
         age = t - self._cam_t
         # A tick runs when a frame arrives, so the frame that triggered it (captured up to
         # one tick period after the tick's time) is current data too; without it a single
         # camera slower than the tick rate never has a fresh frame at any tick.
         fresh = np.flatnonzero((age >= -self.dt - 1e-9) & (age < p.staleness_s))
-        if self.lengths is None or fresh.size == 0:
+        lf = self._lengths_now()
+        if lf is None or fresh.size == 0:
             self._valid = False
             return
-        lf = self.lengths
-        trunk_off = self._trunk_off(fresh) if p.trunk_length_check else None
+        trunk_off = self._trunk_off(fresh, lf) if p.trunk_length_check else None
         joint_ok = self._joint_gate(fresh, trunk_off)
         alone = int(joint_ok.any(axis=1).sum()) < 2  # one camera sees the person (12)
         q = self._cam_q[fresh]  # (C, L, 4)
         length_err = np.abs(self._cam_lengths[fresh] - lf)
-        ok = self._cam_rates_ok[fresh] & (length_err < p.length_gate * lf)  # Fig. 6 gates
+        gate = p.length_gate * lf
+        if self.lengths is None:  # the prior stands in: as far off as the prior may be
+            gate = gate + PRIOR_SPREAD_M
+        ok = self._cam_rates_ok[fresh] & (length_err < gate)  # Fig. 6 gates
         agreed = np.zeros_like(ok)  # two cameras alike on a link (docs/fusion.md, improved 9)
         if p.agree_angle_rad > 0.0 and fresh.size > 1:
             agreed = _agreeing(q, p.agree_angle_rad) & (length_err < p.length_gate_agreed * lf)
@@ -346,6 +415,7 @@ class Fuser:
         x = f.step(zf, np.repeat(measured, 4))
         q_fused = quaternion.normalize(x.reshape(N_LINKS, 4))
         self._q = q_fused
+        self._link_errors(fresh, ok, q_aligned, z, q_fused, measured, best, lf)
         names = self.names
         self._sources = tuple(
             names[fresh[b]] if m else EXTRAPOLATED
@@ -368,6 +438,64 @@ class Fuser:
             joints[_HIPS] = root + cam[_HIPS] - cam[Joint.PELVIS]
         self._joints = joints
         self._valid = True
+        self._joint_errors(fresh, joint_ok, joints)
+
+    def _joint_errors(self, fresh: I64, joint_ok: BOOL, joints: F64) -> None:
+        """Each joint's error bound: its root's and its chain's links' errors combined as
+        independent (root of the sum of squares; a hip: the root's and a hip offset's),
+        scaled as calibrated, plus the prior's length bounds along its chain while the
+        prior stands in; a torso joint's at least as far as a fresh camera that sees it
+        surely puts it (plus a view's own error: a camera may be the one that is right);
+        its data as old as the oldest behind it."""
+        p = self.params
+        var = self._root_err**2 + _PATH_SUM @ (self._link_err**2)
+        self._chain_err = np.sqrt(var)
+        # bounds, not spreads (added, not scaled): the root's least error, which every
+        # joint hanging from it shares (a hip twice: its offset too), and the prior's
+        # lengths while it stands in
+        fixed = np.full(N_JOINTS, p.radius_root_m)
+        fixed[_HIPS] *= 2.0
+        if self.lengths is None:
+            fixed += _PATH_SUM @ PRIOR_SPREAD_M
+        self._prior_err = fixed
+        err = p.radius_scale * self._chain_err + self._prior_err
+        views = self._cam_joints[fresh]
+        seen = joint_ok & _VIEW_BOUNDED
+        if p.use_confidence:
+            seen &= self._cam_conf[fresh] >= p.min_confidence
+        with np.errstate(invalid="ignore"):
+            apart = quaternion.norm(views - joints)
+        far = np.where(seen, apart, 0.0).max(axis=0, initial=0.0)
+        self._view_err = np.where(far > 0.0, far + p.radius_view_m, 0.0)
+        self._joint_err = np.maximum(err, self._view_err)
+        chain_t = np.where(kinematics.ON_PATH, self._link_data_t, np.inf).min(axis=1)
+        self._joint_t = np.minimum(chain_t, self._root_data_t)
+
+    def _link_errors(
+        self,
+        fresh: I64,
+        ok: BOOL,
+        q_aligned: F64,
+        z: F64,
+        q_fused: F64,
+        measured: BOOL,
+        best: I64,
+        lf: F64,
+    ) -> None:
+        """Each measured link's error (m, its tip relative to its base): the angle it may be
+        off by (at least one camera's or agreeing cameras' least, or the candidates' spread
+        about the one taken, or how far the filter's output lies from it) times its length,
+        plus the length's own spread."""
+        p = self.params
+        with np.errstate(invalid="ignore"):
+            cos_z = np.abs(np.einsum("cld,ld->cl", q_aligned, z))
+            spread = np.where(ok, 2.0 * np.arccos(np.clip(cos_z, 0.0, 1.0)), 0.0).max(axis=0)
+            lag = 2.0 * np.arccos(np.clip(np.abs(np.sum(q_fused * z, axis=1)), 0.0, 1.0))
+        least = np.where(ok.sum(axis=0) >= 2, p.radius_agreed_rad, p.radius_single_rad)
+        angle = np.maximum(np.maximum(least, spread), np.nan_to_num(lag))
+        err = lf * angle + self._length_spread()
+        self._link_err = np.where(measured, err, self._link_err)
+        self._link_data_t = np.where(measured, self._cam_t[fresh][best], self._link_data_t)
 
     def _stale(self, t: float) -> bool:
         """The extrapolation limit: the root, or every link, unmeasured for longer than
@@ -429,10 +557,10 @@ class Fuser:
         out: BOOL = seen & (near | ~others_near)
         return out
 
-    def _trunk_off(self, fresh: I64) -> F64:
+    def _trunk_off(self, fresh: I64, lengths: F64) -> F64:
         """``(C,)``: each fresh camera's trunk (pelvis to shoulder midpoint) length error as
         a fraction of the fused one (NaN where the camera does not see the whole trunk)."""
-        fused = float(self.lengths[_TRUNK].sum()) if self.lengths is not None else math.nan
+        fused = float(lengths[_TRUNK].sum())
         off: F64 = np.abs(self._cam_lengths[fresh][:, _TRUNK].sum(axis=1) / fused - 1.0)
         return off
 
@@ -471,6 +599,7 @@ class Fuser:
         pelvis_ok = joint_ok[:, Joint.PELVIS]
         steps = self._cam_step[fresh]
         hips_from: int | None = None
+        vote_err, vote_t = 0.0, -math.inf
         if pelvis_ok.any():
             # Sec. 2.6: the camera with the smallest maximum depth step on its torso lines
             # (unknown scores are inf; np.argmin keeps the first of equals).
@@ -497,11 +626,14 @@ class Fuser:
                 recent = t - self._root_measured_t < p.root_gate_timeout_s
                 start = self._root_measured if recent else None
                 root = _robust_mean(votes[ok], w[ok], p.root_vote_radius_m, start)
+                vote_err = float(np.median(quaternion.norm(votes[ok] - root)))
+                vote_t = float(self._cam_t[fresh][ok.any(axis=1)].min())
                 self._root_source = ROOT_FROM_JOINTS
                 if p.root_confirm and not recent:
                     root = self._confirmed(t, root, float(self._cam_t[fresh][ok.any(axis=1)].max()))
         elif hips_from is not None:
             root = self._cam_joints[hips_from, Joint.PELVIS].copy()
+            vote_err, vote_t = 0.0, float(self._cam_t[hips_from])
             self._root_source = self.names[hips_from]
         if root is None:
             self._root_source = EXTRAPOLATED
@@ -509,6 +641,7 @@ class Fuser:
                 return None, None
             root = self._root_filter.predicted() if p.root_filter else self._root
             hips_from = None
+        raw = root
         if p.root_filter:
             measured = self._root_source != EXTRAPOLATED
             lapsed = t - self._root_measured_t > p.max_extrapolation_s > 0.0
@@ -518,6 +651,10 @@ class Fuser:
         if self._root_source != EXTRAPOLATED:
             self._root_measured_t = t
             self._root_measured = root
+            # its error: the least, or the votes' spread, plus the filter's lag behind them
+            lag = float(quaternion.norm(root - raw))
+            self._root_err = vote_err + lag
+            self._root_data_t = vote_t
         self._root = root
         return root, hips_from
 

@@ -65,6 +65,8 @@ class LengthCapture:
         self._window: deque[F64] = deque(maxlen=params.window)
         self._per_link: list[deque[float]] = [deque(maxlen=params.window) for _ in Link]
         self.nominal: F64 | None = None
+        self.spread: F64 | None = None
+        """``(L,)`` the captured lengths' spread (m, std or 1.4826 x MAD of the window)."""
         """``(L,)`` metres once captured, else None."""
         self.last_std_sum = float("inf")
         """The last window's sum of ratio spreads (for progress display)."""
@@ -75,6 +77,7 @@ class LengthCapture:
         for d in self._per_link:
             d.clear()
         self.nominal = None
+        self.spread = None
         self.last_std_sum = float("inf")
 
     @property
@@ -111,6 +114,7 @@ class LengthCapture:
         checked = centre if p.ratio_check == "mean" else others
         if self.last_std_sum < p.max_ratio_std_sum and bool(np.all(checked < p.max_ratio)):
             self.nominal = np.median(win, axis=0) if p.robust else win.mean(axis=0)
+            self.spread = _spread(win, p.robust)
             return True
         return False
 
@@ -123,16 +127,37 @@ class LengthCapture:
         p = self.params
         if min(len(d) for d in self._per_link) < p.window:
             return False
-        centre, std_sum, ok = _checked_centres([np.array(d) for d in self._per_link], p)
+        windows = [np.array(d) for d in self._per_link]
+        centre, std_sum, ok = _checked_centres(windows, p)
         self.last_std_sum = std_sum
         if ok:
             self.nominal = centre
+            self.spread = np.array([float(_spread(w[:, None], p.robust)[0]) for w in windows])
             return True
         return False
 
     def link_samples(self, link: Link) -> deque[float]:
         """The per-link window of ``link`` (per-link capture)."""
         return self._per_link[link]
+
+
+PRIOR_LENGTHS_M: F64 = np.array([0.40, 0.10, 0.19, 0.19, 0.35, 0.275, 0.35, 0.275])
+"""An average adult's link lengths (m, link order) between a small (5th-percentile woman)
+and a large adult (99th-percentile man), DIN 33402-2 and ISO 7250-1: pelvis to shoulders
+0.42-0.60 m (0.8 of it the spine link), half the shoulder breadth 0.16-0.22 m, shoulder
+to elbow 0.30-0.40 m, elbow to wrist 0.22-0.33 m."""
+PRIOR_SPREAD_M: F64 = np.array([0.075, 0.02, 0.03, 0.03, 0.05, 0.055, 0.05, 0.055])
+"""How far a person's link may be from :data:`PRIOR_LENGTHS_M` (half the range above)."""
+for _a in (PRIOR_LENGTHS_M, PRIOR_SPREAD_M):
+    _a.setflags(write=False)
+
+
+def _spread(win: F64, robust: bool) -> F64:
+    """``(L,)`` spread of a window ``(N, L)`` of lengths: 1.4826 x MAD or the std."""
+    if robust:
+        out: F64 = 1.4826 * np.median(np.abs(win - np.median(win, axis=0)), axis=0)
+        return out
+    return np.asarray(win.std(axis=0), dtype=np.float64)
 
 
 def _checked_centres(win: list[F64], p: LengthCaptureParams) -> tuple[F64, float, bool]:
@@ -153,11 +178,11 @@ def _checked_centres(win: list[F64], p: LengthCaptureParams) -> tuple[F64, float
     return centre, std_sum, ok
 
 
-def pooled_nominal(captures: list[LengthCapture]) -> F64 | None:
+def pooled_nominal(captures: list[LengthCapture]) -> tuple[F64, F64] | None:
     """Lengths from several cameras' per-link windows together, when no camera alone has
     every link (one camera never sees a shoulder well, another does): each link from the
-    cameras whose window of it is full, checked as one capture. None until every link is
-    covered and the checks pass."""
+    cameras whose window of it is full, checked as one capture; with their spread (m).
+    None until every link is covered and the checks pass."""
     if not captures or not captures[0].params.per_link:
         return None
     p = captures[0].params
@@ -172,4 +197,6 @@ def pooled_nominal(captures: list[LengthCapture]) -> F64 | None:
             return None
         win.append(np.concatenate(full))
     centre, _, ok = _checked_centres(win, p)
-    return centre if ok else None
+    if not ok:
+        return None
+    return centre, np.array([float(_spread(w[:, None], p.robust)[0]) for w in win])

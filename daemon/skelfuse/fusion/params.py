@@ -183,6 +183,27 @@ class FusionParams:
     root_step_scale_m: float = 0.0
     """Weight each camera's root votes by 1 / (1 + (depth_step / scale)^2): a camera with an
     occluder on its hip lines (Sec. 2.6) counts less; 0 turns it off."""
+    prior_lengths: bool = False
+    """Until the link lengths are captured, fuse with an average adult's
+    (:data:`~skelfuse.fusion.lengths.PRIOR_LENGTHS_M`), their spread in the joints'
+    radii: a person who walks in is placed at once instead of only after the capture."""
+    radius_scale: float = 3.5
+    """Each joint's radius (the bound on its error that the fuser reports) is this times the
+    root of the summed squares of its root's and its links' errors: calibrated by
+    ``skelfuse bench radii`` for the improved mode so that every true joint lies within
+    its radius in 99.9 % of whole-body frames (``docs/results.md``)."""
+    radius_single_rad: float = 0.05
+    """The least angle (rad) a link measured by one camera may be off by."""
+    radius_agreed_rad: float = 0.03
+    """The least angle (rad) a link may be off by where two or more cameras' candidates
+    pass the gates."""
+    radius_root_m: float = 0.10
+    """The least error (m) of a measured root (a depth camera sees the body's surface, the
+    joint lies behind it); the votes' spread adds to it."""
+    radius_view_m: float = 0.14
+    """A camera's own error on a torso joint (half a large adult's chest depth: it sees the
+    surface): a torso joint's radius reaches this beyond the farthest fresh camera's sure
+    view of it."""
 
 
 PAPER = FusionParams()
@@ -215,6 +236,7 @@ IMPROVED = replace(
     root_confirm=True,
     root_fresh_chains_only=True,
     root_gate_timeout_s=1.5,
+    prior_lengths=True,
 )
 """The improved mode: what helped on the benchmark (``docs/fusion.md``, ablation table).
 Blending the candidates was tried and left off: it did not help."""

@@ -43,7 +43,7 @@ def skeleton_message(
     data_age_ms: int | None,
     zone_set: str = "",
 ) -> dict[str, Any]:
-    """The ``skelfuse.skeleton/2`` payload after one fused frame: every person followed."""
+    """The ``skelfuse.skeleton/3`` payload after one fused frame: every person followed."""
     return {
         "seq": seq,
         "t": round(frame.t, 6),

@@ -9,9 +9,12 @@ Default radii are rounded up from 95th-percentile adult dimensions (ISO 7250-1 /
 DIN 33402-2: chest depth about 0.28 m, upper arm circumference 0.35 m, forearm 0.30 m,
 head breadth 0.16 m and length 0.20 m, thigh circumference 0.65 m, hand length 0.19 m).
 
-The margin added to every radius grows with the age of the data (a person keeps moving
-at the ISO 13855 approach speed while the data ages), with every extrapolated link, and
-when a camera is missing (:func:`uncertainty_margin`).
+Each capsule is inflated by the larger margin of its two end joints (issue
+"availability"): a joint's margin is its fused radius (the fuser's bound on its error
+plus the approach speed times the age of its own data) and never less than the lower
+bound of :func:`uncertainty_margin` (the base margin, the approach speed times the data
+age, the degraded margin while a camera is missing, the flat margin per extrapolated
+link on the joint's chain where configured).
 """
 
 from __future__ import annotations
@@ -21,11 +24,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from skelfuse.skeleton import Joint
+from skelfuse.skeleton import JOINT_SPEED_M_S, N_JOINTS, Joint
 
 F64 = NDArray[np.float64]
 
-APPROACH_SPEED_M_S = 2.0
+APPROACH_SPEED_M_S = JOINT_SPEED_M_S
 """ISO 13855 approach speed of a hand or arm (2.0 m/s; the walking-body value is 1.6)."""
 
 LARGE_ADULT_LINKS_M: F64 = np.array([0.30, 0.30, 0.22, 0.22, 0.40, 0.33, 0.40, 0.33])
@@ -52,25 +55,38 @@ class BodyModel:
     """From the shoulder midpoint to the top of the head (neck and head)."""
     leg_radius_m: float = 0.12
     base_margin_m: float = 0.05
-    """Added to every radius always (fusion error: the improved mode's wrist error is
-    about 5 cm mean on the benchmark)."""
-    extrapolated_link_margin_m: float = 0.10
-    """Added for every link of the frame that was extrapolated rather than seen."""
+    """The least margin of every joint, always (fusion error: the improved mode's wrist
+    error is about 5 cm mean on the benchmark); a fused joint's own radius is used where
+    larger."""
+    extrapolated_link_margin_m: float = 0.0
+    """Where set, the least margin of a joint grows by this for every extrapolated link on
+    its chain (before issue "availability" every extrapolated link of the frame added 0.10
+    m to every joint; a fused joint's radius now grows with its own links' age)."""
     degraded_margin_m: float = 0.05
     """Added while a configured camera is missing (fewer views, more error)."""
     approach_speed_m_s: float = APPROACH_SPEED_M_S
 
 
 def uncertainty_margin(
-    body: BodyModel, data_age_s: float, extrapolated_links: int, degraded: bool
-) -> float:
-    """Metres every capsule is inflated by, for this frame."""
+    body: BodyModel, data_age_s: float, extrapolated_links: int | F64, degraded: bool
+) -> float | F64:
+    """The least margin (m) of a joint: per joint where ``extrapolated_links`` is an array
+    (the extrapolated links on each joint's chain), else one for the whole body."""
     return (
         body.base_margin_m
         + body.approach_speed_m_s * max(data_age_s, 0.0)
         + body.extrapolated_link_margin_m * extrapolated_links
         + (body.degraded_margin_m if degraded else 0.0)
     )
+
+
+def joint_margins(lower: float | F64, radius: F64 | None = None) -> F64:
+    """``(J,)`` each joint's margin: its radius (NaN: not known), never under ``lower``."""
+    floor = np.broadcast_to(np.asarray(lower, dtype=np.float64), (N_JOINTS,))
+    if radius is None:
+        return floor.copy()
+    out: F64 = np.fmax(radius, floor)
+    return out
 
 
 _J = Joint
@@ -83,11 +99,12 @@ _LEG_SEGMENTS = np.array([False] * 4 + [False, False, False, False, True] * 2)
 def person_capsules(
     joints: F64,
     body: BodyModel,
-    margin_m: float,
+    margin_m: float | F64,
     reach: tuple[NDArray[np.intp], F64] | None = None,
 ) -> tuple[F64, F64, F64]:
     """Fused world joints ``(J, 3)`` -> capsules ``(a, b, radius)``: ``(C, 3)``, ``(C, 3)``,
-    ``(C,)``, every radius inflated by ``margin_m``. Capsules with an unseen end are left
+    ``(C,)``, every radius inflated by ``margin_m`` (one for all, or ``(J,)`` per joint:
+    a capsule by the larger of its two end joints'). Capsules with an unseen end are left
     out (a valid fused frame has every joint). ``reach`` (:meth:`FusedFrame.reach`): a
     capsule ending at a joint the frame only bounds becomes a ball round that joint's
     anchor, as large as the chain from there plus the part beyond the joint (hand, head);
@@ -100,6 +117,7 @@ def person_capsules(
         (j[_J.SPINE], j[_J.SHOULDER_MID], body.torso_radius_m, _J.SHOULDER_MID, 0.0),
         (j[_J.LEFT_HIP], j[_J.RIGHT_HIP], body.torso_radius_m, _J.RIGHT_HIP, 0.0),
     ]
+    proximal = [_J.PELVIS, _J.SPINE, _J.LEFT_HIP, _J.SHOULDER_MID]
     up = j[_J.SHOULDER_MID] - j[_J.PELVIS]
     n = np.linalg.norm(up)
     up = up / n if n > 1e-6 else np.array([0.0, 0.0, 1.0])
@@ -117,6 +135,7 @@ def person_capsules(
         (_J.LEFT_SHOULDER, _J.LEFT_ELBOW, _J.LEFT_WRIST, _J.LEFT_HIP),
         (_J.RIGHT_SHOULDER, _J.RIGHT_ELBOW, _J.RIGHT_WRIST, _J.RIGHT_HIP),
     ):
+        proximal += [_J.SHOULDER_MID, sh, el, wr, hip]
         segs.append((j[_J.SHOULDER_MID], j[sh], body.upper_arm_radius_m, sh, 0.0))
         segs.append((j[sh], j[el], body.upper_arm_radius_m, el, 0.0))
         segs.append((j[el], j[wr], body.forearm_radius_m, wr, 0.0))
@@ -132,11 +151,15 @@ def person_capsules(
         segs.append((j[hip], foot, body.leg_radius_m, hip, 0.0))
     a = np.array([s[0] for s in segs])
     b = np.array([s[1] for s in segs])
-    r = np.array([s[2] for s in segs]) + margin_m
+    distal = np.array([s[3] for s in segs])
+    per_joint = np.ndim(margin_m) > 0
+    m = np.broadcast_to(np.asarray(margin_m, dtype=np.float64), (N_JOINTS,))
+    margin = np.maximum(m[proximal], m[distal])
     if reach is not None:
         anchor, radius = reach
-        distal = np.array([s[3] for s in segs])
         bounded = anchor[distal] != distal
+        if per_joint:  # a ball round an anchor: the anchor's margin (its radius holds it)
+            margin[bounded] = m[anchor[distal[bounded]]]
         if bounded.any():
             # The ball round the anchor holds the whole capsule: both its ends lie within
             # the chain's length of the same anchor, and a ball is convex.
@@ -146,6 +169,7 @@ def person_capsules(
             legs = _LEG_SEGMENTS[bounded]
             b[bounded] = np.where(legs[:, None], centre * [1.0, 1.0, 0.0], centre)
             beyond = np.array([s[4] for s in segs])[bounded]
-            r[bounded] += radius[distal[bounded]] + beyond
+            margin[bounded] += radius[distal[bounded]] + beyond
+    r = np.array([s[2] for s in segs]) + margin
     ok = np.isfinite(a).all(axis=1) & np.isfinite(b).all(axis=1)
     return a[ok], b[ok], r[ok]

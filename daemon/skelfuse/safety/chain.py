@@ -471,6 +471,7 @@ class SafetyChain:
             self.crowd.persons(now),
             self._speeds,
             self._crowd_doubt(now),
+            self.cfg.safety.body.approach_speed_m_s,
         )
         return Verdict(facts.assessment, self.judge.judge(facts))
 

@@ -7,7 +7,8 @@ person is seen inside or near it. Then:
 
 - **assert**: a state worse than the held one is taken in the same frame;
 - **hold**: a better state is taken only once the evidence has stayed at it or better for
-  ``hold_s`` (default 0.5 s), so a flicker in the data never releases a zone (a STOP, then
+  ``hold_s`` (default 0.5 s; a zone's own ``hold_ms`` where set), measured from the last
+  evidence of a violation, so a flicker in the data never releases a zone (a STOP, then
   a WARN during the hold, then CLEAR: WARN once ``hold_s`` has passed since the STOP, CLEAR
   once it has passed since the WARN);
 - **lost inside**: a person last seen inside or near a zone (within the warning margin)
@@ -97,6 +98,8 @@ class ZoneFlags:
     names: list[str]
     hold_s: float = 0.5
     latching: frozenset[str] = frozenset()
+    holds: dict[str, float] = field(default_factory=dict)
+    """Per zone its own hold (s), where it differs from ``hold_s``."""
     _zones: dict[str, _Zone] = field(default_factory=dict)
     lost_unplaced: int = 0
     """A person was lost from view near a zone that a reload removed: every zone stays
@@ -108,12 +111,17 @@ class ZoneFlags:
         self._zones = {n: _Zone() for n in self.names}
 
     def carried(
-        self, names: list[str], hold_s: float, latching: frozenset[str], keep: set[str]
+        self,
+        names: list[str],
+        hold_s: float,
+        latching: frozenset[str],
+        keep: set[str],
+        holds: dict[str, float] | None = None,
     ) -> ZoneFlags:
         """New flags for ``names`` where the zones named in ``keep`` keep their memory
         (held state, hold, latch, lost-inside); the others start held. A person lost near a
         zone that is not kept leaves every zone UNKNOWN until seen again."""
-        out = ZoneFlags(names, hold_s, latching)
+        out = ZoneFlags(names, hold_s, latching, dict(holds or {}))
         out.lost_unplaced = self.lost_unplaced
         out._placed = self._placed
         for name, z in self._zones.items():
@@ -149,7 +157,8 @@ class ZoneFlags:
             z.near = _ids(ev.near) if ids else frozenset()
             z.evidence = ev.state  # what the data says now (a reset needs it CLEAR)
             doubt = z.lost_inside or self.lost_unplaced
-            z.advance(now, max(ev.state, SafetyState.UNKNOWN) if doubt else ev.state, self.hold_s)
+            state = max(ev.state, SafetyState.UNKNOWN) if doubt else ev.state
+            z.advance(now, state, self.holds.get(name, self.hold_s))
             if z.held is SafetyState.STOP and name in self.latching:
                 z.latched = True
             out[name] = max(z.held, SafetyState.STOP) if z.latched else z.held

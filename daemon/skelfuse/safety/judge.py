@@ -44,12 +44,13 @@ from skelfuse.safety.assessment import Assessment, assess
 from skelfuse.safety.body import (
     LARGE_ADULT_HALF_HIP_M,
     LARGE_ADULT_LINKS_M,
+    joint_margins,
     person_capsules,
     uncertainty_margin,
 )
 from skelfuse.safety.flags import SOMEONE, Evidence, ZoneFlags
 from skelfuse.safety.robot import RobotState
-from skelfuse.safety.separation import capsule_separation, protective_distance
+from skelfuse.safety.separation import capsule_gaps, protective_distance
 from skelfuse.safety.settings import SafetyConfig, ZoneConfig
 from skelfuse.safety.states import SafetyState
 from skelfuse.safety.zones import capsules_to_zone
@@ -121,7 +122,8 @@ class FrameFacts:
     reach: tuple[I64, F64] | None = None
     """:meth:`FusedFrame.reach` of a valid frame: joints beyond a link extrapolated too
     long count as balls round their anchors (None: every joint vouched for)."""
-    extrapolated_links: int = 0
+    extrapolated_links: int | F64 = 0
+    """Per joint: the links on its chain extrapolated (not too long); 0: none."""
     placed_age_s: float = 0.0
     """How long ago the fused root was last measured (an extrapolated root has moved on
     by up to the approach speed times this, however fresh the cameras' frames)."""
@@ -138,6 +140,8 @@ class FrameFacts:
     """The people of people-form lines (the fields above are the single form's person)."""
     crowd_doubt: str | None = None
     """Why the people form cannot be vouched for (too many people, a person seen twice)."""
+    radius: F64 | None = None
+    """``(J,)`` the single form's fused joints' radii as of ``now`` (None: not known)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -149,8 +153,10 @@ class PersonFacts:
     """World joints to judge them by (fused, or one camera's own view); None: not placed
     (hidden from every camera, or seen without a pelvis: ``in_view`` says which)."""
     reach: tuple[I64, F64] | None = None
-    extrapolated_links: int = 0
+    extrapolated_links: int | F64 = 0
     placed_age_s: float = 0.0
+    radius: F64 | None = None
+    """``(J,)`` fused joints' radii as of the verdict (None: placed by a view, or unknown)."""
     from_view: bool = False
     """Placed by one camera's view, not fused: judged with the degraded margin."""
     views: dict[str, F64] = field(default_factory=dict)
@@ -165,16 +171,30 @@ class PersonFacts:
         return bool(self.views)
 
 
-def _extrapolated(frame: FusedFrame) -> int:
-    """Links extrapolated but not too long: each adds the flat margin (a link extrapolated
-    too long bounds its joints by their reach instead, :meth:`FusedFrame.reach`)."""
+def _extrapolated(frame: FusedFrame) -> F64:
+    """``(J,)`` per joint the links on its chain extrapolated but not too long (each adds
+    ``extrapolated_link_margin_m`` to its least margin; a link extrapolated too long
+    bounds its joints by their reach instead, :meth:`FusedFrame.reach`)."""
     stale = frame.stale_links if frame.stale_links is not None else [False] * len(frame.sources)
-    return sum(
-        s == EXTRAPOLATED and not bool(st) for s, st in zip(frame.sources, stale, strict=True)
+    links = np.array(
+        [s == EXTRAPOLATED and not bool(st) for s, st in zip(frame.sources, stale, strict=True)],
+        dtype=np.float64,
     )
+    out: F64 = _PATH_SUM @ links
+    return out
 
 
-def person_facts(person: FusedPerson, now: float, speed_m_s: float = 0.0) -> PersonFacts:
+_PATH_SUM = kinematics.ON_PATH.astype(np.float64)
+
+
+def _radius(frame: FusedFrame, now: float, speed_m_s: float) -> F64 | None:
+    """The fused joints' radii as of ``now`` (None where the fuser gives none)."""
+    return None if frame.joint_err is None else frame.radius(now, speed_m_s)
+
+
+def person_facts(
+    person: FusedPerson, now: float, speed_m_s: float = 0.0, approach_m_s: float = 2.0
+) -> PersonFacts:
     """What the judge needs of one person of the people form: fused and confirmed, by
     their fused skeleton; else by their fresh views (the one that sees most, gaps filled
     from the others, each moved onto the association's torso; unseen or implausibly long
@@ -187,6 +207,7 @@ def person_facts(person: FusedPerson, now: float, speed_m_s: float = 0.0) -> Per
             frame.reach(),
             _extrapolated(frame),
             max(0.0, now - frame.root_t),
+            _radius(frame, now, approach_m_s),
             views=person.views,
             confirmed=True,
             ambiguous=person.ambiguous,
@@ -273,6 +294,7 @@ def gather_facts(
     persons: Sequence[FusedPerson] = (),
     speeds: dict[int, float] | None = None,
     crowd_doubt: str | None = None,
+    approach_m_s: float = 2.0,
 ) -> FrameFacts:
     """The facts of one instant, the same way in the daemon and offline: ``camera_last_t``
     has -inf for cameras the source cannot vouch for; ``uncalibrated``: why the extrinsics
@@ -284,7 +306,7 @@ def gather_facts(
     for person in persons:
         if any(n not in usable for n in person.views):
             person = replace(person, views={n: v for n, v in person.views.items() if n in usable})
-        crowd.append(person_facts(person, now, (speeds or {}).get(person.id, 0.0)))
+        crowd.append(person_facts(person, now, (speeds or {}).get(person.id, 0.0), approach_m_s))
     fused = [p.frame for p in persons if p.state == "confirmed" and p.frame.valid]
     if valid and frame is not None:
         fused.append(frame)
@@ -302,8 +324,9 @@ def gather_facts(
     views = {n: v for n, v in fuser.camera_views(now - staleness_s).items() if n in usable}
     joints = frame.joints if frame is not None and valid else None
     reach = frame.reach() if frame is not None and valid else None
-    extrapolated = _extrapolated(frame) if frame is not None and valid else 0
+    extrapolated: int | F64 = _extrapolated(frame) if frame is not None and valid else 0
     placed_age = max(0.0, now - frame.root_t) if frame is not None and valid else 0.0
+    radius = _radius(frame, now, approach_m_s) if frame is not None and valid else None
     return FrameFacts(
         now,
         a,
@@ -318,6 +341,7 @@ def gather_facts(
         mono,
         crowd,
         crowd_doubt,
+        radius,
     )
 
 
@@ -344,9 +368,10 @@ class SafetyJudge:
         if self.cfg.robot.enabled:
             names.append(SEPARATION)
         latching = frozenset(z.name for z in zones if z.restart_interlock)
+        holds = {z.name: z.hold_s for z in zones if z.hold_s is not None}
         if old is None:
-            return ZoneFlags(names, self.cfg.hold_s, latching)
-        return old.carried(names, self.cfg.hold_s, latching, keep or set())
+            return ZoneFlags(names, self.cfg.hold_s, latching, holds)
+        return old.carried(names, self.cfg.hold_s, latching, keep or set(), holds)
 
     def zones(self) -> list[ZoneConfig]:
         return self.cfg.zones_of(self.zone_set)
@@ -440,25 +465,27 @@ class SafetyJudge:
         return None
 
     def _placed(self, f: FrameFacts) -> list[_Placed]:
-        """Everybody to judge this instant, each with their own margin."""
+        """Everybody to judge this instant, each joint with its own margin: its fused
+        radius, never under the least margin (:func:`uncertainty_margin`)."""
         a = f.assessment
         degraded = a.cameras_ok < a.cameras_configured
         age_s = a.data_age_ms / 1000.0
         body = self.cfg.body
         out = []
         if f.joints is not None:
-            margin = uncertainty_margin(
-                body, max(age_s, f.placed_age_s), f.extrapolated_links, degraded
-            )
-            out.append(_Placed(0, f.joints, f.reach, margin, True, False, f.human_speed_m_s))
+            # a fused radius carries its joint's own data age; without one the frame's
+            age = 0.0 if f.radius is not None else max(age_s, f.placed_age_s)
+            lower = uncertainty_margin(body, age, f.extrapolated_links, degraded)
+            margins = joint_margins(lower, f.radius)
+            out.append(_Placed(0, f.joints, f.reach, margins, True, False, f.human_speed_m_s))
         for p in f.people:
             if p.joints is None:
                 continue
-            margin = uncertainty_margin(
-                body, max(age_s, p.placed_age_s), p.extrapolated_links, degraded or p.from_view
-            )
+            age = 0.0 if p.radius is not None else max(age_s, p.placed_age_s)
+            lower = uncertainty_margin(body, age, p.extrapolated_links, degraded or p.from_view)
+            margins = joint_margins(lower, p.radius)
             out.append(
-                _Placed(p.id, p.joints, p.reach, margin, p.confirmed, p.ambiguous, p.speed_m_s)
+                _Placed(p.id, p.joints, p.reach, margins, p.confirmed, p.ambiguous, p.speed_m_s)
             )
         return out
 
@@ -487,7 +514,7 @@ class SafetyJudge:
                 [  # no zone in the set: no capsules to check (a tenth of a frame's cost)
                     person_capsules(p.joints, self.cfg.body, p.margin, p.reach) for p in placed
                 ]
-                if zones
+                if zones or self.cfg.robot.enabled
                 else []
             )
             warn = self.cfg.warning_margin_m
@@ -513,19 +540,24 @@ class SafetyJudge:
                 v_r = f.robot.speed_m_s if f.robot.speed_m_s is not None else robot.speed_m_s
                 pts = f.robot.points
                 worst = None
-                for person in placed:
-                    need, _ = protective_distance(robot, v_r, person.margin, person.speed_m_s)
-                    bare = person_capsules(person.joints, self.cfg.body, 0.0, person.reach)
-                    gap = capsule_separation(*bare, pts[:-1], pts[1:], f.robot.radii)
-                    if worst is None or gap - need < worst[0] - worst[1]:
-                        worst = (gap, need)
+                for person, cap in zip(placed, caps, strict=True):
+                    # Z_d of S_p: each capsule's own margin (the capsule pair that sets the
+                    # separation is the one nearest to its S_p)
+                    a0, b0, bare = person_capsules(person.joints, self.cfg.body, 0.0, person.reach)
+                    gaps = capsule_gaps(a0, b0, bare, pts[:-1], pts[1:], f.robot.radii)
+                    for gap, z_d in zip(gaps.tolist(), (cap[2] - bare).tolist(), strict=True):
+                        need, _ = protective_distance(robot, v_r, z_d, person.speed_m_s)
+                        if worst is None or gap - need < worst[0] - worst[1]:
+                            worst = (gap, need)
                 if worst is None:  # nobody placed: S_p of the bare margin, no separation
                     a = f.assessment
-                    margin = uncertainty_margin(
-                        self.cfg.body,
-                        a.data_age_ms / 1000.0,
-                        0,
-                        a.cameras_ok < a.cameras_configured,
+                    margin = float(
+                        uncertainty_margin(
+                            self.cfg.body,
+                            a.data_age_ms / 1000.0,
+                            0,
+                            a.cameras_ok < a.cameras_configured,
+                        )
                     )
                     required, _ = protective_distance(robot, v_r, margin, 0.0)
                 else:
@@ -586,7 +618,8 @@ class _Placed:
     id: int
     joints: F64
     reach: tuple[I64, F64] | None
-    margin: float
+    margin: F64
+    """``(J,)`` each joint's margin (m)."""
     confirmed: bool
     ambiguous: bool
     speed_m_s: float

@@ -82,10 +82,19 @@ def segment_distances(a0: F64, a1: F64, b0: F64, b1: F64) -> F64:
     return out
 
 
+def capsule_gaps(pa: F64, pb: F64, pr: F64, ra: F64, rb: F64, rr: F64) -> F64:
+    """``(C,)`` each person capsule's (pa, pb, pr) smallest surface distance to the robot
+    capsules (ra, rb, rr); 0 where they touch or overlap; inf without robot capsules."""
+    if ra.shape[0] == 0:
+        return np.full(pa.shape[0], np.inf)
+    d = segment_distances(pa, pb, ra, rb) - pr[:, None] - rr[None, :]
+    out: F64 = np.maximum(d.min(axis=1), 0.0)
+    return out
+
+
 def capsule_separation(pa: F64, pb: F64, pr: F64, ra: F64, rb: F64, rr: F64) -> float:
     """Smallest surface distance between person capsules (pa, pb, pr) and robot capsules
     (ra, rb, rr); 0 when they touch or overlap; inf when either set is empty."""
-    if pa.shape[0] == 0 or ra.shape[0] == 0:
+    if pa.shape[0] == 0:
         return float("inf")
-    d = segment_distances(pa, pb, ra, rb) - pr[:, None] - rr[None, :]
-    return max(float(d.min()), 0.0)
+    return float(capsule_gaps(pa, pb, pr, ra, rb, rr).min())

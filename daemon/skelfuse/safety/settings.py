@@ -21,7 +21,7 @@ _SHAPE_KEYS = {
     "cylinder": {"center", "radius", "z_min", "z_max"},
     "prism": {"polygon", "z_min", "z_max"},
 }
-_ZONE_KEYS = {"name", "set", "level", "shape", "restart_interlock"}
+_ZONE_KEYS = {"name", "set", "level", "shape", "restart_interlock", "hold_ms"}
 _SAFETY_KEYS = {
     "zone_set",
     "hold_ms",
@@ -85,6 +85,9 @@ class ZoneConfig:
     shape: Shape
     restart_interlock: bool = False
     """A STOP of this zone latches until an operator's reset (the daemon's latch only)."""
+    hold_s: float | None = None
+    """``hold_ms``: this zone's hold after the last evidence of a violation (None: ``[safety]
+    hold_ms``)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -158,6 +161,10 @@ class SafetyConfig:
 
     def zones_of(self, zone_set: str) -> list[ZoneConfig]:
         return [z for z in self.zones if z.set == zone_set]
+
+    def hold_of(self, zone: ZoneConfig) -> float:
+        """The zone's hold (s): its own ``hold_ms``, else ``[safety] hold_ms``."""
+        return self.hold_s if zone.hold_s is None else zone.hold_s
 
 
 def _vector(p: Problems, key: str, raw: Any, n: int) -> tuple[float, ...] | None:
@@ -237,11 +244,19 @@ def _zones(p: Problems, raw: Any) -> list[ZoneConfig]:
         latch = t.get("restart_interlock", False)
         if not isinstance(latch, bool):
             p.add(f"{key}.restart_interlock", "true or false", latch)
+        hold = (
+            None
+            if t.get("hold_ms") is None
+            else p.number(
+                f"{key}.hold_ms", t.get("hold_ms"), 500.0, 0.0, 60_000.0, "a hold time 0..60000 ms"
+            )
+        )
         shape = _shape(p, key, t)
         good = isinstance(name, str) and name and isinstance(zset, str) and level in LEVELS
         if shape is not None and good and isinstance(latch, bool):
             lvl: Level = "protective" if level == "protective" else "warning"
-            out.append(ZoneConfig(str(name), str(zset), lvl, shape, latch))
+            hold_s = None if hold is None else hold / 1000.0
+            out.append(ZoneConfig(str(name), str(zset), lvl, shape, latch, hold_s))
     for zset in dict.fromkeys(z.set for z in out):
         names = [z.name for z in out if z.set == zset]
         if len(names) > MAX_ZONES:

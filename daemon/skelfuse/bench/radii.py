@@ -1,0 +1,214 @@
+"""``skelfuse bench radii``: calibrate and check the joints' radii (issue "availability").
+
+The fuser reports with every fused joint a radius that bounds its error (``FusedFrame
+.radius``): ``radius_scale`` x (the root's error + the errors of the links on the joint's
+chain) + the approach speed x the age of the joint's oldest data. This benchmark runs
+the fuser (the improved mode, two simulated cameras, MediaPipe-2D tracking) over motions
+the safety benchmark does not use (its own seeds: the static and dynamic tasks, walking
+through the cell, the CMU clips of ``shared/data/mocap``), with ``radius_scale`` 1, and
+compares every valid frame's vouched joints with the truth at the frame's time:
+
+- per frame the scale it would need for every true joint to lie within its radius;
+- ``radius_scale`` calibrated as that need's 99.9th percentile, rounded up to a tenth (the
+  goal is 99.9 % of whole-body frames);
+- **coverage** at the configured and the calibrated scale: the share of whole-body frames
+  in which every vouched true joint lies within its radius, per speed band of the
+  frame's fastest true joint;
+- the radii's size (median per joint), the price of the coverage.
+
+Writes ``radii.json`` and ``radii.png`` (coverage per band, the need's distribution).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from skelfuse.bench import motion as speed_bands
+from skelfuse.bench._report import Progress, table, write_json
+from skelfuse.bench.accuracy import DEFAULT_MOCAP
+from skelfuse.fusion.fuser import CameraModel, Fuser
+from skelfuse.fusion.params import IMPROVED, FusionParams
+from skelfuse.sim import tasks
+from skelfuse.sim.cell import SimCell, default_cameras, simulate
+from skelfuse.skeleton import JOINT_SPEED_M_S, Joint
+
+F64 = NDArray[np.float64]
+SEED = 7001
+"""The motions' seeds start here (the safety benchmark's start at 0)."""
+COVERAGE_GOAL = 0.999
+CALIBRATION_QUANTILE = 0.999
+
+
+def motions(quick: bool, mocap: Path | None = DEFAULT_MOCAP) -> list[tasks.Motion]:
+    """The calibration motions (``quick``: a short one of each kind)."""
+    rng = np.random.default_rng(SEED)
+    scale = 1 if quick else 3
+    out = [
+        tasks.static_task(1 if quick else 3, (2, 5, 7) if quick else tuple(range(1, 9)), seed=SEED),
+        tasks.dynamic_task(1 if quick else 4, 0 if quick else 2, seed=SEED + 1),
+    ]
+    pts = [(-1.2, 2.2), (0.8, 1.3), (0.2, 0.9), (-0.8, 1.5)] * scale
+    out.append(tasks.walk_motion("walk", pts, [1.0, 0.5, 1.5, 0.5] * scale, rng, 1.3))
+    if mocap is not None and mocap.is_dir():
+        for p in sorted(mocap.glob("*.bvh"))[: 1 if quick else None]:
+            m = tasks.bvh_task(p, seed=SEED + 2)
+            out.append(m.window(0, int(6 * tasks.RATE_HZ)) if quick else m)
+    return out
+
+
+def _need(frame_err: F64, chain: F64, prior: F64, view: F64, age_term: F64) -> float:
+    """The scale a frame needs: every vouched joint within ``max(scale x chain + prior,
+    view) + age term`` (a joint that the view's reach covers needs none)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        beyond = frame_err - age_term - prior
+        need = np.where(frame_err <= view + age_term, 0.0, beyond / chain)
+    need = need[np.isfinite(need)]
+    return float(max(need.max(initial=0.0), 0.0))
+
+
+def score(
+    motion: tasks.Motion, params: FusionParams, seed: int
+) -> tuple[list[float], list[float], dict[str, list[tuple[float, float, float, float]]]]:
+    """Per valid frame of one motion: the scale needed and the fastest true joint speed;
+    per joint its (chain error, prior bound, views' reach, age term) in metres."""
+    cell = SimCell(cameras=tuple(default_cameras(2)))
+    run = simulate(motion, cell, ["mediapipe_2d"], ["improved"], seed=seed)[
+        ("mediapipe_2d", "improved")
+    ]
+    cams = [CameraModel(c.name, c.to_world) for c in cell.cameras]
+    fuser = Fuser(cams, replace(params, radius_scale=1.0))
+    truth = np.array(run.truth)
+    times = np.array([o.t for o in run.observations])
+    speed = speed_bands.true_speed(times, [o.camera for o in run.observations], truth)
+    needs, speeds = [], []
+    radii: dict[str, list[tuple[float, float, float, float]]] = {j.key: [] for j in Joint}
+    for i, obs in enumerate(run.observations):
+        frame = fuser.push(obs)
+        if not frame.valid or frame.joint_err is None or frame.joint_t is None:
+            continue
+        vouched = frame.vouched() & np.isfinite(truth[i]).all(axis=1)
+        if not vouched.any():
+            continue
+        err = np.linalg.norm(frame.joints - truth[i], axis=1)
+        age = JOINT_SPEED_M_S * np.maximum(frame.t - frame.joint_t, 0.0)
+        chain, prior, view = fuser.error_parts()
+        needs.append(
+            _need(err[vouched], chain[vouched], prior[vouched], view[vouched], age[vouched])
+        )
+        s = speed[i][vouched]
+        s = s[np.isfinite(s)]
+        speeds.append(float(s.max()) if s.size else math.nan)
+        for j in np.flatnonzero(vouched):
+            radii[Joint(int(j)).key].append(
+                (float(chain[j]), float(prior[j]), float(view[j]), float(age[j]))
+            )
+    return needs, speeds, radii
+
+
+def _coverage(needs: F64, speeds: F64, scale: float) -> dict[str, Any]:
+    """Whole-body coverage at ``scale``, overall and per speed band."""
+    covered = needs <= scale
+    out: dict[str, Any] = {"all": float(covered.mean()) if covered.size else math.nan}
+    for band in speed_bands.BANDS:
+        sel = (speeds >= band[0]) & (speeds < band[1])
+        out[speed_bands.band_label(band)] = {
+            "frames": int(sel.sum()),
+            "coverage": float(covered[sel].mean()) if sel.any() else math.nan,
+        }
+    return out
+
+
+def run(out_dir: Path, quick: bool = False, params: FusionParams = IMPROVED) -> dict[str, Any]:
+    ms = motions(quick)
+    progress = Progress("radii", len(ms))
+    needs: list[float] = []
+    speeds: list[float] = []
+    radii: dict[str, list[tuple[float, float, float, float]]] = {j.key: [] for j in Joint}
+    per_motion = {}
+    for k, m in enumerate(ms):
+        n, s, r = score(m, params, SEED + 10 + k)
+        needs += n
+        speeds += s
+        for key, v in r.items():
+            radii[key] += v
+        per_motion[m.name] = {
+            "frames": len(n),
+            "coverage": float(np.mean(np.array(n) <= params.radius_scale)) if n else math.nan,
+        }
+        progress.step(f"{m.name}: {len(n)} frames")
+    need = np.array(needs)
+    speed = np.array(speeds)
+    calibrated = (
+        math.ceil(float(np.quantile(need, CALIBRATION_QUANTILE, method="higher")) * 10.0) / 10.0
+        if need.size
+        else math.nan
+    )
+    data: dict[str, Any] = {
+        "frames": int(need.size),
+        "configured_scale": params.radius_scale,
+        "calibrated_scale": calibrated,
+        "coverage_goal": COVERAGE_GOAL,
+        "coverage_configured": _coverage(need, speed, params.radius_scale),
+        "coverage_calibrated": _coverage(need, speed, calibrated),
+        "need_quantiles": {
+            q: float(np.quantile(need, float(q))) if need.size else math.nan
+            for q in ("0.5", "0.9", "0.99", "0.999")
+        },
+        "median_radius_m": {
+            key: float(np.median([max(params.radius_scale * c + p, w) + a for c, p, w, a in v]))
+            if v
+            else math.nan
+            for key, v in radii.items()
+        },
+        "motions": per_motion,
+    }
+    cov: dict[str, Any] = data["coverage_configured"]
+    rows = [[b, cov[b]["frames"], f"{100 * cov[b]['coverage']:.2f} %"] for b in cov if b != "all"]
+    print(table(["fastest joint", "frames", "coverage"], rows))
+    print(
+        f"\n{need.size} frames; coverage at radius_scale {params.radius_scale}: "
+        f"{100 * cov['all']:.3f} % (goal {100 * COVERAGE_GOAL:.1f} %); "
+        f"calibrated radius_scale: {calibrated}"
+    )
+    write_json(out_dir / "radii.json", data)
+    _plot(out_dir / "radii.png", need, speed, params.radius_scale)
+    print(f"wrote {out_dir / 'radii.json'} and {out_dir / 'radii.png'}")
+    return data
+
+
+def _plot(path: Path, need: F64, speed: F64, scale: float) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
+    if need.size:
+        a.hist(np.minimum(need, 5.0), bins=100, color="tab:blue")
+    a.axvline(scale, color="k", lw=1, label=f"radius_scale {scale:g}")
+    a.set_xlabel("scale a frame needs (every joint within its radius)")
+    a.set_ylabel("frames")
+    a.set_yscale("log")
+    a.legend(fontsize=8)
+    labels, values = [], []
+    for band in speed_bands.BANDS:
+        sel = (speed >= band[0]) & (speed < band[1])
+        if sel.any():
+            labels.append(speed_bands.band_label(band))
+            values.append(100.0 * float((need[sel] <= scale).mean()))
+    b.bar(labels, values, color="tab:green")
+    b.axhline(100 * COVERAGE_GOAL, color="k", lw=1, ls="--", label="goal 99.9 %")
+    b.set_ylim(min([99.0, *values]) - 0.5, 100.05)
+    b.set_ylabel("whole-body frames covered (%)")
+    b.set_xlabel("fastest true joint")
+    b.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
