@@ -192,7 +192,7 @@ def _plot(path: Path, need: F64, speed: F64, scale: float) -> None:
     if need.size:
         a.hist(np.minimum(need, 5.0), bins=100, color="tab:blue")
     a.axvline(scale, color="k", lw=1, label=f"radius_scale {scale:g}")
-    a.set_xlabel("scale a frame needs (every joint within its radius)")
+    a.set_xlabel("scale a frame needs (every joint within its radius; 5: 5 or more)")
     a.set_ylabel("frames")
     a.set_yscale("log")
     a.legend(fontsize=8)
