@@ -127,6 +127,10 @@ class Fuser:
         self.dt = 1.0 / params.tick_hz
         self.names = names
         self._index = {n: i for i, n in enumerate(names)}
+        fixed = np.full(N_JOINTS, params.radius_root_m)
+        fixed[_HIPS] *= 2.0
+        self._fixed_err = (fixed, fixed + _PATH_SUM @ PRIOR_SPREAD_M)
+        """The joints' fixed error bounds: once captured, and while the prior stands in."""
         self._R = np.array([c.to_world[:3, :3] for c in cameras])
         self._p = np.array([c.to_world[:3, 3] for c in cameras])
         self._captures = [LengthCapture(params.lengths) for _ in cameras]
@@ -196,7 +200,9 @@ class Fuser:
         self._root_data_t = -math.inf
         self._joint_err: F64 | None = None
         self._joint_t: F64 | None = None
-        self._pooled_spread: F64 | None = None
+        self._spread: F64 = np.zeros(N_LINKS)
+        """``(L,)`` the captured lengths' spread (0 while the prior stands in: its bounds
+        are added apart)."""
         self._chain_err: F64 = _NO_ERR
         self._prior_err: F64 = _NO_ERR
         self._view_err: F64 = _NO_ERR
@@ -214,12 +220,11 @@ class Fuser:
             return self.lengths
         return PRIOR_LENGTHS_M if self.params.prior_lengths else None
 
-    def _length_spread(self) -> F64:
-        """``(L,)`` the captured lengths' spread (m; the prior's are bounded apart)."""
-        if self.lengths is None:
-            return np.zeros(N_LINKS)
-        if self._pooled_spread is not None:
-            return self._pooled_spread
+    def _captured_spread(self, pooled: F64 | None = None) -> F64:
+        """``(L,)`` the captured lengths' spread (m): the pooled windows', or the mean of the
+        cameras' captures' (the prior's spread where neither is known)."""
+        if pooled is not None:
+            return pooled
         spreads = [c.spread for c in self._captures if c.spread is not None]
         out: F64 = np.mean(spreads, axis=0) if spreads else PRIOR_SPREAD_M
         return out
@@ -331,10 +336,12 @@ class Fuser:
         if capture.push(lengths):
             captured = [c.nominal for c in self._captures if c.nominal is not None]
             self.lengths = np.mean(captured, axis=0)  # fused lengths: mean over cameras
+            self._spread = self._captured_spread()
         elif self.lengths is None and p.pooled_capture:
             pooled = pooled_nominal(self._captures)
             if pooled is not None:
-                self.lengths, self._pooled_spread = pooled
+                self.lengths, spread = pooled
+                self._spread = self._captured_spread(spread)
 
     # --- ticks -------------------------------------------------------------------------
     def _advance(self, t: float) -> None:
@@ -453,11 +460,7 @@ class Fuser:
         # bounds, not spreads (added, not scaled): the root's least error, which every
         # joint hanging from it shares (a hip twice: its offset too), and the prior's
         # lengths while it stands in
-        fixed = np.full(N_JOINTS, p.radius_root_m)
-        fixed[_HIPS] *= 2.0
-        if self.lengths is None:
-            fixed += _PATH_SUM @ PRIOR_SPREAD_M
-        self._prior_err = fixed
+        self._prior_err = self._fixed_err[self.lengths is None]
         err = p.radius_scale * self._chain_err + self._prior_err
         views = self._cam_joints[fresh]
         seen = joint_ok & _VIEW_BOUNDED
@@ -482,18 +485,18 @@ class Fuser:
         best: I64,
         lf: F64,
     ) -> None:
-        """Each measured link's error (m, its tip relative to its base): the angle it may be
-        off by (at least one camera's or agreeing cameras' least, or the candidates' spread
-        about the one taken, or how far the filter's output lies from it) times its length,
-        plus the length's own spread."""
+        """Each measured link's error (m, its tip relative to its base): how far its tip may
+        be off (at least one camera's or agreeing cameras' least angle times its length, or
+        the chord to the farthest candidate that passed the gates, or to the filter's
+        output: 2 l sin(angle / 2) = 2 l sqrt(1 - cos^2(angle / 2)), no arccos), plus the
+        length's own spread."""
         p = self.params
-        with np.errstate(invalid="ignore"):
-            cos_z = np.abs(np.einsum("cld,ld->cl", q_aligned, z))
-            spread = np.where(ok, 2.0 * np.arccos(np.clip(cos_z, 0.0, 1.0)), 0.0).max(axis=0)
-            lag = 2.0 * np.arccos(np.clip(np.abs(np.sum(q_fused * z, axis=1)), 0.0, 1.0))
+        cos_z = np.where(ok, np.abs(np.einsum("cld,ld->cl", q_aligned, z)), 1.0).min(axis=0)
+        cos_lag = np.abs(np.einsum("ld,ld->l", q_fused, z))
+        cos_min = np.nan_to_num(np.minimum(cos_z, cos_lag), nan=1.0)
+        chord = 2.0 * np.sqrt(np.maximum(1.0 - cos_min * cos_min, 0.0))
         least = np.where(ok.sum(axis=0) >= 2, p.radius_agreed_rad, p.radius_single_rad)
-        angle = np.maximum(np.maximum(least, spread), np.nan_to_num(lag))
-        err = lf * angle + self._length_spread()
+        err = lf * np.maximum(least, chord) + self._spread
         self._link_err = np.where(measured, err, self._link_err)
         self._link_data_t = np.where(measured, self._cam_t[fresh][best], self._link_data_t)
 
@@ -626,7 +629,7 @@ class Fuser:
                 recent = t - self._root_measured_t < p.root_gate_timeout_s
                 start = self._root_measured if recent else None
                 root = _robust_mean(votes[ok], w[ok], p.root_vote_radius_m, start)
-                vote_err = float(np.median(quaternion.norm(votes[ok] - root)))
+                vote_err = float(quaternion.norm(votes[ok] - root).mean())
                 vote_t = float(self._cam_t[fresh][ok.any(axis=1)].min())
                 self._root_source = ROOT_FROM_JOINTS
                 if p.root_confirm and not recent:

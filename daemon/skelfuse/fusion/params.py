@@ -187,7 +187,7 @@ class FusionParams:
     """Until the link lengths are captured, fuse with an average adult's
     (:data:`~skelfuse.fusion.lengths.PRIOR_LENGTHS_M`), their spread in the joints'
     radii: a person who walks in is placed at once instead of only after the capture."""
-    radius_scale: float = 3.5
+    radius_scale: float = 2.8
     """Each joint's radius (the bound on its error that the fuser reports) is this times the
     root of the summed squares of its root's and its links' errors: calibrated by
     ``skelfuse bench radii`` for the improved mode so that every true joint lies within
