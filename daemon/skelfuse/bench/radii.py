@@ -1,8 +1,9 @@
 """``skelfuse bench radii``: calibrate and check the joints' radii (issue "availability").
 
 The fuser reports with every fused joint a radius that bounds its error (``FusedFrame
-.radius``): ``radius_scale`` x (the root's error + the errors of the links on the joint's
-chain) + the approach speed x the age of the joint's oldest data. This benchmark runs
+.radius``): the larger of ``radius_scale`` x the root-sum-square of the root's and its
+chain's links' errors plus fixed bounds, and the cameras' views' reach (torso joints);
+plus the approach speed x the age of the joint's oldest data. This benchmark runs
 the fuser (the improved mode, two simulated cameras, MediaPipe-2D tracking) over motions
 the safety benchmark does not use (its own seeds: the static and dynamic tasks, walking
 through the cell, the CMU clips of ``shared/data/mocap``), with ``radius_scale`` 1, and
@@ -42,7 +43,7 @@ F64 = NDArray[np.float64]
 SEED = 7001
 """The motions' seeds start here (the safety benchmark's start at 0)."""
 COVERAGE_GOAL = 0.999
-CALIBRATION_QUANTILE = 0.999
+"""The share of whole-body frames to cover; the scale is calibrated at this quantile."""
 
 
 def motions(quick: bool, mocap: Path | None = DEFAULT_MOCAP) -> list[tasks.Motion]:
@@ -145,7 +146,7 @@ def run(out_dir: Path, quick: bool = False, params: FusionParams = IMPROVED) -> 
     need = np.array(needs)
     speed = np.array(speeds)
     calibrated = (
-        math.ceil(float(np.quantile(need, CALIBRATION_QUANTILE, method="higher")) * 10.0) / 10.0
+        math.ceil(float(np.quantile(need, COVERAGE_GOAL, method="higher")) * 10.0) / 10.0
         if need.size
         else math.nan
     )
@@ -177,12 +178,12 @@ def run(out_dir: Path, quick: bool = False, params: FusionParams = IMPROVED) -> 
         f"calibrated radius_scale: {calibrated}"
     )
     write_json(out_dir / "radii.json", data)
-    _plot(out_dir / "radii.png", need, speed, params.radius_scale)
+    _plot(out_dir / "radii.png", need, cov, params.radius_scale)
     print(f"wrote {out_dir / 'radii.json'} and {out_dir / 'radii.png'}")
     return data
 
 
-def _plot(path: Path, need: F64, speed: F64, scale: float) -> None:
+def _plot(path: Path, need: F64, coverage: dict[str, Any], scale: float) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -196,12 +197,9 @@ def _plot(path: Path, need: F64, speed: F64, scale: float) -> None:
     a.set_ylabel("frames")
     a.set_yscale("log")
     a.legend(fontsize=8)
-    labels, values = [], []
-    for band in speed_bands.BANDS:
-        sel = (speed >= band[0]) & (speed < band[1])
-        if sel.any():
-            labels.append(speed_bands.band_label(band))
-            values.append(100.0 * float((need[sel] <= scale).mean()))
+    bands = [(k, v) for k, v in coverage.items() if k != "all" and v["frames"]]
+    labels = [k for k, _ in bands]
+    values = [100.0 * v["coverage"] for _, v in bands]
     b.bar(labels, values, color="tab:green")
     b.axhline(100 * COVERAGE_GOAL, color="k", lw=1, ls="--", label="goal 99.9 %")
     b.set_ylim(min([99.0, *values]) - 0.5, 100.05)

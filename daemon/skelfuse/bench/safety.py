@@ -448,9 +448,8 @@ def _score(
     inside = distance <= 0.0
     hold_s = max([safety.hold_of(z) for z in sc.zones], default=safety.hold_s)
 
-    def truth_at(t: float) -> tuple[NDArray[np.bool_], bool]:
-        k = min(max(round(t * RATE_HZ), 0), n - 1)
-        return inside[k], bool(sep[k] < s_p)
+    def sample(t: float) -> int:
+        return int(min(max(round(t * RATE_HZ), 0), n - 1))
 
     danger = inside[:, protective].any(axis=1) | (sep < s_p)
     # the time of the last true violation at or before each sample (-inf: none yet)
@@ -469,13 +468,12 @@ def _score(
     for now, data_t, is_fused, overall in rows:
         if not math.isfinite(data_t):
             continue
-        ins, under = truth_at(data_t)
-        timeline.append((now, bool(ins[protective].any() or under), int(overall)))
+        k = sample(data_t)
+        danger_now = bool(danger[k])  # inside a protective zone or under S_p
+        timeline.append((now, danger_now, int(overall)))
         if not is_fused:
             continue
-        k = min(max(round(data_t * RATE_HZ), 0), n - 1)
         fused += 1
-        danger_now = bool(ins[protective].any()) or under
         held = data_t - last_danger[k] <= hold_s  # in the hold after a true violation
         if danger_now and overall in (S.CLEAR, S.WARN):
             false_clear += 1

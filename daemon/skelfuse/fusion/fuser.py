@@ -52,8 +52,6 @@ _CHAIN_JOINTS = np.array([j for j in Joint if j not in (Joint.LEFT_HIP, Joint.RI
 _HIPS = [Joint.LEFT_HIP, Joint.RIGHT_HIP]
 _LINKS = np.arange(N_LINKS)
 _ON_PATH = kinematics.ON_PATH[_CHAIN_JOINTS]
-_PATH_SUM = kinematics.ON_PATH.astype(np.float64)
-"""``(J, L)``: summing a per-link value along each joint's chain from the pelvis."""
 _VIEW_BOUNDED = np.isin(
     np.arange(N_JOINTS),
     [
@@ -129,8 +127,11 @@ class Fuser:
         self._index = {n: i for i, n in enumerate(names)}
         fixed = np.full(N_JOINTS, params.radius_root_m)
         fixed[_HIPS] *= 2.0
-        self._fixed_err = (fixed, fixed + _PATH_SUM @ PRIOR_SPREAD_M)
-        """The joints' fixed error bounds: once captured, and while the prior stands in."""
+        self._fixed_err = fixed
+        """The joints' fixed error bounds once captured (the root's least error; a hip's
+        offset as much again)."""
+        self._fixed_err_prior = fixed + kinematics.PATH_SUM @ PRIOR_SPREAD_M
+        """The same while the prior stands in: its length bounds along each chain too."""
         self._R = np.array([c.to_world[:3, :3] for c in cameras])
         self._p = np.array([c.to_world[:3, 3] for c in cameras])
         self._captures = [LengthCapture(params.lengths) for _ in cameras]
@@ -220,11 +221,9 @@ class Fuser:
             return self.lengths
         return PRIOR_LENGTHS_M if self.params.prior_lengths else None
 
-    def _captured_spread(self, pooled: F64 | None = None) -> F64:
-        """``(L,)`` the captured lengths' spread (m): the pooled windows', or the mean of the
-        cameras' captures' (the prior's spread where neither is known)."""
-        if pooled is not None:
-            return pooled
+    def _captured_spread(self) -> F64:
+        """``(L,)`` the captured lengths' spread (m): the mean of the cameras' captures'
+        (the prior's spread where none is known)."""
         spreads = [c.spread for c in self._captures if c.spread is not None]
         out: F64 = np.mean(spreads, axis=0) if spreads else PRIOR_SPREAD_M
         return out
@@ -340,8 +339,7 @@ class Fuser:
         elif self.lengths is None and p.pooled_capture:
             pooled = pooled_nominal(self._captures)
             if pooled is not None:
-                self.lengths, spread = pooled
-                self._spread = self._captured_spread(spread)
+                self.lengths, self._spread = pooled
 
     # --- ticks -------------------------------------------------------------------------
     def _advance(self, t: float) -> None:
@@ -449,18 +447,16 @@ class Fuser:
 
     def _joint_errors(self, fresh: I64, joint_ok: BOOL, joints: F64) -> None:
         """Each joint's error bound: its root's and its chain's links' errors combined as
-        independent (root of the sum of squares; a hip: the root's and a hip offset's),
-        scaled as calibrated, plus the prior's length bounds along its chain while the
-        prior stands in; a torso joint's at least as far as a fresh camera that sees it
+        independent (root of the sum of squares), scaled as calibrated, plus the fixed
+        bounds (:attr:`_fixed_err`, or :attr:`_fixed_err_prior` while the prior stands in);
+        a torso joint's at least as far as a fresh camera that sees it
         surely puts it (plus a view's own error: a camera may be the one that is right);
         its data as old as the oldest behind it."""
         p = self.params
-        var = self._root_err**2 + _PATH_SUM @ (self._link_err**2)
+        var = self._root_err**2 + kinematics.PATH_SUM @ (self._link_err**2)
         self._chain_err = np.sqrt(var)
-        # bounds, not spreads (added, not scaled): the root's least error, which every
-        # joint hanging from it shares (a hip twice: its offset too), and the prior's
-        # lengths while it stands in
-        self._prior_err = self._fixed_err[self.lengths is None]
+        # bounds, not spreads: added, not scaled
+        self._prior_err = self._fixed_err_prior if self.lengths is None else self._fixed_err
         err = p.radius_scale * self._chain_err + self._prior_err
         views = self._cam_joints[fresh]
         seen = joint_ok & _VIEW_BOUNDED
@@ -630,10 +626,11 @@ class Fuser:
                 start = self._root_measured if recent else None
                 root = _robust_mean(votes[ok], w[ok], p.root_vote_radius_m, start)
                 vote_err = float(quaternion.norm(votes[ok] - root).mean())
-                vote_t = float(self._cam_t[fresh][ok.any(axis=1)].min())
+                voters_t = self._cam_t[fresh][ok.any(axis=1)]
+                vote_t = float(voters_t.min())
                 self._root_source = ROOT_FROM_JOINTS
                 if p.root_confirm and not recent:
-                    root = self._confirmed(t, root, float(self._cam_t[fresh][ok.any(axis=1)].max()))
+                    root = self._confirmed(t, root, float(voters_t.max()))
         elif hips_from is not None:
             root = self._cam_joints[hips_from, Joint.PELVIS].copy()
             vote_err, vote_t = 0.0, float(self._cam_t[hips_from])

@@ -88,6 +88,9 @@ def _path_matrix() -> F64:
 _PATH = _path_matrix()
 ON_PATH: NDArray[np.bool_] = np.nan_to_num(_PATH) > 0.0
 """``(J, L)``: link l lies on the chain from the pelvis to joint j."""
+PATH_SUM: F64 = ON_PATH.astype(np.float64)
+"""``(J, L)``: ``PATH_SUM @ x`` sums a per-link value along each joint's chain."""
+PATH_SUM.setflags(write=False)
 
 
 def reach_bounds(stale: NDArray[np.bool_], lengths: F64) -> tuple[NDArray[np.intp], F64]:

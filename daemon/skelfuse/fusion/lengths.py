@@ -65,9 +65,9 @@ class LengthCapture:
         self._window: deque[F64] = deque(maxlen=params.window)
         self._per_link: list[deque[float]] = [deque(maxlen=params.window) for _ in Link]
         self.nominal: F64 | None = None
+        """``(L,)`` metres once captured, else None."""
         self.spread: F64 | None = None
         """``(L,)`` the captured lengths' spread (m, std or 1.4826 x MAD of the window)."""
-        """``(L,)`` metres once captured, else None."""
         self.last_std_sum = float("inf")
         """The last window's sum of ratio spreads (for progress display)."""
 
@@ -105,12 +105,8 @@ class LengthCapture:
         win = np.array(self._window)
         ratios = win / win[:, Link.SPINE : Link.SPINE + 1]
         others = ratios[:, np.arange(win.shape[1]) != Link.SPINE]
-        if p.robust:
-            centre = np.median(others, axis=0)
-            spread = 1.4826 * np.median(np.abs(others - centre), axis=0)
-        else:
-            centre, spread = others.mean(axis=0), others.std(axis=0)
-        self.last_std_sum = float(spread.sum())
+        centre = np.median(others, axis=0) if p.robust else others.mean(axis=0)
+        self.last_std_sum = float(_spread(others, p.robust).sum())
         checked = centre if p.ratio_check == "mean" else others
         if self.last_std_sum < p.max_ratio_std_sum and bool(np.all(checked < p.max_ratio)):
             self.nominal = np.median(win, axis=0) if p.robust else win.mean(axis=0)
@@ -127,12 +123,10 @@ class LengthCapture:
         p = self.params
         if min(len(d) for d in self._per_link) < p.window:
             return False
-        windows = [np.array(d) for d in self._per_link]
-        centre, std_sum, ok = _checked_centres(windows, p)
+        centre, spread, std_sum, ok = _checked_centres([np.array(d) for d in self._per_link], p)
         self.last_std_sum = std_sum
         if ok:
-            self.nominal = centre
-            self.spread = np.array([float(_spread(w[:, None], p.robust)[0]) for w in windows])
+            self.nominal, self.spread = centre, spread
             return True
         return False
 
@@ -160,9 +154,9 @@ def _spread(win: F64, robust: bool) -> F64:
     return np.asarray(win.std(axis=0), dtype=np.float64)
 
 
-def _checked_centres(win: list[F64], p: LengthCaptureParams) -> tuple[F64, float, bool]:
-    """Per-link centres of the windows, their ratio-spread sum against the spine, and
-    whether they pass the Sec. 2.3 checks."""
+def _checked_centres(win: list[F64], p: LengthCaptureParams) -> tuple[F64, F64, float, bool]:
+    """Per-link centres of the windows, their spreads (m), their ratio-spread sum against
+    the spine, and whether they pass the Sec. 2.3 checks."""
     if p.robust:
         centre = np.array([np.median(w) for w in win])
         spread = np.array(
@@ -175,7 +169,7 @@ def _checked_centres(win: list[F64], p: LengthCaptureParams) -> tuple[F64, float
     others = np.arange(len(win)) != Link.SPINE
     std_sum = float((spread[others] / spine).sum())
     ok = std_sum < p.max_ratio_std_sum and bool(np.all(centre[others] / spine < p.max_ratio))
-    return centre, std_sum, ok
+    return centre, spread, std_sum, ok
 
 
 def pooled_nominal(captures: list[LengthCapture]) -> tuple[F64, F64] | None:
@@ -196,7 +190,5 @@ def pooled_nominal(captures: list[LengthCapture]) -> tuple[F64, F64] | None:
         if not full:
             return None
         win.append(np.concatenate(full))
-    centre, _, ok = _checked_centres(win, p)
-    if not ok:
-        return None
-    return centre, np.array([float(_spread(w[:, None], p.robust)[0]) for w in win])
+    centre, spread, _, ok = _checked_centres(win, p)
+    return (centre, spread) if ok else None

@@ -42,6 +42,7 @@ from skelfuse.fusion.people import TORSO
 from skelfuse.observation import FusedFrame
 from skelfuse.safety.assessment import Assessment, assess
 from skelfuse.safety.body import (
+    APPROACH_SPEED_M_S,
     LARGE_ADULT_HALF_HIP_M,
     LARGE_ADULT_LINKS_M,
     joint_margins,
@@ -180,11 +181,8 @@ def _extrapolated(frame: FusedFrame) -> F64:
         [s == EXTRAPOLATED and not bool(st) for s, st in zip(frame.sources, stale, strict=True)],
         dtype=np.float64,
     )
-    out: F64 = _PATH_SUM @ links
+    out: F64 = kinematics.PATH_SUM @ links
     return out
-
-
-_PATH_SUM = kinematics.ON_PATH.astype(np.float64)
 
 
 def _radius(frame: FusedFrame, now: float, speed_m_s: float) -> F64 | None:
@@ -193,7 +191,10 @@ def _radius(frame: FusedFrame, now: float, speed_m_s: float) -> F64 | None:
 
 
 def person_facts(
-    person: FusedPerson, now: float, speed_m_s: float = 0.0, approach_m_s: float = 2.0
+    person: FusedPerson,
+    now: float,
+    speed_m_s: float = 0.0,
+    approach_m_s: float = APPROACH_SPEED_M_S,
 ) -> PersonFacts:
     """What the judge needs of one person of the people form: fused and confirmed, by
     their fused skeleton; else by their fresh views (the one that sees most, gaps filled
@@ -294,7 +295,7 @@ def gather_facts(
     persons: Sequence[FusedPerson] = (),
     speeds: dict[int, float] | None = None,
     crowd_doubt: str | None = None,
-    approach_m_s: float = 2.0,
+    approach_m_s: float = APPROACH_SPEED_M_S,
 ) -> FrameFacts:
     """The facts of one instant, the same way in the daemon and offline: ``camera_last_t``
     has -inf for cameras the source cannot vouch for; ``uncalibrated``: why the extrinsics
@@ -470,23 +471,21 @@ class SafetyJudge:
         a = f.assessment
         degraded = a.cameras_ok < a.cameras_configured
         age_s = a.data_age_ms / 1000.0
-        body = self.cfg.body
+
+        def margins(radius: F64 | None, placed_age_s: float, links: int | F64, worse: bool) -> F64:
+            # a fused radius carries its joint's own data age; without one, the frame's
+            age = 0.0 if radius is not None else max(age_s, placed_age_s)
+            return joint_margins(uncertainty_margin(self.cfg.body, age, links, worse), radius)
+
         out = []
         if f.joints is not None:
-            # a fused radius carries its joint's own data age; without one the frame's
-            age = 0.0 if f.radius is not None else max(age_s, f.placed_age_s)
-            lower = uncertainty_margin(body, age, f.extrapolated_links, degraded)
-            margins = joint_margins(lower, f.radius)
-            out.append(_Placed(0, f.joints, f.reach, margins, True, False, f.human_speed_m_s))
+            m = margins(f.radius, f.placed_age_s, f.extrapolated_links, degraded)
+            out.append(_Placed(0, f.joints, f.reach, m, True, False, f.human_speed_m_s))
         for p in f.people:
             if p.joints is None:
                 continue
-            age = 0.0 if p.radius is not None else max(age_s, p.placed_age_s)
-            lower = uncertainty_margin(body, age, p.extrapolated_links, degraded or p.from_view)
-            margins = joint_margins(lower, p.radius)
-            out.append(
-                _Placed(p.id, p.joints, p.reach, margins, p.confirmed, p.ambiguous, p.speed_m_s)
-            )
+            m = margins(p.radius, p.placed_age_s, p.extrapolated_links, degraded or p.from_view)
+            out.append(_Placed(p.id, p.joints, p.reach, m, p.confirmed, p.ambiguous, p.speed_m_s))
         return out
 
     def judge(self, f: FrameFacts) -> SafetyReport:
