@@ -780,3 +780,19 @@ def test_zone_hold_ms_is_read_from_the_config():
     }
     safety = parse_config(data, "cell.toml").safety
     assert [safety.hold_of(z) for z in safety.zones] == [pytest.approx(0.15), pytest.approx(0.4)]
+
+
+def test_a_joint_without_a_radius_among_known_ones_is_unbounded_not_the_base_margin():
+    """A fused wrist whose radius came out NaN: its capsules reach every zone (STOP), not
+    the base margin without the data age."""
+    j = _joints(at=(5.0, 5.0))  # far from every zone
+    err = np.zeros(N_JOINTS)
+    err[Joint.RIGHT_WRIST] = np.nan
+    judge = SafetyJudge(_cfg())
+    frame = _frame(j, err, np.zeros(N_JOINTS))
+    _judged(judge, frame, 0.0)
+    assert _judged(judge, frame, 1.0).zones[0][1] is S.STOP
+    known = _frame(j, np.zeros(N_JOINTS), np.zeros(N_JOINTS))
+    judge = SafetyJudge(_cfg())
+    _judged(judge, known, 0.0)
+    assert _judged(judge, known, 1.0).zones[0][1] is S.CLEAR

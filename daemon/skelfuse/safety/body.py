@@ -81,11 +81,13 @@ def uncertainty_margin(
 
 
 def joint_margins(lower: float | F64, radius: F64 | None = None) -> F64:
-    """``(J,)`` each joint's margin: its radius (NaN: not known), never under ``lower``."""
+    """``(J,)`` each joint's margin: its radius, never under ``lower``; no radii at all:
+    ``lower``. A joint whose radius is NaN among known ones has an unbounded margin (its
+    data age is not in ``lower`` then): whatever it ends reaches every zone."""
     floor = np.broadcast_to(np.asarray(lower, dtype=np.float64), (N_JOINTS,))
     if radius is None:
         return floor.copy()
-    out: F64 = np.fmax(radius, floor)
+    out: F64 = np.maximum(np.where(np.isnan(radius), np.inf, radius), floor)
     return out
 
 
