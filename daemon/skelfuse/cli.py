@@ -29,7 +29,7 @@ def _cmd_fuse(a: argparse.Namespace) -> int:
     from skelfuse.offline import fuse_file
 
     cfg = load_config(a.config)
-    stats = fuse_file(cfg, a.input, a.out, a.mode)
+    stats = fuse_file(cfg, a.input, a.out, a.mode, a.mcap)
     print(
         f"fused {stats.lines} observations ({stats.valid} valid) in {stats.seconds:.2f} s: "
         f"{stats.frames_per_second:.0f} frames/s",
@@ -213,6 +213,14 @@ def _cmd_watch(a: argparse.Namespace) -> int:
     from skelfuse.watch import watch
 
     return watch(tool_config(a.config, a.zenoh_config), a.seconds)
+
+
+def _cmd_view(a: argparse.Namespace) -> int:
+    from skelfuse.config import tool_config
+    from skelfuse.view.live import view
+
+    cfg = tool_config(a.config, a.zenoh_config)
+    return view(cfg, a.host, a.port, a.record, a.plc, a.baudrate, a.seconds)
 
 
 def _cmd_plc_monitor(a: argparse.Namespace) -> int:
@@ -424,6 +432,12 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--in", dest="input", type=Path, required=True, help="observations (JSONL)")
     f.add_argument("--out", type=Path, help="fused frames (JSONL); default standard output")
     f.add_argument("--mode", choices=["paper", "improved"], help="default: the config's mode")
+    f.add_argument(
+        "--mcap",
+        type=Path,
+        metavar="OUT.mcap",
+        help="also write the view's channels (scene, cameras, zones, /tf) for Foxglove",
+    )
     f.set_defaults(func=_cmd_fuse)
 
     c = sub.add_parser("check-config", help="validate a cell config and list every problem")
@@ -516,6 +530,19 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--seconds", type=float, default=0.0, help="stop after this long (0 = never)")
     _zenoh_option(w)
     w.set_defaults(func=_cmd_watch)
+
+    v = sub.add_parser(
+        "view", help="serve the cell live to Foxglove (3D scene, zones, status), record MCAP"
+    )
+    v.add_argument("--config", type=Path, default=Path("config/skelfuse.toml"))
+    _zenoh_option(v)
+    v.add_argument("--host", default="127.0.0.1", help="address to serve on (default loopback)")
+    v.add_argument("--port", type=int, default=8765, help="WebSocket port (0: any free one)")
+    v.add_argument("--record", type=Path, metavar="OUT.mcap", help="also record what is served")
+    v.add_argument("--plc", metavar="PORT", help="a spare tap of the telegram's serial line")
+    v.add_argument("--baudrate", type=int, default=115200, help="of --plc")
+    v.add_argument("--seconds", type=float, default=0.0, help="stop after this long (0 = never)")
+    v.set_defaults(func=_cmd_view)
 
     m = sub.add_parser("plc-monitor", help="receive and check safety telegrams as a PLC would")
     m.add_argument("port", help="serial port path or pyserial URL (e.g. /dev/ttyUSB0)")

@@ -9,13 +9,14 @@ cameras are stale.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import sys
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 from skelfuse import jsonout
 from skelfuse.config import CellConfig
@@ -25,6 +26,9 @@ from skelfuse.fusion.fuser import Fuser
 from skelfuse.fusion.params import Mode, preset
 from skelfuse.observation import fused_to_dict, read_observations
 from skelfuse.safety.chain import SafetyChain
+
+if TYPE_CHECKING:
+    from skelfuse.view.writer import ViewWriter
 
 
 @dataclass(frozen=True, slots=True)
@@ -41,13 +45,19 @@ class FuseStats:
 
 
 def fuse_stream(
-    cfg: CellConfig, src: IO[str], dst: IO[str], source_name: str, mode: Mode | None = None
+    cfg: CellConfig,
+    src: IO[str],
+    dst: IO[str],
+    source_name: str,
+    mode: Mode | None = None,
+    view: ViewWriter | None = None,
 ) -> FuseStats:
     """Fuse every observation of ``src`` (file order) and write one JSON line per input line.
 
     Every line goes through the daemon's :class:`~skelfuse.safety.chain.SafetyChain` on
     recording time: a refused observation (a joint outside ``[cell] bounds``) gives a line
-    with ``"refused"`` (why) and the fused state unchanged.
+    with ``"refused"`` (why) and the fused state unchanged. ``view``: each observation's
+    raw joints and one scene per written line (heartbeats too) go there as well.
     """
     params = cfg.fusion if mode is None or mode == cfg.fusion.mode else preset(mode)
     if mode is not None and mode != cfg.fusion.mode:
@@ -65,6 +75,10 @@ def fuse_stream(
                 write(dumps(line))
                 write("\n")
                 lines += 1
+                if view is not None:
+                    view.fused_line(line)
+        if view is not None:
+            view.observation(obs)
         frame = chain.observe(obs, obs.t)
         if frame is None:
             shown = chain.frame if chain.frame is not None else no_frame(obs.t)
@@ -80,6 +94,8 @@ def fuse_stream(
         write(dumps(out))
         write("\n")
         lines += 1
+        if view is not None:
+            view.fused_line(out)
     return FuseStats(lines, valid, time.perf_counter() - start)
 
 
@@ -107,17 +123,36 @@ class _OfflineZones:
             yield {"t": round(hb, 6), "heartbeat": True, "zones": self.at(hb)}
 
 
-def fuse_file(cfg: CellConfig, src: Path, dst: Path | None, mode: Mode | None) -> FuseStats:
-    """``skelfuse fuse``: ``dst`` None writes to standard output."""
+def fuse_file(
+    cfg: CellConfig, src: Path, dst: Path | None, mode: Mode | None, mcap: Path | None = None
+) -> FuseStats:
+    """``skelfuse fuse``: ``dst`` None writes to standard output; ``mcap``: also the view's
+    channels for Foxglove (:mod:`skelfuse.view`). Both are written beside their names
+    (``.part``) and renamed when the whole recording is fused: on an error neither is
+    left behind."""
     try:
         fin = src.open()
     except OSError as e:
         raise InputError(str(src), f"cannot read: {e.strerror}") from None
-    with fin:
-        if dst is None:
-            return fuse_stream(cfg, fin, sys.stdout, str(src), mode)
-        tmp = dst.with_name(dst.name + ".part")
-        with tmp.open("w") as fout:
-            stats = fuse_stream(cfg, fin, fout, str(src), mode)
-        tmp.replace(dst)  # no half-written output file on error
-        return stats
+    parts = [p.with_name(p.name + ".part") for p in (dst, mcap) if p is not None]
+    try:
+        with fin, contextlib.ExitStack() as stack:
+            view = None
+            if mcap is not None:
+                import foxglove
+
+                from skelfuse.view.writer import ViewWriter
+
+                context = foxglove.Context()
+                view = ViewWriter(cfg, context, recording_time=True)
+                writer = foxglove.open_mcap(parts[-1], allow_overwrite=True, context=context)
+                stack.callback(writer.close)
+            fout = sys.stdout if dst is None else stack.enter_context(parts[0].open("w"))
+            stats = fuse_stream(cfg, fin, fout, str(src), mode, view)
+    except BaseException:
+        for part in parts:
+            part.unlink(missing_ok=True)
+        raise
+    for part, final in zip(parts, [p for p in (dst, mcap) if p is not None], strict=True):
+        part.replace(final)
+    return stats

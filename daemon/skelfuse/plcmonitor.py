@@ -11,19 +11,29 @@ from __future__ import annotations
 
 import sys
 import time
-from typing import TextIO
+from collections.abc import Mapping
+from typing import Any, TextIO
 
 import serial
 
 from skelfuse.outputs.telegram import PERSONS_UNKNOWN, Telegram, TelegramChecker
-from skelfuse.safety.states import SafetyState, StatusBit
+from skelfuse.safety.states import NO_VALUE_U16, SafetyState, StatusBit
 
 EXIT_FAULTS, EXIT_WATCHDOG = 1, 3
 
 
+ZONE_STATES = ("clear", "warn", "stop", "unknown")
+"""A zone slot's 2 bits, as the zones message names them."""
+
+
+def status_bits(t: Telegram) -> list[str]:
+    """The names of the status bits set in a telegram (``person``, ``degraded``, ...)."""
+    return [b.name.lower() for b in StatusBit if b in t.status and b.name]
+
+
 def describe(t: Telegram) -> str:
     """One human line for a telegram."""
-    bits = ",".join(b.name.lower() for b in StatusBit if b in t.status and b.name) or "-"
+    bits = ",".join(status_bits(t)) or "-"
     zones = "".join("CWSU"[t.zone(i)] for i in range(8))
     age = "none" if t.data_age_ms == 0xFFFF else f"{t.data_age_ms} ms"
     people = ""
@@ -34,6 +44,69 @@ def describe(t: Telegram) -> str:
         f"zones {zones}  cameras {t.cameras_ok}/{t.cameras_configured}{people}  "
         f"digest {t.config_digest:04x}"
     )
+
+
+def telegram_to_dict(t: Telegram, faults: Mapping[str, int]) -> dict[str, Any]:
+    """A checked telegram decoded for ``skelfuse view`` (``schemas/telegram.json``)."""
+    return {
+        "sequence": t.sequence,
+        "version": t.version,
+        "state": SafetyState(t.state).name.lower(),
+        "status": status_bits(t),
+        "zones": [ZONE_STATES[t.zone(i)] for i in range(8)],
+        "data_age_ms": None if t.data_age_ms == NO_VALUE_U16 else t.data_age_ms,
+        "min_separation_mm": None if t.min_separation_mm == NO_VALUE_U16 else t.min_separation_mm,
+        "required_separation_mm": (
+            None if t.required_separation_mm == NO_VALUE_U16 else t.required_separation_mm
+        ),
+        "cameras_ok": t.cameras_ok,
+        "cameras_configured": t.cameras_configured,
+        "zone_set": t.zone_set,
+        "config_digest": f"{t.config_digest:04x}",
+        "persons": None if t.version < 2 or t.persons == PERSONS_UNKNOWN else t.persons,
+        "faults": dict(sorted(faults.items())),
+    }
+
+
+class SerialTelegrams:
+    """A serial port read as a PLC reads it: opened (and reopened after it is lost, with
+    back-off, each change of state written once to ``err``), its bytes fed to a
+    :class:`TelegramChecker`."""
+
+    def __init__(self, port: str, baudrate: int, checker: TelegramChecker, err: TextIO) -> None:
+        self.port, self.baudrate, self.checker, self.err = port, baudrate, checker, err
+        self.link: serial.SerialBase | None = None
+        self._backoff, self._state = 0.25, ""
+
+    def _note(self, state: str) -> None:
+        if state != self._state:
+            self.err.write(f"plc-monitor: {self.port}: {state}\n")
+            self._state = state
+
+    def poll(self) -> list[Telegram]:
+        """The telegrams that passed the checks in the next read (at most 20 ms)."""
+        if self.link is None:
+            try:
+                self.link = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=0.02)
+            except (serial.SerialException, OSError, ValueError) as e:
+                self._note(f"retrying ({e})")
+                time.sleep(self._backoff)
+                self._backoff = min(2 * self._backoff, 5.0)
+                return []
+            self._backoff = 0.25
+            self._note("open")
+        try:
+            data = self.link.read(256)
+        except (serial.SerialException, OSError) as e:
+            self._note(f"lost ({e})")
+            self.close()
+            return []
+        return self.checker.feed(data, time.monotonic())
+
+    def close(self) -> None:
+        if self.link is not None:
+            self.link.close()
+            self.link = None
 
 
 def monitor(
@@ -60,50 +133,25 @@ def monitor(
         config_digest=config_digest,
     )
     started = time.monotonic()
-    backoff, state = 0.25, ""
-    link: serial.SerialBase | None = None
+    line = SerialTelegrams(port, baudrate, checker, err)
     printed = 0
     try:
         while count is None or printed < count:
-            now = time.monotonic()
             if watchdog_ms is not None:
                 last = checker.last_good_at if checker.last_good_at is not None else started
-                if (now - last) * 1000.0 > watchdog_ms:
+                if (time.monotonic() - last) * 1000.0 > watchdog_ms:
                     err.write(
                         f"plc-monitor: watchdog expired: no good telegram for {watchdog_ms} ms\n"
                     )
                     return EXIT_WATCHDOG
-            if link is None:
-                try:
-                    link = serial.serial_for_url(port, baudrate=baudrate, timeout=0.02)
-                    backoff = 0.25
-                    if state != "open":
-                        err.write(f"plc-monitor: {port}: open\n")
-                        state = "open"
-                except (serial.SerialException, OSError, ValueError) as e:
-                    msg = f"retrying ({e})"
-                    if state != msg:
-                        err.write(f"plc-monitor: {port}: {msg}\n")
-                        state = msg
-                    time.sleep(backoff)
-                    backoff = min(2 * backoff, 5.0)
-                    continue
-            try:
-                data = link.read(256)
-            except (serial.SerialException, OSError) as e:
-                err.write(f"plc-monitor: {port}: lost ({e})\n")
-                link.close()
-                link, state = None, "lost"
-                continue
-            for t in checker.feed(data, time.monotonic()):
+            for t in line.poll():
                 out.write(describe(t) + "\n")
                 printed += 1
                 if count is not None and printed >= count:
                     break
             out.flush()
     finally:
-        if link is not None:
-            link.close()
+        line.close()
         faults = ", ".join(f"{k} {v}" for k, v in sorted(checker.faults.items())) or "none"
         err.write(f"plc-monitor: {checker.good} good telegrams; faults: {faults}\n")
     return EXIT_FAULTS if sum(checker.faults.values()) else 0

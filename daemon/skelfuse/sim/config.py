@@ -83,4 +83,13 @@ shape = "prism"
 polygon = [[-0.3, -0.3], [0.3, -0.3], [0.3, 0.3], [-0.3, 0.3]]
 z_min = 0.0
 z_max = 2.2
+
+# Speed and separation monitoring (ISO/TS 15066): the robot's base and upper arm as fixed
+# capsules (drawn by `skelfuse view` too). A real cell's robot controller publishes its
+# links on skelfuse/<cell>/robot/state instead (source = "zenoh", docs/safety.md).
+[robot]
+source = "static"
+points = [[0.0, 0.0, 0.75], [0.0, 0.0, 1.10], [0.25, 0.0, 1.30]]
+radii = [0.10, 0.07]
+speed_m_s = 0.5
 """
