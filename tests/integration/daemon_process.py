@@ -58,7 +58,9 @@ class Daemon:
         config: Path = CONFIG,
         env: dict[str, str] | None = None,
         stderr_path: Path | None = None,
+        read_pty: bool = True,
     ) -> None:
+        """``read_pty=False``: the telegram's pty is left to another reader (``self.pty``)."""
         self.notify_path = tmp / "notify.sock"
         self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
         self.sock.bind(str(self.notify_path))
@@ -81,7 +83,7 @@ class Daemon:
         first = self.proc.stdout.readline()
         assert first.startswith("telegram on pseudo-terminal: "), first
         self.pty = first.split(": ", 1)[1].strip()
-        self.port = serial.Serial(self.pty, timeout=0.02)
+        self.port = serial.Serial(self.pty, timeout=0.02) if read_pty else None
         self.checker = TelegramChecker(connection_id=1, max_data_age_ms=1000)
         self.telegrams: list[Telegram] = []
         self.messages: list[str] = []
@@ -90,9 +92,11 @@ class Daemon:
         end = time.monotonic() + seconds
         while time.monotonic() < end:
             try:
-                data = self.port.read(1024)
+                data = self.port.read(1024) if self.port is not None else b""
             except serial.SerialException:
                 data = b""
+            if self.port is None:
+                time.sleep(0.02)
             self.telegrams += self.checker.feed(data, time.monotonic())
             try:
                 while True:
@@ -121,6 +125,7 @@ class Daemon:
             err = self.stderr_path.read_text()
         self.stdout, self.stderr = out, err
         code = self.proc.returncode
-        self.port.close()
+        if self.port is not None:
+            self.port.close()
         self.sock.close()
         return code, time.monotonic() - t0

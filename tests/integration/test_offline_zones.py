@@ -1,5 +1,7 @@
 """`skelfuse fuse` with zones: every line carries the zones object, and a gap in the data
-gets heartbeat lines every 50 ms that turn UNKNOWN once the cameras are stale."""
+gets heartbeat lines every 50 ms that turn UNKNOWN once the cameras are stale; with
+``--mcap`` the same run writes the view's channels, one scene per line, on capture time,
+and a run that fails leaves no MCAP behind."""
 
 from __future__ import annotations
 
@@ -8,6 +10,7 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import jsonschema
 from daemon_process import CONFIG, ROOT
@@ -49,7 +52,8 @@ def test_offline_zones_and_heartbeats_over_a_gap(tmp_path: Path):
     cfg = tmp_path / "cell.toml"
     cfg.write_text(CONFIG.read_text() + ZONES)
     out = tmp_path / "fused.jsonl"
-    r = _run("fuse", "--config", str(cfg), "--in", str(obs), "--out", str(out))
+    mcap = tmp_path / "fused.mcap"
+    r = _run("fuse", "--config", str(cfg), "--in", str(obs), "--out", str(out), "--mcap", str(mcap))
     assert r.returncode == 0, r.stderr
     rows = [json.loads(x) for x in out.read_text().splitlines()]
     schema = json.loads((ROOT / "docs" / "schemas" / "zones.json").read_text())
@@ -67,3 +71,60 @@ def test_offline_zones_and_heartbeats_over_a_gap(tmp_path: Path):
     assert late
     assert all(b["zones"]["state"] == "unknown" for b in late)
     assert all(z["state"] == "unknown" for b in late for z in b["zones"]["zones"])
+    _check_mcap(mcap, rows)
+
+
+def _check_mcap(path: Path, rows: list[dict[str, Any]]) -> None:
+    """The MCAP of that run: the view's channels, one scene per fused line (heartbeats
+    included) stamped with the line's t, log times the running maximum of t, each
+    camera's raw joints, and the zones message of each line as it was written."""
+    from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+    from mcap.reader import make_reader
+
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        topics = {c.topic for c in summary.channels.values()}
+        messages = [(c.topic, m.log_time, m.data) for _, c, m in reader.iter_messages()]
+    assert topics == {
+        "/skelfuse/scene",
+        "/tf",
+        "/skelfuse/cameras/left",
+        "/skelfuse/cameras/right",
+        "/skelfuse/zones",
+    }
+    log_times = [t for _, t, _ in messages]
+    assert log_times == sorted(log_times)
+    scenes = [(t, d) for topic, t, d in messages if topic == "/skelfuse/scene"]
+    assert len(scenes) == len(rows)
+    running = 0
+    for (log_time, data), row in zip(scenes, rows, strict=True):
+        u = SceneUpdate()
+        u.ParseFromString(data)
+        stamp = u.entities[0].timestamp
+        assert abs(stamp.seconds + stamp.nanos * 1e-9 - row["t"]) < 1e-6
+        running = max(running, round(row["t"] * 1e9))
+        assert abs(log_time - running) <= 1000  # the lines' t are rounded to 1 us
+        zones = {e.id for e in u.entities if e.id.startswith("zone/")}
+        assert zones == {"zone/table", "zone/far"}
+        people = {e.id for e in u.entities if e.id.startswith("person/")}
+        if not row.get("heartbeat"):  # a heartbeat line keeps the people drawn before it
+            assert people == ({"person/0"} if row["valid"] else set())
+    zones = [json.loads(d) for topic, _, d in messages if topic == "/skelfuse/zones"]
+    assert zones == [r["zones"] for r in rows]
+    cams = sum(1 for topic, _, _ in messages if topic.startswith("/skelfuse/cameras/"))
+    assert cams == sum(1 for r in rows if not r.get("heartbeat"))
+
+
+def test_a_failed_fuse_leaves_no_mcap_behind(tmp_path: Path):
+    cfg = tmp_path / "cell.toml"
+    cfg.write_text(CONFIG.read_text() + ZONES)
+    obs = tmp_path / "obs.jsonl"
+    good = '{"t": 1.0, "camera": "left", "joints": {"pelvis": [0.0, 0.0, 2.0]}}'
+    obs.write_text(good + "\n" + '{"t": 1.1, "camera": "left", "joints": {"pelvis": [0, 0]}}\n')
+    mcap, out = tmp_path / "x.mcap", tmp_path / "x.jsonl"
+    r = _run("fuse", "--config", str(cfg), "--in", str(obs), "--out", str(out), "--mcap", str(mcap))
+    assert r.returncode == 2
+    assert f"{obs}:2" in r.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cell.toml", "obs.jsonl"]

@@ -6,9 +6,11 @@ with ``--record`` writes exactly what it serves to an MCAP file. It only reads: 
 declares a subscriber and nothing else on the cell's keys, and its server offers no
 client publishing, parameters or services. Every message from the network is parsed as
 untrusted (size and depth limits, the daemon's own parsers); a message that fails is left
-out and counted, and logged on its 1st, 10th and every 100th refusal. When no zones
-message came for ``STALE_S``, every zone is drawn grey ("no data") and the people are
-taken away: the view never shows a state it has not been told.
+out and counted, and logged on its 1st, 10th and every 100th refusal. Samples wait in a
+ring in Zenoh's own (Rust) handler, so a slow view never backs up the daemon's link: when
+it overflows the oldest go, and the zones messages' ``seq`` shows how many were missed.
+When no zones message came for ``STALE_S``, every zone is drawn grey ("no data") and the
+people are taken away: the view never shows a state it has not been told.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import signal
 import sys
 import threading
 import time
-from collections import Counter, deque
+from collections import Counter
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -46,34 +48,14 @@ from skelfuse.wire import (
 STALE_S = 1.0
 """No zones message for this long: the view shows every zone UNKNOWN (grey)."""
 INBOX_LIMIT = 4096
-"""Messages waiting between Zenoh's threads and the view's loop at most (a flood is
-counted as ``overflow``, never held in memory)."""
+"""Samples waiting between Zenoh and the view's loop at most (a flood is never held in
+memory: the oldest go)."""
 MESSAGE_LIMIT = 1024 * 1024
 """Bytes of one skeleton, zones or status message at most."""
 TICK_S = 0.02
-
-
-class _Inbox:
-    """Zenoh's callbacks hand samples over here and return at once."""
-
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self._items: deque[tuple[str, bytes]] = deque()
-        self.overflow = 0
-
-    def put(self, sample: Any) -> None:
-        key, payload = str(sample.key_expr), sample.payload.to_bytes()
-        with self._lock:
-            if len(self._items) >= INBOX_LIMIT:
-                self.overflow += 1
-                return
-            self._items.append((key, payload))
-
-    def take(self) -> list[tuple[str, bytes]]:
-        with self._lock:
-            items = list(self._items)
-            self._items.clear()
-        return items
+MAX_SKEW_S = 5.0
+"""A zones message stamped further from this box's clock than this (ahead or behind) is
+left out: the view never paints a state from the future or a replay of the past."""
 
 
 class LiveView:
@@ -81,14 +63,15 @@ class LiveView:
 
     def __init__(self, cfg: CellConfig, writer: ViewWriter, err: TextIO) -> None:
         self.cfg, self.writer, self.err = cfg, writer, err
-        self.inbox = _Inbox()
         self.refused: Counter[str] = Counter()
         self.received: Counter[str] = Counter()
         self.last_zones_at = -math.inf
         self.last_stale_scene = -math.inf
         self.started = time.monotonic()
         self._cameras = [c.name for c in cfg.cameras]
-        self._overflow_seen = 0
+        self.missed = 0
+        """Zones messages not seen (gaps in their ``seq``)."""
+        self._zones_seq: int | None = None
         cell = cfg.name
         self._skeleton, self._zones = skeleton_key(cell), zones_key(cell)
         self._status, self._robot = status_key(cell), robot_state_key(cell)
@@ -129,6 +112,17 @@ class LiveView:
                 if not isinstance(t, int | float) or isinstance(t, bool) or not math.isfinite(t):
                     self._refuse(key, f"field 't': expected Unix seconds, got {t!r:.40}")
                     return
+                skew = float(t) - time.time()
+                if abs(skew) > MAX_SKEW_S:
+                    self._refuse(
+                        key,
+                        f"field 't': {skew:+.1f} s off this box's clock (limit {MAX_SKEW_S:g} s)",
+                    )
+                    return
+                seq = msg.get("seq")
+                if isinstance(seq, int) and self._zones_seq is not None and seq > self._zones_seq:
+                    self.missed += seq - self._zones_seq - 1
+                self._zones_seq = seq if isinstance(seq, int) else None
                 self.writer.zones(msg, payload)
                 self.writer.scene(float(t))
                 self.last_zones_at = now
@@ -159,13 +153,10 @@ class LiveView:
             self.writer.observation(obs)
         # other keys (liveliness, nodes' own keys, commands) are not drawn
 
-    def tick(self, now: float) -> None:
+    def tick(self, subscriber: Any, now: float) -> None:
         """Everything that arrived, then the staleness rule."""
-        for key, payload in self.inbox.take():
-            self.handle(key, payload, now)
-        if self.inbox.overflow != self._overflow_seen:
-            self._overflow_seen = self.inbox.overflow
-            self._refuse("inbox", f"{self.inbox.overflow} messages over {INBOX_LIMIT} waiting")
+        while (sample := subscriber.try_recv()) is not None:
+            self.handle(str(sample.key_expr), sample.payload.to_bytes(), now)
         quiet = now - max(self.last_zones_at, self.started)
         if quiet > STALE_S and now - self.last_stale_scene >= 1.0:
             seen = "never" if math.isinf(self.last_zones_at) else f"for {quiet:.1f} s"
@@ -221,7 +212,9 @@ def view(
     tap: threading.Thread | None = None
     try:
         with zenoh.open(session_config(cfg.zenoh, listen=False)) as session:
-            sub = session.declare_subscriber(f"skelfuse/{cfg.name}/**", live.inbox.put)
+            sub = session.declare_subscriber(
+                f"skelfuse/{cfg.name}/**", zenoh.handlers.RingChannel(INBOX_LIMIT)
+            )
             if plc is not None:
                 checker = TelegramChecker()
                 line = SerialTelegrams(plc, baudrate, checker, err)
@@ -237,7 +230,7 @@ def view(
             writer.scene(time.time(), note="no data yet")
             end = time.monotonic() + seconds if seconds > 0 else math.inf
             while not stop.is_set() and time.monotonic() < end:
-                live.tick(time.monotonic())
+                live.tick(sub, time.monotonic())
                 stop.wait(TICK_S)
             sub.undeclare()  # type: ignore[no-untyped-call]
     finally:
@@ -249,5 +242,8 @@ def view(
             mcap.close()
         shown = sum(live.received.values())
         left = sum(live.refused.values())
-        err.write(f"skelfuse view: {shown} messages received, {left} left out\n")
+        err.write(
+            f"skelfuse view: {shown} messages received, {left} left out, "
+            f"{live.missed} zones messages missed\n"
+        )
     return 0
