@@ -12,7 +12,7 @@ export DEPTHAI_TELEMETRY := 0
 export ORT_DISABLE_TELEMETRY := 1
 export MPLBACKEND := Agg
 
-.PHONY: setup run run-video test check bench clean install uninstall models
+.PHONY: setup run run-view run-video test check bench clean install uninstall models
 
 MODELS_BUILT := models/build/check.json
 
@@ -37,6 +37,14 @@ models: $(STAMP)
 
 run: setup
 	$(BIN)/skelfuse run --config config/skelfuse.toml
+
+# The simulated cell with zones and a robot, and its live 3D view for Foxglove on
+# ws://127.0.0.1:8765 (open deploy/foxglove-layout.json; docs/viewing.md). Ctrl-C stops both.
+# VIEW_ARGS: more options of `skelfuse view` (e.g. --port 8766, --record cell.mcap).
+run-view: setup
+	@$(BIN)/skelfuse run --config config/zones-example.toml & daemon=$$!; \
+	trap 'kill -TERM $$daemon 2>/dev/null; wait $$daemon' EXIT; \
+	$(BIN)/skelfuse view --config config/zones-example.toml $(VIEW_ARGS)
 
 # The daemon on the real video (or edit config/video-example.toml for a webcam).
 run-video: setup

@@ -220,6 +220,12 @@ def _cmd_view(a: argparse.Namespace) -> int:
     from skelfuse.view.live import view
 
     cfg = tool_config(a.config, a.zenoh_config)
+    if a.layout is not None:
+        from skelfuse.view.layout import layout_json
+
+        a.layout.write_text(layout_json(cfg))
+        print(f"wrote the Foxglove layout of cell {cfg.name!r} to {a.layout}", file=sys.stderr)
+        return EXIT_OK
     return view(cfg, a.host, a.port, a.record, a.plc, a.baudrate, a.seconds)
 
 
@@ -542,6 +548,9 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--plc", metavar="PORT", help="a spare tap of the telegram's serial line")
     v.add_argument("--baudrate", type=int, default=115200, help="of --plc")
     v.add_argument("--seconds", type=float, default=0.0, help="stop after this long (0 = never)")
+    v.add_argument(
+        "--layout", type=Path, metavar="OUT.json", help="write this cell's Foxglove layout, exit"
+    )
     v.set_defaults(func=_cmd_view)
 
     m = sub.add_parser("plc-monitor", help="receive and check safety telegrams as a PLC would")

@@ -72,6 +72,17 @@ def test_offline_zones_and_heartbeats_over_a_gap(tmp_path: Path):
     assert all(b["zones"]["state"] == "unknown" for b in late)
     assert all(z["state"] == "unknown" for b in late for z in b["zones"]["zones"])
     _check_mcap(mcap, rows)
+    # the docs' picture tool draws a moment of it; a file that is not an MCAP is named
+    png = tmp_path / "view.png"
+    tool = [sys.executable, str(ROOT / "tools" / "render_mcap.py")]
+    r = subprocess.run([*tool, str(mcap), str(png)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "person/0" in r.stdout
+    assert "table stop" in r.stdout  # the default moment: the first with a zone at STOP
+    r = subprocess.run([*tool, str(obs), str(png)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2
+    assert str(obs) in r.stderr
 
 
 def _check_mcap(path: Path, rows: list[dict[str, Any]]) -> None:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import re
 import signal
 import struct
@@ -329,3 +330,53 @@ def test_the_view_publishes_nothing_leaves_junk_out_and_greys_what_it_is_not_tol
     # every junk message left out (the one from the future too), but the skeleton whose only
     # fault is a bad joint: that joint is left out of the picture, not the message
     assert int(summary.group(2)) == (len(JUNK) - 1) * 3
+
+
+def test_make_run_view_starts_the_simulated_cell_and_its_view(tmp_path: Path):
+    """What a new user runs: the daemon and the view together; the view shows the people
+    and the zones as the daemon judges them; Ctrl-C (SIGINT to the group) stops both."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MAKE")}
+    proc = subprocess.Popen(
+        ["make", "--no-print-directory", "run-view", "VIEW_ARGS=--port 0"],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+        env=env,
+        start_new_session=True,
+    )
+    assert proc.stdout is not None
+    url = ""
+    deadline = time.monotonic() + 120
+    while not url and time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        found = re.search(r"skelfuse view: cell 'sim' on (ws://[0-9.]+:\d+)", line)
+        url = found.group(1) if found else ""
+    try:
+        assert url, "make run-view printed no view address"
+
+        def told(got: Messages) -> bool:
+            return any(
+                e.id.startswith("person/") and _zone_states_told(u)
+                for u in _scenes(got)[-5:]
+                for e in u.entities
+            )
+
+        _, channels, got = asyncio.run(_session(url, 60.0, told))
+    finally:
+        os.killpg(proc.pid, signal.SIGINT)
+        proc.communicate(timeout=30)
+        code = proc.returncode
+    assert set(channels) == TOPICS
+    assert told(got)
+    assert code in (0, 2, 130, -signal.SIGINT)  # make reports the interrupt (or dies of it)
+    left = subprocess.run(["pgrep", "-f", "skelfuse (run|view) --config config/zones-example"])
+    assert left.returncode == 1  # nothing left running
+
+
+def _zone_states_told(u: SceneUpdate) -> bool:
+    """Every zone of the scene drawn in a state the daemon sent (not grey 'no data')."""
+    zones = [e for e in u.entities if e.id.startswith("zone/")]
+    return bool(zones) and all("no data" not in e.texts[0].text for e in zones)

@@ -223,6 +223,7 @@ def _zones_message(states: list[str], zone_set: str = "production") -> dict[str,
     return {
         "t": T,
         "zone_set": zone_set,
+        "state": "unknown",
         "zones": [
             {"name": n, "state": s, "distance_m": 0.0, "persons": []}
             for n, s in zip(names, states, strict=True)
@@ -281,3 +282,41 @@ def test_the_writer_never_colours_a_zone_it_was_not_told_about():
         if e.id.startswith("zone/"):
             assert np.allclose(_colour_of(e), scene.STATE_COLOURS["unknown"])
             assert "no data" in e.texts[0].text
+
+
+def _leaves(node: object) -> list[str]:
+    if isinstance(node, str):
+        return [node]
+    assert isinstance(node, dict)
+    return _leaves(node["first"]) + _leaves(node["second"])
+
+
+def test_the_shipped_layout_is_the_example_cells_and_names_only_served_paths():
+    """deploy/foxglove-layout.json is what `skelfuse view --layout` writes for the example
+    cell (so it never drifts); every panel is placed once; every topic it reads is one the
+    view serves; a zone's state path resolves in a zones message."""
+    from skelfuse.view.layout import layout, layout_json
+
+    cfg = load_config(ROOT / "config" / "zones-example.toml")
+    shipped = (ROOT / "deploy" / "foxglove-layout.json").read_text()
+    assert shipped == layout_json(cfg)
+    data = layout(cfg)
+    panels = data["configById"]
+    assert sorted(_leaves(data["layout"])) == sorted(panels)
+    assert {p.split("!")[0] for p in panels} == {"3D", "StateTransitions", "Table", "Plot"}
+    served = {"/skelfuse/scene", "/skelfuse/status", "/skelfuse/zones"} | {
+        f"/skelfuse/cameras/{c.name}" for c in cfg.cameras
+    }
+    assert set(panels["3D!skelfuse"]["topics"]) == served - {"/skelfuse/status", "/skelfuse/zones"}
+    assert panels["3D!skelfuse"]["followTf"] == "world"
+    paths = [s["value"] for p in ("StateTransitions!zones", "Plot!age") for s in panels[p]["paths"]]
+    assert {v.split(".", 1)[0] for v in paths} <= served
+    msg = _zones_message(["stop", "warn"])
+    for value in paths:
+        topic, _, field = value.partition(".")
+        if topic != "/skelfuse/zones":
+            continue
+        node: object = msg
+        for part in field.replace("[", ".").replace("]", "").split("."):
+            node = node[int(part)] if part.isdigit() else node[part]  # type: ignore[index]
+        assert node in scene.STATE_COLOURS
