@@ -4,6 +4,7 @@ command; and what the fusion router's access control and the signatures stop."""
 
 from __future__ import annotations
 
+import asyncio
 import json
 import shutil
 import subprocess
@@ -14,6 +15,7 @@ from pathlib import Path
 import zenoh
 from daemon_process import ROOT, Daemon, camera_node
 from test_command import _command
+from test_view import View, _scenes, _session, _zone_states_told
 
 from skelfuse.bench.latency import free_port
 from skelfuse.safety.commands import signed_command
@@ -79,6 +81,14 @@ def test_the_tls_example_cell_walk_through(tmp_path: Path):
         )
         d.pump(1.0)
         got_skeleton = skeletons.try_recv() is not None
+        # the 3D view as the viewer identity: it receives the zone states through the ACL
+        view = View(cell, "--zenoh-config", str(tmp_path / "keys" / "viewer.json5"))
+        try:
+            _, _, shown = asyncio.run(
+                _session(view.url, 30.0, lambda got: any(map(_zone_states_told, _scenes(got))))
+            )
+        finally:
+            view_code, view_err = view.stop()
     finally:
         for s in (viewer, operator):
             s.close()
@@ -87,6 +97,8 @@ def test_the_tls_example_cell_walk_through(tmp_path: Path):
         code, _ = d.stop()
     assert code == 0
     assert got_skeleton, "a viewer receives the skeletons"
+    assert view_code == 0, view_err
+    assert any(map(_zone_states_told, _scenes(shown))), "the view shows the daemon's zone states"
     assert still_run == 0
     assert "switch to 'idle': unsigned" in d.stderr
     assert "other-cell" in d.stderr

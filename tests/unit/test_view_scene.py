@@ -320,3 +320,52 @@ def test_the_shipped_layout_is_the_example_cells_and_names_only_served_paths():
         for part in field.replace("[", ".").replace("]", "").split("."):
             node = node[int(part)] if part.isdigit() else node[part]  # type: ignore[index]
         assert node in scene.STATE_COLOURS
+
+
+def test_the_live_view_draws_the_robot_from_its_state_only_where_the_daemon_uses_it():
+    """``[robot] source = "zenoh"``: the robot state's links are drawn; a static robot is
+    not replaced by whatever a peer puts on robot/state."""
+    import io
+    import json
+    import time
+    from dataclasses import replace
+
+    from skelfuse.view.live import LiveView
+
+    base = load_config(ROOT / "config" / "zones-example.toml")
+    state = {
+        "t": time.time(),
+        "points": [[0, 0, 0.75], [0, 0, 1.2], [0.3, 0, 1.4], [0.5, 0, 1.4]],
+        "radii": [0.1, 0.08, 0.05],
+    }
+    for source, cylinders in (("zenoh", 3), ("static", 2)):
+        robot = replace(base.safety.robot, source=source)
+        cfg = replace(base, safety=replace(base.safety, robot=robot))
+        writer = ViewWriter(cfg, foxglove.Context())
+        live = LiveView(cfg, writer, io.StringIO())
+        live.handle("skelfuse/sim/robot/state", json.dumps(state).encode(), 0.0)
+        ids = {e.id: e for e in _scene(writer, T).entities}
+        assert len(ids["robot"].cylinders) == cylinders
+
+
+def test_the_live_view_leaves_out_zones_messages_off_its_clock():
+    import io
+    import json
+    import time
+
+    from skelfuse.view.live import MAX_SKEW_S, LiveView
+
+    cfg = load_config(ROOT / "config" / "zones-example.toml")
+    writer = ViewWriter(cfg, foxglove.Context())
+    err = io.StringIO()
+    live = LiveView(cfg, writer, err)
+    for skew in (MAX_SKEW_S + 1.0, -(MAX_SKEW_S + 1.0)):
+        msg = {**_zones_message(["clear", "clear"]), "t": time.time() + skew}
+        live.handle("skelfuse/sim/zones", json.dumps(msg).encode(), 0.0)
+    assert writer.zones_message is None
+    assert live.refused["skelfuse/sim/zones"] == 2
+    assert "off this box's clock" in err.getvalue()
+    good = {**_zones_message(["stop", "clear"]), "t": time.time()}
+    live.handle("skelfuse/sim/zones", json.dumps(good).encode(), 0.0)
+    assert writer.zones_message is not None
+    assert writer.scenes == 1  # a zones message draws a scene at once

@@ -133,6 +133,8 @@ class LiveView:
                 ok = isinstance(t, int | float) and not isinstance(t, bool)
                 self.writer.status(payload, float(t) if ok and t is not None else math.nan)
         elif key == self._robot:
+            if self.cfg.safety.robot.source != "zenoh":
+                return  # the daemon judges this cell by its static robot: so is it drawn
             try:
                 state = parse_robot_state(payload, key, self.cfg.bounds)
             except ValueError as e:
