@@ -796,3 +796,43 @@ def test_a_joint_without_a_radius_among_known_ones_is_unbounded_not_the_base_mar
     judge = SafetyJudge(_cfg())
     _judged(judge, known, 0.0)
     assert _judged(judge, known, 1.0).zones[0][1] is S.CLEAR
+
+
+def test_people_whose_cameras_disagree_are_judged_at_every_place_until_a_camera_moved():
+    """People form: camera b puts person 1 in the box while camera a and the fused skeleton
+    put them far away (an occluder's depth): the box is STOP at once, not every zone
+    UNKNOWN; only when a and b disagree about every person both see for MOVED_CAMERA_S
+    is every zone UNKNOWN (a camera moved); a frame where they agree about a person ends
+    it."""
+    from skelfuse.safety.judge import MOVED_CAMERA_S, PersonFacts
+
+    judge = SafetyJudge(_cfg())
+    far, box = _joints(at=(5.0, 5.0)), _joints(at=(1.5, 0.0))
+    two = _joints(at=(5.0, -5.0))
+
+    def facts(t: float, b_view: np.ndarray, other_b: np.ndarray | None = None) -> FrameFacts:
+        people = [PersonFacts(1, far, views={"a": far, "b": b_view}, confirmed=True)]
+        if other_b is not None:
+            people.append(PersonFacts(2, two, views={"a": two, "b": other_b}, confirmed=True))
+        return FrameFacts(t, _ok(), None, people=people)
+
+    judge.judge(facts(-1.0, far))
+    assert judge.judge(facts(0.0, far)).state is S.CLEAR
+    r = judge.judge(facts(0.1, box))
+    assert dict((n, s) for n, s, _ in r.zones)["cell"] is S.STOP  # wherever b puts them
+    assert r.state is S.STOP
+    assert r.persons == 1  # placed twice, counted once
+    t = 0.1
+    while t < 0.1 + MOVED_CAMERA_S - 0.05:
+        t += 0.033
+        r = judge.judge(facts(t, box))
+        assert r.state is S.STOP
+    r = judge.judge(facts(0.1 + MOVED_CAMERA_S + 0.01, box))
+    assert r.state is S.UNKNOWN
+    assert "cameras a and b disagree about every person both see" in r.reason
+    # they agree about a second person: not a moved camera, person 1 judged at both places
+    judge2 = SafetyJudge(_cfg())
+    judge2.judge(facts(-1.0, far, two))
+    for k in range(40):
+        r = judge2.judge(facts(k * 0.033, box, two))
+        assert r.state is S.STOP

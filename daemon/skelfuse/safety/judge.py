@@ -9,12 +9,16 @@ The judge is the pure core of the safety stage (a clock comes in as ``now``). It
    cameras whose views of one person's pelvis disagree by more than ``[safety]
    disagreement_m`` (single form: two people, or a camera that moved), more people than
    ``[fusion] max_people``, two people no camera sees together who stay within a metre
-   (one person seen twice?) -> every zone UNKNOWN. Separation monitoring on and the robot
+   (one person seen twice?) -> every zone UNKNOWN. In the people form cameras that
+   disagree about a person are judged as the person being at each place (below) and
+   make every zone UNKNOWN only when they disagree about every person both see for
+   :data:`MOVED_CAMERA_S` (a camera moved). Separation monitoring on and the robot
    state stale -> UNKNOWN.
 3. **Where is everybody?** Each person's body capsules (:mod:`skelfuse.safety.body`)
    inflated by that person's uncertainty margin (people form: a person whose track is not
    confirmed and fused yet is placed by one camera's own view with the degraded margin,
-   unseen parts as balls of a large adult's reach); each zone's distance to the nearest:
+   unseen parts as balls of a large adult's reach; a person whose cameras disagree also
+   by each camera's own view, with the degraded margin); each zone's distance to the nearest:
    entered (<= 0) is STOP in a protective zone and WARN in a warning zone; near is within
    the warning margin. Two people too close to tell apart: the zones within the warning
    margin plus :data:`AMBIGUITY_REACH_M` of either are UNKNOWN. Nobody in view: CLEAR,
@@ -65,6 +69,11 @@ SEPARATION = "separation"
 AMBIGUITY_REACH_M = 0.5
 """How far a skeleton fused from two people mixed up may lie from either (the tracker's
 gate): the zones this close to an ambiguous person are UNKNOWN."""
+MOVED_CAMERA_S = 0.5
+"""People form: two cameras whose views of the pelvis disagree by more than ``[safety]
+disagreement_m`` about every person both see, in every frame for this long, say that one
+of them moved: every zone UNKNOWN. Until then a person whose cameras disagree is judged
+at every place a camera puts them (its fused skeleton and each camera's own view)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -222,6 +231,26 @@ def person_facts(
         v = _at_torso(v, person.torso)
         gaps = ~np.isfinite(view).all(axis=1)
         view[gaps] = v[gaps]
+    placed = view_placement(view)
+    if placed is None:
+        return PersonFacts(person.id, None, views=person.views)
+    return PersonFacts(
+        person.id,
+        placed[0],
+        placed[1],
+        from_view=True,
+        views=person.views,
+        ambiguous=person.ambiguous,
+    )
+
+
+def view_placement(view: F64) -> tuple[F64, tuple[I64, F64]] | None:
+    """A camera's view (``(J, 3)`` world, NaN unseen) as joints to judge and the reach
+    bounds of what it does not vouch for: hips pulled onto the pelvis where unseen or too
+    far, unseen or implausibly long links as balls of :data:`LARGE_ADULT_LINKS_M`; without
+    a pelvis every joint a ball of a large adult's body around the first torso joint seen;
+    None without any torso joint."""
+    view = view.copy()
     seen: NDArray[np.bool_] = np.all(np.isfinite(view), axis=1)
     if seen[Joint.PELVIS]:
         for hip in (Joint.LEFT_HIP, Joint.RIGHT_HIP):
@@ -233,23 +262,14 @@ def person_facts(
         length = np.linalg.norm(view[LINK_DISTAL] - view[LINK_PROXIMAL], axis=1)
         plausible = length <= LARGE_ADULT_LINKS_M
         unseen_links = ~(seen[LINK_PROXIMAL] & seen[LINK_DISTAL] & plausible)
-        reach = kinematics.reach_bounds(unseen_links, LARGE_ADULT_LINKS_M)
-    else:
-        # No pelvis: every joint lies within a large adult's body length of the first
-        # torso joint seen (the legs hang from there to the floor).
-        anchor = next((j for j in _ANCHORS if seen[j]), None)
-        if anchor is None:
-            return PersonFacts(person.id, None, views=person.views)
-        view[:] = view[anchor]
-        reach = (np.full(N_JOINTS, int(anchor)), _ALONG_BODY_M[anchor].copy())
-    return PersonFacts(
-        person.id,
-        view,
-        reach,
-        from_view=True,
-        views=person.views,
-        ambiguous=person.ambiguous,
-    )
+        return view, kinematics.reach_bounds(unseen_links, LARGE_ADULT_LINKS_M)
+    # No pelvis: every joint lies within a large adult's body length of the first torso
+    # joint seen (the legs hang from there to the floor).
+    anchor = next((j for j in _ANCHORS if seen[j]), None)
+    if anchor is None:
+        return None
+    view[:] = view[anchor]
+    return view, (np.full(N_JOINTS, int(anchor)), _ALONG_BODY_M[anchor].copy())
 
 
 def _at_torso(view: F64, torso: F64 | None) -> F64:
@@ -360,6 +380,9 @@ class SafetyJudge:
         self.cfg = safety
         self.zone_set = safety.zone_set if zone_set is None else zone_set
         self.flags = flags if flags is not None else self._flags_for(self.zone_set, None)
+        self._disagree_since: dict[tuple[str, str], float] = {}
+        """People form: camera pairs disagreeing about every person both see, since when
+        (the judge's clock)."""
 
     def _flags_for(
         self, zone_set: str, old: ZoneFlags | None, keep: set[str] | None = None
@@ -423,6 +446,7 @@ class SafetyJudge:
                 f"{', '.join(dropped)} (reset them first)"
             )
         judge = SafetyJudge(safety, zone_set, self.flags)
+        judge._disagree_since = dict(self._disagree_since)
         keep = new_names | {SEPARATION} if zone_set == self.zone_set else {SEPARATION}
         judge.flags = judge._flags_for(zone_set, self.flags, keep=keep)
         return judge
@@ -431,8 +455,11 @@ class SafetyJudge:
         return self.flags.reset(zone)
 
     # --- one instant -------------------------------------------------------------------
-    def _doubt(self, f: FrameFacts) -> str | None:
-        """Why every zone must be UNKNOWN now, or None."""
+    def _doubt(
+        self, f: FrameFacts, moved: tuple[tuple[str, str], float] | None = None
+    ) -> str | None:
+        """Why every zone must be UNKNOWN now, or None (``moved``: a camera pair that has
+        disagreed about every person both see for :data:`MOVED_CAMERA_S`, and how long)."""
         a = f.assessment
         if a.state is SafetyState.UNKNOWN:
             return a.reason
@@ -449,17 +476,19 @@ class SafetyJudge:
         unplaced = [p.id for p in f.people if p.joints is None and p.in_view]
         if unplaced:
             return f"person {unplaced[0]} is in view but no camera places their pelvis"
-        for who, views in [
-            ("the person", f.views),
-            *((f"person {p.id}", p.views) for p in f.people),
-        ]:
-            gap = _disagreement(views, self.cfg.disagreement_m)
-            if gap is not None:
-                m, n, d = gap
-                return (
-                    f"cameras {m} and {n} disagree about {who} by {d:.2f} m "
-                    "(two people, or a camera moved)"
-                )
+        gap = _disagreement(f.views, self.cfg.disagreement_m)
+        if gap is not None:
+            m, n, d = gap
+            return (
+                f"cameras {m} and {n} disagree about the person by {d:.2f} m "
+                "(two people, or a camera moved)"
+            )
+        if moved is not None:
+            (m, n), lasted = moved
+            return (
+                f"cameras {m} and {n} disagree about every person both see, for "
+                f"{lasted:.1f} s (a camera moved?)"
+            )
         robot = self.cfg.robot
         if robot.enabled and (f.robot is None or f.now - f.robot.t > robot.staleness_ms / 1000.0):
             return "robot state stale" if f.robot is not None else "no robot state yet"
@@ -486,11 +515,44 @@ class SafetyJudge:
                 continue
             m = margins(p.radius, p.placed_age_s, p.extrapolated_links, degraded or p.from_view)
             out.append(_Placed(p.id, p.joints, p.reach, m, p.confirmed, p.ambiguous, p.speed_m_s))
+            if _disagreement(p.views, self.cfg.disagreement_m) is None:
+                continue
+            # their cameras disagree (an occluder's depth, or a camera that moved): judged
+            # wherever any camera puts them too, by its own view with the degraded margin
+            for view in p.views.values():
+                at = view_placement(view)
+                if at is not None:
+                    m = margins(None, p.placed_age_s, 0, True)
+                    out.append(_Placed(p.id, *at, m, False, p.ambiguous, p.speed_m_s))
         return out
+
+    def _moved_camera(self, f: FrameFacts) -> tuple[tuple[str, str], float] | None:
+        """Track, per camera pair, since when they have disagreed about every person both
+        see (a frame where they agree about one, or share nobody, ends it); the first
+        pair past :data:`MOVED_CAMERA_S`, or None."""
+        now = f.now if f.mono is None else f.mono
+        disagreeing: set[tuple[str, str]] = set()
+        agreeing: set[tuple[str, str]] = set()
+        limit = self.cfg.disagreement_m
+        for p in f.people:
+            pelvis = {
+                n: v[Joint.PELVIS] for n, v in p.views.items() if np.isfinite(v[Joint.PELVIS]).all()
+            }
+            names = sorted(pelvis)
+            for i, m in enumerate(names):
+                for n in names[i + 1 :]:
+                    far = float(np.linalg.norm(pelvis[m] - pelvis[n])) > limit
+                    (disagreeing if far else agreeing).add((m, n))
+        pairs = disagreeing - agreeing
+        self._disagree_since = {pair: self._disagree_since.get(pair, now) for pair in sorted(pairs)}
+        for pair, since in self._disagree_since.items():
+            if now - since >= MOVED_CAMERA_S:
+                return pair, now - since
+        return None
 
     def judge(self, f: FrameFacts) -> SafetyReport:
         zones = self.zones()
-        doubt = self._doubt(f)
+        doubt = self._doubt(f, self._moved_camera(f))
         evidence: dict[str, Evidence] = {}
         distances: dict[str, float | None] = {z.name: None for z in zones}
         near_ids: dict[str, tuple[int, ...]] = {z.name: () for z in zones}
@@ -531,7 +593,7 @@ class SafetyJudge:
                         state = SafetyState.UNKNOWN
                 if nearest is not None:
                     distances[z.name] = max(nearest, 0.0)
-                near_ids[z.name] = tuple(close)
+                near_ids[z.name] = tuple(dict.fromkeys(close))  # a person placed twice: once
                 evidence[z.name] = Evidence(state, near=frozenset(close))
             robot = self.cfg.robot
             if robot.enabled and f.robot is not None:
