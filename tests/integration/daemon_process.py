@@ -28,13 +28,15 @@ def one_person_config() -> str:
     return "".join(x for x in lines if not x.startswith("people ="))
 
 
-def zenoh_peer(port: int) -> zenoh.Session:
-    """A real Zenoh peer on loopback that connects to ``port`` (no scouting)."""
+def zenoh_peer(port: int, listen: bool = False) -> zenoh.Session:
+    """A real Zenoh peer on loopback that connects to ``port`` (``listen``: listens on it),
+    no scouting."""
     conf = zenoh.Config()
     conf.insert_json5("mode", '"peer"')
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("scouting/gossip/enabled", "false")
-    conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    side = "listen" if listen else "connect"
+    conf.insert_json5(f"{side}/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
     return zenoh.open(conf)
 
 

@@ -23,7 +23,7 @@ import jsonschema
 import numpy as np
 import websockets
 import zenoh
-from daemon_process import ROOT, Daemon
+from daemon_process import ROOT, Daemon, zenoh_peer
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from mcap.reader import make_reader
@@ -219,15 +219,6 @@ def test_a_foxglove_client_sees_the_simulated_cell_live_and_in_the_recording(tmp
     assert recorded >= len(scenes)
 
 
-def _listening_peer(port: int) -> zenoh.Session:
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("scouting/gossip/enabled", "false")
-    conf.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
-    return zenoh.open(conf)
-
-
 JUNK: list[tuple[str, bytes]] = [
     ("skeleton", b"not json"),
     ("skeleton", b"[1, 2]"),
@@ -265,7 +256,7 @@ def test_the_view_publishes_nothing_leaves_junk_out_and_greys_what_it_is_not_tol
     cfg, port = _cell(tmp_path)
     put: list[tuple[str, bytes]] = []
     seen: list[tuple[str, bytes]] = []
-    with _listening_peer(port) as peer:
+    with zenoh_peer(port, listen=True) as peer:
         sub = peer.declare_subscriber("**", zenoh.handlers.FifoChannel(100_000))
         view = View(cfg)
 
@@ -323,13 +314,15 @@ def test_the_view_publishes_nothing_leaves_junk_out_and_greys_what_it_is_not_tol
     assert all("no data" in e.texts[0].text for e in greyed)
     assert not any(e.id.startswith("person/") for u in _scenes(later) for e in u.entities)
     # each kind of junk was named on standard error, and the view kept its count
-    for key in ("skeleton", "zones", "status", "camera/left/observation", "robot/state"):
+    for key in ("skeleton", "zones", "status", "camera/left/observation"):
         assert f"skelfuse/sim/{key}: message left out" in err, key
     summary = re.search(r"(\d+) messages received, (\d+) left out", err)
     assert summary
     # every junk message left out (the one from the future too), but the skeleton whose only
-    # fault is a bad joint: that joint is left out of the picture, not the message
-    assert int(summary.group(2)) == (len(JUNK) - 1) * 3
+    # fault is a bad joint (that joint is left out of the picture, not the message) and the
+    # robot state (this cell's robot is static: robot/state is not read at all)
+    assert int(summary.group(2)) == (len(JUNK) - 2) * 3
+    assert "robot/state" not in err
 
 
 def test_make_run_view_starts_the_simulated_cell_and_its_view(tmp_path: Path):
