@@ -25,7 +25,9 @@ a false CLEAR counts from the first fused frame whose data shows the entry.
 from __future__ import annotations
 
 import math
+import re
 import sys
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -383,9 +385,42 @@ def run_scenario(sc: Scenario, seed: int) -> dict[str, Any]:
     reports = chain_reports(cfg, events, robot_at if sc.separation else None, check_frame)
     rows = [(now, data_t, fused, r.state) for now, data_t, fused, r in reports]
     out = _score(sc, rows, distance, sep, s_p_true, run, settled, cfg.safety)
+    out["unknown_causes"] = _unknown_causes(reports, _danger(sc, distance, sep, s_p_true))
     out["far_joint_frames"] = len(far)
     out["worst_joint_error_m"] = max(far, default=None)
     return out
+
+
+def _danger(sc: Scenario, distance: F64, sep: F64, s_p: float) -> NDArray[np.bool_]:
+    """Per truth sample: someone inside a protective zone, or under S_p."""
+    protective = [zi for zi, z in enumerate(sc.zones) if z.level == "protective"]
+    out: NDArray[np.bool_] = (distance <= 0.0)[:, protective].any(axis=1) | (sep < s_p)
+    return out
+
+
+def cause_of(reason: str) -> str:
+    """A report's reason as a cause to count: ids and figures left out."""
+    return re.sub(r"\d+(\.\d+)?", "#", reason)
+
+
+def _unknown_causes(
+    reports: list[tuple[float, float, bool, SafetyReport]], danger: NDArray[np.bool_]
+) -> dict[str, int]:
+    """Fused frames UNKNOWN while the truth is clear (``danger`` per sample: inside a
+    protective zone or under S_p), by cause: the report's reason, and for a zone still
+    held after doubt the doubt that started it (``held after: ...``)."""
+    n = danger.shape[0]
+    causes: Counter[str] = Counter()
+    last = "start"
+    for _, data_t, fused, report in reports:
+        held = report.reason.startswith("held")
+        if report.state is S.UNKNOWN and not held:
+            last = cause_of(report.reason)
+        if not fused or not math.isfinite(data_t) or report.state is not S.UNKNOWN:
+            continue
+        if not danger[int(min(max(round(data_t * RATE_HZ), 0), n - 1))]:
+            causes[f"held after: {last}" if held else cause_of(report.reason)] += 1
+    return dict(causes.most_common())
 
 
 def _hide(obs: Observation, person: int) -> Observation:
@@ -445,13 +480,12 @@ def _score(
 ) -> dict[str, Any]:
     n = distance.shape[0]
     protective = [zi for zi, z in enumerate(sc.zones) if z.level == "protective"]
-    inside = distance <= 0.0
     hold_s = max([safety.hold_of(z) for z in sc.zones], default=safety.hold_s)
 
     def sample(t: float) -> int:
         return int(min(max(round(t * RATE_HZ), 0), n - 1))
 
-    danger = inside[:, protective].any(axis=1) | (sep < s_p)
+    danger = _danger(sc, distance, sep, s_p)
     # the time of the last true violation at or before each sample (-inf: none yet)
     last_danger = np.maximum.accumulate(np.where(danger, np.arange(n) / RATE_HZ, -np.inf))
     far_out = distance[:, protective].min(axis=1, initial=np.inf) >= AVAILABILITY_M
@@ -538,6 +572,11 @@ def run(out_dir: Path, quick: bool = False, seed: int = 0, frames: int = 100_000
     return _report(out_dir, results, total)
 
 
+def _shares(counts: Counter[str], frames: int) -> dict[str, float]:
+    """Each cause's share of the fused frames, largest first."""
+    return {k: v / max(frames, 1) for k, v in counts.most_common()}
+
+
 def _report(out_dir: Path, results: list[dict[str, Any]], total: int) -> dict[str, Any]:
     names = list(dict.fromkeys(r["scenario"] for r in results))
     summary: dict[str, Any] = {}
@@ -562,6 +601,9 @@ def _report(out_dir: Path, results: list[dict[str, Any]], total: int) -> dict[st
             "max_fused_frames_late": max(late) if late else None,
             "camera_latency_median_ms": float(
                 np.median([r["camera_latency_median_s"] for r in rs]) * 1e3
+            ),
+            "unknown_causes": _shares(
+                sum((Counter(r["unknown_causes"]) for r in rs), Counter()), frames
             ),
         }
     data = {
