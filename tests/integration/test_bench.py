@@ -123,10 +123,13 @@ def test_safety_quick_has_no_false_clear_and_stops_within_a_frame(tmp_path: Path
         assert 0.0 <= row["stop_far_rate"] <= row["false_stop_rate"] <= 1.0, name
         assert 0.0 <= row["unknown_settled_rate"] <= 1.0, name
         # every UNKNOWN frame while clear has its cause, and no digits split a cause
-        causes = row["unknown_causes"]
-        assert sum(causes.values()) == pytest.approx(row["false_unknown_rate"]), name
-        assert not any(ch.isdigit() for cause in causes for ch in cause), name
-    assert any("held after: " in c for row in summary.values() for c in row["unknown_causes"])
+        causes = row["unknown_causes"]  # [cause, share], largest first
+        shares = [share for _, share in causes]
+        assert sum(shares) == pytest.approx(row["false_unknown_rate"]), name
+        assert shares == sorted(shares, reverse=True), name
+        assert not any(ch.isdigit() for cause, _ in causes for ch in cause), name
+    held = [c for row in summary.values() for c, _ in row["unknown_causes"] if "held after: " in c]
+    assert held
     assert "STOP >= 0.3 m out" in r.stdout
     png = (tmp_path / "safety.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"

@@ -572,9 +572,10 @@ def run(out_dir: Path, quick: bool = False, seed: int = 0, frames: int = 100_000
     return _report(out_dir, results, total)
 
 
-def _shares(counts: Counter[str], frames: int) -> dict[str, float]:
-    """Each cause's share of the fused frames, largest first."""
-    return {k: v / max(frames, 1) for k, v in counts.most_common()}
+def _shares(counts: Counter[str], frames: int) -> list[tuple[str, float]]:
+    """Each cause and its share of the fused frames, largest first (a list: the JSON
+    file sorts an object's keys)."""
+    return [(k, v / max(frames, 1)) for k, v in counts.most_common()]
 
 
 def _report(out_dir: Path, results: list[dict[str, Any]], total: int) -> dict[str, Any]:
