@@ -142,7 +142,7 @@ def draw(entities: dict[str, Any], frames: dict[str, Frame], title: str, out: Pa
     drawn = 0
     for eid, e in sorted(entities.items()):
         frame = frames.get(e.frame_id)
-        if frame is None:
+        if frame is None or eid.endswith("/radius"):  # radii: not drawn in the picture
             continue
         drawn += 1
         for line in e.lines:
@@ -230,7 +230,7 @@ def main(argv: list[str] | None = None) -> int:
         for k, e in entities.items()
         if k.startswith("zone/")
     )
-    people = sorted(k for k in entities if k.startswith("person/"))
+    people = sorted(k for k in entities if k.startswith("person/") and "/radius" not in k)
     title = f"{a.mcap.name} at t = {t:.2f} s: {len(people)} people; zones: {states}"
     drawn = draw(entities, frames, title, a.out)
     print(

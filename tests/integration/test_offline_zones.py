@@ -121,7 +121,7 @@ def _check_mcap(path: Path, rows: list[dict[str, Any]]) -> None:
         assert zones == {"zone/table", "zone/far"}
         people = {e.id for e in u.entities if e.id.startswith("person/")}
         if not row.get("heartbeat"):  # a heartbeat line keeps the people drawn before it
-            assert people == ({"person/0"} if row["valid"] else set())
+            assert people == ({"person/0", "person/0/radius"} if row["valid"] else set())
     zones = [json.loads(d) for topic, _, d in messages if topic == "/skelfuse/zones"]
     assert zones == [r["zones"] for r in rows]
     cams = sum(1 for topic, _, _ in messages if topic.startswith("/skelfuse/cameras/"))

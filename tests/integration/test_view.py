@@ -133,6 +133,11 @@ def _scenes(got: Messages) -> list[SceneUpdate]:
     return out
 
 
+def _is_person(e: Any) -> bool:
+    """A person's own entity (``person/<id>``, not its ``person/<id>/radius``)."""
+    return re.fullmatch(r"person/\d+", e.id) is not None
+
+
 def _check_person(e: Any) -> int:
     """A person entity: a line list whose every point is one of its joints' spheres;
     returns its number of line segments (links)."""
@@ -153,9 +158,7 @@ def test_a_foxglove_client_sees_the_simulated_cell_live_and_in_the_recording(tmp
     def enough(got: Messages) -> bool:
         scenes = _scenes(got) if len(got["/skelfuse/scene"]) % 10 == 0 else []
         full = any(
-            e.id.startswith("person/") and len(e.lines[0].points) == 16
-            for u in scenes
-            for e in u.entities
+            _is_person(e) and len(e.lines[0].points) == 16 for u in scenes for e in u.entities
         )
         return full and bool(got["/skelfuse/telegram"]) and len(got["/skelfuse/scene"]) > 60
 
@@ -184,15 +187,20 @@ def test_a_foxglove_client_sees_the_simulated_cell_live_and_in_the_recording(tmp
         assert json.loads(c["schema"]) == json.loads((SCHEMAS / f"{file}.json").read_text())
 
     scenes = _scenes(got)
-    segments, states = [], set()
+    segments, states, radii = [], set(), []
     for u in scenes:
         for e in u.entities:
-            if e.id.startswith("person/"):
+            if _is_person(e):
                 assert e.frame_id == "world"
                 segments.append(_check_person(e))
+            elif e.id.startswith("person/"):  # its radii: one faint sphere per joint
+                assert e.id.endswith("/radius")
+                radii.append(len(e.spheres))
             elif e.id.startswith("zone/"):
                 states.add(_zone_state(e))
     assert max(segments) == 8  # every link of a fully seen person
+    assert radii
+    assert max(radii) == 11
     assert states & {"clear", "warn", "stop"}  # the daemon's states reach the picture
     last = {e.id: e for e in scenes[-1].entities}
     assert {"zone/robot", "zone/approach", "robot", "camera/left", "camera/right"} <= set(last)

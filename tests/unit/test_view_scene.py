@@ -369,3 +369,15 @@ def test_the_live_view_leaves_out_zones_messages_off_its_clock():
     live.handle("skelfuse/sim/zones", json.dumps(good).encode(), 0.0)
     assert writer.zones_message is not None
     assert writer.scenes == 1  # a zones message draws a scene at once
+
+
+def test_a_persons_radii_are_faint_spheres_of_their_size():
+    person = {**_person(), "radius": {"pelvis": 0.25, "left_wrist": 0.4, "spine": 50.0}}
+    person["radius"]["right_wrist"] = "big"  # junk: left out
+    e = _decode_entity(scene.radius_entity(person, T))
+    assert e.id == "person/3/radius"
+    sizes = sorted(round(s.size.x, 6) for s in e.spheres)
+    assert sizes == [0.5, 0.8, 2 * scene.MAX_DRAWN_RADIUS_M]
+    assert all(s.color.a == pytest.approx(scene.RADIUS_ALPHA) for s in e.spheres)
+    assert scene.radius_entity({**_person(), "radius": {}}, T) is None
+    assert scene.radius_entity(_person(), T) is None  # no radii given

@@ -188,6 +188,42 @@ def person_entity(person: Mapping[str, Any], t: float) -> SceneEntity | None:
     )
 
 
+MAX_DRAWN_RADIUS_M = 3.0
+"""A radius drawn larger than this is drawn at this (a ball the size of the cell says
+nothing more)."""
+RADIUS_ALPHA = 0.12
+
+
+def radius_entity(person: Mapping[str, Any], t: float) -> SceneEntity | None:
+    """``person/<id>/radius``: a faint sphere per joint of the radius the fusion gives it
+    (``radius`` of the skeleton message: how far the true joint may be), the margin the
+    safety chain inflates that joint's capsules by (never less than the ``[safety.body]``
+    margins, docs/safety.md); None without radii."""
+    pid = person.get("id")
+    radii = person.get("radius")
+    joints = person_joints(person)
+    if not isinstance(pid, int) or isinstance(pid, bool) or pid < 0:
+        return None
+    if not isinstance(radii, dict):
+        return None
+    r, g, b, _ = PERSON_COLOURS[pid % len(PERSON_COLOURS)]
+    colour = _colour((r, g, b, RADIUS_ALPHA))
+    spheres = []
+    for key, p in joints.items():
+        radius = radii.get(key)
+        if not isinstance(radius, int | float) or isinstance(radius, bool):
+            continue
+        if not math.isfinite(radius) or radius <= 0:
+            continue
+        d = 2.0 * min(float(radius), MAX_DRAWN_RADIUS_M)
+        spheres.append(SpherePrimitive(pose=_pose(p), size=Vector3(x=d, y=d, z=d), color=colour))
+    if not spheres:
+        return None
+    return SceneEntity(
+        timestamp=timestamp(t), frame_id=WORLD, id=f"{person_id(person)}/radius", spheres=spheres
+    )
+
+
 def _yaw(deg: float) -> tuple[float, float, float, float]:
     half = math.radians(deg) / 2.0
     return (math.cos(half), 0.0, 0.0, math.sin(half))

@@ -168,6 +168,9 @@ class ViewWriter:
                 e = scene.person_entity(person, t)
                 if e is not None:
                     entities[scene.person_id(person)] = e
+                    radius = scene.radius_entity(person, t)
+                    if radius is not None:
+                        entities[f"{scene.person_id(person)}/radius"] = radius
         for zone, e in self._zone_entities(t, note):
             entities[f"zone/{zone}"] = e
         if self.robot is not None and len(self.robot.points) >= 2:
