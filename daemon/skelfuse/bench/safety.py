@@ -383,44 +383,16 @@ def run_scenario(sc: Scenario, seed: int) -> dict[str, Any]:
                 far.append(error)
 
     reports = chain_reports(cfg, events, robot_at if sc.separation else None, check_frame)
-    rows = [(now, data_t, fused, r.state) for now, data_t, fused, r in reports]
+    rows = [(now, data_t, fused, r.state, r.reason) for now, data_t, fused, r in reports]
     out = _score(sc, rows, distance, sep, s_p_true, run, settled, cfg.safety)
-    out["unknown_causes"] = _unknown_causes(reports, _danger(sc, distance, sep, s_p_true))
     out["far_joint_frames"] = len(far)
     out["worst_joint_error_m"] = max(far, default=None)
-    return out
-
-
-def _danger(sc: Scenario, distance: F64, sep: F64, s_p: float) -> NDArray[np.bool_]:
-    """Per truth sample: someone inside a protective zone, or under S_p."""
-    protective = [zi for zi, z in enumerate(sc.zones) if z.level == "protective"]
-    out: NDArray[np.bool_] = (distance <= 0.0)[:, protective].any(axis=1) | (sep < s_p)
     return out
 
 
 def cause_of(reason: str) -> str:
     """A report's reason as a cause to count: ids and figures left out."""
     return re.sub(r"\d+(\.\d+)?", "#", reason)
-
-
-def _unknown_causes(
-    reports: list[tuple[float, float, bool, SafetyReport]], danger: NDArray[np.bool_]
-) -> dict[str, int]:
-    """Fused frames UNKNOWN while the truth is clear (``danger`` per sample: inside a
-    protective zone or under S_p), by cause: the report's reason, and for a zone still
-    held after doubt the doubt that started it (``held after: ...``)."""
-    n = danger.shape[0]
-    causes: Counter[str] = Counter()
-    last = "start"
-    for _, data_t, fused, report in reports:
-        held = report.reason.startswith("held")
-        if report.state is S.UNKNOWN and not held:
-            last = cause_of(report.reason)
-        if not fused or not math.isfinite(data_t) or report.state is not S.UNKNOWN:
-            continue
-        if not danger[int(min(max(round(data_t * RATE_HZ), 0), n - 1))]:
-            causes[f"held after: {last}" if held else cause_of(report.reason)] += 1
-    return dict(causes.most_common())
 
 
 def _hide(obs: Observation, person: int) -> Observation:
@@ -480,12 +452,13 @@ def _score(
 ) -> dict[str, Any]:
     n = distance.shape[0]
     protective = [zi for zi, z in enumerate(sc.zones) if z.level == "protective"]
+    inside = distance <= 0.0
     hold_s = max([safety.hold_of(z) for z in sc.zones], default=safety.hold_s)
 
     def sample(t: float) -> int:
         return int(min(max(round(t * RATE_HZ), 0), n - 1))
 
-    danger = _danger(sc, distance, sep, s_p)
+    danger = inside[:, protective].any(axis=1) | (sep < s_p)
     # the time of the last true violation at or before each sample (-inf: none yet)
     last_danger = np.maximum.accumulate(np.where(danger, np.arange(n) / RATE_HZ, -np.inf))
     far_out = distance[:, protective].min(axis=1, initial=np.inf) >= AVAILABILITY_M
@@ -499,7 +472,14 @@ def _score(
     # true entries into the protective zone (or under S_p)
     starts = np.flatnonzero(danger[1:] & ~danger[:-1]) + 1
     entries = list(starts / RATE_HZ)
-    for now, data_t, is_fused, overall in rows:
+    # UNKNOWN while clear by cause: the report's reason, and for a zone still held after
+    # doubt the doubt that started it ("held after: ...")
+    causes: Counter[str] = Counter()
+    last_doubt = "start"
+    for now, data_t, is_fused, overall, reason in rows:
+        held_after = reason.startswith("held")
+        if overall is S.UNKNOWN and not held_after:
+            last_doubt = cause_of(reason)
         if not math.isfinite(data_t):
             continue
         k = sample(data_t)
@@ -516,6 +496,7 @@ def _score(
             stop_far += bool(far_out[k])
         if not danger_now and overall is S.UNKNOWN:
             false_unknown += 1  # the PLC stops too, but because the daemon cannot vouch
+            causes[f"held after: {last_doubt}" if held_after else cause_of(reason)] += 1
         if not danger_now and settled[fused - 1]:
             settled_clear += 1
             unknown_settled += overall is S.UNKNOWN
@@ -539,6 +520,7 @@ def _score(
         "false_clear": false_clear,
         "false_stop": false_stop,
         "false_unknown": false_unknown,
+        "unknown_causes": dict(causes),
         "stop_far": stop_far,
         "unknown_settled": unknown_settled,
         "settled_clear": settled_clear,

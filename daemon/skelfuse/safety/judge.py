@@ -533,16 +533,10 @@ class SafetyJudge:
         now = f.now if f.mono is None else f.mono
         disagreeing: set[tuple[str, str]] = set()
         agreeing: set[tuple[str, str]] = set()
-        limit = self.cfg.disagreement_m
         for p in f.people:
-            pelvis = {
-                n: v[Joint.PELVIS] for n, v in p.views.items() if np.isfinite(v[Joint.PELVIS]).all()
-            }
-            names = sorted(pelvis)
-            for i, m in enumerate(names):
-                for n in names[i + 1 :]:
-                    far = float(np.linalg.norm(pelvis[m] - pelvis[n])) > limit
-                    (disagreeing if far else agreeing).add((m, n))
+            for m, n, gap in _pelvis_gaps(p.views):
+                far = gap > self.cfg.disagreement_m
+                (disagreeing if far else agreeing).add((m, n))
         pairs = disagreeing - agreeing
         self._disagree_since = {pair: self._disagree_since.get(pair, now) for pair in sorted(pairs)}
         for pair, since in self._disagree_since.items():
@@ -686,16 +680,21 @@ class _Placed:
     speed_m_s: float
 
 
-def _disagreement(views: dict[str, F64], limit_m: float) -> tuple[str, str, float] | None:
-    """The first two cameras whose views of the pelvis lie more than ``limit_m`` apart."""
+def _pelvis_gaps(views: dict[str, F64]) -> list[tuple[str, str, float]]:
+    """Every two cameras (names in order) that both see the pelvis, and how far apart
+    their views of it lie."""
     pelvis = {n: v[Joint.PELVIS] for n, v in views.items() if np.isfinite(v[Joint.PELVIS]).all()}
     names = sorted(pelvis)
-    for i, m in enumerate(names):
-        for n in names[i + 1 :]:
-            gap = float(np.linalg.norm(pelvis[m] - pelvis[n]))
-            if gap > limit_m:
-                return m, n, gap
-    return None
+    return [
+        (m, n, float(np.linalg.norm(pelvis[m] - pelvis[n])))
+        for i, m in enumerate(names)
+        for n in names[i + 1 :]
+    ]
+
+
+def _disagreement(views: dict[str, F64], limit_m: float) -> tuple[str, str, float] | None:
+    """The first two cameras whose views of the pelvis lie more than ``limit_m`` apart."""
+    return next((gap for gap in _pelvis_gaps(views) if gap[2] > limit_m), None)
 
 
 def fastest_joint_speed(prev: tuple[float, F64] | None, t: float, joints: F64) -> float:

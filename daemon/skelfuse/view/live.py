@@ -35,7 +35,7 @@ from skelfuse.observation import parse_observation
 from skelfuse.outputs.telegram import TelegramChecker
 from skelfuse.plcmonitor import SerialTelegrams, telegram_to_dict
 from skelfuse.safety.robot import parse_robot_state
-from skelfuse.view.writer import ViewWriter
+from skelfuse.view.writer import ViewWriter, t_of
 from skelfuse.wire import (
     camera_of_observation_key,
     robot_state_key,
@@ -108,11 +108,11 @@ class LiveView:
         elif key == self._zones:
             msg = self._object(key, payload)
             if msg is not None:
-                t = msg.get("t")
-                if not isinstance(t, int | float) or isinstance(t, bool) or not math.isfinite(t):
-                    self._refuse(key, f"field 't': expected Unix seconds, got {t!r:.40}")
+                t = t_of(msg)
+                if math.isnan(t):
+                    self._refuse(key, f"field 't': expected Unix seconds, got {msg.get('t')!r:.40}")
                     return
-                skew = float(t) - time.time()
+                skew = t - time.time()
                 if abs(skew) > MAX_SKEW_S:
                     self._refuse(
                         key,
@@ -124,14 +124,12 @@ class LiveView:
                     self.missed += seq - self._zones_seq - 1
                 self._zones_seq = seq if isinstance(seq, int) else None
                 self.writer.zones(msg, payload)
-                self.writer.scene(float(t))
+                self.writer.scene(t)
                 self.last_zones_at = now
         elif key == self._status:
             msg = self._object(key, payload)
             if msg is not None:
-                t = msg.get("t")
-                ok = isinstance(t, int | float) and not isinstance(t, bool)
-                self.writer.status(payload, float(t) if ok and t is not None else math.nan)
+                self.writer.status(payload, t_of(msg))
         elif key == self._robot:
             if self.cfg.safety.robot.source != "zenoh":
                 return  # the daemon judges this cell by its static robot: so is it drawn

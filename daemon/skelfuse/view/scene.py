@@ -11,6 +11,7 @@ that is not what the format says is left out of the picture, never a crash.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
@@ -39,6 +40,7 @@ from foxglove.messages import (
 from numpy.typing import NDArray
 
 from skelfuse.config import CameraConfig
+from skelfuse.configcheck import is_number
 from skelfuse.geometry import quaternion
 from skelfuse.lifting import Intrinsics
 from skelfuse.observation import Observation
@@ -123,9 +125,7 @@ def _text(position: Sequence[float], text: str, size: float = 0.12) -> TextPrimi
 
 def point_of(value: Any) -> tuple[float, float, float] | None:
     """A JSON ``[x, y, z]`` of finite numbers, else None (left out of the picture)."""
-    if not isinstance(value, list) or len(value) != 3:
-        return None
-    if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in value):
+    if not isinstance(value, list) or len(value) != 3 or not all(map(is_number, value)):
         return None
     x, y, z = (float(v) for v in value)
     return (x, y, z) if math.isfinite(x + y + z) else None
@@ -144,6 +144,12 @@ def person_joints(person: Mapping[str, Any]) -> dict[str, tuple[float, float, fl
     return out
 
 
+def _id_of(person: Mapping[str, Any]) -> int | None:
+    """A ``persons`` item's id when it is one (an integer >= 0), else None."""
+    pid = person.get("id")
+    return pid if isinstance(pid, int) and not isinstance(pid, bool) and pid >= 0 else None
+
+
 def person_id(person: Mapping[str, Any]) -> str:
     """The entity id of a ``persons`` item: ``person/<id>``."""
     return f"person/{person.get('id')}"
@@ -152,11 +158,9 @@ def person_id(person: Mapping[str, Any]) -> str:
 def person_entity(person: Mapping[str, Any], t: float) -> SceneEntity | None:
     """``person/<id>``: a line list of its links (two points per link whose both ends are
     given), a sphere per joint, and its id and state; None when it has no joints."""
-    pid = person.get("id")
-    if not isinstance(pid, int) or isinstance(pid, bool) or pid < 0:
-        return None
+    pid = _id_of(person)
     joints = person_joints(person)
-    if not joints:
+    if pid is None or not joints:
         return None
     colour = _colour(PERSON_COLOURS[pid % len(PERSON_COLOURS)])
     points = [
@@ -199,21 +203,17 @@ def radius_entity(person: Mapping[str, Any], t: float) -> SceneEntity | None:
     (``radius`` of the skeleton message: how far the true joint may be), the margin the
     safety chain inflates that joint's capsules by (never less than the ``[safety.body]``
     margins, docs/safety.md); None without radii."""
-    pid = person.get("id")
+    pid = _id_of(person)
     radii = person.get("radius")
+    if pid is None or not isinstance(radii, dict):
+        return None
     joints = person_joints(person)
-    if not isinstance(pid, int) or isinstance(pid, bool) or pid < 0:
-        return None
-    if not isinstance(radii, dict):
-        return None
     r, g, b, _ = PERSON_COLOURS[pid % len(PERSON_COLOURS)]
     colour = _colour((r, g, b, RADIUS_ALPHA))
     spheres = []
     for key, p in joints.items():
         radius = radii.get(key)
-        if not isinstance(radius, int | float) or isinstance(radius, bool):
-            continue
-        if not math.isfinite(radius) or radius <= 0:
+        if not is_number(radius) or radius <= 0:
             continue
         d = 2.0 * min(float(radius), MAX_DRAWN_RADIUS_M)
         spheres.append(SpherePrimitive(pose=_pose(p), size=Vector3(x=d, y=d, z=d), color=colour))
@@ -265,8 +265,10 @@ def _ear_clip(polygon: Sequence[tuple[float, float]]) -> list[tuple[int, int, in
     return out
 
 
-def _prism_triangles(shape: Prism) -> list[Point3]:
-    """Floor, roof and walls of a prism as a triangle list (3 points per triangle)."""
+@functools.cache
+def _prism_corners(shape: Prism) -> tuple[tuple[float, float, float], ...]:
+    """Floor, roof and walls of a prism as triangle corners (3 per triangle): a zone's
+    shape is fixed, so it is triangulated once, not in every scene."""
     poly = list(shape.polygon)
     lo, hi = shape.z_min, shape.z_max
     tris: list[tuple[float, float, float]] = []
@@ -276,7 +278,7 @@ def _prism_triangles(shape: Prism) -> list[Point3]:
     for k in range(len(poly)):
         a, b = poly[k], poly[(k + 1) % len(poly)]
         tris += [(*a, lo), (*b, lo), (*b, hi), (*a, lo), (*b, hi), (*a, hi)]
-    return [_point(p) for p in tris]
+    return tuple(tris)
 
 
 def _zone_top(shape: Box | Cylinder | Prism) -> tuple[float, float, float]:
@@ -325,7 +327,9 @@ def zone_entity(
     else:
         triangles.append(
             TriangleListPrimitive(
-                pose=_pose((0.0, 0.0, 0.0)), points=_prism_triangles(shape), color=colour
+                pose=_pose((0.0, 0.0, 0.0)),
+                points=[_point(p) for p in _prism_corners(shape)],
+                color=colour,
             )
         )
     dist = "" if distance_m is None else f" {distance_m:.2f} m"

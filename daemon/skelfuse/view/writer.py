@@ -24,6 +24,7 @@ from foxglove.channels import FrameTransformsChannel, SceneUpdateChannel
 from foxglove.messages import SceneEntity, SceneUpdate
 
 from skelfuse.config import CellConfig
+from skelfuse.configcheck import is_number
 from skelfuse.observation import Observation
 from skelfuse.safety.robot import RobotState, static_robot
 from skelfuse.view import scene
@@ -115,7 +116,7 @@ class ViewWriter:
         """A zones message: logged as it is (``payload``, else re-encoded), kept for the
         zones' colours."""
         self.zones_message = message
-        t = _t_of(message)
+        t = t_of(message)
         data = payload if payload is not None else json.dumps(message).encode()
         self.zones_channel.log(data, log_time=self._log_time(t))
 
@@ -153,8 +154,7 @@ class ViewWriter:
                 if item.get("state") in scene.STATE_COLOURS:
                     state = str(item["state"])
                 d = item.get("distance_m")
-                if isinstance(d, int | float) and not isinstance(d, bool) and math.isfinite(d):
-                    dist = float(d)
+                dist = float(d) if is_number(d) else None
             out.append((zone.name, scene.zone_entity(zone, state, dist, t, note)))
         return out
 
@@ -196,9 +196,10 @@ class ViewWriter:
         zones = line.get("zones")
         if isinstance(zones, Mapping):
             self.zones(zones)
-        self.scene(_t_of(line))
+        self.scene(t_of(line))
 
 
-def _t_of(message: Mapping[str, Any]) -> float:
+def t_of(message: Mapping[str, Any]) -> float:
+    """A message's ``t`` (Unix seconds), NaN when it has none that is a number."""
     t = message.get("t")
-    return float(t) if isinstance(t, int | float) and not isinstance(t, bool) else math.nan
+    return float(t) if is_number(t) else math.nan
