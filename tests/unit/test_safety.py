@@ -827,6 +827,11 @@ def test_people_whose_cameras_disagree_are_judged_at_every_place_until_a_camera_
         t += 0.033
         r = judge.judge(facts(t, box))
         assert r.state is S.STOP
+        if t > 0.3:  # a reload mid-intrusion keeps the timer; a zone-set switch is refused
+            reloaded = judge.reconfigured(_cfg())
+            assert isinstance(reloaded, SafetyJudge)
+            judge = reloaded
+            assert judge.set_zone_set("setup") is not None  # the box latched its STOP
     r = judge.judge(facts(0.1 + MOVED_CAMERA_S + 0.01, box))
     assert r.state is S.UNKNOWN
     assert "cameras a and b disagree about every person both see" in r.reason
