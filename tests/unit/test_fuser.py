@@ -607,3 +607,35 @@ def test_a_torso_radius_reaches_a_camera_that_sees_the_pelvis_elsewhere():
     assert view[Joint.PELVIS] >= 0.14  # reaches that camera's pelvis and its own error
     assert out.joint_err is not None
     assert out.joint_err[Joint.PELVIS] >= view[Joint.PELVIS]
+
+
+def _measured_share_with_an_elbow_on_the_wall_every_other_frame(params) -> float:
+    """One camera; from 4 s on, every other frame reads the left elbow on the wall 1 m
+    behind it (the pixel just off the arm). The share of ticks after that in which the
+    left forearm is measured, not extrapolated."""
+    cams = cameras(1)
+    obs, _ = recording(cams, seconds=7.0, occlude=False)
+    f = Fuser(cams, params)
+    measured = []
+    for k, o in enumerate(obs):
+        if o.t >= 4.0 and k % 2:
+            j = o.joints.copy()
+            elbow = j[Joint.LEFT_ELBOW]
+            j[Joint.LEFT_ELBOW] = elbow + 1.0 * elbow / np.linalg.norm(elbow)
+            o = Observation(o.t, o.camera, j)
+        out = f.push(o)
+        if o.t >= 4.5 and out.valid:
+            measured.append(out.sources[Link.LEFT_FOREARM] != EXTRAPOLATED)
+    return float(np.mean(measured)) if measured else 0.0
+
+
+def test_one_bad_frame_fails_the_rate_gates_alone():
+    """Compared only with the frame before, a good frame after a bad one fails the rate
+    gates too, so a link that one camera misreads every other frame is never measured;
+    compared also with the camera's last frame that passed, every good frame passes."""
+    before = _measured_share_with_an_elbow_on_the_wall_every_other_frame(
+        replace(IMPROVED, rates_from_accepted=False)
+    )
+    after = _measured_share_with_an_elbow_on_the_wall_every_other_frame(IMPROVED)
+    assert before < 0.1
+    assert after > 0.4

@@ -103,6 +103,10 @@ def ablations() -> dict[str, tuple[FusionParams, str]]:
         "- trunk length check": (replace(imp, trunk_length_check=False), "improved"),
         "- shoulder width gate": (replace(imp, shoulder_width_gate=0.0), "improved"),
         "- lone camera's slower trunk gate": (replace(imp, lone_torso_rate_rad_s=0.0), "improved"),
+        "- rate gates from the last accepted frame": (
+            replace(imp, rates_from_accepted=False),
+            "improved",
+        ),
         "- lone camera's fresh-chain votes": (
             replace(imp, root_fresh_chains_only=False),
             "improved",

@@ -145,6 +145,11 @@ class Fuser:
         self._cam_lengths = np.full((n, N_LINKS), np.nan)
         self._cam_rates_ok = np.zeros((n, N_LINKS), dtype=bool)
         """``(C, L)`` the rate gates of Fig. 6, from each camera's own successive frames."""
+        self._cam_accepted_t = np.full((n, N_LINKS), -math.inf)
+        self._cam_accepted_q = np.full((n, N_LINKS, 4), np.nan)
+        self._cam_accepted_theta = np.full((n, N_LINKS), np.nan)
+        """``(C, L)``: each camera's link as of its last frame that passed the rate gates
+        (``rates_from_accepted``)."""
         self._cam_step = np.full(n, math.inf)
         """``(C,)`` Sec. 2.6 depth-step score (inf = unknown)."""
         self._cam_conf = np.ones((n, N_JOINTS))
@@ -287,6 +292,19 @@ class Fuser:
             joint_t=self._joint_t,
         )
 
+    def _rates_ok(self, q: F64, theta: F64, q0: F64, theta0: F64, dt: F64 | float) -> BOOL:
+        """``(L,)``: the rate gates of Fig. 6 (Sec. 2.4) from a camera's link ``q0`` /
+        ``theta0`` to ``q`` / ``theta`` ``dt`` seconds later (NaN compares False)."""
+        p = self.params
+        if p.axis_gate == "vector_part":
+            axis_step = quaternion.norm(q[:, 1:] - q0[:, 1:])
+        else:
+            axis_step = quaternion.norm(quaternion.axis(q) - quaternion.axis(q0))
+        out: BOOL = (np.abs(theta - theta0) < p.max_angle_rate_rad_s * dt) & (
+            axis_step < p.max_axis_rate_per_s * dt
+        )
+        return out
+
     def _started(self) -> bool:
         """Someone is being fused (lengths captured, or a skeleton on the prior's)."""
         return self.lengths is not None or self._q is not None
@@ -306,17 +324,22 @@ class Fuser:
             self._cam_rates_ok[i] = False
         elif 0.0 < dt <= 4.0 * p.staleness_s:
             # Gates from this camera's own successive frames (Sec. 2.4); NaN compares False.
-            theta_rate = np.abs(theta - self._cam_theta[i])
-            prev = self._cam_q[i]
-            if p.axis_gate == "vector_part":
-                axis_step = quaternion.norm(q[:, 1:] - prev[:, 1:])
-            else:
-                axis_step = quaternion.norm(quaternion.axis(q) - quaternion.axis(prev))
-            self._cam_rates_ok[i] = (theta_rate < p.max_angle_rate_rad_s * dt) & (
-                axis_step < p.max_axis_rate_per_s * dt
-            )
+            ok = self._rates_ok(q, theta, self._cam_q[i], self._cam_theta[i], dt)
+            if p.rates_from_accepted:
+                since = obs.t - self._cam_accepted_t[i]
+                recent = (since > 0.0) & (since <= 4.0 * p.staleness_s)
+                from_accepted = self._rates_ok(
+                    q, theta, self._cam_accepted_q[i], self._cam_accepted_theta[i], since
+                )
+                ok |= recent & from_accepted
+            self._cam_rates_ok[i] = ok
         else:
             self._cam_rates_ok[i] = finite
+        if p.rates_from_accepted:
+            passed = self._cam_rates_ok[i]
+            self._cam_accepted_t[i, passed] = obs.t
+            self._cam_accepted_q[i, passed] = q[passed]
+            self._cam_accepted_theta[i, passed] = theta[passed]
         self._cam_t[i] = obs.t
         self._cam_joints[i], self._cam_q[i] = world, q
         self._cam_lengths[i], self._cam_theta[i] = lengths, theta

@@ -106,6 +106,12 @@ class FusionParams:
     trunk misread at the edge of its view (a shoulder on the background) otherwise swings
     the whole chain once the link has been unmeasured a few ticks; 0 keeps
     ``fused_rate_rad_s``."""
+    rates_from_accepted: bool = False
+    """A camera's link also passes the rate gates when its step from that camera's last
+    frame that passed them lies within the rates for the time since: one frame with a
+    joint on the background (its pixel just off the body) then fails alone, instead of
+    failing the good frame after it too, which left a link seen by one camera unmeasured
+    for several ticks (and its radius growing at the approach speed)."""
     max_extrapolation_s: float = 0.0
     """The root, or every link, unmeasured for longer than this: the skeleton is not valid
     (the person left every view, or is at its edge where no camera places them) instead of
@@ -227,6 +233,7 @@ IMPROVED = replace(
     lone_torso_rate_rad_s=6.0,
     mirror_gate=True,
     max_extrapolation_s=0.2,
+    rates_from_accepted=True,
     root_sure_joints_only=True,
     max_hip_width_m=0.4,
     trunk_length_check=True,
