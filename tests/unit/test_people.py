@@ -128,3 +128,22 @@ def test_a_view_read_at_the_wrong_depth_still_matches_its_track_when_rays_are_we
     assert up.matches == {("cam", 0): 0}
     up = plain.update(3 / 30.0, {"cam": [SeenPerson(off)]})
     assert up.started == (1,)
+
+
+def test_one_frame_at_an_occluders_depth_starts_no_second_track():
+    """A camera's person first read at the robot's depth (its torso on the arm in front),
+    the next frame at their own, on the same rays and under the same tracker id: one
+    track, placed anew where the person is. Another tracker id, or a view off the rays,
+    is somebody else."""
+    camera = np.array([0.5, -0.3, 1.5])
+    j = _person(-1.9, 1.9)
+    ray = j - camera
+    on_robot = camera + 0.25 * ray  # the same pixels, a quarter of the depth
+    for hint, person, new in ((0, j, False), (1, j, True), (0, _person(0.5, 1.9), True)):
+        tracker = PeopleTracker()
+        tracker.update(0.0, {"right": [SeenPerson(on_robot, hint=0)]}, {"right": camera})
+        up = tracker.update(1 / 30.0, {"right": [SeenPerson(person, hint=hint)]}, {"right": camera})
+        assert (up.started != ()) is new, hint
+        if not new:
+            assert up.matches == {("right", 0): 0}
+            np.testing.assert_allclose(tracker.tracks[0].torso[0], person[Joint.PELVIS])

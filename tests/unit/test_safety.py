@@ -22,7 +22,7 @@ from skelfuse.safety.assessment import Assessment
 from skelfuse.safety.body import BodyModel, person_capsules, uncertainty_margin
 from skelfuse.safety.commands import NAME_FIELD, CommandVerifier, command_mac
 from skelfuse.safety.flags import Evidence, ZoneFlags
-from skelfuse.safety.judge import FrameFacts, SafetyJudge, gather_facts
+from skelfuse.safety.judge import FrameFacts, SafetyJudge, gather_facts, view_placement
 from skelfuse.safety.robot import RobotState, parse_robot_state
 from skelfuse.safety.separation import protective_distance, segment_distances
 from skelfuse.safety.settings import RobotConfig
@@ -841,3 +841,33 @@ def test_people_whose_cameras_disagree_are_judged_at_every_place_until_a_camera_
     for k in range(40):
         r = judge2.judge(facts(k * 0.033, box, two))
         assert r.state is S.STOP
+
+
+def test_a_view_vouches_for_a_seen_arm_beyond_a_hidden_shoulder():
+    """One camera's view with its pelvis, the right shoulder and elbow hidden, the right
+    wrist seen: the wrist is where the camera sees it (within a large adult's reach of the
+    pelvis), the hidden joints balls round the pelvis; a wrist read 3 m off (another
+    depth) is a ball too. The capsule from the hidden elbow's ball to the seen wrist holds
+    the forearm: its middle lies inside."""
+    view = _joints()
+    view[[Joint.RIGHT_SHOULDER, Joint.RIGHT_ELBOW]] = np.nan
+    joints, (anchor, radius) = view_placement(view)
+    assert anchor[Joint.RIGHT_WRIST] == Joint.RIGHT_WRIST and radius[Joint.RIGHT_WRIST] == 0.0
+    assert anchor[Joint.RIGHT_ELBOW] == Joint.SHOULDER_MID
+    assert anchor[Joint.LEFT_WRIST] == Joint.LEFT_WRIST  # the left arm is seen whole
+    a, b, r = person_capsules(joints, BodyModel(), 0.0, (anchor, radius))
+    true_elbow = np.array([0.3, 0.3, 1.4])  # anywhere the hidden elbow could be
+    middle = 0.5 * (true_elbow + joints[Joint.RIGHT_WRIST])
+    t = np.clip(
+        np.einsum("cd,cd->c", middle - a, b - a)
+        / np.maximum(np.einsum("cd,cd->c", b - a, b - a), 1e-12),
+        0.0,
+        1.0,
+    )
+    gaps = np.linalg.norm(a + t[:, None] * (b - a) - middle, axis=1) - r
+    assert gaps.min() <= 0.0
+    off = view.copy()
+    off[Joint.RIGHT_WRIST] = joints[Joint.RIGHT_WRIST] + (0.0, 3.0, 0.0)
+    _, (anchor2, radius2) = view_placement(off)
+    assert anchor2[Joint.RIGHT_WRIST] == Joint.SHOULDER_MID
+    assert radius2[Joint.RIGHT_WRIST] > 0.5

@@ -16,6 +16,12 @@ people form) only breaks near-ties; it never overrides geometry.
   one camera's people that fit one track so, is ambiguous: the tracks involved are listed
   in the update's ``ambiguous`` (the safety chain treats the zones within reach of them as
   UNKNOWN); their matches stand, so nobody is dropped.
+- A tentative track that only one camera has ever seen, that camera's tracker id on it,
+  is that camera's person with the same id in a later frame wherever along the camera's
+  rays they lie (within the gate across them): one frame's torso read at an occluder's
+  depth (a passer-by behind the robot arm) otherwise starts a track in the robot zone
+  and another one where the person is, and the first, gone, leaves the zone waiting for
+  a person who never was. The track is placed anew at the newer view.
 - Two fresh tracks that no camera sees together, closer than ``duplicate_m``, may be one
   person seen twice (a camera that moved places its people beside everybody else's):
   listed in ``suspects`` with the time they were first so; the safety chain treats them as
@@ -194,6 +200,20 @@ def _finite_median(d: F64) -> F64:
     return out
 
 
+def _apart_at_depth(seen: F64, other: F64, origin: F64) -> float:
+    """How far apart the camera's rays through ``seen`` and ``other`` (``(K, 3)`` torso
+    joints, world) lie at the depth of ``seen``: the median over the joints given in both
+    (inf where none is). A torso read at an occluder's depth lies on its person's rays,
+    wherever along them."""
+    a, b = seen - origin, other - origin
+    depth = np.linalg.norm(a, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        chord = np.linalg.norm(a / depth[:, None] - b / np.linalg.norm(b, axis=1)[:, None], axis=1)
+    d = depth * chord
+    d = d[np.isfinite(d)]
+    return float(np.median(d)) if d.size else math.inf
+
+
 class PeopleTracker:
     """Person tracks over time; one :meth:`update` per fusion tick."""
 
@@ -230,6 +250,7 @@ class PeopleTracker:
         matches: dict[tuple[str, int], int] = {}
         ambiguous: set[int] = set()
         started: list[int] = []
+        restarted: list[int] = []
         seen_now: dict[int, list[tuple[str, F64, F64 | None]]] = {}
         for camera in sorted(seen):
             people = list(seen[camera])
@@ -254,15 +275,22 @@ class PeopleTracker:
                 for k in found:
                     self.tracks[k].ambiguous_t = t
                 ambiguous |= found
+            matched = set(matches.values())
             for r, person in enumerate(people):
                 if r in taken or not np.isfinite(person.joints[TORSO]).any():
                     continue  # no torso: nothing to follow (the judge counts it unplaced)
-                k = self._start(t, camera, person)
+                k = self._same_camera_id(t, camera, person, origin, matched)
+                if k is None:
+                    k = self._start(t, camera, person)
+                    started.append(k)
+                else:
+                    self._restart(self.tracks[k], t, person)
+                    restarted.append(k)
+                matched.add(k)
                 matches[(camera, r)] = k
-                started.append(k)
                 seen_now[k] = [(camera, person.joints, None)]
         for k, views in seen_now.items():
-            self._refresh(self.tracks[k], t, views, k in started)
+            self._refresh(self.tracks[k], t, views, k in started or k in restarted)
         lost, dropped = self._expire(t)
         self._suspect(t)
         return PeopleUpdate(matches, tuple(sorted(ambiguous)), tuple(started), lost, dropped)
@@ -314,6 +342,40 @@ class PeopleTracker:
                 if int((cost[rows, c] - best < margin).sum()) > 1:
                     out.add(tracks[c].id)
         return out
+
+    def _same_camera_id(
+        self,
+        t: float,
+        camera: str,
+        person: SeenPerson,
+        origin: F64 | None,
+        matched: set[int],
+    ) -> int | None:
+        """The tentative track that only ``camera`` has seen, lately, under the person's
+        tracker id, not matched in this update, whose torso lies within the gate across
+        the camera's rays through the person's (None: none)."""
+        p = self.params
+        if person.hint is None or origin is None:
+            return None
+        for track in self.active():
+            if (
+                track.state != "tentative"
+                or track.id in matched
+                or set(track.camera_t) != {camera}
+                or track.hints.get(camera) != person.hint
+                or t - track.last_t > p.fresh_s
+            ):
+                continue
+            if _apart_at_depth(person.joints[TORSO], track.torso, origin) <= p.gate_m:
+                return track.id
+        return None
+
+    def _restart(self, track: Track, t: float, person: SeenPerson) -> None:
+        """Place a tentative track anew at one view (its old place was one camera's word
+        too, read at another depth)."""
+        track.torso = person.joints[TORSO].copy()
+        track.torso_t = t
+        track.velocity = np.zeros(3)
 
     def _start(self, t: float, camera: str, person: SeenPerson) -> int:
         k = self._next_id

@@ -172,6 +172,16 @@ def person_capsules(
             b[bounded] = np.where(legs[:, None], centre * [1.0, 1.0, 0.0], centre)
             beyond = np.array([s[4] for s in segs])[bounded]
             margin[bounded] += radius[distal[bounded]] + beyond
+        # A capsule from a bounded joint to one vouched for (a seen wrist beyond a hidden
+        # elbow): from the bound's centre, as thick as the bound (its convex hull with
+        # the vouched end lies in it).
+        prox = np.array(proximal)
+        half = (anchor[prox] != prox) & ~bounded
+        if half.any():
+            a[half] = j[anchor[prox[half]]]
+            if per_joint:
+                margin[half] = np.maximum(m[anchor[prox[half]]], m[distal[half]])
+            margin[half] += radius[prox[half]]
     r = np.array([s[2] for s in segs]) + margin
     ok = np.isfinite(a).all(axis=1) & np.isfinite(b).all(axis=1)
     return a[ok], b[ok], r[ok]

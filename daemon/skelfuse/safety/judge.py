@@ -257,12 +257,7 @@ def view_placement(view: F64) -> tuple[F64, tuple[I64, F64]] | None:
             far = np.linalg.norm(view[hip] - view[Joint.PELVIS]) > LARGE_ADULT_HALF_HIP_M
             if not seen[hip] or far:
                 view[hip] = view[Joint.PELVIS]
-        # A link longer than a large adult's has an end read at another depth (an
-        # occluder, the background): the joints beyond it count as unseen, bounded.
-        length = np.linalg.norm(view[LINK_DISTAL] - view[LINK_PROXIMAL], axis=1)
-        plausible = length <= LARGE_ADULT_LINKS_M
-        unseen_links = ~(seen[LINK_PROXIMAL] & seen[LINK_DISTAL] & plausible)
-        return view, kinematics.reach_bounds(unseen_links, LARGE_ADULT_LINKS_M)
+        return view, _view_reach(view, seen)
     # No pelvis: every joint lies within a large adult's body length of the first torso
     # joint seen (the legs hang from there to the floor).
     anchor = next((j for j in _ANCHORS if seen[j]), None)
@@ -270,6 +265,23 @@ def view_placement(view: F64) -> tuple[F64, tuple[I64, F64]] | None:
         return None
     view[:] = view[anchor]
     return view, (np.full(N_JOINTS, int(anchor)), _ALONG_BODY_M[anchor].copy())
+
+
+def _view_reach(view: F64, seen: NDArray[np.bool_]) -> tuple[I64, F64]:
+    """Per joint of one camera's view with its pelvis, what it is bounded by: walking the
+    chain out from the pelvis, a joint seen within a large adult's reach of the last joint
+    its chain vouches for is where the camera sees it (a seen arm beyond a hidden
+    shoulder); one unseen, or farther (read at an occluder's or the background's depth),
+    is a ball of that reach round that joint."""
+    anchor = np.arange(N_JOINTS)
+    radius = np.zeros(N_JOINTS)
+    for link in kinematics.CHAIN_ORDER:
+        p, d = LINK_PROXIMAL[link], LINK_DISTAL[link]
+        a, r = anchor[p], radius[p] + LARGE_ADULT_LINKS_M[link]
+        if seen[d] and float(np.linalg.norm(view[d] - view[a])) <= r:
+            continue  # vouched for by the camera itself
+        anchor[d], radius[d] = a, r
+    return anchor, radius
 
 
 def _at_torso(view: F64, torso: F64 | None) -> F64:
