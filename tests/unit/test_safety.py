@@ -852,7 +852,8 @@ def test_a_view_vouches_for_a_seen_arm_beyond_a_hidden_shoulder():
     view = _joints()
     view[[Joint.RIGHT_SHOULDER, Joint.RIGHT_ELBOW]] = np.nan
     joints, (anchor, radius) = view_placement(view)
-    assert anchor[Joint.RIGHT_WRIST] == Joint.RIGHT_WRIST and radius[Joint.RIGHT_WRIST] == 0.0
+    assert anchor[Joint.RIGHT_WRIST] == Joint.RIGHT_WRIST
+    assert radius[Joint.RIGHT_WRIST] == 0.0
     assert anchor[Joint.RIGHT_ELBOW] == Joint.SHOULDER_MID
     assert anchor[Joint.LEFT_WRIST] == Joint.LEFT_WRIST  # the left arm is seen whole
     a, b, r = person_capsules(joints, BodyModel(), 0.0, (anchor, radius))
