@@ -59,7 +59,7 @@ from skelfuse.safety.separation import capsule_gaps, protective_distance
 from skelfuse.safety.settings import SafetyConfig, ZoneConfig
 from skelfuse.safety.states import SafetyState
 from skelfuse.safety.zones import capsules_to_zone
-from skelfuse.skeleton import LINK_DISTAL, LINK_PROXIMAL, N_JOINTS, Joint
+from skelfuse.skeleton import CHAIN_ORDER, LINK_DISTAL, LINK_PROXIMAL, N_JOINTS, Joint
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.intp]
@@ -275,7 +275,7 @@ def _view_reach(view: F64, seen: NDArray[np.bool_]) -> tuple[I64, F64]:
     is a ball of that reach round that joint."""
     anchor = np.arange(N_JOINTS)
     radius = np.zeros(N_JOINTS)
-    for link in kinematics.CHAIN_ORDER:
+    for link in CHAIN_ORDER:
         p, d = LINK_PROXIMAL[link], LINK_DISTAL[link]
         a, r = anchor[p], radius[p] + LARGE_ADULT_LINKS_M[link]
         if seen[d] and float(np.linalg.norm(view[d] - view[a])) <= r:
