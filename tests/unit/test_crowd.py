@@ -284,3 +284,85 @@ def test_hostile_people_form_lines_never_clear_a_zone_with_someone_inside():
     assert S.CLEAR not in {v.report.state for _, v in runs}
     assert runs[-1][1].report.state is S.STOP
     assert runs[-1][1].report.latched == ("z",)
+
+
+def _tracked_line(t: float, camera: str, people: list[tuple[np.ndarray, float, int]]):
+    """A people-form line whose people carry one confidence for every joint and the
+    camera's tracker id."""
+    body = {
+        "t": t,
+        "camera": camera,
+        "people": [
+            {
+                "joints": {j.key: (None if np.isnan(p[j]).any() else p[j].tolist()) for j in Joint},
+                "confidence": {j.key: conf for j in Joint if not np.isnan(p[j]).any()},
+                "track": track,
+            }
+            for p, conf, track in people
+        ],
+    }
+    return parse_observation(json.dumps(body), "test", 1)
+
+
+def _run_tracked(chain: SafetyChain, scene, t0: float, t1: float) -> list[Verdict]:
+    out = []
+    for t in np.arange(t0, t1, 1 / 30):
+        for camera, people in scene(float(t)).items():
+            chain.observe(_tracked_line(float(t), camera, people), float(t))
+            out.append(chain.verdict(float(t), float(t)))
+    return out
+
+
+def _arm(x: float) -> np.ndarray:
+    arm = np.full((len(Joint), 3), np.nan)
+    arm[Joint.LEFT_ELBOW] = (x - 0.3, 0.0, 1.2)
+    arm[Joint.LEFT_WRIST] = (x, 0.0, 1.2)
+    return arm
+
+
+def test_a_person_seen_without_any_torso_joint_is_never_dropped():
+    """A second person of camera a shows only an arm (no torso joint: their body behind
+    the robot, the arm through a gap) whose hand is in the zone: no track can follow
+    them, yet the zone STOPs from the first frame (the arm hung from its elbow as a large
+    adult's body); a person of whom camera a is sure of nothing (every joint doubtful)
+    under a tracker id no track has makes the cell UNKNOWN, named; under the id of the
+    person camera a follows, it is that person, hidden (CLEAR)."""
+    chain = SafetyChain(_cfg([_zone("z", "run", 3.0, latch=False)]))
+    person = Person()
+    _run(chain, lambda t: _both(person.at(0.0)), 0.0, 3.0)
+    runs = _run(chain, lambda t: {"a": [person.at(0.0), _arm(2.7)], "b": [person.at(0.0)]}, 3, 3.5)
+    assert {v.report.state for _, v in runs} == {S.STOP}
+
+    chain = SafetyChain(_cfg([_zone("z", "run", 3.0, latch=False)]))
+    here = lambda t: {"a": [(person.at(0.0), 0.9, 7)], "b": [(person.at(0.0), 0.9, 7)]}  # noqa: E731
+    assert _run_tracked(chain, here, 0.0, 3.0)[-1].report.state is S.CLEAR
+    doubtful = person.at(1.5)
+    stranger = lambda t: {"a": [*here(t)["a"], (doubtful, 0.3, 8)], "b": here(t)["b"]}  # noqa: E731
+    runs_v = _run_tracked(chain, stranger, 3.0, 3.3)
+    assert {v.report.state for v in runs_v} == {S.UNKNOWN}
+    assert "camera a sees a person whom no track follows" in runs_v[-1].report.reason
+    chain = SafetyChain(_cfg([_zone("z", "run", 3.0, latch=False)]))
+    _run_tracked(chain, here, 0.0, 3.0)
+    hidden = lambda t: {"a": [(doubtful, 0.3, 7)], "b": here(t)["b"]}  # noqa: E731
+    assert {v.report.state for v in _run_tracked(chain, hidden, 3.0, 3.5)} == {S.CLEAR}
+
+
+def test_a_strays_arm_hangs_from_the_person_its_tracker_id_names():
+    """Camera a follows the person (tracker id 7); then it sees only their arm, reaching
+    2.5 m out towards the zone (the body hidden), under the same id: judged as that
+    person with the arm where camera a sees it, a capsule from their shoulder out to it,
+    so the zone the hand is in STOPs, while a zone beside the shoulder-to-hand line but
+    beyond a large adult's body from the elbow stays CLEAR (hung alone from the elbow
+    it would not)."""
+    zones = [_zone("z", "run", 3.0, latch=False), _zone("beside", "run", 1.2, latch=False)]
+    zones[1]["min"], zones[1]["max"] = [0.8, 1.6, 0.0], [1.6, 2.4, 2.0]
+    chain = SafetyChain(_cfg(zones))
+    person = Person()
+    here = lambda t: {"a": [(person.at(0.0), 0.9, 7)], "b": [(person.at(0.0), 0.9, 7)]}  # noqa: E731
+    assert _run_tracked(chain, here, 0.0, 3.0)[-1].report.state is S.CLEAR
+    arm = _arm(2.7)
+    reach = lambda t: {"a": [(arm, 0.9, 7)], "b": here(t)["b"]}  # noqa: E731
+    report = _run_tracked(chain, reach, 3.0, 3.3)[-1].report
+    states = {n: s for n, s, _ in report.zones}
+    assert states["z"] is S.STOP
+    assert states["beside"] is S.CLEAR

@@ -21,7 +21,7 @@ from skelfuse.observation import FusedFrame
 from skelfuse.safety.assessment import Assessment
 from skelfuse.safety.body import BodyModel, person_capsules, uncertainty_margin
 from skelfuse.safety.commands import NAME_FIELD, CommandVerifier, command_mac
-from skelfuse.safety.flags import Evidence, ZoneFlags
+from skelfuse.safety.flags import STRAY, Evidence, ZoneFlags
 from skelfuse.safety.judge import FrameFacts, SafetyJudge, gather_facts, view_placement
 from skelfuse.safety.robot import RobotState, parse_robot_state
 from skelfuse.safety.separation import protective_distance, segment_distances
@@ -207,6 +207,23 @@ def test_a_person_lost_inside_keeps_the_zone_unknown_until_seen_again_or_reset()
     assert f.update(10.1, {"z": Evidence(S.CLEAR)}, False)["z"] is S.UNKNOWN
     assert f.reset("z") is None
     assert f.update(10.2, {"z": Evidence(S.CLEAR)}, False)["z"] is S.CLEAR
+
+
+def test_a_stray_neither_stands_in_for_a_lost_person_nor_is_lost_itself():
+    """Person 1 near the zone is hidden while a stray (a view no track follows) is placed
+    elsewhere: the zone waits for person 1 all the same; the stray itself, near the zone
+    and then gone, leaves nothing behind (it is never counted), and does not count
+    towards the people that must be placed again."""
+    f = _flags()
+    f.update(1.0, {"z": Evidence(S.CLEAR, near={1})}, {1})
+    assert f.update(1.1, {"z": Evidence(S.CLEAR)}, {STRAY})["z"] is S.UNKNOWN
+    assert f.lost_inside() == ["z"]
+    f.update(1.2, {"z": Evidence(S.CLEAR)}, {2, STRAY})  # one placed, as before: released
+    assert f.lost_inside() == []
+    g = _flags()
+    g.update(1.0, {"z": Evidence(S.CLEAR, near={STRAY})}, {1, STRAY})
+    g.update(1.1, {"z": Evidence(S.CLEAR)}, {1})
+    assert g.lost_inside() == []
 
 
 def test_a_person_who_leaves_from_far_away_leaves_nothing_behind():

@@ -86,6 +86,10 @@ class CrowdFuser:
         """Per track, per camera: (time, world joints it was sure of) of its newest view."""
         self._counts: dict[str, tuple[float, int]] = {}
         """Per camera: (time, people) of its newest frame."""
+        self._strays: dict[str, tuple[float, list[tuple[F64, int | None]]]] = {}
+        """Per camera: the time of its newest frame and, of its people that no track
+        follows there (no torso joint it is sure of), the world joints it was sure of (all
+        NaN: none) and its tracker id."""
         self.t = -math.inf
         """Time of the newest observation pushed."""
 
@@ -106,6 +110,15 @@ class CrowdFuser:
         ]
         up = self.tracker.update(obs.t, {obs.camera: seen}, {obs.camera: p})
         self._counts[obs.camera] = (obs.t, len(people))
+        followed = {r for _, r in up.matches}
+        self._strays[obs.camera] = (
+            obs.t,
+            [
+                (seen[r].joints, person.track)
+                for r, person in enumerate(people)
+                if r not in followed and np.isfinite(person.joints).any()
+            ],
+        )
         self.t = max(self.t, obs.t)
         by_track = {k: r for (_, r), k in up.matches.items()}
         for k in up.dropped:
@@ -182,6 +195,26 @@ class CrowdFuser:
                 )
             )
         return tuple(out)
+
+    def strays(self, now: float | None = None) -> list[tuple[str, F64, int | None]]:
+        """The people that fresh cameras (as of ``now``, default the newest observation's
+        time) see and no track follows: a camera sure of none of their torso joints (an
+        arm through a gap, a body behind the robot) cannot say who they are, yet they are
+        there. (camera, world joints it is sure of, the id of the track whose person the
+        camera's tracker id says they are, or None), by camera; one the camera is sure of
+        nothing of and whose tracker id is a followed person's is left out (that person,
+        hidden from this camera: their track is judged in their place)."""
+        t = self.t if now is None else now
+        host = {(c, h): k.id for k in self.tracker.active() for c, h in k.hints.items()}
+        out = []
+        for camera, (seen_t, people) in sorted(self._strays.items()):
+            if not 0.0 <= t - seen_t < self.params.staleness_s:
+                continue
+            for joints, hint in people:
+                k = host.get((camera, hint)) if hint is not None else None
+                if np.isfinite(joints).any() or k is None:
+                    out.append((camera, joints, k))
+        return out
 
     def crowded(self, now: float, max_people: int) -> str | None:
         """Why there are more people in view than the fusion follows (None: not so): a

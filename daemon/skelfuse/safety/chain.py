@@ -472,6 +472,7 @@ class SafetyChain:
             self._speeds,
             self._crowd_doubt(now),
             self.cfg.safety.body.approach_speed_m_s,
+            self.crowd.strays(now),
         )
         return Verdict(facts.assessment, self.judge.judge(facts))
 

@@ -34,6 +34,10 @@ from skelfuse.safety.states import SafetyState
 SOMEONE = -1
 """The id of a person in view whom the judge cannot place: they could be anyone, near
 every zone."""
+STRAY = -2
+"""The id of a person placed by a camera's view that no track follows (no torso joint it
+is sure of): judged where seen, never counted (one of the people placed, or somebody
+else: nobody can say), so neither lost from view nor standing in for who was."""
 
 People = bool | Collection[int]
 """Who: ids of people, or a bool for the one person of single-form lines (True: id 0)."""
@@ -137,7 +141,7 @@ class ZoneFlags:
         """Advance every zone to ``now`` (seconds, monotonic); returns each zone's state.
         ``placed``: the people placed in this frame (:data:`SOMEONE` for one in view but
         not placed, who could be any of them)."""
-        ids = _ids(placed)
+        ids = _ids(placed) - {STRAY}
         anyone = SOMEONE in ids  # an unplaced person in view may be whoever was near
         before = len(self._placed)
         self._placed = ids
@@ -146,7 +150,7 @@ class ZoneFlags:
         out = {}
         for name, z in self._zones.items():
             ev = evidence.get(name, Evidence(SafetyState.UNKNOWN))
-            left = z.near - ids  # placed near it last frame, not placed now
+            left = z.near - ids - {STRAY}  # placed near it last frame, not placed now
             gone = not anyone and bool(left) and (left != {SOMEONE} or not ids)
             if gone:  # last placed in or near it, now not placed at all
                 z.lost_inside = True

@@ -53,7 +53,7 @@ from skelfuse.safety.body import (
     person_capsules,
     uncertainty_margin,
 )
-from skelfuse.safety.flags import SOMEONE, Evidence, ZoneFlags
+from skelfuse.safety.flags import SOMEONE, STRAY, Evidence, ZoneFlags
 from skelfuse.safety.robot import RobotState
 from skelfuse.safety.separation import capsule_gaps, protective_distance
 from skelfuse.safety.settings import SafetyConfig, ZoneConfig
@@ -174,6 +174,10 @@ class PersonFacts:
     confirmed: bool = False
     ambiguous: bool = False
     speed_m_s: float = 0.0
+    host: int | None = None
+    """A stray (:data:`~skelfuse.safety.flags.STRAY`): the person its camera's tracker id
+    says it is; judged as that person's placement with the stray's joints where the
+    camera sees them (None: judged alone, by its view)."""
 
     @property
     def in_view(self) -> bool:
@@ -248,8 +252,8 @@ def view_placement(view: F64) -> tuple[F64, tuple[I64, F64]] | None:
     """A camera's view (``(J, 3)`` world, NaN unseen) as joints to judge and the reach
     bounds of what it does not vouch for: hips pulled onto the pelvis where unseen or too
     far, unseen or implausibly long links as balls of :data:`LARGE_ADULT_LINKS_M`; without
-    a pelvis every joint a ball of a large adult's body around the first torso joint seen;
-    None without any torso joint."""
+    a pelvis every joint a ball of a large adult's body around the first joint seen of
+    :data:`_ANCHORS` (a torso joint, else a limb's); None without any."""
     view = view.copy()
     seen: NDArray[np.bool_] = np.all(np.isfinite(view), axis=1)
     if seen[Joint.PELVIS]:
@@ -305,8 +309,13 @@ _ANCHORS = (
     Joint.RIGHT_SHOULDER,
     Joint.LEFT_HIP,
     Joint.RIGHT_HIP,
+    Joint.LEFT_ELBOW,
+    Joint.RIGHT_ELBOW,
+    Joint.LEFT_WRIST,
+    Joint.RIGHT_WRIST,
 )
-"""Where a view without a pelvis is hung from, best first."""
+"""Where a view without a pelvis is hung from, best first (a limb only for a person no
+track follows: a track always has a torso joint)."""
 _ALONG_BODY_M = kinematics.chain_distances(LARGE_ADULT_LINKS_M, LARGE_ADULT_HALF_HIP_M)
 """``(J, J)``: how far apart two joints of a large adult can be."""
 
@@ -328,11 +337,14 @@ def gather_facts(
     speeds: dict[int, float] | None = None,
     crowd_doubt: str | None = None,
     approach_m_s: float = APPROACH_SPEED_M_S,
+    strays: Sequence[tuple[str, F64, int | None]] = (),
 ) -> FrameFacts:
     """The facts of one instant, the same way in the daemon and offline: ``camera_last_t``
     has -inf for cameras the source cannot vouch for; ``uncalibrated``: why the extrinsics
     cannot be trusted (None: calibrated); ``persons``: the people of people-form lines
-    and ``speeds`` their measured speeds (m/s) by id."""
+    and ``speeds`` their measured speeds (m/s) by id; ``strays``: people that cameras see
+    and no track follows (:meth:`~skelfuse.fusion.crowd.CrowdFuser.strays`), each judged
+    by that camera's view as :data:`~skelfuse.safety.flags.STRAY`."""
     valid = frame is not None and frame.valid
     usable = {n for n, t in camera_last_t.items() if np.isfinite(t)}
     crowd = []
@@ -340,6 +352,16 @@ def gather_facts(
         if any(n not in usable for n in person.views):
             person = replace(person, views={n: v for n, v in person.views.items() if n in usable})
         crowd.append(person_facts(person, now, (speeds or {}).get(person.id, 0.0), approach_m_s))
+    for camera, stray, host in strays:
+        if camera not in usable:
+            continue
+        placed = view_placement(stray)
+        if placed is None:  # sure of none of their joints: in view, where not known
+            crowd.append(PersonFacts(STRAY, None, views={camera: stray}))
+        else:
+            crowd.append(
+                PersonFacts(STRAY, *placed, from_view=True, views={camera: stray}, host=host)
+            )
     fused = [p.frame for p in persons if p.state == "confirmed" and p.frame.valid]
     if valid and frame is not None:
         fused.append(frame)
@@ -485,9 +507,14 @@ class SafetyJudge:
         seen = [v for v in f.views.values() if np.isfinite(v).any()]
         if f.joints is None and seen:
             return "a person is in view whom fusion cannot place yet"
-        unplaced = [p.id for p in f.people if p.joints is None and p.in_view]
+        unplaced = [p for p in f.people if p.joints is None and p.in_view]
+        if unplaced and unplaced[0].id == STRAY:
+            return (
+                f"camera {', '.join(unplaced[0].views)} sees a person whom no track follows "
+                "and is sure of none of their joints"
+            )
         if unplaced:
-            return f"person {unplaced[0]} is in view but no camera places their pelvis"
+            return f"person {unplaced[0].id} is in view but no camera places their pelvis"
         gap = _disagreement(f.views, self.cfg.disagreement_m)
         if gap is not None:
             m, n, d = gap
@@ -522,11 +549,18 @@ class SafetyJudge:
         if f.joints is not None:
             m = margins(f.radius, f.placed_age_s, f.extrapolated_links, degraded)
             out.append(_Placed(0, f.joints, f.reach, m, True, False, f.human_speed_m_s))
+        hosts: dict[int, _Placed] = {}
         for p in f.people:
             if p.joints is None:
                 continue
             m = margins(p.radius, p.placed_age_s, p.extrapolated_links, degraded or p.from_view)
-            out.append(_Placed(p.id, p.joints, p.reach, m, p.confirmed, p.ambiguous, p.speed_m_s))
+            host = hosts.get(p.host) if p.host is not None else None
+            if host is not None:  # a stray on the person it is: their placement, its joints
+                out.append(_on_host(host, next(iter(p.views.values())), m))
+                continue
+            placed = _Placed(p.id, p.joints, p.reach, m, p.confirmed, p.ambiguous, p.speed_m_s)
+            hosts.setdefault(p.id, placed)
+            out.append(placed)
             if _disagreement(p.views, self.cfg.disagreement_m) is None:
                 continue
             # their cameras disagree (an occluder's depth, or a camera that moved): judged
@@ -599,7 +633,8 @@ class SafetyJudge:
                         state = SafetyState.UNKNOWN
                 if nearest is not None:
                     distances[z.name] = max(nearest, 0.0)
-                near_ids[z.name] = tuple(dict.fromkeys(close))  # a person placed twice: once
+                # a person placed twice: once; a stray has no id to name
+                near_ids[z.name] = tuple(k for k in dict.fromkeys(close) if k != STRAY)
                 evidence[z.name] = Evidence(state, near=frozenset(close))
             robot = self.cfg.robot
             if robot.enabled and f.robot is not None:
@@ -653,7 +688,7 @@ class SafetyJudge:
                 f"held: a zone stays UNKNOWN until its evidence has been clear for "
                 f"{self.cfg.hold_s * 1e3:.0f} ms (start, a zone set switched in, after doubt)"
             )
-        ambiguous = [p.id for p in placed if p.ambiguous]
+        ambiguous = list(dict.fromkeys(p.id for p in placed if p.ambiguous and p.id != STRAY))
         if doubt is None and self.flags.lost_inside():
             reason = "person lost from view in or near " + ", ".join(self.flags.lost_inside())
         elif doubt is None and self.flags.lost_unplaced:
@@ -690,6 +725,25 @@ class _Placed:
     confirmed: bool
     ambiguous: bool
     speed_m_s: float
+
+
+def _on_host(host: _Placed, view: F64, margin: F64) -> _Placed:
+    """A stray's view (``(J, 3)``, NaN where its camera is not sure) on the placement of
+    the person it is: the joints the camera sees where it sees them, with the view's
+    ``margin``; the others the host's, with the host's margins and bounds (the capsules
+    from the host's joints to the stray's hold the links between)."""
+    sure = np.isfinite(view).all(axis=1)
+    joints = host.joints.copy()
+    joints[sure] = view[sure]
+    anchor, radius = (
+        (host.reach[0].copy(), host.reach[1].copy())
+        if host.reach is not None
+        else (np.arange(N_JOINTS), np.zeros(N_JOINTS))
+    )
+    anchor[sure], radius[sure] = np.flatnonzero(sure), 0.0
+    m = host.margin.copy()
+    m[sure] = margin[sure]
+    return _Placed(STRAY, joints, (anchor, radius), m, False, host.ambiguous, host.speed_m_s)
 
 
 def _pelvis_gaps(views: dict[str, F64]) -> list[tuple[str, str, float]]:
