@@ -104,9 +104,10 @@ class CrowdFuser:
             people = (PersonView(obs.joints, obs.confidence, obs.depth_step),)
         to_world = self.cameras[i].to_world
         R, p = to_world[:3, :3], to_world[:3, 3]
+        world = [derive_joints(person.joints @ R.T + p, copy=False) for person in people]
         seen = [
-            SeenPerson(self._sure(derive_joints(person.joints @ R.T + p), person), person.track)
-            for person in people
+            SeenPerson(self._sure(w.copy(), person), person.track)
+            for w, person in zip(world, people, strict=True)
         ]
         up = self.tracker.update(obs.t, {obs.camera: seen}, {obs.camera: p})
         self._counts[obs.camera] = (obs.t, len(people))
@@ -148,7 +149,7 @@ class CrowdFuser:
                     person.confidence,
                     obs.depth_valid,
                 )
-            frame = self._frames[k] = fuser.push(view)
+            frame = self._frames[k] = fuser.push(view, None if r is None else world[r])
             if frame.valid and frame.t - frame.root_t <= self.params.staleness_s:
                 self.tracker.follow(k, frame.t, frame.joints)
         return self.persons()

@@ -264,8 +264,10 @@ class Fuser:
         return {n: self._cam_joints[i] for i, n in enumerate(self.names) if self._cam_t[i] >= since}
 
     # --- input -------------------------------------------------------------------------
-    def push(self, obs: Observation) -> FusedFrame:
-        """Consume one observation; returns the fused skeleton as of its time."""
+    def push(self, obs: Observation, world: F64 | None = None) -> FusedFrame:
+        """Consume one observation; returns the fused skeleton as of its time. ``world``:
+        its joints already carried into the world frame, derived joints filled (the
+        people form has them from the association; None: computed here)."""
         i = self._index.get(obs.camera)
         if i is None:
             raise ValueError(f"unknown camera {obs.camera!r}; known: {', '.join(self.names)}")
@@ -275,7 +277,7 @@ class Fuser:
             )
         if self._started() and obs.t - self._last_seen > self.params.lost_timeout_s:
             self.reset()  # the person was gone too long: whoever comes next is measured anew
-        self._update_camera(i, obs)
+        self._update_camera(i, obs, world)
         self._advance(obs.t)
         lengths = self._lengths_now()
         return FusedFrame(
@@ -309,10 +311,11 @@ class Fuser:
         """Someone is being fused (lengths captured, or a skeleton on the prior's)."""
         return self.lengths is not None or self._q is not None
 
-    def _update_camera(self, i: int, obs: Observation) -> None:
+    def _update_camera(self, i: int, obs: Observation, world: F64 | None = None) -> None:
         p = self.params
         if np.isfinite(obs.joints).any():
-            world = derive_joints(obs.joints @ self._R[i].T + self._p[i], copy=False)
+            if world is None:
+                world = derive_joints(obs.joints @ self._R[i].T + self._p[i], copy=False)
             q, lengths = kinematics.inverse(world)
             theta = quaternion.angle_from_reference(q)
         else:  # nobody in this frame (what every step below gives for it, without the work)

@@ -478,11 +478,17 @@ class PeopleTracker:
         p = self.params
         fresh = [k for k in self.active() if t - k.last_t <= p.fresh_s]
         now: set[tuple[int, int]] = set()
-        if len(fresh) > 1:
-            torsos = np.stack([k.torso for k in fresh])
-            close = torso_costs(torsos, torsos) < p.duplicate_m  # (T, T)
-            for i, j in zip(*np.nonzero(np.triu(close, 1)), strict=True):
-                a, b = fresh[int(i)], fresh[int(j)]
-                if not set(a.seen_by) & set(b.seen_by):
+        apart = [  # pairs that no camera sees together (the rest need no distance)
+            (a, b)
+            for i, a in enumerate(fresh)
+            for b in fresh[i + 1 :]
+            if not set(a.seen_by) & set(b.seen_by)
+        ]
+        if apart:
+            d = torso_costs(
+                np.stack([a.torso for a, _ in apart]), np.stack([b.torso for _, b in apart])
+            )
+            for (a, b), close in zip(apart, np.diag(d) < p.duplicate_m, strict=True):
+                if close:
                     now.add((a.id, b.id))
         self.suspects = {pair: self.suspects.get(pair, t) for pair in sorted(now)}
