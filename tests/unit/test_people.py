@@ -147,3 +147,24 @@ def test_one_frame_at_an_occluders_depth_starts_no_second_track():
         if not new:
             assert up.matches == {("right", 0): 0}
             np.testing.assert_allclose(tracker.tracks[0].torso[0], person[Joint.PELVIS])
+
+
+def test_a_followed_persons_view_at_an_occluders_depth_is_theirs_and_moves_nothing():
+    """A confirmed person whom camera "right" follows under its tracker id 0 is seen by
+    it a moment later with the torso on the robot arm in front of them (a quarter of the
+    depth, on the same rays) while the other camera sees them where they are: the view is
+    theirs (no new track, so nobody is lost when it goes), marked absorbed, and their
+    place stays where it was."""
+    camera = np.array([0.5, -0.3, 1.5])
+    j = _person(-1.9, 1.9)
+    tracker = PeopleTracker()
+    for k in range(4):
+        tracker.update(k / 30.0, {"right": [SeenPerson(j, hint=0)]}, {"right": camera})
+    assert tracker.tracks[0].state == "confirmed"
+    before = tracker.tracks[0].torso.copy()
+    ghost = camera + 0.25 * (j - camera)
+    up = tracker.update(4 / 30.0, {"right": [SeenPerson(ghost, hint=0)]}, {"right": camera})
+    assert up.started == ()
+    assert up.matches == {("right", 0): 0}
+    assert up.absorbed == {("right", 0)}
+    np.testing.assert_allclose(tracker.tracks[0].torso, before)

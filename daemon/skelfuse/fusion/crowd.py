@@ -121,7 +121,8 @@ class CrowdFuser:
             ],
         )
         self.t = max(self.t, obs.t)
-        by_track = {k: r for (_, r), k in up.matches.items()}
+        by_track = {k: r for (_, r), k in up.matches.items() if (obs.camera, r) not in up.absorbed}
+        absorbed = {k: r for (_, r), k in up.matches.items() if (obs.camera, r) in up.absorbed}
         for k in up.dropped:
             self._fusers.pop(k, None)
             self._frames.pop(k, None)
@@ -135,8 +136,10 @@ class CrowdFuser:
                 fuser = self._fusers[k] = Fuser(self.cameras, self.params)
             r = by_track.get(k)
             views = self._views.setdefault(k, {})
-            if r is None:  # this frame of the camera did not show them
+            if r is None:  # this frame of the camera did not show them (or at another depth)
                 views.pop(obs.camera, None)
+                if k in absorbed:
+                    views[obs.camera] = (obs.t, seen[absorbed[k]].joints)
                 view = Observation(obs.t, obs.camera, _UNSEEN, depth_valid=obs.depth_valid)
             else:
                 views[obs.camera] = (obs.t, seen[r].joints)

@@ -16,12 +16,15 @@ people form) only breaks near-ties; it never overrides geometry.
   one camera's people that fit one track so, is ambiguous: the tracks involved are listed
   in the update's ``ambiguous`` (the safety chain treats the zones within reach of them as
   UNKNOWN); their matches stand, so nobody is dropped.
-- A tentative track that only one camera has ever seen, that camera's tracker id on it,
-  is that camera's person with the same id in a later frame wherever along the camera's
-  rays they lie (within the gate across them): one frame's torso read at an occluder's
-  depth (a passer-by behind the robot arm) otherwise starts a track in the robot zone
-  and another one where the person is, and the first, gone, leaves the zone waiting for
-  a person who never was. The track is placed anew at the newer view.
+- A track that a camera saw a moment ago under its tracker id is that camera's person
+  with the same id in this frame wherever along the camera's rays they lie (within the
+  gate across them), when geometry gave the person to no track: one frame's torso read
+  at an occluder's depth (a passer-by behind the robot arm) otherwise starts a track in
+  the robot zone, and that track, gone a frame later, leaves the zone waiting for a
+  person who never was (the lost-inside memory counts people). A tentative track only
+  that camera has seen is placed anew at the newer view (its old place was that
+  camera's word too); a confirmed one keeps its place (the view is theirs, to judge,
+  and fed to nothing).
 - Two fresh tracks that no camera sees together, closer than ``duplicate_m``, may be one
   person seen twice (a camera that moved places its people beside everybody else's):
   listed in ``suspects`` with the time they were first so; the safety chain treats them as
@@ -125,6 +128,10 @@ class PeopleUpdate:
     """Ids of the tracks this update declared lost."""
     dropped: tuple[int, ...]
     """Ids of the lost tracks this update forgot."""
+    absorbed: frozenset[tuple[str, int]] = frozenset()
+    """Matches by the camera's tracker id alone (the view at another depth along the
+    camera's rays): the person's, to judge, but fed to neither their fuser nor their
+    torso."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -202,14 +209,14 @@ def _finite_median(d: F64) -> F64:
 
 def _apart_at_depth(seen: F64, other: F64, origin: F64) -> float:
     """How far apart the camera's rays through ``seen`` and ``other`` (``(K, 3)`` torso
-    joints, world) lie at the depth of ``seen``: the median over the joints given in both
-    (inf where none is). A torso read at an occluder's depth lies on its person's rays,
-    wherever along them."""
+    joints, world) lie at the farther of their depths: the median over the joints given
+    in both (inf where none is). A torso read at an occluder's depth lies on its person's
+    rays, wherever along them."""
     a, b = seen - origin, other - origin
-    depth = np.linalg.norm(a, axis=1)
+    da, db = np.linalg.norm(a, axis=1), np.linalg.norm(b, axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
-        chord = np.linalg.norm(a / depth[:, None] - b / np.linalg.norm(b, axis=1)[:, None], axis=1)
-    d = depth * chord
+        chord = np.linalg.norm(a / da[:, None] - b / db[:, None], axis=1)
+    d = np.maximum(da, db) * chord
     d = d[np.isfinite(d)]
     return float(np.median(d)) if d.size else math.inf
 
@@ -251,6 +258,7 @@ class PeopleTracker:
         ambiguous: set[int] = set()
         started: list[int] = []
         restarted: list[int] = []
+        absorbed: set[tuple[str, int]] = set()
         seen_now: dict[int, list[tuple[str, F64, F64 | None]]] = {}
         for camera in sorted(seen):
             people = list(seen[camera])
@@ -283,17 +291,23 @@ class PeopleTracker:
                 if k is None:
                     k = self._start(t, camera, person)
                     started.append(k)
-                else:
+                elif self._one_camera_tentative(self.tracks[k], camera):
                     self._restart(self.tracks[k], t, person)
                     restarted.append(k)
+                else:  # that person at another depth: theirs, but it moves nothing
+                    absorbed.add((camera, r))
+                    self.tracks[k].camera_t[camera] = self.tracks[k].last_t = t
                 matched.add(k)
                 matches[(camera, r)] = k
-                seen_now[k] = [(camera, person.joints, None)]
+                if (camera, r) not in absorbed:
+                    seen_now[k] = [(camera, person.joints, None)]
         for k, views in seen_now.items():
             self._refresh(self.tracks[k], t, views, k in started or k in restarted)
         lost, dropped = self._expire(t)
         self._suspect(t)
-        return PeopleUpdate(matches, tuple(sorted(ambiguous)), tuple(started), lost, dropped)
+        return PeopleUpdate(
+            matches, tuple(sorted(ambiguous)), tuple(started), lost, dropped, frozenset(absorbed)
+        )
 
     # --- the steps of an update ----------------------------------------------------------
     def _costs(
@@ -351,24 +365,26 @@ class PeopleTracker:
         origin: F64 | None,
         matched: set[int],
     ) -> int | None:
-        """The tentative track that only ``camera`` has seen, lately, under the person's
-        tracker id, not matched in this update, whose torso lies within the gate across
-        the camera's rays through the person's (None: none)."""
+        """The track that ``camera`` saw within ``fresh_s`` under the person's tracker id,
+        not matched in this update, whose torso lies within the gate across the camera's
+        rays through the person's (None: none)."""
         p = self.params
         if person.hint is None or origin is None:
             return None
         for track in self.active():
             if (
-                track.state != "tentative"
-                or track.id in matched
-                or set(track.camera_t) != {camera}
+                track.id in matched
                 or track.hints.get(camera) != person.hint
-                or t - track.last_t > p.fresh_s
+                or t - track.camera_t.get(camera, -math.inf) > p.fresh_s
             ):
                 continue
             if _apart_at_depth(person.joints[TORSO], track.torso, origin) <= p.gate_m:
                 return track.id
         return None
+
+    @staticmethod
+    def _one_camera_tentative(track: Track, camera: str) -> bool:
+        return track.state == "tentative" and set(track.camera_t) == {camera}
 
     def _restart(self, track: Track, t: float, person: SeenPerson) -> None:
         """Place a tentative track anew at one view (its old place was one camera's word
