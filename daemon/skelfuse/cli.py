@@ -182,7 +182,7 @@ def _cmd_bench(a: argparse.Namespace) -> int:
     if a.which == "radii":
         from skelfuse.bench import radii
 
-        data = radii.run(a.out, quick=a.quick)
+        data = radii.run(a.out, quick=a.quick, seed=a.seed or radii.SEED)
         covered = data["coverage_configured"]["all"] >= radii.COVERAGE_GOAL
         return EXIT_OK if covered or a.quick else EXIT_INTERNAL
     if a.which == "soak":
@@ -516,7 +516,13 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="accuracy: also score improved with each of its parts taken out",
     )
-    b.add_argument("--seed", type=int, default=0)
+    b.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="the motions' seed (radii: 0 = the calibration motions' own; another draws "
+        "the same motions anew, to check that the calibrated scale holds)",
+    )
     b.set_defaults(func=_cmd_bench)
 
     ps = sub.add_parser("pose", help="find the person in image files (BlazePose, onnxruntime)")

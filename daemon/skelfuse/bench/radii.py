@@ -46,19 +46,22 @@ COVERAGE_GOAL = 0.999
 """The share of whole-body frames to cover; the scale is calibrated at this quantile."""
 
 
-def motions(quick: bool, mocap: Path | None = DEFAULT_MOCAP) -> list[tasks.Motion]:
-    """The calibration motions (``quick``: a short one of each kind)."""
-    rng = np.random.default_rng(SEED)
+def motions(
+    quick: bool, mocap: Path | None = DEFAULT_MOCAP, seed: int = SEED
+) -> list[tasks.Motion]:
+    """The calibration motions (``quick``: a short one of each kind; ``seed``: another
+    draw of the same motions, to check that a scale calibrated on :data:`SEED` holds)."""
+    rng = np.random.default_rng(seed)
     scale = 1 if quick else 3
     out = [
-        tasks.static_task(1 if quick else 3, (2, 5, 7) if quick else tuple(range(1, 9)), seed=SEED),
-        tasks.dynamic_task(1 if quick else 4, 0 if quick else 2, seed=SEED + 1),
+        tasks.static_task(1 if quick else 3, (2, 5, 7) if quick else tuple(range(1, 9)), seed=seed),
+        tasks.dynamic_task(1 if quick else 4, 0 if quick else 2, seed=seed + 1),
     ]
     pts = [(-1.2, 2.2), (0.8, 1.3), (0.2, 0.9), (-0.8, 1.5)] * scale
     out.append(tasks.walk_motion("walk", pts, [1.0, 0.5, 1.5, 0.5] * scale, rng, 1.3))
     if mocap is not None and mocap.is_dir():
         for p in sorted(mocap.glob("*.bvh"))[: 1 if quick else None]:
-            m = tasks.bvh_task(p, seed=SEED + 2)
+            m = tasks.bvh_task(p, seed=seed + 2)
             out.append(m.window(0, int(6 * tasks.RATE_HZ)) if quick else m)
     return out
 
@@ -125,15 +128,18 @@ def _coverage(needs: F64, speeds: F64, scale: float) -> dict[str, Any]:
     return out
 
 
-def run(out_dir: Path, quick: bool = False, params: FusionParams = IMPROVED) -> dict[str, Any]:
-    ms = motions(quick)
+def run(
+    out_dir: Path, quick: bool = False, params: FusionParams = IMPROVED, seed: int = SEED
+) -> dict[str, Any]:
+    """Score the calibration motions (drawn with ``seed``), calibrate, write JSON + PNG."""
+    ms = motions(quick, seed=seed)
     progress = Progress("radii", len(ms))
     needs: list[float] = []
     speeds: list[float] = []
     radii: dict[str, list[tuple[float, float, float, float]]] = {j.key: [] for j in Joint}
     per_motion = {}
     for k, m in enumerate(ms):
-        n, s, r = score(m, params, SEED + 10 + k)
+        n, s, r = score(m, params, seed + 10 + k)
         needs += n
         speeds += s
         for key, v in r.items():
