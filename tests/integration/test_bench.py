@@ -197,3 +197,16 @@ def test_radii_quick_calibrates_a_scale_and_reports_coverage_per_speed_band(tmp_
     assert (conf >= cal["all"]) == (data["configured_scale"] >= data["calibrated_scale"])
     assert all(0.0 < v < 2.0 for v in data["median_radius_m"].values())
     assert (tmp_path / "radii.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_radii_with_another_seed_draws_the_calibration_motions_anew(tmp_path: Path):
+    """``--seed N`` scores the same motions drawn anew (a check that a calibrated scale
+    holds beyond its own frames): other radii, the same report."""
+    runs = {}
+    for seed in ("0", "700"):
+        out = tmp_path / seed
+        r = bench("radii", "--quick", "--seed", seed, "--out", str(out))
+        assert r.returncode == 0, r.stdout + r.stderr
+        runs[seed] = json.loads((out / "radii.json").read_text())
+    assert runs["0"]["median_radius_m"] != runs["700"]["median_radius_m"]
+    assert runs["0"].keys() == runs["700"].keys()
