@@ -23,7 +23,8 @@ a few joints seen, is not counted as in view) by assignment on the pelvis (gated
   **coverage** (share of in-view time after a person's first 2 s matched with both wrists
   vouched);
 - the **cost** of one observation (association and every person's fuser) against
-  people x cameras.
+  people x cameras: the median of :data:`COST_REPEATS` timings of the scene's fusion,
+  each beside one of the worker alone through the single-person fuser.
 
 Writes ``people.json`` and ``people.png`` (each scene's people over time, coloured by
 fused id, the truth in grey).
@@ -104,6 +105,32 @@ def _alone(scene: Scene, run: SimRun) -> dict[str, Any]:
     return {"wrist_error_cm": _cm(errors), "cost_ms": cost * 1e3}
 
 
+COST_REPEATS = 5
+"""Timings of each scene's fusion, alternating with the worker alone's (the median ratio
+is the figure: one timing swings by a fifth on a busy machine)."""
+
+
+def _cost(scene: Scene, run: SimRun, alone: SimRun, repeats: int) -> tuple[float, float]:
+    """(median ms per observation of the scene's people-form fusion, median ratio to the
+    single-person fuser's on the worker alone), timed ``repeats`` times in turn."""
+    models = _models(scene)
+    crowd_ms, ratios = [], []
+    for _ in range(repeats):
+        crowd = CrowdFuser(models, IMPROVED)
+        start = time.perf_counter()
+        for obs in run.observations:
+            crowd.push(obs)
+        c = (time.perf_counter() - start) / max(len(run.observations), 1)
+        fuser = Fuser(models, IMPROVED)
+        start = time.perf_counter()
+        for obs in alone.observations:
+            fuser.push(obs)
+        a = (time.perf_counter() - start) / max(len(alone.observations), 1)
+        crowd_ms.append(c * 1e3)
+        ratios.append(c / a)
+    return float(np.median(crowd_ms)), float(np.median(ratios))
+
+
 def _cm(errors: list[float]) -> float | None:
     return round(100.0 * float(np.mean(errors)), 2) if errors else None
 
@@ -128,11 +155,8 @@ def _score(scene: Scene, run: SimRun) -> tuple[dict[str, Any], dict[str, Any]]:
     duplicates: set[int] = set()
     trace: dict[int, list[tuple[float, float]]] = {}
     truth_trace: list[tuple[float, list[float]]] = []
-    spent = 0.0
     for obs, truths in zip(run.observations, run.people_truth, strict=True):
-        start = time.perf_counter()
         persons = crowd.push(obs)
-        spent += time.perf_counter() - start
         t = obs.t
         R, p = to_world[obs.camera][:3, :3], to_world[obs.camera][:3, 3]
         camera_wrists: dict[int, F64] = {}
@@ -218,7 +242,6 @@ def _score(scene: Scene, run: SimRun) -> tuple[dict[str, Any], dict[str, Any]]:
         "missed_share": round(1.0 - matched / in_view, 4) if in_view else None,
         "coverage": round(covered / settled, 4) if settled else None,
         "per_person": per_person,
-        "cost_ms": round(spent / max(len(run.observations), 1) * 1e3, 4),
     }
     return figures, {"fused": trace, "truth": truth_trace}
 
@@ -229,13 +252,18 @@ def run(out: Path, quick: bool = False, seed: int = 0) -> dict[str, Any]:
     scenes = SCENES[:2] + SCENES[-1:] if quick else SCENES
     progress = Progress("people", len(scenes) + len(ALONE))
     alone: dict[int, dict[str, Any]] = {}
+    alone_runs: dict[int, SimRun] = {}
     for scene in ALONE:
-        alone[scene.cameras] = _alone(scene, _run(scene, seconds, seed))
+        alone_runs[scene.cameras] = _run(scene, seconds, seed)
+        alone[scene.cameras] = _alone(scene, alone_runs[scene.cameras])
         progress.step(f"{scene.name} (the worker alone)")
     results: dict[str, Any] = {}
     traces: dict[str, Any] = {}
     for scene in scenes:
-        figures, traces[scene.name] = _score(scene, _run(scene, seconds, seed))
+        sim = _run(scene, seconds, seed)
+        figures, traces[scene.name] = _score(scene, sim)
+        cost_ms, ratio = _cost(scene, sim, alone_runs[scene.cameras], 1 if quick else COST_REPEATS)
+        figures["cost_ms"] = round(cost_ms, 4)
         single = alone[scene.cameras]
         worker = figures["per_person"][0]["wrist_error_cm"]
         figures["worker_vs_alone"] = (
@@ -243,7 +271,7 @@ def run(out: Path, quick: bool = False, seed: int = 0) -> dict[str, Any]:
             if worker is not None and single["wrist_error_cm"]
             else None
         )
-        figures["cost_vs_alone"] = round(figures["cost_ms"] / single["cost_ms"], 2)
+        figures["cost_vs_alone"] = round(ratio, 2)
         results[scene.name] = figures
         progress.step(
             f"{scene.name}: switches {figures['id_switches']}, duplicates "
