@@ -889,3 +889,22 @@ def test_a_view_vouches_for_a_seen_arm_beyond_a_hidden_shoulder():
     _, (anchor2, radius2) = view_placement(off)
     assert anchor2[Joint.RIGHT_WRIST] == Joint.SHOULDER_MID
     assert radius2[Joint.RIGHT_WRIST] > 0.5
+
+
+def test_a_cameras_torso_away_from_the_placement_is_judged_where_it_puts_them():
+    """A fused person 1.5 m from the protective box; camera b's view of them (no pelvis
+    seen, so no two views' pelvises to compare) puts their shoulders inside the box (the
+    same rays, another depth): the person is judged there too (STOP), not only where the
+    fusion put them; with b's view where the fusion is, CLEAR."""
+    from skelfuse.safety.judge import PersonFacts
+
+    judge = SafetyJudge(_cfg())
+    fused = _joints(at=(-0.5, -3.0))
+    off = _joints(at=(1.5, 0.0))
+    for j in (Joint.PELVIS, Joint.LEFT_HIP, Joint.RIGHT_HIP, Joint.SPINE):
+        off[j] = np.nan
+    for t, b_view, state in ((-1.0, fused, None), (0.0, fused, S.CLEAR), (0.1, off, S.STOP)):
+        people = [PersonFacts(1, fused, views={"a": fused, "b": b_view}, confirmed=True)]
+        r = judge.judge(FrameFacts(t, _ok(), None, people=people))
+        if state is not None:
+            assert r.zones[0][1] is state, t

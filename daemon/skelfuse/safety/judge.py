@@ -561,11 +561,16 @@ class SafetyJudge:
             placed = _Placed(p.id, p.joints, p.reach, m, p.confirmed, p.ambiguous, p.speed_m_s)
             hosts.setdefault(p.id, placed)
             out.append(placed)
-            if _disagreement(p.views, self.cfg.disagreement_m) is None:
-                continue
-            # their cameras disagree (an occluder's depth, or a camera that moved): judged
-            # wherever any camera puts them too, by its own view with the degraded margin
-            for view in p.views.values():
+            limit = self.cfg.disagreement_m
+            if _disagreement(p.views, limit) is None:
+                views = [v for v in p.views.values() if _torso_apart(v, p.joints) > limit]
+            else:
+                views = list(p.views.values())
+            # their cameras disagree (an occluder's depth, or a camera that moved), or one
+            # camera's torso lies away from where they are placed (without a pelvis to
+            # compare): judged wherever such a camera puts them too, by its own view with
+            # the degraded margin
+            for view in views:
                 at = view_placement(view)
                 if at is not None:
                     m = margins(None, p.placed_age_s, 0, True)
@@ -756,6 +761,15 @@ def _pelvis_gaps(views: dict[str, F64]) -> list[tuple[str, str, float]]:
         for i, m in enumerate(names)
         for n in names[i + 1 :]
     ]
+
+
+def _torso_apart(view: F64, joints: F64) -> float:
+    """How far one camera's view of a person's torso lies from where they are placed: the
+    median distance over the torso joints given in both (0 where none is)."""
+    with np.errstate(invalid="ignore"):
+        d = np.linalg.norm(view[TORSO] - joints[TORSO], axis=1)
+    d = d[np.isfinite(d)]
+    return float(np.median(d)) if d.size else 0.0
 
 
 def _disagreement(views: dict[str, F64], limit_m: float) -> tuple[str, str, float] | None:
