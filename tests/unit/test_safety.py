@@ -355,11 +355,14 @@ def test_doubt_makes_every_zone_unknown():
     r = judge.judge(FrameFacts(1.0, _ok(), None, views={"a": j}))
     assert r.state is S.UNKNOWN
     assert "cannot place" in r.reason
-    # two cameras that disagree about where the person is
+    # two cameras that disagree about where the person is: judged at both places, and
+    # once that has lasted MOVED_CAMERA_S, every zone UNKNOWN (a camera moved?)
     other = _joints(at=(5.0, 6.0))
     r = judge.judge(FrameFacts(2.0, _ok(), j, views={"a": j, "b": other}))
+    assert "cameras a and b disagree" not in r.reason
+    r = judge.judge(FrameFacts(2.6, _ok(), j, views={"a": j, "b": other}))
     assert r.state is S.UNKNOWN
-    assert "cameras a and b disagree" in r.reason
+    assert "cameras a and b disagree about every person both see" in r.reason
     # the person we could not place is gone from view: they may be anywhere, so every zone
     # waits for them to be seen again
     r = judge.judge(FrameFacts(3.0, _ok(), None, views={"a": np.full((N_JOINTS, 3), np.nan)}))
@@ -889,6 +892,32 @@ def test_a_view_vouches_for_a_seen_arm_beyond_a_hidden_shoulder():
     _, (anchor2, radius2) = view_placement(off)
     assert anchor2[Joint.RIGHT_WRIST] == Joint.SHOULDER_MID
     assert radius2[Joint.RIGHT_WRIST] > 0.5
+
+
+def test_a_single_form_person_whose_cameras_disagree_is_judged_at_every_place():
+    """Single-form lines: the fused person 1.5 m from the box, camera b's view of them
+    inside it (its pelvis 2 m from camera a's): STOP at once (judged where b puts them
+    too), not a guess; the same views far from every zone: CLEAR until the disagreement
+    has lasted MOVED_CAMERA_S, then UNKNOWN."""
+    from skelfuse.safety.judge import MOVED_CAMERA_S
+
+    judge = SafetyJudge(_cfg())
+    fused = _joints(at=(-0.5, -3.0))
+    inside = _joints(at=(1.5, 0.0))
+    judge.judge(FrameFacts(-1.0, _ok(), fused, views={"a": fused, "b": fused}))
+    r = judge.judge(FrameFacts(0.0, _ok(), fused, views={"a": fused, "b": fused}))
+    assert r.zones[0][1] is S.CLEAR
+    r = judge.judge(FrameFacts(0.1, _ok(), fused, views={"a": fused, "b": inside}))
+    assert r.zones[0][1] is S.STOP
+    judge = SafetyJudge(_cfg())
+    far_b = _joints(at=(-0.5, -5.0))
+    judge.judge(FrameFacts(-1.0, _ok(), fused, views={"a": fused, "b": fused}))
+    states = [
+        judge.judge(FrameFacts(t, _ok(), fused, views={"a": fused, "b": far_b})).state
+        for t in np.arange(0.0, MOVED_CAMERA_S + 0.2, 0.05)
+    ]
+    assert states[0] is S.CLEAR
+    assert states[-1] is S.UNKNOWN
 
 
 def test_a_cameras_torso_away_from_the_placement_is_judged_where_it_puts_them():

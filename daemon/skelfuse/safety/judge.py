@@ -5,15 +5,14 @@ The judge is the pure core of the safety stage (a clock comes in as ``now``). It
 1. **Can the daemon vouch?** (:func:`skelfuse.safety.assessment.assess`): start-up, every
    camera stale, no calibration, an internal error -> every zone UNKNOWN.
 2. **Is the picture consistent?** A person in view whom fusion cannot place (single form:
-   still capturing link lengths, or lost by the fuser; people form: no pelvis seen), or
-   cameras whose views of one person's pelvis disagree by more than ``[safety]
-   disagreement_m`` (single form: two people, or a camera that moved), more people than
-   ``[fusion] max_people``, two people no camera sees together who stay within a metre
-   (one person seen twice?) -> every zone UNKNOWN. In the people form cameras that
-   disagree about a person are judged as the person being at each place (below) and
-   make every zone UNKNOWN only when they disagree about every person both see for
-   :data:`MOVED_CAMERA_S` (a camera moved). Separation monitoring on and the robot
-   state stale -> UNKNOWN.
+   still capturing link lengths, or lost by the fuser; people form: no pelvis seen, or a
+   stray the camera is sure of nothing of), more people than ``[fusion] max_people``,
+   two people no camera sees together who stay within a metre (one person seen twice?)
+   -> every zone UNKNOWN. Cameras whose views of a person's pelvis disagree by more than
+   ``[safety] disagreement_m`` (both forms) are judged as the person being at each place
+   (below) and make every zone UNKNOWN only when they disagree about every person both
+   see for :data:`MOVED_CAMERA_S` (a camera moved). Separation monitoring on and the
+   robot state stale -> UNKNOWN.
 3. **Where is everybody?** Each person's body capsules (:mod:`skelfuse.safety.body`)
    inflated by that person's uncertainty margin (people form: a person whose track is not
    confirmed and fused yet is placed by one camera's own view with the degraded margin,
@@ -515,13 +514,6 @@ class SafetyJudge:
             )
         if unplaced:
             return f"person {unplaced[0].id} is in view but no camera places their pelvis"
-        gap = _disagreement(f.views, self.cfg.disagreement_m)
-        if gap is not None:
-            m, n, d = gap
-            return (
-                f"cameras {m} and {n} disagree about the person by {d:.2f} m "
-                "(two people, or a camera moved)"
-            )
         if moved is not None:
             (m, n), lasted = moved
             return (
@@ -549,6 +541,14 @@ class SafetyJudge:
         if f.joints is not None:
             m = margins(f.radius, f.placed_age_s, f.extrapolated_links, degraded)
             out.append(_Placed(0, f.joints, f.reach, m, True, False, f.human_speed_m_s))
+            if _disagreement(f.views, self.cfg.disagreement_m) is not None:
+                # single form: cameras that disagree about the person (two people, an
+                # occluder's depth, a camera that moved): judged at every camera's place
+                m = margins(None, f.placed_age_s, 0, True)
+                for view in f.views.values():
+                    at = view_placement(view)
+                    if at is not None:
+                        out.append(_Placed(0, *at, m, False, False, f.human_speed_m_s))
         hosts: dict[int, _Placed] = {}
         for p in f.people:
             if p.joints is None:
@@ -584,8 +584,8 @@ class SafetyJudge:
         now = f.now if f.mono is None else f.mono
         disagreeing: set[tuple[str, str]] = set()
         agreeing: set[tuple[str, str]] = set()
-        for p in f.people:
-            for m, n, gap in _pelvis_gaps(p.views):
+        for views in [p.views for p in f.people] + [f.views]:  # f.views: the single form's
+            for m, n, gap in _pelvis_gaps(views):
                 far = gap > self.cfg.disagreement_m
                 (disagreeing if far else agreeing).add((m, n))
         pairs = disagreeing - agreeing
