@@ -121,8 +121,10 @@ class CrowdFuser:
             ],
         )
         self.t = max(self.t, obs.t)
-        by_track = {k: r for (_, r), k in up.matches.items() if (obs.camera, r) not in up.absorbed}
-        absorbed = {k: r for (_, r), k in up.matches.items() if (obs.camera, r) in up.absorbed}
+        by_track: dict[int, int] = {}  # track -> its person in this frame, to fuse
+        absorbed: dict[int, int] = {}  # track -> its person here at another depth, to judge
+        for key, k in up.matches.items():
+            (absorbed if key in up.absorbed else by_track)[k] = key[1]
         for k in up.dropped:
             self._fusers.pop(k, None)
             self._frames.pop(k, None)

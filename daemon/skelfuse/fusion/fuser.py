@@ -328,8 +328,8 @@ class Fuser:
         elif 0.0 < dt <= 4.0 * p.staleness_s:
             # Gates from this camera's own successive frames (Sec. 2.4); NaN compares False.
             ok = self._rates_ok(q, theta, self._cam_q[i], self._cam_theta[i], dt)
-            if p.rates_from_accepted:
-                since = obs.t - self._cam_accepted_t[i]
+            if p.rates_from_accepted and not ok.all():  # where the previous frame passed,
+                since = obs.t - self._cam_accepted_t[i]  # it is the last accepted one
                 recent = (since > 0.0) & (since <= 4.0 * p.staleness_s)
                 from_accepted = self._rates_ok(
                     q, theta, self._cam_accepted_q[i], self._cam_accepted_theta[i], since

@@ -44,9 +44,10 @@ People = bool | Collection[int]
 
 
 def _ids(who: People) -> frozenset[int]:
+    """The people counted (a :data:`STRAY` never is)."""
     if isinstance(who, bool):
         return frozenset({0}) if who else frozenset()
-    return frozenset(who)
+    return frozenset(who) - {STRAY}
 
 
 @dataclass(frozen=True, slots=True)
@@ -141,7 +142,7 @@ class ZoneFlags:
         """Advance every zone to ``now`` (seconds, monotonic); returns each zone's state.
         ``placed``: the people placed in this frame (:data:`SOMEONE` for one in view but
         not placed, who could be any of them)."""
-        ids = _ids(placed) - {STRAY}
+        ids = _ids(placed)
         anyone = SOMEONE in ids  # an unplaced person in view may be whoever was near
         before = len(self._placed)
         self._placed = ids
@@ -150,7 +151,7 @@ class ZoneFlags:
         out = {}
         for name, z in self._zones.items():
             ev = evidence.get(name, Evidence(SafetyState.UNKNOWN))
-            left = z.near - ids - {STRAY}  # placed near it last frame, not placed now
+            left = z.near - ids  # placed near it last frame, not placed now
             gone = not anyone and bool(left) and (left != {SOMEONE} or not ids)
             if gone:  # last placed in or near it, now not placed at all
                 z.lost_inside = True

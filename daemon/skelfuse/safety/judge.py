@@ -31,7 +31,7 @@ The overall state is the worst of the zones and the separation.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -545,10 +545,7 @@ class SafetyJudge:
                 # single form: cameras that disagree about the person (two people, an
                 # occluder's depth, a camera that moved): judged at every camera's place
                 m = margins(None, f.placed_age_s, 0, True)
-                for view in f.views.values():
-                    at = view_placement(view)
-                    if at is not None:
-                        out.append(_Placed(0, *at, m, False, False, f.human_speed_m_s))
+                out += _at_views(f.views.values(), 0, m, False, f.human_speed_m_s)
         hosts: dict[int, _Placed] = {}
         for p in f.people:
             if p.joints is None:
@@ -570,11 +567,9 @@ class SafetyJudge:
             # camera's torso lies away from where they are placed (without a pelvis to
             # compare): judged wherever such a camera puts them too, by its own view with
             # the degraded margin
-            for view in views:
-                at = view_placement(view)
-                if at is not None:
-                    m = margins(None, p.placed_age_s, 0, True)
-                    out.append(_Placed(p.id, *at, m, False, p.ambiguous, p.speed_m_s))
+            if views:
+                m = margins(None, p.placed_age_s, 0, True)
+                out += _at_views(views, p.id, m, p.ambiguous, p.speed_m_s)
         return out
 
     def _moved_camera(self, f: FrameFacts) -> tuple[tuple[str, str], float] | None:
@@ -730,6 +725,20 @@ class _Placed:
     confirmed: bool
     ambiguous: bool
     speed_m_s: float
+
+
+def _at_views(
+    views: Iterable[F64], pid: int, margin: F64, ambiguous: bool, speed_m_s: float
+) -> list[_Placed]:
+    """Person ``pid`` placed by each of ``views`` on its own (:func:`view_placement`,
+    with the degraded ``margin``): where a camera puts them, beside where they are
+    placed."""
+    out = []
+    for view in views:
+        at = view_placement(view)
+        if at is not None:
+            out.append(_Placed(pid, *at, margin, False, ambiguous, speed_m_s))
+    return out
 
 
 def _on_host(host: _Placed, view: F64, margin: F64) -> _Placed:
