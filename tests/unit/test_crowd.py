@@ -366,3 +366,47 @@ def test_a_strays_arm_hangs_from_the_person_its_tracker_id_names():
     states = {n: s for n, s, _ in report.zones}
     assert states["z"] is S.STOP
     assert states["beside"] is S.CLEAR
+
+
+def test_hostile_lines_with_strays_never_clear_the_zone_an_arm_is_in():
+    """A followed person (tracker id 7) stands far off while camera a also sees an arm
+    with no torso (id 9) whose hand is in the latching zone: STOP, latched. Then from
+    camera a: lines an hour ahead without the arm (refused), the arm under the followed
+    person's id (a spoofed id: judged on that person, the hand still in), the same frame
+    twice, sixteen strays in one line (more than max_people: UNKNOWN), a reload that
+    restarts fusion and a zone-set switch (refused: latched). No verdict is CLEAR and
+    every verdict comes (the loop goes on)."""
+    zones = [_zone("z", "run", 3.0, latch=True), _zone("w", "idle", -4.0, latch=False)]
+    cfg = _cfg(zones)
+    chain = SafetyChain(cfg)
+    person = Person()
+    here = lambda t: {"a": [(person.at(0.0), 0.9, 7)], "b": [(person.at(0.0), 0.9, 7)]}  # noqa: E731
+    _run_tracked(chain, here, 0.0, 3.0)
+    arm = _arm(2.7)
+    reach = lambda t: {"a": [(person.at(0.0), 0.9, 7), (arm, 0.9, 9)], "b": here(t)["b"]}  # noqa: E731
+    assert _run_tracked(chain, reach, 3.0, 3.2)[-1].report.latched == ("z",)
+    states = []
+    for k in range(15):
+        now = 3.2 + k / 30
+        future = _tracked_line(now + 3600.0, "a", [(person.at(0.0), 0.9, 7)])
+        assert chain.observe(future, now) is None
+        spoofed = _tracked_line(now, "a", [(arm, 0.9, 7)])
+        chain.observe(spoofed, now)
+        chain.observe(spoofed, now)  # the same frame again
+        chain.observe(_tracked_line(now, "b", [(person.at(0.0), 0.9, 7)]), now)
+        states.append(chain.verdict(now, now).report.state)
+    assert chain.refused[("camera a", "future")] == 15
+    assert set(states) == {S.STOP}
+    now += 1 / 30
+    many = _tracked_line(now, "a", [(_arm(2.7 + 0.01 * i), 0.9, 20 + i) for i in range(16)])
+    chain.observe(many, now)
+    report = chain.verdict(now, now).report
+    assert report.state is S.UNKNOWN
+    assert "max_people" in report.reason
+    assert chain.reconfigure(cfg, restart_fusion=True) is None
+    out = chain.zone_set_message("idle")
+    assert (out.accepted, out.reason) == (False, "latched")
+    after = _run_tracked(chain, reach, now + 0.1, now + 1.0)
+    assert len(after) == 54
+    assert S.CLEAR not in {v.report.state for v in after}
+    assert after[-1].report.state is S.STOP
