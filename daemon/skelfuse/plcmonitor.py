@@ -153,5 +153,9 @@ def monitor(
     finally:
         line.close()
         faults = ", ".join(f"{k} {v}" for k, v in sorted(checker.faults.items())) or "none"
-        err.write(f"plc-monitor: {checker.good} good telegrams; faults: {faults}\n")
+        # A read can hold more good telegrams than ``count`` still wanted: they were
+        # checked (their faults count) but not shown, and the summary says so.
+        unshown = checker.good - printed
+        more = f" ({unshown} more checked in the last read, not shown)" if unshown > 0 else ""
+        err.write(f"plc-monitor: {printed} good telegrams{more}; faults: {faults}\n")
     return EXIT_FAULTS if sum(checker.faults.values()) else 0

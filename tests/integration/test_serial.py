@@ -227,6 +227,42 @@ def test_plc_monitor_prints_telegrams_checks_set_and_digest_and_its_watchdog_exp
     assert "watchdog expired" in r.stderr
 
 
+def test_plc_monitor_counts_what_it_shows_and_says_what_one_read_held_beyond_count():
+    import io
+
+    from skelfuse.plcmonitor import monitor
+
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    stop = threading.Event()
+
+    def send() -> None:
+        # Three telegrams in one write every 100 ms: a 20 ms read holds all three.
+        seq = 0
+        while not stop.is_set():
+            batch = [
+                Telegram(7, s, s, 30, SafetyState.CLEAR, StatusBit.CALIBRATED, 0xFFFF).pack()
+                for s in range(seq, seq + 3)
+            ]
+            os.write(master, b"".join(batch))
+            seq += 3
+            time.sleep(0.1)
+
+    sender = threading.Thread(target=send)
+    sender.start()
+    out, err = io.StringIO(), io.StringIO()
+    try:
+        rc = monitor(os.ttyname(slave), 115200, 7, 5000, 200, 2, out, err)
+    finally:
+        stop.set()
+        sender.join()
+        os.close(master)
+        os.close(slave)
+    assert rc == 0, err.getvalue()
+    assert len([x for x in out.getvalue().splitlines() if x.startswith("seq")]) == 2
+    assert "2 good telegrams (1 more checked in the last read, not shown)" in err.getvalue()
+
+
 def test_plc_monitor_retries_a_missing_port(tmp_path: Path):
     r = plc_monitor(str(tmp_path / "nope"), "--watchdog-ms", "700")
     assert r.returncode == 3
