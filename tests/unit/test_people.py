@@ -4,9 +4,18 @@ as tie-breakers only."""
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
-from skelfuse.fusion.people import PeopleParams, PeopleTracker, SeenPerson
+from skelfuse.fusion.people import (
+    PeopleParams,
+    PeopleTracker,
+    SeenPerson,
+    Track,
+    predicted_torsos,
+    torso_costs,
+)
 from skelfuse.sim.body import PersonShape, pose
 from skelfuse.skeleton import Joint
 
@@ -168,3 +177,28 @@ def test_a_followed_persons_view_at_an_occluders_depth_is_theirs_and_moves_nothi
     assert up.matches == {("right", 0): 0}
     assert up.absorbed == {("right", 0)}
     np.testing.assert_allclose(tracker.tracks[0].torso, before)
+
+
+def test_torso_distances_take_the_median_of_the_joints_seen_in_both():
+    """The association's distance is the median over the torso joints that both the person
+    and the track have, whatever their number (odd, even, none): as numpy's nanmedian,
+    inf where no joint is shared, and a track at rest is predicted where it stands."""
+    rng = np.random.default_rng(3)
+    people = rng.normal(0.0, 1.0, (4, 5, 3))
+    tracks = rng.normal(0.0, 1.0, (3, 5, 3))
+    people[0, 1:] = np.nan  # one joint shared
+    people[1, :2] = np.nan  # three
+    tracks[1, 4] = np.nan  # two or four with track 1
+    people[3] = np.nan  # none
+    d = torso_costs(people, tracks)
+    distances = np.linalg.norm(tracks[None] - people[:, None], axis=-1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the row with no joint: an all-NaN slice
+        expected = np.nanmedian(distances, axis=-1)
+    assert np.allclose(d[:3], expected[:3], rtol=0, atol=1e-12)
+    assert np.isinf(d[3]).all()
+    resting = Track(0, "confirmed", tracks[0], 1.0, np.zeros(3), 1.0)
+    fast = Track(1, "confirmed", tracks[0], 1.0, np.array([4.0, 0.0, 0.0]), 1.0)
+    ahead = predicted_torsos([resting, fast], 1.5, 2.0)
+    assert np.array_equal(ahead[0], tracks[0])
+    assert np.allclose(ahead[1] - tracks[0], [1.0, 0.0, 0.0])  # capped at 2 m/s for 0.5 s

@@ -108,10 +108,20 @@ class Track:
 
     def predicted(self, t: float, max_speed_m_s: float) -> F64:
         """The torso carried to ``t`` at its velocity (capped at ``max_speed_m_s``)."""
-        speed = float(np.linalg.norm(self.velocity))
-        v = self.velocity if speed <= max_speed_m_s else self.velocity * (max_speed_m_s / speed)
-        out: F64 = self.torso + v * max(t - self.torso_t, 0.0)
+        out: F64 = predicted_torsos([self], t, max_speed_m_s)[0]
         return out
+
+
+def predicted_torsos(tracks: Sequence[Track], t: float, max_speed_m_s: float) -> F64:
+    """``(T, K, 3)``: each track's torso carried to ``t`` at its velocity, capped at
+    ``max_speed_m_s`` (one array step for all the tracks of an update)."""
+    v = np.stack([k.velocity for k in tracks])  # (T, 3)
+    speed = np.sqrt(np.einsum("td,td->t", v, v))
+    with np.errstate(divide="ignore", invalid="ignore"):  # a track at rest: 0 / 0, unused
+        v = np.where((speed <= max_speed_m_s)[:, None], v, v * (max_speed_m_s / speed)[:, None])
+    dt = np.maximum(t - np.array([k.torso_t for k in tracks]), 0.0)
+    out: F64 = np.stack([k.torso for k in tracks]) + v[:, None, :] * dt[:, None, None]
+    return out
 
 
 @dataclass(frozen=True, slots=True)
@@ -170,6 +180,9 @@ class PeopleParams:
 def _nanmean(a: F64) -> F64:
     """Mean over the first axis ignoring NaN rows (NaN where every row is NaN), quietly."""
     ok = np.isfinite(a)
+    if ok.all():  # the common case, without the masking
+        mean: F64 = a.mean(axis=0)
+        return mean
     n = ok.sum(axis=0)
     total = np.where(ok, a, 0.0).sum(axis=0)
     out: F64 = np.where(n > 0, total / np.maximum(n, 1), np.nan)
@@ -190,7 +203,7 @@ def torso_costs(
         d = np.sqrt(np.einsum("ptkd,ptkd->ptk", diff, diff))
     else:
         ray = people - origin
-        ray = ray / np.linalg.norm(ray, axis=-1, keepdims=True)  # (P, K, 3)
+        ray = ray / np.sqrt(np.einsum("pkd,pkd->pk", ray, ray))[..., None]  # (P, K, 3)
         along = np.einsum("ptkd,pkd->ptk", diff, ray)
         d = np.sqrt(np.maximum(np.einsum("ptkd,ptkd->ptk", diff, diff) - along**2, 0.0))
         d = np.sqrt(d**2 + (along_weight * along) ** 2)
@@ -200,10 +213,21 @@ def torso_costs(
 def _finite_median(d: F64) -> F64:
     """Median over the last axis of the finite values (inf where there are none)."""
     ordered = np.sort(d, axis=-1)  # NaN sorts last
-    n = np.isfinite(d).sum(axis=-1)
-    lo = np.take_along_axis(ordered, np.maximum((n - 1) // 2, 0)[..., None], -1)[..., 0]
-    hi = np.take_along_axis(ordered, (n // 2)[..., None] - (n == 0)[..., None], -1)[..., 0]
-    out: F64 = np.where(n > 0, 0.5 * (lo + hi), np.inf)
+    finite = np.isfinite(ordered)
+    k = d.shape[-1]
+    if k and finite.all():  # the common case: every joint in both
+        mid: F64 = (
+            ordered[..., k // 2]
+            if k % 2
+            else 0.5 * (ordered[..., k // 2 - 1] + ordered[..., k // 2])
+        )
+        return mid
+    ordered = ordered.reshape(-1, k)
+    n = finite.reshape(-1, k).sum(axis=-1)
+    rows = np.arange(n.size)
+    lo = ordered[rows, np.maximum((n - 1) // 2, 0)]
+    hi = ordered[rows, np.maximum(n // 2 - (n == 0), 0)]
+    out: F64 = np.where(n > 0, 0.5 * (lo + hi), np.inf).reshape(d.shape[:-1])
     return out
 
 
@@ -322,7 +346,7 @@ class PeopleTracker:
         p = self.params
         if not tracks:
             return np.full((len(people), 0), _UNMATCHABLE)
-        predicted = np.stack([k.predicted(t, p.max_speed_m_s) for k in tracks])
+        predicted = predicted_torsos(tracks, t, p.max_speed_m_s)
         seen = np.stack([person.joints[TORSO] for person in people])
         d = torso_costs(seen, predicted, origin, p.along_ray_weight)
         unseen = np.maximum(t - np.array([k.last_t for k in tracks]), 0.0)
@@ -342,20 +366,16 @@ class PeopleTracker:
         """Tracks that one person fits about as well as another track, or that two people
         of the camera fit about as well as each other."""
         margin = self.params.ambiguity_m
-        out: set[int] = set()
         inside = cost < _UNMATCHABLE
-        for r in range(cost.shape[0]):  # one person, two tracks
-            cols = np.flatnonzero(inside[r])
-            close = cols[cost[r, cols] - cost[r, cols].min() < margin] if cols.size else cols
-            if close.size > 1:
-                out |= {tracks[c].id for c in close.tolist()}
-        for c in range(cost.shape[1]):  # one track, two people
-            rows = np.flatnonzero(inside[:, c])
-            if rows.size > 1:
-                best = cost[rows, c].min()
-                if int((cost[rows, c] - best < margin).sum()) > 1:
-                    out.add(tracks[c].id)
-        return out
+        if not inside.any():
+            return set()
+        gated = np.where(inside, cost, np.inf)
+        with np.errstate(invalid="ignore"):  # inf - inf where a row or column has none
+            near_row = inside & (gated - gated.min(axis=1, keepdims=True) < margin)
+            near_col = inside & (gated - gated.min(axis=0, keepdims=True) < margin)
+        two_tracks = near_row[near_row.sum(axis=1) > 1].any(axis=0)  # one person, two tracks
+        two_people = near_col.sum(axis=0) > 1  # one track, two people
+        return {tracks[c].id for c in np.flatnonzero(two_tracks | two_people).tolist()}
 
     def _same_camera_id(
         self,
@@ -501,10 +521,9 @@ class PeopleTracker:
             if not set(a.seen_by) & set(b.seen_by)
         ]
         if apart:
-            d = torso_costs(
-                np.stack([a.torso for a, _ in apart]), np.stack([b.torso for _, b in apart])
-            )
-            for (a, b), close in zip(apart, np.diag(d) < p.duplicate_m, strict=True):
+            diff = np.stack([a.torso for a, _ in apart]) - np.stack([b.torso for _, b in apart])
+            d = _finite_median(np.sqrt(np.einsum("nkd,nkd->nk", diff, diff)))
+            for (a, b), close in zip(apart, d < p.duplicate_m, strict=True):
                 if close:
                     now.add((a.id, b.id))
         self.suspects = {pair: self.suspects.get(pair, t) for pair in sorted(now)}
