@@ -350,3 +350,35 @@ def test_the_calibrated_bit_follows_the_recorded_residuals():
     assert v.report.reason == "camera b: calibration residual 0.080 m over 0.050 m"
     with pytest.raises(ConfigError, match="calibration_residual_m"):
         chain_with(-1.0)
+
+
+def test_a_single_form_person_not_fused_is_judged_by_the_joints_the_views_are_sure_of():
+    """Seen only as a shoulder for longer than the fusion may extrapolate, the single
+    form's person is no longer fused; the views still place them (a large adult's body
+    round the shoulder): clear far from the zones, STOP the moment that body reaches one,
+    UNKNOWN when the cameras are sure of no joint (the depth may be an occluder's)."""
+    chain = SafetyChain(_cfg([_zone("table", "run", 0.0), _zone("far", "run", 5.0)]))
+    person = Person()
+
+    def feed(t0: float, x: float, confidence: float, only: Joint | None = None) -> Any:
+        for t in np.arange(t0, t0 + 1.0, 1 / 30):
+            for cam in ("a", "b"):
+                joints = person.at(x)
+                if only is not None:
+                    joints[np.arange(N_JOINTS) != only] = np.nan
+                conf = np.full(N_JOINTS, confidence)
+                frame = chain.observe(Observation(float(t), cam, joints, None, conf), float(t))
+            verdict = chain.verdict(float(t), float(t))
+        return frame, verdict.report
+
+    _, r = feed(0.0, 2.5, 0.9)
+    assert r.state is S.CLEAR
+    frame, r = feed(1.0, 2.5, 0.9, Joint.RIGHT_SHOULDER)
+    assert not frame.valid  # nothing fused to vouch for any more
+    assert r.state is S.CLEAR, r.reason  # the body round the shoulder reaches no zone
+    frame, r = feed(2.0, 1.2, 0.9, Joint.RIGHT_SHOULDER)
+    assert not frame.valid
+    assert dict((n, s) for n, s, _ in r.zones) == {"table": S.STOP, "far": S.CLEAR}
+    _, r = feed(3.0, 2.5, 0.1, Joint.RIGHT_SHOULDER)
+    assert r.state is S.UNKNOWN
+    assert "cannot place" in r.reason

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from skelfuse.fusion.fuser import CameraModel, Fuser
+from skelfuse.fusion.fuser import CameraModel, Fuser, sure_joints
 from skelfuse.fusion.params import FusionParams
 from skelfuse.fusion.people import PeopleParams, PeopleTracker, SeenPerson, State
 from skelfuse.observation import FusedFrame, Observation, PersonView, fused_to_dict
@@ -166,8 +166,7 @@ class CrowdFuser:
         p = self.params
         if person.confidence is None or not p.use_confidence or p.min_confidence <= 0.0:
             return world
-        conf = derive_confidence(person.confidence)
-        world[~(conf >= p.min_confidence)] = np.nan  # unknown confidence (NaN) is not sure
+        world[~sure_joints(derive_confidence(person.confidence), p)] = np.nan
         return world
 
     def invalidate(self, k: int) -> None:

@@ -153,6 +153,8 @@ class Fuser:
         self._cam_step = np.full(n, math.inf)
         """``(C,)`` Sec. 2.6 depth-step score (inf = unknown)."""
         self._cam_conf = np.ones((n, N_JOINTS))
+        self._cam_sure = np.ones((n, N_JOINTS), dtype=bool)
+        """``(C, J)`` the joints each camera's newest frame is sure of (:func:`sure_joints`)."""
         self._next_tick: float | None = None
         self.reset()
 
@@ -258,10 +260,17 @@ class Fuser:
             )
         return AlphaBetaGammaFilter(channels, self.dt, p.alpha, p.beta, p.gamma, decay_rate_per_s)
 
-    def camera_views(self, since: float) -> dict[str, F64]:
+    def camera_views(self, since: float, sure: bool = False) -> dict[str, F64]:
         """Each camera's newest world-frame joints ``(J, 3)``, for cameras with a frame
-        captured at or after ``since`` (the safety checks compare the views)."""
-        return {n: self._cam_joints[i] for i, n in enumerate(self.names) if self._cam_t[i] >= since}
+        captured at or after ``since`` (the safety checks compare the views); ``sure``: only
+        the joints the camera is sure of (:func:`sure_joints`; NaN elsewhere), what a view
+        may place a person by."""
+        out = {}
+        for i, n in enumerate(self.names):
+            if self._cam_t[i] >= since:
+                view = self._cam_joints[i]
+                out[n] = np.where(self._cam_sure[i][:, None], view, np.nan) if sure else view
+        return out
 
     # --- input -------------------------------------------------------------------------
     def push(self, obs: Observation, world: F64 | None = None) -> FusedFrame:
@@ -350,6 +359,9 @@ class Fuser:
         if obs.confidence is not None and p.use_confidence:
             conf = derive_confidence(obs.confidence)
             self._cam_conf[i] = np.where(np.isfinite(conf), conf, 1.0)
+            self._cam_sure[i] = sure_joints(conf, p)
+        else:
+            self._cam_sure[i] = True
         if finite.any():
             self._last_seen = max(self._last_seen, obs.t)
         capture = self._captures[i]
@@ -717,6 +729,18 @@ class Fuser:
         far = quaternion.norm(mean - self._root_measured) > gate
         keep[(counts > 0) & far] = False
         return keep
+
+
+def sure_joints(confidence: F64, params: FusionParams) -> BOOL:
+    """``(J,)`` the joints a camera is sure of, from its derived confidences
+    (:func:`~skelfuse.skeleton.derive_confidence`): at least ``min_confidence`` (an unknown
+    one, NaN, is not); every joint without ``use_confidence`` or a minimum. A joint hidden
+    behind someone or something is read at the occluder's depth: placing a person by it
+    could put them where they are not."""
+    if not params.use_confidence or params.min_confidence <= 0.0:
+        return np.ones(confidence.shape, dtype=bool)
+    out: BOOL = confidence >= params.min_confidence
+    return out
 
 
 def _agreeing(q: F64, angle_rad: float) -> BOOL:

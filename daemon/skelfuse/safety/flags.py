@@ -31,6 +31,8 @@ from dataclasses import dataclass, field
 
 from skelfuse.safety.states import SafetyState
 
+SINGLE_FORM_ID = 0
+"""The id of the one person of single-form lines."""
 SOMEONE = -1
 """The id of a person in view whom the judge cannot place: they could be anyone, near
 every zone."""
@@ -46,7 +48,7 @@ People = bool | Collection[int]
 def _ids(who: People) -> frozenset[int]:
     """The people counted (a :data:`STRAY` never is)."""
     if isinstance(who, bool):
-        return frozenset({0}) if who else frozenset()
+        return frozenset({SINGLE_FORM_ID}) if who else frozenset()
     return frozenset(who) - {STRAY}
 
 

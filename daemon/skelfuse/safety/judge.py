@@ -52,7 +52,7 @@ from skelfuse.safety.body import (
     person_capsules,
     uncertainty_margin,
 )
-from skelfuse.safety.flags import SOMEONE, STRAY, Evidence, ZoneFlags
+from skelfuse.safety.flags import SINGLE_FORM_ID, SOMEONE, STRAY, Evidence, ZoneFlags
 from skelfuse.safety.robot import RobotState
 from skelfuse.safety.separation import capsule_gaps, protective_distance
 from skelfuse.safety.settings import SafetyConfig, ZoneConfig
@@ -228,23 +228,28 @@ def person_facts(
         )
     if not person.views or person.state == "lost":
         return PersonFacts(person.id, None, ambiguous=person.ambiguous)
-    ranked = sorted(person.views.values(), key=lambda v: -int(np.isfinite(v[:, 0]).sum()))
+    return placed_by_views(person.id, person.views, person.torso, person.ambiguous)
+
+
+def placed_by_views(
+    pid: int, views: dict[str, F64], torso: F64 | None = None, ambiguous: bool = False
+) -> PersonFacts:
+    """Person ``pid`` not fused (not yet, or no longer), placed by the fresh cameras' views
+    of them (the joints each is sure of): the view that sees most, its gaps filled from the
+    others, each moved onto the association's ``torso`` where given; unseen or implausibly
+    long links as balls of :data:`LARGE_ADULT_LINKS_M` (:func:`view_placement`); judged
+    with the degraded margin. Not placed (in view, where unknown) without a joint to hang
+    the body from."""
+    ranked = sorted(views.values(), key=lambda v: -int(np.isfinite(v[:, 0]).sum()))
     view: F64 = np.full((N_JOINTS, 3), np.nan)
     for v in ranked:  # the view that sees most, its gaps filled from the others
-        v = _at_torso(v, person.torso)
+        v = _at_torso(v, torso)
         gaps = ~np.isfinite(view).all(axis=1)
         view[gaps] = v[gaps]
     placed = view_placement(view)
     if placed is None:
-        return PersonFacts(person.id, None, views=person.views)
-    return PersonFacts(
-        person.id,
-        placed[0],
-        placed[1],
-        from_view=True,
-        views=person.views,
-        ambiguous=person.ambiguous,
-    )
+        return PersonFacts(pid, None, views=views, ambiguous=ambiguous)
+    return PersonFacts(pid, *placed, from_view=True, views=views, ambiguous=ambiguous)
 
 
 def view_placement(view: F64) -> tuple[F64, tuple[I64, F64]] | None:
@@ -376,6 +381,17 @@ def gather_facts(
         cannot_vouch=cannot_vouch,
     )
     views = {n: v for n, v in fuser.camera_views(now - staleness_s).items() if n in usable}
+    if frame is not None and not valid:
+        # The single form's person in view but not fused (lengths not captured yet, or
+        # nothing fresh to extrapolate from): placed by the views, as the people form
+        # places a person not fused (UNKNOWN only where no view is sure of a joint).
+        sure = {
+            n: v
+            for n, v in fuser.camera_views(now - staleness_s, sure=True).items()
+            if n in usable and np.isfinite(v).any()
+        }
+        if sure:
+            crowd.append(placed_by_views(SINGLE_FORM_ID, sure))
     joints = frame.joints if frame is not None and valid else None
     reach = frame.reach() if frame is not None and valid else None
     extrapolated: int | F64 = _extrapolated(frame) if frame is not None and valid else 0
@@ -504,7 +520,8 @@ class SafetyJudge:
         if f.crowd_doubt is not None:
             return f.crowd_doubt
         seen = [v for v in f.views.values() if np.isfinite(v).any()]
-        if f.joints is None and seen:
+        by_views = any(p.id == SINGLE_FORM_ID and p.joints is not None for p in f.people)
+        if f.joints is None and seen and not by_views:
             return "a person is in view whom fusion cannot place yet"
         unplaced = [p for p in f.people if p.joints is None and p.in_view]
         if unplaced and unplaced[0].id == STRAY:
