@@ -4,6 +4,7 @@ as tie-breakers only."""
 
 from __future__ import annotations
 
+import math
 import warnings
 
 import numpy as np
@@ -202,3 +203,35 @@ def test_torso_distances_take_the_median_of_the_joints_seen_in_both():
     ahead = predicted_torsos([resting, fast], 1.5, 2.0)
     assert np.array_equal(ahead[0], tracks[0])
     assert np.allclose(ahead[1] - tracks[0], [1.0, 0.0, 0.0])  # capped at 2 m/s for 0.5 s
+
+
+def test_a_person_hidden_for_a_second_who_stopped_keeps_their_id():
+    """Walking at 1 m/s, then hidden for 1.2 s during which they stop: their track is
+    predicted along its velocity for ``predict_horizon_s`` only, so seen again where
+    they stopped they are the same person (carried on at 1 m/s for the whole gap, the
+    prediction lay 1.2 m ahead, outside the gate, and they got a new id)."""
+    for horizon, same in ((0.5, True), (math.inf, False)):
+        tracker = PeopleTracker(PeopleParams(predict_horizon_s=horizon))
+        for k in range(30):
+            t = k / 30.0
+            tracker.update(t, {"left": [SeenPerson(_person(t, 1.0))], "right": []})
+        tracker.update(1.0 + 1.2, {"left": [SeenPerson(_person(1.0, 1.0))]})
+        assert (tracker.ids_used == 1) is same, horizon
+
+
+def test_a_person_read_off_the_one_in_front_starts_no_track():
+    """A camera's second person whose torso joints lie on the first one's body (hidden
+    behind them: their depth is the front one's) starts no track; one standing beside
+    (0.6 m) does."""
+    tracker = PeopleTracker()
+    front = _person(0.0, 1.0)
+    for k in range(5):
+        tracker.update(k / 30.0, {"left": [SeenPerson(front)]})
+    ghost = front + np.array([0.1, 0.0, 0.05])  # their pixels on the front one's body
+    ghost[[Joint.LEFT_SHOULDER, Joint.RIGHT_SHOULDER]] = np.nan  # only part of them
+    up = tracker.update(5 / 30.0, {"left": [SeenPerson(front), SeenPerson(ghost)]})
+    assert up.started == ()
+    assert ("left", 1) not in up.matches  # left to the judge as a stray
+    beside = _person(0.6, 1.0)
+    up = tracker.update(6 / 30.0, {"left": [SeenPerson(front), SeenPerson(beside)]})
+    assert len(up.started) == 1

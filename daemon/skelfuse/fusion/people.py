@@ -106,20 +106,25 @@ class Track:
     hints: dict[str, int] = field(default_factory=dict)
     """Per camera, the tracker id that camera last gave this person."""
 
-    def predicted(self, t: float, max_speed_m_s: float) -> F64:
-        """The torso carried to ``t`` at its velocity (capped at ``max_speed_m_s``)."""
-        out: F64 = predicted_torsos([self], t, max_speed_m_s)[0]
+    def predicted(self, t: float, max_speed_m_s: float, horizon_s: float = math.inf) -> F64:
+        """The torso carried to ``t`` at its velocity (capped at ``max_speed_m_s``, for at
+        most ``horizon_s``)."""
+        out: F64 = predicted_torsos([self], t, max_speed_m_s, horizon_s)[0]
         return out
 
 
-def predicted_torsos(tracks: Sequence[Track], t: float, max_speed_m_s: float) -> F64:
+def predicted_torsos(
+    tracks: Sequence[Track], t: float, max_speed_m_s: float, horizon_s: float = math.inf
+) -> F64:
     """``(T, K, 3)``: each track's torso carried to ``t`` at its velocity, capped at
-    ``max_speed_m_s`` (one array step for all the tracks of an update)."""
+    ``max_speed_m_s``, for at most ``horizon_s`` (a person unseen for longer may have
+    stopped or turned: their gate grows instead); one array step for all the tracks of
+    an update."""
     v = np.stack([k.velocity for k in tracks])  # (T, 3)
     speed = np.sqrt(np.einsum("td,td->t", v, v))
     with np.errstate(divide="ignore", invalid="ignore"):  # a track at rest: 0 / 0, unused
         v = np.where((speed <= max_speed_m_s)[:, None], v, v * (max_speed_m_s / speed)[:, None])
-    dt = np.maximum(t - np.array([k.torso_t for k in tracks]), 0.0)
+    dt = np.clip(t - np.array([k.torso_t for k in tracks]), 0.0, horizon_s)
     out: F64 = np.stack([k.torso for k in tracks]) + v[:, None, :] * dt[:, None, None]
     return out
 
@@ -171,6 +176,15 @@ class PeopleParams:
     unseen_cost_m_s: float = 0.5
     """Added to a cost per second the track went unseen: a person goes to the track seen
     lately rather than to one hidden near them."""
+    predict_horizon_s: float = 0.5
+    """A track is predicted at its velocity for at most this long: one hidden for longer
+    (behind someone, a torso no camera is sure of) may have stopped or turned, and its
+    gate, which grows at ``max_speed_m_s`` while unseen, covers the rest (without the
+    cap, a passer-by hidden for a second and seen again a metre short of the straight
+    line got a new id)."""
+    ghost_m: float = 0.3
+    """Two people of one camera frame whose torsos lie closer than this are one body read
+    twice: the one no track takes starts none (:meth:`PeopleTracker._on_someone`)."""
     along_ray_weight: float = 0.25
     """With camera origins: how much a distance along the camera's ray counts."""
     first_id: int = 0
@@ -312,6 +326,8 @@ class PeopleTracker:
                 if r in taken or not np.isfinite(person.joints[TORSO]).any():
                     continue  # no torso: nothing to follow (the judge counts it unplaced)
                 k = self._same_camera_id(t, camera, person, origin, matched)
+                if k is None and self._on_someone(person, [people[q] for q in taken]):
+                    continue  # read off the person in front: a stray, judged by its view
                 if k is None:
                     k = self._start(t, camera, person)
                     started.append(k)
@@ -346,7 +362,7 @@ class PeopleTracker:
         p = self.params
         if not tracks:
             return np.full((len(people), 0), _UNMATCHABLE)
-        predicted = predicted_torsos(tracks, t, p.max_speed_m_s)
+        predicted = predicted_torsos(tracks, t, p.max_speed_m_s, p.predict_horizon_s)
         seen = np.stack([person.joints[TORSO] for person in people])
         d = torso_costs(seen, predicted, origin, p.along_ray_weight)
         unseen = np.maximum(t - np.array([k.last_t for k in tracks]), 0.0)
@@ -402,6 +418,22 @@ class PeopleTracker:
                 return track.id
         return None
 
+    def _on_someone(self, person: SeenPerson, followed: list[SeenPerson]) -> bool:
+        """The camera's person lies on another of its people that a track follows (torsos
+        within ``ghost_m``, closer than two bodies can be): a person hidden behind them,
+        their torso read at the front one's depth, starts no track there."""
+        torso = person.joints[TORSO]
+        torso = torso[np.isfinite(torso).all(axis=1)]
+        for other in followed:
+            body = other.joints[np.isfinite(other.joints).all(axis=1)]
+            if not body.size:
+                continue
+            # each torso joint's distance to the nearest joint of the other's body
+            gaps = np.linalg.norm(torso[:, None] - body[None], axis=-1).min(axis=1)
+            if float(np.median(gaps)) < self.params.ghost_m:
+                return True
+        return False
+
     @staticmethod
     def _one_camera_tentative(track: Track, camera: str) -> bool:
         return track.state == "tentative" and set(track.camera_t) == {camera}
@@ -455,7 +487,7 @@ class PeopleTracker:
         be read for) by ``along_ray_weight`` of the way and at most as far as a person
         walks in the time; NaN where the view has no joint."""
         p = self.params
-        at = track.predicted(t, p.max_speed_m_s)
+        at = track.predicted(t, p.max_speed_m_s, p.predict_horizon_s)
         at = np.where(np.isfinite(at), at, seen)
         diff = seen - at
         if origin is None:
