@@ -40,7 +40,14 @@ def test_status_goes_out_at_once_when_a_camera_goes_stale(tmp_path: Path):
     d = Daemon(tmp_path, "--sim-stall", "right:3", config=cfg)
     session, got, sub = _watch_status(port)
     try:
-        d.pump(6.0)
+        # the stall counts from the simulation's start (seconds after a cold start): wait
+        # for the state, then a little more
+        def went_stale() -> bool:
+            seen = [s["cameras"]["right"]["state"] for s in list(got)]
+            return "stale" in seen[seen.index("streaming") :] if "streaming" in seen else False
+
+        assert d.pump_until(went_stale, 30.0), "right never went stale after streaming"
+        d.pump(0.5)
     finally:
         d.stop()
         sub.undeclare()
@@ -120,7 +127,10 @@ def test_under_systemd_it_logs_to_journald_with_camera_fields(tmp_path: Path):
         cfg.write_text(one_person_config() + "\n[zenoh]\nlisten = []\n")
         d = Daemon(tmp_path, "--sim-stall", "right:2", config=cfg, env=env, stderr_path=err_file)
         entries: list[dict[str, str]] = []
-        for _ in range(50):
+        deadline = time.monotonic() + 30.0  # the stall counts from the simulation's start
+        while time.monotonic() < deadline and not any(
+            "streaming -> stale" in e.get("MESSAGE", "") for e in entries
+        ):
             d.pump(0.1)
             try:
                 while True:
