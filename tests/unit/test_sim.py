@@ -1,8 +1,11 @@
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from skelfuse.config import load_config
 from skelfuse.errors import InputError
 from skelfuse.geometry.transforms import look_at
 from skelfuse.lifting import Intrinsics
@@ -11,6 +14,7 @@ from skelfuse.sim.body import two_bone_ik
 from skelfuse.sim.cell import SimCell, simulate
 from skelfuse.sim.raycast import DepthNoise, RayCastDepth, ray_capsules
 from skelfuse.skeleton import Joint
+from skelfuse.sources.sim import SimSource
 
 K = Intrinsics(640, 480, 460.0, 460.0, 319.5, 239.5)
 
@@ -183,3 +187,40 @@ def test_several_people_are_listed_per_frame_hide_each_other_and_have_their_trut
     a, b = others[0].body[:, Joint.PELVIS], others[1].body[:, Joint.PELVIS]
     assert np.allclose(b[:, 1] - a[:, 1], 0.6, atol=0.03)  # sway: 1 cm each
     assert np.sign(np.diff(a[:90, 0])).max() > 0 > np.sign(np.diff(b[:90, 0])).min()
+
+
+def test_a_stopped_simulation_ends_at_the_next_camera_frame():
+    """``simulate(stop=...)`` ends the run the first time ``stop`` says so (what was
+    simulated is returned): the daemon's simulated source stops its render thread so, and a
+    reload that restarts the sources no longer waits for a whole chunk to render."""
+    motion = tasks.dynamic_task(1, 1, seed=0).window(0, 120)  # 2 s at 60 Hz
+    asked = []
+
+    def stop() -> bool:
+        asked.append(True)
+        return len(asked) > 10
+
+    runs = simulate(motion, SimCell(), ["mediapipe_2d"], ["improved"], stop=stop)
+    run = runs[("mediapipe_2d", "improved")]
+    assert len(run.observations) == 10
+    full = simulate(motion, SimCell(), ["mediapipe_2d"], ["improved"])
+    assert len(full[("mediapipe_2d", "improved")].observations) > 100
+
+
+def test_the_simulated_source_stops_without_waiting_for_its_render():
+    """Stopped while its render thread is inside a chunk, the simulated cameras stop at once
+    (they waited up to a second for the chunk before) and the render thread ends soon."""
+    cfg = load_config(Path(__file__).parents[2] / "config" / "skelfuse.toml")
+    source = SimSource(cfg)
+    source.start()
+    time.sleep(0.7)  # the first chunk delivered, the next being rendered
+    t0 = time.monotonic()
+    source.stop()
+    took = time.monotonic() - t0
+    assert took < 0.6, took
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline and any(
+        t.name == "sim-render" and t.is_alive() for t in threading.enumerate()
+    ):
+        time.sleep(0.05)
+    assert not any(t.name == "sim-render" and t.is_alive() for t in threading.enumerate())

@@ -133,6 +133,7 @@ def simulate(
     seed: int = 0,
     progress: Callable[[float], None] | None = None,
     others: Sequence[Motion] = (),
+    stop: Callable[[], bool] | None = None,
 ) -> dict[tuple[str, str], SimRun]:
     """Run the cameras over a motion; one :class:`SimRun` per (tracker, lifting).
 
@@ -140,7 +141,8 @@ def simulate(
     ``others``: more people (their body points; the robot follows ``motion``), which makes
     every observation a people-form one listing each person the camera finds (some joint
     seen), in an order shuffled per frame, with the person's number as the camera's
-    tracker id; ``SimRun.people_truth`` then holds everyone's truth.
+    tracker id; ``SimRun.people_truth`` then holds everyone's truth. ``stop``: asked before
+    each camera frame; True ends the run there (what was simulated so far is returned).
     """
     models: list[TrackerModel] = [TRACKERS[t] for t in trackers]
     runs = {(m.name, lf): SimRun(m.name, lf) for m in models for lf in liftings}
@@ -152,6 +154,8 @@ def simulate(
     frames.sort()
     drop_rng = np.random.default_rng([seed, 99])
     for done, (t, ci, k) in enumerate(frames):
+        if stop is not None and stop():
+            break
         if progress is not None and done % 500 == 0:
             progress(done / len(frames))
         cam = cell.cameras[ci]

@@ -130,6 +130,7 @@ class SimSource(SourceDefaults):
                         ["improved"],
                         seed=seed,
                         others=[o.window(i, i + step) for o in others],
+                        stop=self._stop.is_set,
                     )
                     while not self._stop.is_set():
                         try:
@@ -149,10 +150,10 @@ class SimSource(SourceDefaults):
             target=self._produce, args=(chunks,), name="sim-render", daemon=True
         )
         producer.start()
-        try:
-            self._deliver(chunks)
-        finally:
-            producer.join(1.0)  # it checks the stop flag between chunks
+        # Not joined: the render thread (a daemon thread) ends at its next look at the stop
+        # flag, one camera frame away; waiting here for it held a reload's source restart,
+        # and with it the daemon's loop and its telegrams, for up to a second.
+        self._deliver(chunks)
 
     def _deliver(self, chunks: queue.Queue[SimRun]) -> None:
         frozen: dict[str, Observation] = {}
