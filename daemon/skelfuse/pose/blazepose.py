@@ -206,8 +206,11 @@ class BlazePose:
     models: Path
     threads: int = 1
     max_people: int = 1
-    detect_every: int = 15
-    """With several people: frames between detector runs that look for newcomers."""
+    detect_every: int = 10
+    """With several people: frames between detector runs that look for newcomers. A person
+    in view for this many frames is looked for at least once whatever the phase (at 15, the
+    real video's passer-by, detectable in windows of 6 and 11 frames, was missed by every
+    run once a lost track had shifted the phase: session 12)."""
     tracked: list[Region] = field(default_factory=list)
     """The tracked regions for the next frame (empty: run the detector)."""
     detector_runs: int = 0
