@@ -62,14 +62,15 @@ def test_daemon_sends_checked_telegrams_and_talks_to_systemd(tmp_path: Path):
 def test_a_stalled_camera_degrades_and_all_stalled_is_unknown(tmp_path: Path):
     d = Daemon(tmp_path, "--sim-stall", "right:3", "--sim-stall", "left:5")
 
-    def dark_for_a_while() -> bool:  # both cameras streamed, then a dozen dark telegrams
+    def dark_for_a_while() -> bool:  # both streamed, one stalled, then 2 s of dark
         tel = d.telegrams
         fresh = [i for i, t in enumerate(tel) if t.cameras_ok > 0]
-        return any(t.cameras_ok == 2 for t in tel) and bool(fresh) and len(tel) - fresh[-1] > 12
+        degraded = any(t.cameras_ok == 1 for t in tel)  # a loaded machine's late frames
+        return degraded and bool(fresh) and len(tel) - fresh[-1] > 40  # dark a moment only
 
     # the stalls count from the simulation's start, which a cold start (a fresh clone's
     # first imports) delays by seconds: wait for the state, not for a time
-    assert d.pump_until(dark_for_a_while, timeout=30.0), "the cameras never all went stale"
+    assert d.pump_until(dark_for_a_while, timeout=40.0), "the cameras never all went stale"
     code, _ = d.stop()
     assert code == 0
     tel = d.telegrams
