@@ -20,6 +20,13 @@ from skelfuse.outputs.telegram import Telegram, TelegramChecker
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / "config" / "skelfuse.toml"
 
+MAX_GAP_MS = 600
+"""The longest the line may go quiet: the serial thread's own stall bound (``stall_s``,
+500 ms, after which it sends UNKNOWN itself every 50 ms) plus a period and some
+scheduling. On a slower 2-core machine the loop's start-up (every telegram UNKNOWN) and a
+storm of reloads stalled it 272-432 ms (session 12), the soak's in-process reloads 358 ms
+in CI (the new source's first render contending for the GIL); 250 ms held on a faster one."""
+
 
 def one_person_config() -> str:
     """The built-in cell's config with the worker alone (``[sim] people`` left out): for

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from daemon_process import MAX_GAP_MS
 
 
 def bench(*args: str) -> subprocess.CompletedProcess[str]:
@@ -87,7 +88,7 @@ def test_soak_quick_samples_memory_threads_and_reloads(tmp_path: Path):
     assert len(data["samples"]) >= 3
     assert data["samples"][-1]["reloads"] >= 4  # reloads went through (every 2 s)
     assert data["telegram_faults"] == {}
-    assert data["max_gap_ms"] < 250
+    assert data["max_gap_ms"] < MAX_GAP_MS  # the serial thread fills longer gaps itself
     assert data["threads_range"][1] - data["threads_range"][0] <= 1
     assert (tmp_path / "soak.png").stat().st_size > 10_000
 

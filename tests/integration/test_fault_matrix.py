@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 
 import zenoh
-from daemon_process import CONFIG, ROOT, Daemon, camera_node, zenoh_peer
+from daemon_process import CONFIG, MAX_GAP_MS, ROOT, Daemon, camera_node, zenoh_peer
 from test_daemon_ops import ZONES
 
 from skelfuse.bench.latency import free_port
@@ -28,13 +28,6 @@ from skelfuse.outputs.telegram import Telegram
 from skelfuse.safety.states import SafetyState, StatusBit
 
 S = SafetyState
-
-
-MAX_GAP_MS = 600
-"""The longest the line may go quiet: the serial thread's own stall bound (``stall_s``,
-500 ms, after which it sends UNKNOWN itself every 50 ms) plus a period and some
-scheduling. On a slower 2-core machine the loop's start-up (every telegram UNKNOWN) and a
-storm of reloads stalled it 272-432 ms (session 12); 250 ms held on a faster one."""
 
 
 def _gaps_ms(telegrams: list[Telegram]) -> float:
@@ -401,7 +394,7 @@ def test_a_camera_node_retries_its_zenoh_session_until_it_opens(tmp_path: Path):
         assert node.poll() is None, "the node gave up instead of retrying"
         holder.close()
         deadline = time.monotonic() + 15.0
-        while time.monotonic() < deadline and not got:
+        while time.monotonic() < deadline and got <= 10:  # the node's first frames may be few
             try:
                 peer = zenoh_peer(port)
             except zenoh.ZError:

@@ -14,6 +14,7 @@ from skelfuse.sim.body import two_bone_ik
 from skelfuse.sim.cell import SimCell, simulate
 from skelfuse.sim.raycast import DepthNoise, RayCastDepth, ray_capsules
 from skelfuse.skeleton import Joint
+from skelfuse.sources.composite import open_sources
 from skelfuse.sources.sim import SimSource
 
 K = Intrinsics(640, 480, 460.0, 460.0, 319.5, 239.5)
@@ -224,3 +225,20 @@ def test_the_simulated_source_stops_without_waiting_for_its_render():
     ):
         time.sleep(0.05)
     assert not any(t.name == "sim-render" and t.is_alive() for t in threading.enumerate())
+
+
+def test_the_simulated_cell_restarts_in_a_reload_without_holding_the_loop():
+    """A reload that restarts the sources stops them on the daemon's loop: the simulated
+    cameras (their delivery woken by the stop, not at its 0.1 s wait's end) and the
+    sources' watcher (woken by the stop, not at its 0.2 s wait on a part) end at once;
+    before, the two held the loop and its telegrams up to 0.3 s (197 ms measured)."""
+    cfg = load_config(Path(__file__).parents[2] / "config" / "skelfuse.toml")
+    took = []
+    for _ in range(3):
+        sources = open_sources(cfg, threading.Event())
+        sources.start()
+        time.sleep(0.3)  # the first chunk being rendered, the delivery waiting for it
+        t0 = time.monotonic()
+        sources.stop()
+        took.append(time.monotonic() - t0)
+    assert sorted(took)[1] < 0.1, took

@@ -48,10 +48,11 @@ class CompositeSource:
         return next((p.error for p in self.parts.values() if p.error is not None), None)
 
     def _wait_all(self) -> None:
-        for p in self.parts.values():
-            while not p.finished.wait(0.2):
-                if self._stopped.is_set():
-                    return  # stopped (a reload, shutdown): this thread must not linger
+        # Waits on the stop flag, not on a part: a reload's stop() joins this thread on the
+        # daemon's loop, and a wait on a part held the loop (and its telegrams) up to 0.2 s.
+        while not all(p.finished.is_set() for p in self.parts.values()):
+            if self._stopped.wait(0.05):
+                return  # stopped (a reload, shutdown): this thread must not linger
         self.finished.set()
 
     def start(self) -> None:

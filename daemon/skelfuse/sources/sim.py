@@ -12,6 +12,7 @@ every camera frame is then a people-form observation.
 
 from __future__ import annotations
 
+import contextlib
 import queue
 import threading
 import time
@@ -68,6 +69,8 @@ class SimSource(SourceDefaults):
         self._truth: deque[tuple[float, tuple[NDArray[np.float64], ...]]] = deque(maxlen=300)
         """(capture time, every person's true joints) of the latest frames."""
         self._stop = threading.Event()
+        self._chunks: queue.Queue[SimRun | None] = queue.Queue(maxsize=2)
+        """Rendered chunks for the delivery; ``None`` (put by :meth:`stop`) wakes it to end."""
         self.finished = threading.Event()
         """Never set: the simulated cell plays on until stopped."""
         self._thread = threading.Thread(target=self._run, name="sim-source", daemon=True)
@@ -78,6 +81,10 @@ class SimSource(SourceDefaults):
 
     def stop(self) -> None:
         self._stop.set()
+        # A delivery waiting for the next chunk ends now, not at its wait's timeout (a
+        # full queue does not keep it waiting).
+        with contextlib.suppress(queue.Full):
+            self._chunks.put_nowait(None)
         if self._thread.is_alive():
             self._thread.join(2.0)
 
@@ -111,7 +118,7 @@ class SimSource(SourceDefaults):
         except BaseException as e:  # reported by the daemon, which goes fail-safe
             self.error = e
 
-    def _produce(self, chunks: queue.Queue[SimRun]) -> None:
+    def _produce(self, chunks: queue.Queue[SimRun | None]) -> None:
         """Simulate chunk after chunk, ahead of the delivery (a full queue waits)."""
         try:
             cycle = 0
@@ -145,17 +152,16 @@ class SimSource(SourceDefaults):
             self.error = e
 
     def _loop(self) -> None:
-        chunks: queue.Queue[SimRun] = queue.Queue(maxsize=2)
         producer = threading.Thread(
-            target=self._produce, args=(chunks,), name="sim-render", daemon=True
+            target=self._produce, args=(self._chunks,), name="sim-render", daemon=True
         )
         producer.start()
         # Not joined: the render thread (a daemon thread) ends at its next look at the stop
         # flag, one camera frame away; waiting here for it held a reload's source restart,
         # and with it the daemon's loop and its telegrams, for up to a second.
-        self._deliver(chunks)
+        self._deliver(self._chunks)
 
-    def _deliver(self, chunks: queue.Queue[SimRun]) -> None:
+    def _deliver(self, chunks: queue.Queue[SimRun | None]) -> None:
         frozen: dict[str, Observation] = {}
         start: float | None = None
         sim_clock = 0.0
@@ -164,6 +170,8 @@ class SimSource(SourceDefaults):
                 run = chunks.get(timeout=0.1)
             except queue.Empty:
                 continue
+            if run is None:
+                return
             if start is None:
                 start = self._wall()
             people = run.people_truth or [(t,) for t in run.truth]
