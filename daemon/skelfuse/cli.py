@@ -147,6 +147,23 @@ def _cmd_calibrate(a: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _positive_int(text: str) -> int:
+    """An argument that must be a whole number of at least 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number of at least 1, got {text!r}")
+    return value
+
+
+def _jobs(a: argparse.Namespace) -> int:
+    from skelfuse.bench._report import default_jobs
+
+    return int(a.jobs) if a.jobs is not None else default_jobs()
+
+
 def _cmd_bench(a: argparse.Namespace) -> int:
     if a.which == "accuracy":
         from skelfuse.bench import accuracy
@@ -177,12 +194,14 @@ def _cmd_bench(a: argparse.Namespace) -> int:
     if a.which == "safety":
         from skelfuse.bench import safety
 
-        data = safety.run(a.out, quick=a.quick, seed=a.seed, frames=a.frames or 100_000)
+        data = safety.run(
+            a.out, quick=a.quick, seed=a.seed, frames=a.frames or 100_000, jobs=_jobs(a)
+        )
         return EXIT_OK if data["false_clear"] == 0 else EXIT_INTERNAL
     if a.which == "radii":
         from skelfuse.bench import radii
 
-        data = radii.run(a.out, quick=a.quick, seed=a.seed or radii.SEED)
+        data = radii.run(a.out, quick=a.quick, seed=a.seed or radii.SEED, jobs=_jobs(a))
         covered = data["coverage_configured"]["all"] >= radii.COVERAGE_GOAL
         return EXIT_OK if covered or a.quick else EXIT_INTERNAL
     if a.which == "soak":
@@ -522,6 +541,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=0,
         help="the motions' seed (radii: 0 = the calibration motions' own; another draws "
         "the same motions anew, to check that the calibrated scale holds)",
+    )
+    b.add_argument(
+        "--jobs",
+        type=_positive_int,
+        help="safety, radii: worker processes for the scenarios or motions (default: this "
+        "machine's cores; the figures do not depend on it)",
     )
     b.set_defaults(func=_cmd_bench)
 

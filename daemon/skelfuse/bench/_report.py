@@ -1,13 +1,19 @@
-"""Small helpers the benchmarks share: progress lines, tables, JSON output."""
+"""Small helpers the benchmarks share: progress lines, tables, JSON output, work spread
+over processes."""
 
 from __future__ import annotations
 
 import json
+import multiprocessing
+import os
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any, TextIO, TypeVar
+
+R = TypeVar("R")
 
 
 class Progress:
@@ -39,3 +45,24 @@ def table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
 def write_json(path: Path, data: Any) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+
+
+def default_jobs() -> int:
+    """The cores this process may run on (``--jobs``' default)."""
+    return len(os.sched_getaffinity(0))
+
+
+def in_processes(fn: Callable[..., R], jobs: int, *args: Iterable[Any]) -> Iterator[R]:
+    """``map(fn, *args)`` over ``jobs`` worker processes, results in order as each is due
+    (``jobs`` 1: here, in this process). For work whose result does not depend on where or
+    beside what it runs (simulation and scoring, not timings); ``fn`` and its arguments
+    must pickle. Workers are spawned, not forked: nothing of this process's threads or
+    state goes with them."""
+    items = list(zip(*args, strict=True))
+    if jobs <= 1 or len(items) <= 1:
+        for item in items:
+            yield fn(*item)
+        return
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(min(jobs, len(items)), mp_context=context) as pool:
+        yield from pool.map(fn, *zip(*items, strict=True))

@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from skelfuse.bench import motion as speed_bands
-from skelfuse.bench._report import Progress, table, write_json
+from skelfuse.bench._report import Progress, in_processes, table, write_json
 from skelfuse.bench.accuracy import DEFAULT_MOCAP
 from skelfuse.fusion.fuser import CameraModel, Fuser
 from skelfuse.fusion.params import IMPROVED, FusionParams
@@ -129,17 +129,24 @@ def _coverage(needs: F64, speeds: F64, scale: float) -> dict[str, Any]:
 
 
 def run(
-    out_dir: Path, quick: bool = False, params: FusionParams = IMPROVED, seed: int = SEED
+    out_dir: Path,
+    quick: bool = False,
+    params: FusionParams = IMPROVED,
+    seed: int = SEED,
+    jobs: int = 1,
 ) -> dict[str, Any]:
-    """Score the calibration motions (drawn with ``seed``), calibrate, write JSON + PNG."""
+    """Score the calibration motions (drawn with ``seed``; in ``jobs`` processes, the
+    figures do not depend on it), calibrate, write JSON + PNG."""
     ms = motions(quick, seed=seed)
     progress = Progress("radii", len(ms))
     needs: list[float] = []
     speeds: list[float] = []
     radii: dict[str, list[tuple[float, float, float, float]]] = {j.key: [] for j in Joint}
     per_motion = {}
-    for k, m in enumerate(ms):
-        n, s, r = score(m, params, seed + 10 + k)
+    scored = in_processes(
+        score, jobs, ms, [params] * len(ms), [seed + 10 + k for k in range(len(ms))]
+    )
+    for m, (n, s, r) in zip(ms, scored, strict=True):
         needs += n
         speeds += s
         for key, v in r.items():

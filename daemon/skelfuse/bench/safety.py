@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from skelfuse.bench._report import table, write_json
+from skelfuse.bench._report import in_processes, table, write_json
 from skelfuse.config import CameraConfig, CellConfig
 from skelfuse.fusion.params import preset
 from skelfuse.geometry import quaternion
@@ -532,15 +532,19 @@ def _score(
     }
 
 
-def run(out_dir: Path, quick: bool = False, seed: int = 0, frames: int = 100_000) -> dict[str, Any]:
-    """All scenarios, repeated until ``frames`` fused frames (``quick``: one short round)."""
+def run(
+    out_dir: Path, quick: bool = False, seed: int = 0, frames: int = 100_000, jobs: int = 1
+) -> dict[str, Any]:
+    """All scenarios, repeated until ``frames`` fused frames (``quick``: one short round),
+    each round's scenarios in ``jobs`` processes (the figures do not depend on it)."""
     results: list[dict[str, Any]] = []
     total = 0
     rnd = 0
     scale = 1 if quick else 3
     while True:
-        for sc in scenarios(seed + rnd, scale):
-            r = run_scenario(sc, seed + rnd)
+        round_of = scenarios(seed + rnd, scale)
+        runs = in_processes(run_scenario, jobs, round_of, [seed + rnd] * len(round_of))
+        for sc, r in zip(round_of, runs, strict=True):
             results.append(r)
             total += r["fused_frames"]
             sys.stderr.write(
