@@ -51,6 +51,7 @@ run-video: setup
 	$(BIN)/skelfuse run --config config/video-example.toml
 
 test: setup
+	@$(BIN)/python -m compileall -q daemon >/dev/null  # the tests' many daemons start faster
 	$(BIN)/pytest -q
 
 check: setup

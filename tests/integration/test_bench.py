@@ -116,9 +116,10 @@ def test_safety_quick_has_no_false_clear_and_stops_within_a_frame(tmp_path: Path
     assert data["false_clear"] == 0
     assert data["far_joint_frames"] == 0  # no valid fused joint 0.5 m off in any scenario
     assert data["total_fused_frames"] > 3000
-    for name in ("walk_in", "reach_in", "robot_approach"):
+    for name in ("walk_in", "reach_in", "robot_approach", "edge_walk"):
         assert summary[name]["entries"] > 0, name
         assert summary[name]["max_fused_frames_late"] == 0, name  # STOP in the entry frame
+    assert summary["edge_walk"]["entries"] >= 6  # into the edge zones, at 1.75 and 2.4 m
     assert summary["walk_past"]["entries"] == 0
     for name, row in summary.items():  # the availability columns (issue "availability")
         assert 0.0 <= row["stop_far_rate"] <= row["false_stop_rate"] <= 1.0, name

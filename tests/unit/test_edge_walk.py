@@ -35,7 +35,7 @@ def test_no_valid_fused_joint_is_far_from_the_person_at_the_edges(seed):
         assert worst <= bench.FAR_M, (tracker, worst)
 
 
-@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("seed", [1])  # seed 0: in the safety benchmark's quick test
 def test_the_safety_chain_has_no_false_clear_at_the_edges(seed):
     scenario = next(s for s in bench.scenarios(seed, 1) if s.name == "edge_walk")
     r = bench.run_scenario(scenario, seed)
