@@ -42,7 +42,7 @@ def test_fusion_from_a_camera_node_over_zenoh(tmp_path: Path):
     watcher = zenoh_peer(fusion_port)
     sub = watcher.declare_subscriber("skelfuse/sim/status", on_status)
     try:
-        d.pump(6.0)
+        d.pump_until(lambda: any(t.state is SafetyState.CLEAR for t in d.telegrams))
         # a bad message from the network: rejected, counted and logged, never used
         watcher.put("skelfuse/sim/camera/left/observation", '{"t": "soon", "camera": "left"}')
         d.pump(2.0)

@@ -73,13 +73,17 @@ def test_sighup_reloads_a_valid_config_and_keeps_the_running_one_on_a_bad_one(tm
     base = one_person_config() + "\n[zenoh]\nlisten = []\n"
     cfg.write_text(base + "[serial]\nport = 'pty'\nconnection_id = 1\n")
     d = Daemon(tmp_path, config=cfg)
-    d.pump(3.0)
+    assert d.pump_until(lambda: any(t.state is SafetyState.CLEAR for t in d.telegrams))
     before = d.telegrams[-1]
     assert before.connection_id == 1
     cfg.write_text(base + "[serial]\nport = 'pty'\nconnection_id = 7\n")
     d.proc.send_signal(signal.SIGHUP)
     d.checker.connection_id = None  # the PLC would be told of the new id with the new layout
-    d.pump(3.0)
+    d.pump_until(
+        lambda: any(
+            t.connection_id == 7 and t.state is SafetyState.CLEAR for t in d.telegrams[-30:]
+        )
+    )
     after = d.telegrams[-1]
     assert after.connection_id == 7
     assert after.config_digest != before.config_digest

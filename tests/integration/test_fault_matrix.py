@@ -111,7 +111,7 @@ def test_a_reload_mid_intrusion_keeps_the_latch_and_one_that_drops_it_is_refused
     cfg = _cell(tmp_path, port, ZONES)
     d = Daemon(tmp_path, config=cfg)
     try:
-        d.pump(6.0)
+        d.pump_until(lambda: any(StatusBit.LATCHED in t.status for t in d.telegrams))
         latched = [t for t in d.telegrams if StatusBit.LATCHED in t.status]
         assert latched, "the person stands in the latching zone"
         mark = len(d.telegrams)

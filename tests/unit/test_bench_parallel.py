@@ -23,13 +23,15 @@ def _fails(k: int) -> int:
 
 def test_work_in_two_processes_gives_what_one_gives_in_the_same_order():
     seeds, sizes = [5, 1, 9, 3, 7], [10, 200, 3, 50, 1]
-    here = list(in_processes(_draw, 1, seeds, sizes))
-    spread = list(in_processes(_draw, 2, seeds, sizes))
+    here = in_processes(_draw, 1, seeds, sizes)
+    finished: list[int] = []
+    spread = in_processes(_draw, 2, seeds, sizes, done=lambda k, _: finished.append(k))
     assert [v for _, v in spread] == [v for _, v in here]
+    assert sorted(finished) == [0, 1, 2, 3, 4]  # each reported once, as it finished
     assert {pid for pid, _ in here} == {os.getpid()}
     assert os.getpid() not in {pid for pid, _ in spread}  # it did run elsewhere
 
 
 def test_an_error_in_a_worker_reaches_the_caller():
     with pytest.raises(ValueError, match="item 2 is bad"):
-        list(in_processes(_fails, 2, [0, 1, 2, 3]))
+        in_processes(_fails, 2, [0, 1, 2, 3])

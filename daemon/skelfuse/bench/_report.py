@@ -8,8 +8,8 @@ import multiprocessing
 import os
 import sys
 import time
-from collections.abc import Callable, Iterable, Iterator, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any, TextIO, TypeVar
 
@@ -52,17 +52,32 @@ def default_jobs() -> int:
     return len(os.sched_getaffinity(0))
 
 
-def in_processes(fn: Callable[..., R], jobs: int, *args: Iterable[Any]) -> Iterator[R]:
-    """``map(fn, *args)`` over ``jobs`` worker processes, results in order as each is due
-    (``jobs`` 1: here, in this process). For work whose result does not depend on where or
-    beside what it runs (simulation and scoring, not timings); ``fn`` and its arguments
-    must pickle. Workers are spawned, not forked: nothing of this process's threads or
-    state goes with them."""
+def in_processes(
+    fn: Callable[..., R],
+    jobs: int,
+    *args: Sequence[Any],
+    done: Callable[[int, R], None] | None = None,
+) -> list[R]:
+    """``list(map(fn, *args))`` over ``jobs`` worker processes (``jobs`` 1: here, in this
+    process); ``done(index, result)`` is called as each item finishes, in the order they
+    finish (the progress lines of long work). For work whose result does not depend on
+    where or beside what it runs (simulation and scoring, not timings); ``fn`` and its
+    arguments must pickle. Workers are spawned, not forked: nothing of this process's
+    threads or state goes with them."""
     items = list(zip(*args, strict=True))
+    results: dict[int, R] = {}
     if jobs <= 1 or len(items) <= 1:
-        for item in items:
-            yield fn(*item)
-        return
+        for k, item in enumerate(items):
+            results[k] = fn(*item)
+            if done is not None:
+                done(k, results[k])
+        return [results[k] for k in range(len(items))]
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(min(jobs, len(items)), mp_context=context) as pool:
-        yield from pool.map(fn, *zip(*items, strict=True))
+        futures = {pool.submit(fn, *item): k for k, item in enumerate(items)}
+        for future in as_completed(futures):
+            k = futures[future]
+            results[k] = future.result()
+            if done is not None:
+                done(k, results[k])
+    return [results[k] for k in range(len(items))]

@@ -144,7 +144,12 @@ def run(
     radii: dict[str, list[tuple[float, float, float, float]]] = {j.key: [] for j in Joint}
     per_motion = {}
     scored = in_processes(
-        score, jobs, ms, [params] * len(ms), [seed + 10 + k for k in range(len(ms))]
+        score,
+        jobs,
+        ms,
+        [params] * len(ms),
+        [seed + 10 + k for k in range(len(ms))],
+        done=lambda k, nsr: progress.step(f"{ms[k].name}: {len(nsr[0])} frames"),
     )
     for m, (n, s, r) in zip(ms, scored, strict=True):
         needs += n
@@ -155,7 +160,6 @@ def run(
             "frames": len(n),
             "coverage": float(np.mean(np.array(n) <= params.radius_scale)) if n else math.nan,
         }
-        progress.step(f"{m.name}: {len(n)} frames")
     need = np.array(needs)
     speed = np.array(speeds)
     calibrated = (

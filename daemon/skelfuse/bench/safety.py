@@ -24,6 +24,7 @@ a false CLEAR counts from the first fused frame whose data shows the entry.
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 import sys
@@ -538,24 +539,38 @@ def run(
     """All scenarios, repeated until ``frames`` fused frames (``quick``: one short round),
     each round's scenarios in ``jobs`` processes (the figures do not depend on it)."""
     results: list[dict[str, Any]] = []
-    total = 0
+    tally = _Tally()
     rnd = 0
     scale = 1 if quick else 3
     while True:
         round_of = scenarios(seed + rnd, scale)
-        runs = in_processes(run_scenario, jobs, round_of, [seed + rnd] * len(round_of))
-        for sc, r in zip(round_of, runs, strict=True):
-            results.append(r)
-            total += r["fused_frames"]
-            sys.stderr.write(
-                f"[safety] round {rnd + 1} {sc.name}: {r['fused_frames']} frames, "
-                f"false CLEAR {r['false_clear']}, false STOP {r['false_stop']} "
-                f"({total} frames in all)\n"
-            )
+        names = [sc.name for sc in round_of]
+        results += in_processes(
+            run_scenario,
+            jobs,
+            round_of,
+            [seed + rnd] * len(round_of),
+            done=functools.partial(tally.finished, rnd + 1, names),
+        )
         rnd += 1
-        if quick or total >= frames:
+        if quick or tally.total >= frames:
             break
-    return _report(out_dir, results, total)
+    return _report(out_dir, results, tally.total)
+
+
+class _Tally:
+    """The fused frames so far, and a progress line per scenario as it finishes."""
+
+    def __init__(self) -> None:
+        self.total = 0
+
+    def finished(self, rnd: int, names: list[str], k: int, r: dict[str, Any]) -> None:
+        self.total += r["fused_frames"]
+        sys.stderr.write(
+            f"[safety] round {rnd} {names[k]}: {r['fused_frames']} frames, "
+            f"false CLEAR {r['false_clear']}, false STOP {r['false_stop']} "
+            f"({self.total} frames in all)\n"
+        )
 
 
 def _shares(counts: Counter[str], frames: int) -> list[tuple[str, float]]:
