@@ -9,9 +9,11 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
+from typing import Any
 
+import jsonschema
 import serial
 import zenoh
 
@@ -26,6 +28,17 @@ MAX_GAP_MS = 600
 scheduling. On a slower 2-core machine the loop's start-up (every telegram UNKNOWN) and a
 storm of reloads stalled it 272-432 ms (session 12), the soak's in-process reloads 358 ms
 in CI (the new source's first render contending for the GIL); 250 ms held on a faster one."""
+
+
+def validate_all(messages: Iterable[Any], schema: dict[str, Any]) -> None:
+    """Every message against one JSON schema, the validator built once
+    (``jsonschema.validate`` checks the schema and builds one at each call: 10 ms a
+    message, 25 s of one test's 2,400 lines)."""
+    validator = jsonschema.validators.validator_for(schema)
+    validator.check_schema(schema)
+    check = validator(schema)
+    for m in messages:
+        check.validate(m)
 
 
 def one_person_config() -> str:

@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
-from daemon_process import CONFIG, ROOT, Daemon, zenoh_peer
+from daemon_process import CONFIG, ROOT, Daemon, validate_all, zenoh_peer
 
 from skelfuse.bench.latency import free_port
 from skelfuse.observation import parse_observation
@@ -145,7 +145,6 @@ def test_run_with_a_bad_config_exits_2(tmp_path: Path, old: str, new: str, messa
 
 
 def test_zenoh_skeletons_validate_have_no_gap_and_replay_exactly(tmp_path: Path):
-    import jsonschema
     import zenoh
 
     port = free_port()
@@ -181,10 +180,8 @@ def test_zenoh_skeletons_validate_have_no_gap_and_replay_exactly(tmp_path: Path)
     }
     assert len(skeletons) > 100
     assert statuses
-    for s in statuses:
-        jsonschema.validate(s, status_schema)
-    for m in skeletons:
-        jsonschema.validate(m, schema)
+    validate_all(statuses, status_schema)
+    validate_all(skeletons, schema)
     seqs = [m["seq"] for m in skeletons]
     assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))  # no gap
     # every camera frame on its own key, in the observation format

@@ -14,7 +14,7 @@ from typing import Any
 
 import pytest
 import zenoh
-from daemon_process import ROOT, Daemon, one_person_config, zenoh_peer
+from daemon_process import ROOT, Daemon, one_person_config, validate_all, zenoh_peer
 
 from skelfuse.bench.latency import free_port
 from skelfuse.safety.commands import signed_command
@@ -199,7 +199,6 @@ def _zone_cell(tmp_path: Path, port: int, interlock: bool = True) -> Path:
 def test_zones_in_the_telegram_and_on_zenoh_and_a_latch_refuses_switches_and_resets(
     tmp_path: Path,
 ):
-    import jsonschema
 
     port = free_port()
     d = Daemon(tmp_path, config=_zone_cell(tmp_path, port))
@@ -242,8 +241,7 @@ def test_zones_in_the_telegram_and_on_zenoh_and_a_latch_refuses_switches_and_res
     schema = json.loads((ROOT / "docs" / "schemas" / "zones.json").read_text())
     got = zones
     assert len(got) > 100
-    for m in got:
-        jsonschema.validate(m, schema)
+    validate_all(got, schema)
     seqs = [m["seq"] for m in got]
     assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
     stop_msgs = [m for m in got if m["state"] == "stop"]

@@ -12,8 +12,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import jsonschema
-from daemon_process import CONFIG, ROOT
+from daemon_process import CONFIG, ROOT, validate_all
 
 ZONES = """
 [[zones]]
@@ -57,8 +56,7 @@ def test_offline_zones_and_heartbeats_over_a_gap(tmp_path: Path):
     assert r.returncode == 0, r.stderr
     rows = [json.loads(x) for x in out.read_text().splitlines()]
     schema = json.loads((ROOT / "docs" / "schemas" / "zones.json").read_text())
-    for row in rows:
-        jsonschema.validate(row["zones"], schema)
+    validate_all((row["zones"] for row in rows), schema)
     assert [r["zones"]["seq"] for r in rows] == list(range(len(rows)))
     fused = [r for r in rows if not r.get("heartbeat")]
     assert len(fused) == len(gapped)  # one line per observation, plus heartbeats

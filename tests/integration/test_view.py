@@ -19,11 +19,10 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
-import jsonschema
 import numpy as np
 import websockets
 import zenoh
-from daemon_process import ROOT, Daemon, zenoh_peer
+from daemon_process import ROOT, Daemon, validate_all, zenoh_peer
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from mcap.reader import make_reader
@@ -133,6 +132,16 @@ def _scenes(got: Messages) -> list[SceneUpdate]:
     return out
 
 
+def _told(got: Messages) -> list[str]:
+    """The states the robot zone was drawn in from a zones message (not greyed)."""
+    return [
+        _zone_state(e)
+        for u in _scenes(got)
+        for e in u.entities
+        if e.id == "zone/robot" and "no data" not in e.texts[0].text
+    ]
+
+
 def _is_person(e: Any) -> bool:
     """A person's own entity (``person/<id>``, not its ``person/<id>/radius``)."""
     return re.fullmatch(r"person/\d+", e.id) is not None
@@ -212,11 +221,9 @@ def test_a_foxglove_client_sees_the_simulated_cell_live_and_in_the_recording(tmp
     assert got["/skelfuse/cameras/left"]
     assert got["/skelfuse/cameras/right"]
     zones_schema = json.loads((SCHEMAS / "zones.json").read_text())
-    for _, data in got["/skelfuse/zones"][:50]:
-        jsonschema.validate(json.loads(data), zones_schema)  # as the daemon sent it
+    validate_all((json.loads(d) for _, d in got["/skelfuse/zones"][:50]), zones_schema)  # as sent
     telegram_schema = json.loads((SCHEMAS / "telegram.json").read_text())
-    for _, data in got["/skelfuse/telegram"]:
-        jsonschema.validate(json.loads(data), telegram_schema)
+    validate_all((json.loads(d) for _, d in got["/skelfuse/telegram"]), telegram_schema)
 
     # the recording holds what was served
     with record.open("rb") as f:
@@ -270,7 +277,9 @@ def test_the_view_publishes_nothing_leaves_junk_out_and_greys_what_it_is_not_tol
 
         def send(key: str, payload: bytes) -> None:
             full = f"skelfuse/sim/{key}"
-            peer.put(full, payload)
+            # blocking: Zenoh's default drops a sample its queue has no room for, and three
+            # 2 MiB samples in a row lost one now and then (the count below then fails)
+            peer.put(full, payload, congestion_control=zenoh.CongestionControl.BLOCK)
             put.append((full, payload))
 
         stop_zones = {
@@ -284,11 +293,16 @@ def test_the_view_publishes_nothing_leaves_junk_out_and_greys_what_it_is_not_tol
             ],
         }
 
+        async def keep_telling() -> None:
+            while True:  # until the view has drawn it (a slow start may miss the first)
+                send("zones", json.dumps({**stop_zones, "t": time.time()}).encode())
+                await asyncio.sleep(0.25)
+
         async def drive() -> tuple[Messages, Messages]:
-            first_task = asyncio.create_task(_session(view.url, 4.0))
-            await asyncio.sleep(2.0)
-            send("zones", json.dumps({**stop_zones, "t": time.time()}).encode())
-            _, _, first = await first_task
+            telling = asyncio.create_task(keep_telling())
+            _, _, first = await _session(view.url, 30.0, done=lambda got: "stop" in _told(got))
+            telling.cancel()
+            await asyncio.sleep(1.5)  # no zones message for over a second from here on
             for key, payload in JUNK * 3:  # junk only from now on: no valid zones message
                 send(key, payload)
             _, _, later = await _session(view.url, 3.0)
@@ -308,13 +322,7 @@ def test_the_view_publishes_nothing_leaves_junk_out_and_greys_what_it_is_not_tol
     assert seen
     assert set(seen) <= set(put)
     # the valid zones message was drawn as told ...
-    told = [
-        _zone_state(e)
-        for u in _scenes(first)
-        for e in u.entities
-        if e.id == "zone/robot" and "no data" not in e.texts[0].text
-    ]
-    assert "stop" in told
+    assert "stop" in _told(first)
     # ... and once no zones message came for a second, every zone is grey with the reason
     greyed = [e for u in _scenes(later) for e in u.entities if e.id.startswith("zone/")]
     assert greyed
