@@ -214,7 +214,7 @@ def _cmd_bench(a: argparse.Namespace) -> int:
     if a.which == "people":
         from skelfuse.bench import people
 
-        people.run(a.out, quick=a.quick, seed=a.seed)
+        people.run(a.out, quick=a.quick, seed=a.seed, jobs=_jobs(a))
         return EXIT_OK
     if a.which == "latency":
         from skelfuse.bench import latency
@@ -545,8 +545,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument(
         "--jobs",
         type=_positive_int,
-        help="safety, radii: worker processes for the scenarios or motions (default: this "
-        "machine's cores; the figures do not depend on it)",
+        help="safety, radii, people: worker processes for the scenarios, motions or "
+        "simulations (default: this machine's cores; the figures do not depend on it)",
     )
     b.set_defaults(func=_cmd_bench)
 

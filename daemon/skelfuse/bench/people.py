@@ -42,7 +42,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
-from skelfuse.bench._report import Progress, table, write_json
+from skelfuse.bench._report import Progress, in_processes, table, write_json
 from skelfuse.fusion.crowd import CrowdFuser, FusedPerson
 from skelfuse.fusion.fuser import CameraModel, Fuser
 from skelfuse.fusion.params import IMPROVED
@@ -246,21 +246,31 @@ def _score(scene: Scene, run: SimRun) -> tuple[dict[str, Any], dict[str, Any]]:
     return figures, {"fused": trace, "truth": truth_trace}
 
 
-def run(out: Path, quick: bool = False, seed: int = 0) -> dict[str, Any]:
-    """Every scene; writes ``people.json`` and ``people.png`` under ``out``."""
+def run(out: Path, quick: bool = False, seed: int = 0, jobs: int = 1) -> dict[str, Any]:
+    """Every scene; writes ``people.json`` and ``people.png`` under ``out``. The scenes
+    are simulated in ``jobs`` processes first (the figures do not depend on it); the
+    fusion and its cost are then measured here, one scene at a time, nothing beside."""
     seconds = 8.0 if quick else 30.0
     scenes = SCENES[:2] + SCENES[-1:] if quick else SCENES
-    progress = Progress("people", len(scenes) + len(ALONE))
+    every = [*ALONE, *scenes]
+    progress = Progress("people", 2 * len(every))
+    sims = in_processes(
+        _run,
+        jobs,
+        every,
+        [seconds] * len(every),
+        [seed] * len(every),
+        done=lambda k, _: progress.step(f"{every[k].name} simulated"),
+    )
     alone: dict[int, dict[str, Any]] = {}
     alone_runs: dict[int, SimRun] = {}
-    for scene in ALONE:
-        alone_runs[scene.cameras] = _run(scene, seconds, seed)
-        alone[scene.cameras] = _alone(scene, alone_runs[scene.cameras])
+    for scene, sim in zip(ALONE, sims, strict=False):
+        alone_runs[scene.cameras] = sim
+        alone[scene.cameras] = _alone(scene, sim)
         progress.step(f"{scene.name} (the worker alone)")
     results: dict[str, Any] = {}
     traces: dict[str, Any] = {}
-    for scene in scenes:
-        sim = _run(scene, seconds, seed)
+    for scene, sim in zip(scenes, sims[len(ALONE) :], strict=True):
         figures, traces[scene.name] = _score(scene, sim)
         cost_ms, ratio = _cost(scene, sim, alone_runs[scene.cameras], 1 if quick else COST_REPEATS)
         figures["cost_ms"] = round(cost_ms, 4)
