@@ -237,8 +237,10 @@ def test_the_simulated_cell_restarts_in_a_reload_without_holding_the_loop():
     for _ in range(3):
         sources = open_sources(cfg, threading.Event())
         sources.start()
-        time.sleep(0.3)  # the first chunk being rendered, the delivery waiting for it
+        # the first chunk being simulated, the delivery waiting for it (past the motion's
+        # build, whose small numpy calls can keep another thread waiting 0.1-0.2 s)
+        time.sleep(1.5)
         t0 = time.monotonic()
         sources.stop()
         took.append(time.monotonic() - t0)
-    assert sorted(took)[1] < 0.1, took
+    assert sorted(took)[1] < 0.05, took  # about 1 ms measured; 0.10-0.15 s before
