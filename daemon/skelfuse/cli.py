@@ -149,10 +149,7 @@ def _cmd_calibrate(a: argparse.Namespace) -> int:
 
 def _positive_int(text: str) -> int:
     """An argument that must be a whole number of at least 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
+    value = int(text) if text.strip().isdigit() else 0
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected a whole number of at least 1, got {text!r}")
     return value

@@ -65,13 +65,14 @@ def in_processes(
     arguments must pickle. Workers are spawned, not forked: nothing of this process's
     threads or state goes with them."""
     items = list(zip(*args, strict=True))
-    results: dict[int, R] = {}
     if jobs <= 1 or len(items) <= 1:
+        here: list[R] = []
         for k, item in enumerate(items):
-            results[k] = fn(*item)
+            here.append(fn(*item))
             if done is not None:
-                done(k, results[k])
-        return [results[k] for k in range(len(items))]
+                done(k, here[-1])
+        return here
+    results: dict[int, R] = {}
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(min(jobs, len(items)), mp_context=context) as pool:
         futures = {pool.submit(fn, *item): k for k, item in enumerate(items)}

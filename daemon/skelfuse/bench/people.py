@@ -264,7 +264,7 @@ def run(out: Path, quick: bool = False, seed: int = 0, jobs: int = 1) -> dict[st
     )
     alone: dict[int, dict[str, Any]] = {}
     alone_runs: dict[int, SimRun] = {}
-    for scene, sim in zip(ALONE, sims, strict=False):
+    for scene, sim in zip(ALONE, sims[: len(ALONE)], strict=True):
         alone_runs[scene.cameras] = sim
         alone[scene.cameras] = _alone(scene, sim)
         progress.step(f"{scene.name} (the worker alone)")
