@@ -141,7 +141,15 @@ class Daemon:
         while self.proc.poll() is None and time.monotonic() - t0 < 5.0:
             self.pump(0.05)
         self.pump(0.1)
-        out, err = self.proc.communicate(timeout=5)
+        try:
+            out, err = self.proc.communicate(timeout=5)
+        except subprocess.TimeoutExpired:  # deaf to SIGTERM: killed, so no later test inherits it
+            self.proc.kill()
+            out, err = self.proc.communicate(timeout=5)
+            self.sock.close()
+            raise AssertionError(
+                f"the daemon did not end on SIGTERM within 10 s; its stderr ends: {err[-2000:]}"
+            ) from None
         if self.stderr_path is not None and self._err_file is not None:
             self._err_file.close()
             err = self.stderr_path.read_text()

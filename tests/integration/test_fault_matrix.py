@@ -215,6 +215,7 @@ def test_zenoh_unreachable_at_start_is_retried_until_it_opens(tmp_path: Path):
 
 def test_a_hundred_reloads_that_restart_the_sources_leave_nothing_behind(tmp_path: Path):
     """In-process: threads, file descriptors and queues stay the same over 100 reloads."""
+    import gc
     import os
     import threading
     from io import StringIO
@@ -255,6 +256,7 @@ def test_a_hundred_reloads_that_restart_the_sources_leave_nothing_behind(tmp_pat
         for k in range(100):
             write("paper" if k % 2 == 0 else "improved")
             assert daemon.reload()
+            gc.collect()  # another test's garbage (a pipe, a socket) is not this one's
             counts.append(
                 (
                     threading.active_count(),

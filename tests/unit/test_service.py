@@ -343,3 +343,36 @@ def test_the_daemon_holds_the_kernels_pm_qos_request_until_it_stops(loop: Loop):
     assert status["cpu_wakeup_latency"] == "held (0 us)"
     loop.close()
     assert not held()
+
+
+_SIGNAL_WHILE_LOCKED = """
+import os, signal, sys, threading, time
+sys.path.insert(0, sys.argv[1])
+from skelfuse.service.loop import install_signals
+woken, stopped = threading.Event(), threading.Event()
+install_signals(lambda *_: stopped.set(), lambda *_: woken.set())
+# The main thread holds the lock of the event a handler would set (as the loop's wait
+# does for a moment after each timeout) when the signal's handler runs.
+with woken._cond:
+    os.kill(os.getpid(), signal.SIGHUP)
+    time.sleep(0.05)  # a pending handler runs here, in this thread
+print("reload" if woken.wait(2.0) else "no reload", flush=True)
+os.kill(os.getpid(), signal.SIGTERM)
+print("stop" if stopped.wait(2.0) else "no stop", flush=True)
+"""
+
+
+def test_a_signal_while_the_loop_holds_its_events_lock_is_relayed_not_deadlocked():
+    """A handler that set the event itself would wait for ever on the lock its own thread
+    holds (a SIGHUP storm hung the daemon so); the relay thread sets it once released."""
+    import subprocess
+    import sys
+
+    daemon_dir = Path(__file__).resolve().parents[2] / "daemon"
+    done = subprocess.run(
+        [sys.executable, "-c", _SIGNAL_WHILE_LOCKED, str(daemon_dir)],
+        capture_output=True,
+        text=True,
+        timeout=10,
+    )
+    assert done.stdout.split() == ["reload", "stop"], done.stderr

@@ -4,6 +4,7 @@ the signals both answer."""
 
 from __future__ import annotations
 
+import queue
 import signal
 import threading
 from collections.abc import Callable, Mapping
@@ -38,8 +39,28 @@ def replay_done(source: Queued, exit_at_end: bool) -> bool:
 
 
 def install_signals(stop: Callable[..., Any], reload: Callable[..., Any] | None = None) -> None:
-    """SIGTERM and SIGINT stop the loop; SIGHUP reloads (where the loop can)."""
-    signal.signal(signal.SIGTERM, stop)
-    signal.signal(signal.SIGINT, stop)
+    """SIGTERM and SIGINT stop the loop; SIGHUP reloads (where the loop can).
+
+    The handlers only hand the signal to a relay thread, which calls ``stop`` or
+    ``reload``. A Python signal handler runs in the main thread between two of its
+    bytecodes, possibly while that thread holds a lock: a handler that set a
+    ``threading.Event`` itself could wait for the lock of the very event the loop was
+    waiting on, for ever (a SIGHUP storm hung the daemon so in CI, deaf to SIGTERM after
+    it). ``queue.SimpleQueue.put`` is reentrant, safe in a handler; the relay thread takes
+    any lock in the ordinary way."""
+    relay: queue.SimpleQueue[int] = queue.SimpleQueue()
+    actions: dict[int, Callable[..., Any]] = {signal.SIGTERM: stop, signal.SIGINT: stop}
     if reload is not None:
-        signal.signal(signal.SIGHUP, reload)
+        actions[signal.SIGHUP] = reload
+
+    def hand_over(signum: int, _frame: object) -> None:
+        relay.put(signum)
+
+    def run_relay() -> None:
+        while True:
+            signum = relay.get()
+            actions[signum](signum, None)
+
+    threading.Thread(target=run_relay, name="signal-relay", daemon=True).start()
+    for signum in actions:
+        signal.signal(signum, hand_over)

@@ -16,7 +16,6 @@ people are taken away: the view never shows a state it has not been told.
 from __future__ import annotations
 
 import math
-import signal
 import sys
 import threading
 import time
@@ -35,6 +34,7 @@ from skelfuse.observation import parse_observation
 from skelfuse.outputs.telegram import TelegramChecker
 from skelfuse.plcmonitor import SerialTelegrams, telegram_to_dict
 from skelfuse.safety.robot import parse_robot_state
+from skelfuse.service.loop import install_signals
 from skelfuse.view.writer import ViewWriter, t_of
 from skelfuse.wire import (
     camera_of_observation_key,
@@ -206,8 +206,7 @@ def view(
             mcap.close()
         raise FatalError(f"--host {host} --port {port}: cannot serve: {e}") from None
     stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+    install_signals(lambda *_: stop.set())  # relayed: a handler must not take the event's lock
     live = LiveView(cfg, writer, err)
     tap: threading.Thread | None = None
     try:
