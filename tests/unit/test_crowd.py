@@ -410,3 +410,25 @@ def test_hostile_lines_with_strays_never_clear_the_zone_an_arm_is_in():
     assert len(after) == 54
     assert S.CLEAR not in {v.report.state for v in after}
     assert after[-1].report.state is S.STOP
+
+
+def test_a_walking_persons_track_keeps_their_speed_when_cameras_outnumber_the_ticks():
+    """Four cameras, each 30 Hz and staggered, and a person walking at 1 m/s: their fuser
+    ticks on one frame in four. Each push that did not tick handed the unchanged fused
+    torso back as new, at a later time: a step of zero that halved the track's velocity
+    (median 0.4-0.7 m/s measured for 1 m/s walkers in the people benchmark)."""
+    from skelfuse.fusion.crowd import CrowdFuser
+    from skelfuse.fusion.fuser import CameraModel
+    from skelfuse.fusion.params import preset
+
+    crowd = CrowdFuser([CameraModel(c, np.eye(4)) for c in "abcd"], preset("improved"))
+    person = Person()
+    speeds = []
+    for t in np.arange(0.0, 4.0, 1 / 30):
+        for k, camera in enumerate("abcd"):
+            s = float(t) + k / 120  # staggered captures
+            crowd.push(_line(s, camera, [person.at(1.0 * s)]))
+        (track,) = crowd.tracker.active()
+        if t >= 2.0:
+            speeds.append(float(np.linalg.norm(track.velocity)))
+    assert abs(float(np.median(speeds)) - 1.0) < 0.1, np.median(speeds)

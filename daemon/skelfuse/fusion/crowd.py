@@ -154,8 +154,10 @@ class CrowdFuser:
                     person.confidence,
                     obs.depth_valid,
                 )
+            before = self._frames.get(k)
             frame = self._frames[k] = fuser.push(view, None if r is None else world[r])
-            if frame.valid and frame.t - frame.root_t <= self.params.staleness_s:
+            ticked = before is None or frame.joints is not before.joints
+            if ticked and frame.valid and frame.t - frame.root_t <= self.params.staleness_s:
                 self.tracker.follow(k, frame.t, frame.joints)
         return self.persons()
 
