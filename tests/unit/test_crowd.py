@@ -158,11 +158,13 @@ def test_one_camera_that_moved_places_its_people_twice_and_the_cell_goes_unknown
     assert "no camera sees both" in report.reason
 
 
-def test_a_person_seen_without_a_pelvis_is_a_large_ball_round_what_was_seen():
-    """A newcomer whose hips no camera is sure of (only the shoulders seen) is hung from
-    the shoulder midpoint: every part of them within a large adult's body of it (a wrist
-    0.95 m, the hand's ball 0.26 m more, the margins 0.1 m). The zone 0.9 m away STOPs;
-    the one 2 m away, beyond any hand, stays CLEAR."""
+def test_a_person_seen_without_a_pelvis_is_hung_from_what_was_seen():
+    """A newcomer whose hips no camera is sure of (only the shoulders and arms seen): the
+    arms are where the camera sees them (within a large adult's body of the shoulder
+    midpoint), the hidden hips balls of a large adult's reach, 0.8 m, round the shoulder
+    midpoint, with the torso's radius 0.16 m and the margins 0.1 m. The zone 0.9 m away
+    STOPs; the one 2 m away is 2 - 1.06 = 0.94 m off (0.69 m while the seen wrists too
+    were balls round the shoulder midpoint) and CLEAR."""
     chain = SafetyChain(
         _cfg([_zone("near", "run", 3.4, latch=False), _zone("far", "run", 4.5, latch=False)])
     )
@@ -177,7 +179,7 @@ def test_a_person_seen_without_a_pelvis_is_a_large_ball_round_what_was_seen():
     report = runs[-1][1].report
     states = {n: s for n, s, _ in report.zones}
     assert states == {"near": S.STOP, "far": S.CLEAR}
-    assert 0.65 < report.zones[1][2] < 0.72  # 2 m less the hand's bound, 1.31 m
+    assert 0.92 < report.zones[1][2] < 0.96  # 2 m less the hips' bound, 1.06 m
     assert {v.report.zones[0][1] for _, v in runs} == {S.STOP}
 
 

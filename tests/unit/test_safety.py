@@ -894,6 +894,31 @@ def test_a_view_vouches_for_a_seen_arm_beyond_a_hidden_shoulder():
     assert radius2[Joint.RIGHT_WRIST] > 0.5
 
 
+def test_a_view_without_a_pelvis_keeps_what_it_sees_and_hangs_the_rest_from_it():
+    """No hips seen: the shoulder midpoint vouches for the seen arms (where the camera sees
+    them); the hidden pelvis, spine and hips are balls of a large adult's body round it;
+    a wrist read 3 m off (another depth) is a ball round its own elbow, the vouched joint
+    nearest to it along the body."""
+    from skelfuse.safety.judge import _ALONG_BODY_M
+
+    view = _joints()
+    hidden = [Joint.PELVIS, Joint.LEFT_HIP, Joint.RIGHT_HIP, Joint.SPINE]
+    view[hidden] = np.nan
+    joints, (anchor, radius) = view_placement(view)
+    arms = [Joint.LEFT_ELBOW, Joint.RIGHT_ELBOW, Joint.LEFT_WRIST, Joint.RIGHT_WRIST]
+    assert (anchor[arms] == arms).all()
+    assert (radius[arms] == 0.0).all()
+    assert np.array_equal(joints[arms], view[arms])
+    assert (anchor[hidden] == Joint.SHOULDER_MID).all()
+    assert np.allclose(radius[hidden], _ALONG_BODY_M[Joint.SHOULDER_MID][hidden])
+    off = view.copy()
+    off[Joint.RIGHT_WRIST] += (0.0, 3.0, 0.0)
+    joints2, (anchor2, radius2) = view_placement(off)
+    assert anchor2[Joint.RIGHT_WRIST] == Joint.RIGHT_ELBOW
+    assert radius2[Joint.RIGHT_WRIST] == _ALONG_BODY_M[Joint.RIGHT_ELBOW][Joint.RIGHT_WRIST]
+    assert np.array_equal(joints2[Joint.RIGHT_WRIST], view[Joint.RIGHT_ELBOW])
+
+
 def test_a_single_form_person_whose_cameras_disagree_is_judged_at_every_place():
     """Single-form lines: the fused person 1.5 m from the box, camera b's view of them
     inside it (its pelvis 2 m from camera a's): STOP at once (judged where b puts them

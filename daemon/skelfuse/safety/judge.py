@@ -256,8 +256,10 @@ def view_placement(view: F64) -> tuple[F64, tuple[I64, F64]] | None:
     """A camera's view (``(J, 3)`` world, NaN unseen) as joints to judge and the reach
     bounds of what it does not vouch for: hips pulled onto the pelvis where unseen or too
     far, unseen or implausibly long links as balls of :data:`LARGE_ADULT_LINKS_M`; without
-    a pelvis every joint a ball of a large adult's body around the first joint seen of
-    :data:`_ANCHORS` (a torso joint, else a limb's); None without any."""
+    a pelvis the first joint seen of :data:`_ANCHORS` (a torso joint, else a limb's)
+    vouches for the seen joints within a large adult's body of it, and every other joint
+    is a ball of a large adult's body round the vouched joint nearest to it; None without
+    any."""
     view = view.copy()
     seen: NDArray[np.bool_] = np.all(np.isfinite(view), axis=1)
     if seen[Joint.PELVIS]:
@@ -266,13 +268,21 @@ def view_placement(view: F64) -> tuple[F64, tuple[I64, F64]] | None:
             if not seen[hip] or far:
                 view[hip] = view[Joint.PELVIS]
         return view, _view_reach(view, seen)
-    # No pelvis: every joint lies within a large adult's body length of the first torso
-    # joint seen (the legs hang from there to the floor).
+    # No pelvis: the first torso joint seen (else a limb's) vouches for every seen joint
+    # within a large adult's body of it (along the body), which stays where the camera sees
+    # it; every other joint is a ball round the vouched joint nearest to it along the body
+    # (a joint lies within that distance of each of its body's joints).
     anchor = next((j for j in _ANCHORS if seen[j]), None)
     if anchor is None:
         return None
-    view[:] = view[anchor]
-    return view, (np.full(N_JOINTS, int(anchor)), _ALONG_BODY_M[anchor].copy())
+    with np.errstate(invalid="ignore"):
+        apart = np.linalg.norm(view - view[anchor], axis=1)
+    vouched = np.flatnonzero(seen & (apart <= _ALONG_BODY_M[anchor]))  # the anchor among them
+    along = _ALONG_BODY_M[vouched]  # (V, J); 0 from a vouched joint to itself
+    nearest = np.argmin(along, axis=0)
+    anchors = vouched[nearest]
+    view[:] = view[anchors]
+    return view, (anchors, along[nearest, np.arange(N_JOINTS)])
 
 
 def _view_reach(view: F64, seen: NDArray[np.bool_]) -> tuple[I64, F64]:
