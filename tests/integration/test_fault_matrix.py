@@ -175,8 +175,13 @@ def test_disk_full_on_record_stops_recording_not_fusion(tmp_path: Path):
     d = Daemon(tmp_path, "--record", "/dev/full", config=_cell(tmp_path, port))
     session = zenoh_peer(port)
     try:
-        d.pump(4.0)
+        d.pump_until(lambda: any(t.state is S.CLEAR for t in d.telegrams))  # frames flow
         status = _status(session)
+        end = time.monotonic() + 10.0  # a status a second: the next one says it
+        while not status["record"].startswith("stopped") and time.monotonic() < end:
+            d.pump(0.5)
+            status = _status(session)
+        d.pump(1.0)
     finally:
         code, _ = d.stop()
         session.close()

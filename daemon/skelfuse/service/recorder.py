@@ -28,6 +28,8 @@ class Recorder:
             return
         try:
             self._file.write(observation_to_json(obs) + "\n")
+            # each line on disk at once: a crash loses none, a full disk shows at its frame
+            self._file.flush()
         except OSError as e:
             log.error("--record %s: %s; recording stopped, fusion goes on", self.path, e)
             self.state = f"stopped ({e.strerror or e})"
