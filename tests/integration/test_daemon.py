@@ -235,6 +235,8 @@ def test_watch_shows_the_cell_live_with_rates(tmp_path: Path):
     cfg = tmp_path / "cell.toml"
     cfg.write_text(CONFIG.read_text() + f'\n[zenoh]\nlisten = ["tcp/127.0.0.1:{port}"]\n')
     d = Daemon(tmp_path, config=cfg)
+    # the cell fusing first (a slow start must not leave the watcher's 6 s without data)
+    assert d.pump_until(lambda: any(t.state is SafetyState.CLEAR for t in d.telegrams))
     watcher = subprocess.Popen(
         [sys.executable, "-m", "skelfuse", "watch", "--config", str(cfg), "--seconds", "6"],
         stdout=subprocess.PIPE,
@@ -260,11 +262,12 @@ def test_an_unreachable_zenoh_peer_never_stops_the_plc_line(tmp_path: Path):
         CONFIG.read_text() + f'\n[zenoh]\nlisten = []\nconnect = ["tcp/127.0.0.1:{dead}"]\n'
     )
     d = Daemon(tmp_path, config=cfg)
-    d.pump(5.0)
+    cleared = d.pump_until(lambda: any(t.state is SafetyState.CLEAR for t in d.telegrams))
+    d.pump(1.0)
     code, _ = d.stop()
     assert code == 0
-    assert len(d.telegrams) > 60  # fusion and the serial telegram went on
-    assert any(t.state is SafetyState.CLEAR for t in d.telegrams)
+    assert cleared  # fusion and the serial telegram went on
+    assert len(d.telegrams) > 60
     assert set(d.checker.faults) <= {"garbage"}
 
 
