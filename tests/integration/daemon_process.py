@@ -141,15 +141,13 @@ class Daemon:
         while self.proc.poll() is None and time.monotonic() - t0 < 5.0:
             self.pump(0.05)
         self.pump(0.1)
+        deaf = False
         try:
             out, err = self.proc.communicate(timeout=5)
         except subprocess.TimeoutExpired:  # deaf to SIGTERM: killed, so no later test inherits it
             self.proc.kill()
             out, err = self.proc.communicate(timeout=5)
-            self.sock.close()
-            raise AssertionError(
-                f"the daemon did not end on SIGTERM within 10 s; its stderr ends: {err[-2000:]}"
-            ) from None
+            deaf = True
         if self.stderr_path is not None and self._err_file is not None:
             self._err_file.close()
             err = self.stderr_path.read_text()
@@ -158,4 +156,8 @@ class Daemon:
         if self.port is not None:
             self.port.close()
         self.sock.close()
+        if deaf:
+            raise AssertionError(
+                f"the daemon did not end on SIGTERM within 10 s; its stderr ends: {err[-2000:]}"
+            )
         return code, time.monotonic() - t0
