@@ -83,7 +83,8 @@ def test_body_capsules_reach_beyond_the_joints():
     ends = np.vstack([a, b])
     assert ends[:, 2].min() == pytest.approx(0.0)  # legs to the floor
     assert ends[:, 2].max() == pytest.approx(1.5 + body.head_height_m)  # the head
-    assert ends[:, 1].max() == pytest.approx(0.55 + body.hand_length_m)  # the hand
+    # the fingertips (the hand capsule's far surface) at the hand's length past the wrist
+    assert (b[:, 1] + r).max() == pytest.approx(0.55 + body.hand_length_m)
     assert uncertainty_margin(body, 0.1, 2, True) == pytest.approx(
         body.base_margin_m
         + 2.0 * 0.1
@@ -118,7 +119,7 @@ def test_an_arm_beyond_a_stale_link_is_a_ball_as_long_as_the_arm():
             [
                 body.upper_arm_radius_m + 0.05 + 0.3,
                 body.forearm_radius_m + 0.05 + arm,
-                body.hand_radius_m + 0.05 + arm + body.hand_length_m,
+                0.05 + arm + body.hand_length_m,  # the fingertips at the hand's length
             ]
         ),
     )

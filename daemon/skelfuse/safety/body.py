@@ -50,9 +50,12 @@ class BodyModel:
     forearm_radius_m: float = 0.05
     hand_radius_m: float = 0.06
     hand_length_m: float = 0.20
+    """From the wrist to the fingertips, the capsule's round end included (the hand's
+    capsule runs ``hand_length_m - hand_radius_m`` along the forearm)."""
     head_radius_m: float = 0.12
     head_height_m: float = 0.32
-    """From the shoulder midpoint to the top of the head (neck and head)."""
+    """From the shoulder midpoint to the centre of the head's top sphere (neck and head):
+    the head reaches ``head_height_m + head_radius_m`` above the shoulder midpoint."""
     leg_radius_m: float = 0.12
     base_margin_m: float = 0.05
     """The least margin of every joint, always (fusion error: the improved mode's wrist
@@ -143,7 +146,7 @@ def person_capsules(
         segs.append((j[el], j[wr], body.forearm_radius_m, wr, 0.0))
         fore = j[wr] - j[el]
         fl = np.linalg.norm(fore)
-        hand = body.hand_length_m
+        hand = max(body.hand_length_m - body.hand_radius_m, 0.0)  # the fingertips at length
         if np.isfinite(fl) and fl > 1e-6:
             segs.append((j[wr], j[wr] + hand * fore / fl, body.hand_radius_m, wr, hand))
         else:  # no direction for the hand: a ball of the hand's length round the wrist

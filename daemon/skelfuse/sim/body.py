@@ -44,7 +44,10 @@ class PersonShape:
     half_hip: float = 0.09
     upper_arm: float = 0.325
     forearm: float = 0.255
-    hand: float = 0.08
+    hand: float = 0.155
+    """Wrist to the hand capsule's end point: with ``hand_radius`` the fingertips lie
+    0.19 m past the wrist (an adult's hand length, ISO 7250-1): the truth of the
+    benchmarks must not call a frame with the fingers in a zone clear."""
     head_above_shoulders: float = 0.24
     thigh: float = 0.45
     torso_radius: float = 0.11

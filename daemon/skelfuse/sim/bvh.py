@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from skelfuse.errors import InputError
-from skelfuse.sim.body import N_POINTS, Extra
+from skelfuse.sim.body import N_POINTS, Extra, PersonShape
 from skelfuse.skeleton import Joint
 
 F64 = NDArray[np.float64]
@@ -205,7 +205,8 @@ def body_points(clip: BvhClip, metres_per_unit: float = CMU_METRES_PER_UNIT) -> 
     """``(N, P, 3)`` body points in metres, Z up, from a CMU-style clip.
 
     Pelvis and shoulder midpoint are the midpoints of the hips and shoulders; hands
-    extend the forearm by 8 cm; the lowest ankle of the clip is put 6 cm above z = 0.
+    extend the forearm as :class:`PersonShape`'s do; the lowest ankle of the clip is put
+    6 cm above z = 0.
     """
     names = {j.name for j in clip.joints}
     pos = clip.positions * metres_per_unit
@@ -221,12 +222,13 @@ def body_points(clip: BvhClip, metres_per_unit: float = CMU_METRES_PER_UNIT) -> 
     P[:, Joint.PELVIS] = 0.5 * (P[:, Joint.LEFT_HIP] + P[:, Joint.RIGHT_HIP])
     P[:, Joint.SHOULDER_MID] = 0.5 * (P[:, Joint.LEFT_SHOULDER] + P[:, Joint.RIGHT_SHOULDER])
     P[:, Joint.SPINE] = P[:, Joint.PELVIS] + 0.8 * (P[:, Joint.SHOULDER_MID] - P[:, Joint.PELVIS])
+    hand_m = PersonShape().hand
     for wrist, elbow, hand in (
         (Joint.LEFT_WRIST, Joint.LEFT_ELBOW, Extra.LEFT_HAND),
         (Joint.RIGHT_WRIST, Joint.RIGHT_ELBOW, Extra.RIGHT_HAND),
     ):
         d = P[:, wrist] - P[:, elbow]
-        P[:, hand] = P[:, wrist] + 0.08 * d / np.linalg.norm(d, axis=-1, keepdims=True)
+        P[:, hand] = P[:, wrist] + hand_m * d / np.linalg.norm(d, axis=-1, keepdims=True)
     floor = min(P[:, Extra.LEFT_ANKLE, 2].min(), P[:, Extra.RIGHT_ANKLE, 2].min())
     P[..., 2] += 0.06 - floor
     return P
