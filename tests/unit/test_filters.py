@@ -6,8 +6,10 @@ from skelfuse.fusion.filters import (
     AdaptiveSmoother,
     AlphaBetaGammaFilter,
     StreamingButterworth,
+    butterworth_lowpass,
     decay_per_tick,
     decay_rate_from_step,
+    steady_state,
 )
 
 
@@ -21,6 +23,18 @@ def test_streaming_butterworth_matches_scipy_lfilter():
     for c in range(5):
         expected, _ = signal.lfilter(b, a, x[:, c], zi=zi * x[0, c])
         np.testing.assert_allclose(out[:, c], expected, atol=1e-10)
+
+
+@pytest.mark.parametrize("order", [1, 2, 3, 4, 6])
+@pytest.mark.parametrize("cutoff", [0.05, 0.3, 0.5, 0.8, 0.95])
+def test_the_butterworth_design_gives_scipys_numbers(order, cutoff):
+    """Our own design (the daemon does not import scipy.signal) against scipy's."""
+    b, a = butterworth_lowpass(order, cutoff)
+    b0, a0 = signal.butter(order, cutoff)
+    np.testing.assert_allclose(b, b0, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(a, a0, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(steady_state(b, a), signal.lfilter_zi(b0, a0), rtol=1e-10)
+    assert b.sum() / a.sum() == pytest.approx(1.0)  # unit gain at rest
 
 
 def test_butterworth_rejects_bad_cutoff():

@@ -11,10 +11,36 @@ import math
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import signal
 
 F64 = NDArray[np.float64]
 MASK = NDArray[np.bool_]
+
+
+def butterworth_lowpass(order: int, cutoff_nyquist: float) -> tuple[F64, F64]:
+    """Digital Butterworth low-pass ``(b, a)``, cutoff as a fraction of Nyquist: the
+    analog prototype's poles on the unit circle, pre-warped, through the bilinear
+    transform (the same design and the same numbers as ``scipy.signal.butter``, written
+    here because importing ``scipy.signal`` costs the daemon a second at every start)."""
+    m = np.arange(-order + 1, order, 2)
+    poles = -np.exp(1j * np.pi * m / (2 * order))  # the analog prototype, cutoff 1 rad/s
+    warped = 4.0 * math.tan(math.pi * cutoff_nyquist / 2.0)  # pre-warped, sampling at 2
+    poles = warped * poles
+    digital = (4.0 + poles) / (4.0 - poles)  # bilinear transform; every zero goes to -1
+    gain = warped**order * np.real(1.0 / np.prod(4.0 - poles))
+    b: F64 = gain * np.poly(-np.ones(order))
+    a: F64 = np.real(np.poly(digital))
+    return b, a
+
+
+def steady_state(b: F64, a: F64) -> F64:
+    """The filter's state (Direct Form II transposed) for a unit step held for ever: the
+    state that starts it with no transient (what ``scipy.signal.lfilter_zi`` gives)."""
+    n = a.size - 1
+    companion = np.zeros((n, n))
+    companion[0] = -a[1:] / a[0]
+    companion[1:, :-1] += np.eye(n - 1)
+    out: F64 = np.linalg.solve(np.eye(n) - companion.T, b[1:] - a[1:] * b[0])
+    return out
 
 
 class StreamingButterworth:
@@ -27,10 +53,8 @@ class StreamingButterworth:
     def __init__(self, channels: int, order: int = 2, cutoff_ratio: float = 0.25) -> None:
         if not 0.0 < cutoff_ratio < 0.5:
             raise ValueError(f"cutoff_ratio must be in (0, 0.5) of the rate, got {cutoff_ratio}")
-        b, a = signal.butter(order, 2.0 * cutoff_ratio)
-        self.b: F64 = np.asarray(b, dtype=np.float64)
-        self.a: F64 = np.asarray(a, dtype=np.float64)
-        self._zi_unit: F64 = np.asarray(signal.lfilter_zi(self.b, self.a), dtype=np.float64)
+        self.b, self.a = butterworth_lowpass(order, 2.0 * cutoff_ratio)
+        self._zi_unit = steady_state(self.b, self.a)
         self.z: F64 = np.zeros((order, channels))
         self.started = False
 
