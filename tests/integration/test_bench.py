@@ -182,11 +182,21 @@ def test_pose_quick_reports_latency_tracking_and_two_cameras(tmp_path: Path):
     assert data["peak_resident_memory_mb"] > 50
 
 
-def test_radii_quick_calibrates_a_scale_and_reports_coverage_per_speed_band(tmp_path: Path):
-    r = bench("radii", "--quick", "--out", str(tmp_path))
+@pytest.fixture(scope="module")
+def radii_quick(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
+    """One ``bench radii --quick`` run (its output folder and stderr) for the tests below."""
+    out = tmp_path_factory.mktemp("radii")
+    r = bench("radii", "--quick", "--out", str(out))
     assert r.returncode == 0, r.stdout + r.stderr
-    assert "[radii] 1/" in r.stderr  # progress
-    data = json.loads((tmp_path / "radii.json").read_text())
+    return out, r.stderr
+
+
+def test_radii_quick_calibrates_a_scale_and_reports_coverage_per_speed_band(
+    radii_quick: tuple[Path, str],
+):
+    out, stderr = radii_quick
+    assert "[radii] 1/" in stderr  # progress
+    data = json.loads((out / "radii.json").read_text())
     assert data["frames"] > 1000
     assert data["calibrated_scale"] >= 0.0  # the quick motions are easy: maybe none needed
     cal = data["coverage_calibrated"]
@@ -198,17 +208,17 @@ def test_radii_quick_calibrates_a_scale_and_reports_coverage_per_speed_band(tmp_
     conf = data["coverage_configured"]["all"]
     assert (conf >= cal["all"]) == (data["configured_scale"] >= data["calibrated_scale"])
     assert all(0.0 < v < 2.0 for v in data["median_radius_m"].values())
-    assert (tmp_path / "radii.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (out / "radii.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_radii_with_another_seed_draws_the_calibration_motions_anew(tmp_path: Path):
+def test_radii_with_another_seed_draws_the_calibration_motions_anew(
+    tmp_path: Path, radii_quick: tuple[Path, str]
+):
     """``--seed N`` scores the same motions drawn anew (a check that a calibrated scale
-    holds beyond its own frames): other radii, the same report."""
-    runs = {}
-    for seed in ("0", "700"):
-        out = tmp_path / seed
-        r = bench("radii", "--quick", "--seed", seed, "--out", str(out))
-        assert r.returncode == 0, r.stdout + r.stderr
-        runs[seed] = json.loads((out / "radii.json").read_text())
+    holds beyond its own frames): other radii, the same report (seed 0 is the default)."""
+    runs = {"0": json.loads((radii_quick[0] / "radii.json").read_text())}
+    r = bench("radii", "--quick", "--seed", "700", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stdout + r.stderr
+    runs["700"] = json.loads((tmp_path / "radii.json").read_text())
     assert runs["0"]["median_radius_m"] != runs["700"]["median_radius_m"]
     assert runs["0"].keys() == runs["700"].keys()

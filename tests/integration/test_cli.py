@@ -30,9 +30,12 @@ def test_help_lists_the_subcommands():
         assert cmd in r.stdout
 
 
-def test_sim_then_fuse_gives_one_line_per_observation(tmp_path):
+def test_sim_then_fuse_gives_one_line_per_observation(tmp_path, mocap_dir):
+    """A real clip (CMU 131_02, 10 s) simulated, then fused (the paper's tasks run through
+    the same path in the accuracy benchmark's test)."""
     obs, truth = tmp_path / "obs.jsonl", tmp_path / "truth.jsonl"
-    r = skelfuse("sim", "--task", "dynamic", "--out", str(obs), "--truth", str(truth))
+    clip = str(mocap_dir / "131_02.bvh")
+    r = skelfuse("sim", "--task", clip, "--out", str(obs), "--truth", str(truth))
     assert r.returncode == 0, r.stderr
     out = tmp_path / "fused.jsonl"
     r = skelfuse("fuse", "--config", str(CONFIG), "--in", str(obs), "--out", str(out))
@@ -62,12 +65,13 @@ def test_sim_then_fuse_gives_one_line_per_observation(tmp_path):
     assert out.read_bytes() == out2.read_bytes()
 
 
-def test_sim_with_people_then_fuse_follows_each_person_by_id(tmp_path):
+def test_sim_with_people_then_fuse_follows_each_person_by_id(tmp_path, mocap_dir):
     """``skelfuse sim --people 3``: people-form lines and everyone's truth; ``skelfuse
     fuse`` lists every person followed with a stable id, and each confirmed person's wrist
-    lies near one true person's."""
+    lies near one true person's (the task's person moves as a real clip, CMU 131_02)."""
     obs, truth = tmp_path / "obs.jsonl", tmp_path / "truth.jsonl"
-    args = ("sim", "--task", "dynamic", "--people", "3", "--out", str(obs), "--truth", str(truth))
+    clip = str(mocap_dir / "131_02.bvh")
+    args = ("sim", "--task", clip, "--people", "3", "--out", str(obs), "--truth", str(truth))
     r = skelfuse(*args)
     assert r.returncode == 0, r.stderr
     lines = [json.loads(x) for x in obs.read_text().splitlines()]

@@ -271,10 +271,11 @@ def test_an_unreachable_zenoh_peer_never_stops_the_plc_line(tmp_path: Path):
     assert set(d.checker.faults) <= {"garbage"}
 
 
-def test_replay_source_plays_a_recording_and_exits_at_its_end(tmp_path: Path):
+def test_replay_source_plays_a_recording_and_exits_at_its_end(tmp_path: Path, mocap_dir: Path):
     obs = tmp_path / "obs.jsonl"
+    clip = str(mocap_dir / "131_02.bvh")  # a real motion of 10 s
     r = subprocess.run(
-        [sys.executable, "-m", "skelfuse", "sim", "--task", "dynamic", "--out", str(obs)],
+        [sys.executable, "-m", "skelfuse", "sim", "--task", clip, "--out", str(obs)],
         capture_output=True,
         text=True,
         timeout=120,

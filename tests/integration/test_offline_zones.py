@@ -40,9 +40,10 @@ def _run(*args: str) -> subprocess.CompletedProcess[str]:
     )
 
 
-def test_offline_zones_and_heartbeats_over_a_gap(tmp_path: Path):
+def test_offline_zones_and_heartbeats_over_a_gap(tmp_path: Path, mocap_dir: Path):
     obs = tmp_path / "obs.jsonl"
-    assert _run("sim", "--task", "dynamic", "--out", str(obs)).returncode == 0
+    clip = str(mocap_dir / "131_02.bvh")  # a real motion of 10 s at the table
+    assert _run("sim", "--task", clip, "--out", str(obs)).returncode == 0
     lines = obs.read_text().splitlines()
     t = [json.loads(x)["t"] for x in lines]
     t0 = t[len(t) // 2]

@@ -13,7 +13,7 @@ from skelfuse.sim.cell import SimCell, default_cameras, simulate
 from skelfuse.sim.tracker import TRACKERS
 
 
-@pytest.mark.parametrize("seed", [1, 2])
+@pytest.mark.parametrize("seed", [1])  # seed 0: the safety benchmark's edge walk
 def test_no_valid_fused_joint_is_far_from_the_person_at_the_edges(seed):
     """Every joint the fused frame vouches for within 0.5 m of the truth, and every joint
     beyond a link extrapolated too long within 0.5 m of the ball it is bounded by (the
