@@ -180,7 +180,7 @@ def test_calibrate_recovers_the_extrinsics_from_a_noisy_recording(tmp_path):
     assert errs["three-point"][0] > rot  # the paper's method, reported beside it
 
 
-def test_calibrate_reference_camera_from_three_robot_points(tmp_path):
+def test_calibrate_reference_camera_from_three_robot_points(tmp_path, mocap_dir):
     from skelfuse.geometry import transforms
     from skelfuse.sim import robot
     from skelfuse.sim.tasks import ROBOT_BASE
@@ -191,7 +191,8 @@ def test_calibrate_reference_camera_from_three_robot_points(tmp_path):
     points = tmp_path / "robot.json"
     points.write_text(json.dumps({"world": world.tolist(), "camera": cam.tolist()}))
     obs = tmp_path / "obs.jsonl"
-    assert skelfuse("sim", "--task", "dynamic", "--out", str(obs)).returncode == 0
+    clip = str(mocap_dir / "131_02.bvh")  # a real motion of 10 s
+    assert skelfuse("sim", "--task", clip, "--out", str(obs)).returncode == 0
     out = tmp_path / "out.toml"
 
     def calibrate(robot_points: Path) -> subprocess.CompletedProcess[str]:
