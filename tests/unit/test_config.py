@@ -136,3 +136,16 @@ def test_the_cpu_wakeup_latency_is_microseconds_or_false():
             "daemon.cpu_wakeup_latency_us: expected an integer 0..100000 (microseconds) or false"
             in str(e.value)
         )
+
+
+def test_a_hand_shorter_than_its_own_radius_is_refused():
+    """``hand_length_m`` runs from the wrist to the fingertips, so it cannot be shorter
+    than the hand's radius; a longer one sets the hand capsule's reach."""
+    cams = [{"name": "a", "to_world": EYE}]
+    ok = parse_config({"cameras": cams, "safety": {"body": {"hand_length_m": 0.25}}}, "mem")
+    assert ok.safety.body.hand_length_m == 0.25
+    bad = {"body": {"hand_length_m": 0.04, "hand_radius_m": 0.06}}
+    with pytest.raises(ConfigError) as e:
+        parse_config({"cameras": cams, "safety": bad}, "c.toml")
+    assert "safety.body.hand_length_m: expected at least hand_radius_m (0.06)" in str(e.value)
+    assert "got 0.04" in str(e.value)

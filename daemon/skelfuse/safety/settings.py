@@ -379,6 +379,14 @@ def parse_safety(data: dict[str, Any], p: Problems, base: Path | None) -> Safety
         for k in _BODY_KEYS
         if k in bt
     }
+    body = BodyModel(**body_vals)
+    if body.hand_length_m < body.hand_radius_m:
+        p.add(
+            "safety.body.hand_length_m",
+            f"at least hand_radius_m ({body.hand_radius_m:g}): it runs from the wrist to the "
+            "fingertips, the capsule's round end included",
+            body.hand_length_m,
+        )
     robot = _robot(p, data.get("robot", {}), base)
     return SafetyConfig(
         tuple(zones),
@@ -387,7 +395,7 @@ def parse_safety(data: dict[str, Any], p: Problems, base: Path | None) -> Safety
         margin,
         files["reset_secret_file"],
         disagree,
-        BodyModel(**body_vals),
+        body,
         robot,
         depth_valid,
         files["command_secret_file"],
