@@ -963,3 +963,42 @@ def test_a_cameras_torso_away_from_the_placement_is_judged_where_it_puts_them():
         r = judge.judge(FrameFacts(t, _ok(), None, people=people))
         if state is not None:
             assert r.zones[0][1] is state, t
+
+
+def test_the_body_model_at_its_least_margin_holds_the_true_trunk_and_arms(mocap_dir):
+    """The chain's capsules laid on the true joints, inflated by only the base margin,
+    hold every surface point of the simulated person's torso, arms and hands, in the
+    benchmarks' synthetic motions and in the real clips (a hand or a torso outside them
+    would be a zone entry the chain cannot see). The head bent off the spine and the
+    striding legs are not held at that margin (docs/safety.md, "What the body model
+    does not hold"): only the fused radii cover them."""
+    from skelfuse.bench.safety import _reach
+    from skelfuse.safety.separation import segment_distances
+    from skelfuse.sim import tasks
+    from skelfuse.sim.body import PersonShape, capsules
+
+    shape, body = PersonShape(), BodyModel()
+    trunk_and_arms = [0, 1, 4, 5, 6, 7, 8, 9]  # sim capsules: torso halves, arms, hands
+    rng = np.random.default_rng(0)
+    motions = [
+        tasks.dynamic_task(1, 1, seed=0).window(0, 20 * 60),
+        _reach(rng, 2),
+        tasks.walk_motion("w", [(-1.0, 1.75), (1.0, 1.2)], [0.5, 0.5], rng),
+        *(tasks.bvh_task(p, seed=0) for p in sorted(mocap_dir.glob("*.bvh"))),
+    ]
+    out = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1.0]])
+    worst = -np.inf
+    for m in motions:
+        for k in range(0, m.body.shape[0], 5):
+            points = m.body[k]
+            a, b, r = person_capsules(points[:N_JOINTS], body, body.base_margin_m)
+            caps = capsules(points, shape)
+            for ci in trunk_and_arms:
+                p0, p1, radius = caps[ci]
+                axis = p0 + np.linspace(0.0, 1.0, 7)[:, None] * (p1 - p0)
+                along = (p1 - p0) / max(float(np.linalg.norm(p1 - p0)), 1e-9)
+                tips = np.array([p0 - radius * along, p1 + radius * along])  # the fingertips
+                surface = np.vstack([(axis[:, None, :] + radius * out[None]).reshape(-1, 3), tips])
+                beyond = (segment_distances(surface, surface, a, b) - r[None, :]).min(axis=1)
+                worst = max(worst, float(beyond.max()))
+    assert worst <= 0.0, worst

@@ -244,3 +244,26 @@ def test_the_simulated_cell_restarts_in_a_reload_without_holding_the_loop():
         sources.stop()
         took.append(time.monotonic() - t0)
     assert sorted(took)[1] < 0.05, took  # about 1 ms measured; 0.10-0.15 s before
+
+
+def test_a_walking_person_strides_along_the_way_walked():
+    """The benchmarks' truth: ankles swing ahead of and behind the hips along the walking
+    direction (about 0.3 m at 1 m/s, opposite legs opposite), and stand below the hips
+    when the person stands."""
+    from skelfuse.sim.body import Extra
+
+    m = tasks.walk_motion(
+        "w", [(-1.0, 1.75), (1.0, 1.75)], [1.0, 1.0], np.random.default_rng(0), 1.0
+    )
+    body = m.body
+    ahead_l = body[:, Extra.LEFT_ANKLE, 0] - body[:, Joint.LEFT_HIP, 0]  # walking along +x
+    ahead_r = body[:, Extra.RIGHT_ANKLE, 0] - body[:, Joint.RIGHT_HIP, 0]
+    moving = np.abs(np.gradient(body[:, Joint.PELVIS, 0])) * tasks.RATE_HZ > 0.9
+    assert moving.sum() > 30
+    assert 0.25 < np.abs(ahead_l[moving]).max() <= tasks.FOOT_SWING_M
+    np.testing.assert_allclose(
+        ahead_l[moving], -ahead_r[moving], atol=1e-9
+    )  # left ahead, right behind
+    sideways = body[:, Extra.LEFT_ANKLE, 1] - body[:, Joint.LEFT_HIP, 1]
+    assert np.abs(sideways).max() < 1e-9  # along the way walked only
+    assert abs(ahead_l[0]) < 1e-9  # standing at the start: below the hip

@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from skelfuse.sim import bvh, robot
-from skelfuse.sim.body import PersonShape, pose
+from skelfuse.sim.body import Extra, PersonShape, pose
 from skelfuse.skeleton import Joint
 
 F64 = NDArray[np.float64]
@@ -357,14 +357,40 @@ def walk_motion(
     return motion_of(name, _walking(walk_path(points, speed, dwell), rng))
 
 
+STRIDE_M = 1.4
+"""Distance walked per gait cycle (two steps of 0.7 m, an adult at 1.2 m/s)."""
+FOOT_SWING_M = 0.35
+"""How far an ankle swings ahead of and behind the hip at a full walking pace (CMU 02_01,
+a walk: 0.36 m at its 95th percentile)."""
+
+
 def _walking(xy: list[F64], rng: np.random.Generator) -> list[F64]:
-    """Body points along pelvis positions ``xy`` (one per sample), facing the robot."""
+    """Body points along pelvis positions ``xy`` (one per sample), facing the robot; the
+    legs stride along the way walked, the ankles swinging ahead of and behind the hips
+    (less at a slow pace, not at all standing)."""
     shape = PersonShape()
     sway = rng.uniform(0, 2 * np.pi, 2)
+    path = np.array(xy, dtype=np.float64).reshape(-1, 2)
+    step = np.diff(path, axis=0, prepend=path[:1])
+    phase = 2 * np.pi * np.cumsum(np.linalg.norm(step, axis=1)) / STRIDE_M
     bodies = []
+    heading = np.zeros(2)
+    pace = 0.0
     for k, p in enumerate(xy):
         s = 0.01 * np.sin(2 * np.pi * np.array([0.23, 0.31]) * k / RATE_HZ + sway)
-        bodies.append(pose(shape, p, FACING_ROBOT, 0.05, sway=np.array([s[0], s[1], 0.0])))
+        body = pose(shape, p, FACING_ROBOT, 0.05, sway=np.array([s[0], s[1], 0.0]))
+        speed = float(np.linalg.norm(step[k])) * RATE_HZ
+        if speed > 1e-6:
+            heading = step[k] / np.linalg.norm(step[k])
+        pace += 0.1 * (min(speed / 1.2, 1.0) - pace)  # the stride grows and fades with pace
+        swing = FOOT_SWING_M * pace * np.sin(phase[k])
+        for side, (knee, ankle) in enumerate(
+            ((Extra.LEFT_KNEE, Extra.LEFT_ANKLE), (Extra.RIGHT_KNEE, Extra.RIGHT_ANKLE))
+        ):
+            ahead = swing if side == 0 else -swing
+            body[ankle, :2] += ahead * heading
+            body[knee, :2] += 0.5 * ahead * heading
+        bodies.append(body)
     return bodies
 
 
