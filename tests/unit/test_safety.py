@@ -91,8 +91,12 @@ def test_body_capsules_reach_beyond_the_joints():
         + 2 * body.extrapolated_link_margin_m
         + body.degraded_margin_m
     )
-    _, _, r2 = person_capsules(_joints(), body, margin_m=0.3)
-    np.testing.assert_allclose(r2 - r, 0.3)
+    legs = np.isclose(r, body.leg_radius_m + body.stride_margin_m)
+    assert legs.sum() == 2  # the legs carry a stride's reach even at margin 0
+    for margin in (0.2, 0.5):
+        _, _, r2 = person_capsules(_joints(), body, margin_m=margin)
+        np.testing.assert_allclose((r2 - r)[~legs], margin)
+        np.testing.assert_allclose(r2[legs], body.leg_radius_m + max(margin, body.stride_margin_m))
 
 
 def test_an_arm_beyond_a_stale_link_is_a_ball_as_long_as_the_arm():
@@ -314,6 +318,11 @@ def _cfg(**extra):
         **extra,
     }
     return parse_config(data, "test").safety
+
+
+NO_STRIDE = {"safety": {"body": {"stride_margin_m": 0.0}}}
+"""A cell whose legs grow with the margin like every capsule (the stride's floor on the
+legs' margin aside, tested on its own), for the tests of the margin's other parts."""
 
 
 def _ok(cams_ok: int = 2, age_ms: int = 20) -> Assessment:
@@ -588,7 +597,7 @@ def test_an_extrapolated_root_counts_its_age_in_the_margin():
     j = _joints(at=(0.5, 2.0))
     distance = {}
     for placed_age in (0.0, 0.3):
-        judge = SafetyJudge(_cfg())
+        judge = SafetyJudge(_cfg(**NO_STRIDE))
         judge.judge(FrameFacts(-1.0, _ok(), j, views={"a": j}))
         r = judge.judge(FrameFacts(0.0, _ok(), j, placed_age_s=placed_age, views={"a": j}))
         distance[placed_age] = min(d for _, _, d in r.zones)
@@ -652,7 +661,7 @@ def test_a_leg_whose_hip_is_only_bounded_reaches_the_floor_below_the_anchor():
 
 # --- per-joint margins (issue "availability") ------------------------------------------
 def test_each_capsule_takes_the_larger_margin_of_its_two_joints():
-    body = BodyModel()
+    body = BodyModel(stride_margin_m=0.0)  # the legs' stride floor aside
     j = _joints()
     _, _, bare = person_capsules(j, body, 0.0)
     margins = np.full(N_JOINTS, 0.05)
@@ -710,15 +719,15 @@ def test_the_judge_inflates_each_joint_by_its_own_radius_never_below_the_base_ma
     the fused radii are small (the least margin rules: the zone's distance is the bare
     capsules' minus the base margin and the data age), STOP when the right wrist's radius
     says it may be 0.6 m off."""
-    body = BodyModel()
+    body = BodyModel(stride_margin_m=0.0)  # the legs' stride floor aside
     j = _joints(at=(0.35, -0.5))
     j[Joint.RIGHT_ELBOW] = (0.55, -0.5, 1.2)
     j[Joint.RIGHT_WRIST] = (0.55, -0.5, 0.95)
     a, b, r0 = person_capsules(j, body, 0.0)
-    bare = capsules_to_zone(a, b, r0, _cfg().zones[0].shape)
+    bare = capsules_to_zone(a, b, r0, _cfg(**NO_STRIDE).zones[0].shape)
     reports = {}
     for wrist_err in (0.0, 0.6):
-        judge = SafetyJudge(_cfg())
+        judge = SafetyJudge(_cfg(**NO_STRIDE))
         err = np.zeros(N_JOINTS)
         err[Joint.RIGHT_WRIST] = wrist_err
         frame = _frame(j, err, np.zeros(N_JOINTS))
@@ -965,12 +974,13 @@ def test_a_cameras_torso_away_from_the_placement_is_judged_where_it_puts_them():
             assert r.zones[0][1] is state, t
 
 
-def test_the_body_model_at_its_least_margin_holds_the_true_trunk_and_arms(mocap_dir):
+def test_the_body_model_at_its_least_margin_holds_the_true_trunk_arms_and_stride(mocap_dir):
     """The chain's capsules laid on the true joints, inflated by only the base margin,
     hold every surface point of the simulated person's torso, arms and hands, in the
     benchmarks' synthetic motions and in the real clips (a hand or a torso outside them
-    would be a zone entry the chain cannot see). The head bent off the spine and the
-    striding legs are not held at that margin (docs/safety.md, "What the body model
+    would be a zone entry the chain cannot see), and the legs of a person who walks (a
+    stride is the legs' least margin). The head bent off the spine and the legs of dance
+    and fast turns are not held at that margin (docs/safety.md, "What the body model
     does not hold"): only the fused radii cover them."""
     from skelfuse.bench.safety import _reach
     from skelfuse.safety.separation import segment_distances
@@ -979,6 +989,7 @@ def test_the_body_model_at_its_least_margin_holds_the_true_trunk_and_arms(mocap_
 
     shape, body = PersonShape(), BodyModel()
     trunk_and_arms = [0, 1, 4, 5, 6, 7, 8, 9]  # sim capsules: torso halves, arms, hands
+    legs = [10, 11, 12, 13]  # thighs and shanks: held where the person walks
     rng = np.random.default_rng(0)
     motions = [
         tasks.dynamic_task(1, 1, seed=0).window(0, 20 * 60),
@@ -986,6 +997,7 @@ def test_the_body_model_at_its_least_margin_holds_the_true_trunk_and_arms(mocap_
         tasks.walk_motion("w", [(-1.0, 1.75), (1.0, 1.2)], [0.5, 0.5], rng),
         *(tasks.bvh_task(p, seed=0) for p in sorted(mocap_dir.glob("*.bvh"))),
     ]
+    walking = {"dynamic", "reach_in", "w", "bvh:02_01"}  # 02_01: a walk; the rest dance, turn
     out = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1.0]])
     worst = -np.inf
     for m in motions:
@@ -993,7 +1005,7 @@ def test_the_body_model_at_its_least_margin_holds_the_true_trunk_and_arms(mocap_
             points = m.body[k]
             a, b, r = person_capsules(points[:N_JOINTS], body, body.base_margin_m)
             caps = capsules(points, shape)
-            for ci in trunk_and_arms:
+            for ci in trunk_and_arms + (legs if m.name in walking else []):
                 p0, p1, radius = caps[ci]
                 axis = p0 + np.linspace(0.0, 1.0, 7)[:, None] * (p1 - p0)
                 along = (p1 - p0) / max(float(np.linalg.norm(p1 - p0)), 1e-9)

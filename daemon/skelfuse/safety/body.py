@@ -3,7 +3,8 @@
 Tracked joints stop at the wrists, the shoulder midpoint and the hips, so the body is
 completed from anthropometry: a hand beyond each wrist along its forearm, a head above the
 shoulder midpoint along the spine, and each leg as a capsule from its hip straight down to
-the floor (no leg joints are tracked; a step sideways stays inside the leg radius).
+the floor (no leg joints are tracked; a leg capsule's margin is at least a walking
+stride's reach past it, :attr:`BodyModel.stride_margin_m`).
 
 Default radii are rounded up from 95th-percentile adult dimensions (ISO 7250-1 /
 DIN 33402-2: chest depth about 0.28 m, upper arm circumference 0.35 m, forearm 0.30 m,
@@ -57,6 +58,11 @@ class BodyModel:
     """From the shoulder midpoint to the centre of the head's top sphere (neck and head):
     the head reaches ``head_height_m + head_radius_m`` above the shoulder midpoint."""
     leg_radius_m: float = 0.12
+    stride_margin_m: float = 0.32
+    """The least margin of a leg capsule (the legs are not tracked): a walking stride puts
+    the ankle up to 0.38 m ahead of or behind the hip (CMU 02_01, a walk), which with the
+    shank's 0.055 m lies 0.32 m past the straight 0.12 m leg. A fused hip's radius is
+    larger in most frames; a person placed by one camera's view has only the base margin."""
     base_margin_m: float = 0.05
     """The least margin of every joint, always (fusion error: the improved mode's wrist
     error is about 5 cm mean on the benchmark); a fused joint's own radius is used where
@@ -109,7 +115,9 @@ def person_capsules(
 ) -> tuple[F64, F64, F64]:
     """Fused world joints ``(J, 3)`` -> capsules ``(a, b, radius)``: ``(C, 3)``, ``(C, 3)``,
     ``(C,)``, every radius inflated by ``margin_m`` (one for all, or ``(J,)`` per joint:
-    a capsule by the larger of its two end joints'). Capsules with an unseen end are left
+    a capsule by the larger of its two end joints'), a leg's by at least the stride's
+    reach (:attr:`BodyModel.stride_margin_m`, even at ``margin_m`` 0: it is the body's
+    extent, not the data's doubt). Capsules with an unseen end are left
     out (a valid fused frame has every joint). ``reach`` (:meth:`FusedFrame.reach`): a
     capsule ending at a joint the frame only bounds becomes a ball round that joint's
     anchor, as large as the chain from there plus the part beyond the joint (hand, head);
@@ -185,6 +193,7 @@ def person_capsules(
             if per_joint:
                 margin[half] = np.maximum(m[anchor[prox[half]]], m[distal[half]])
             margin[half] += radius[prox[half]]
+    margin[_LEG_SEGMENTS] = np.maximum(margin[_LEG_SEGMENTS], body.stride_margin_m)
     r = np.array([s[2] for s in segs]) + margin
     ok = np.isfinite(a).all(axis=1) & np.isfinite(b).all(axis=1)
     return a[ok], b[ok], r[ok]
