@@ -346,22 +346,24 @@ def walk_path(points: list[tuple[float, float]], speed: float, dwell: list[float
     return out
 
 
+FULL_PACE_M_S = 1.2
+"""An adult's walking pace (the walks' default speed): the stride is full from here on."""
+STRIDE_M = 1.4
+"""Distance walked per gait cycle (two steps of 0.7 m at :data:`FULL_PACE_M_S`)."""
+FOOT_SWING_M = 0.35
+"""How far an ankle swings ahead of and behind the hip at a full walking pace (CMU 02_01,
+a walk: 0.36 m at its 95th percentile)."""
+
+
 def walk_motion(
     name: str,
     points: list[tuple[float, float]],
     dwell: list[float],
     rng: np.random.Generator,
-    speed: float = 1.2,
+    speed: float = FULL_PACE_M_S,
 ) -> Motion:
     """A person walking through ``points`` (pelvis xy) facing the robot, swaying a little."""
     return motion_of(name, _walking(walk_path(points, speed, dwell), rng))
-
-
-STRIDE_M = 1.4
-"""Distance walked per gait cycle (two steps of 0.7 m, an adult at 1.2 m/s)."""
-FOOT_SWING_M = 0.35
-"""How far an ankle swings ahead of and behind the hip at a full walking pace (CMU 02_01,
-a walk: 0.36 m at its 95th percentile)."""
 
 
 def _walking(xy: list[F64], rng: np.random.Generator) -> list[F64]:
@@ -372,22 +374,23 @@ def _walking(xy: list[F64], rng: np.random.Generator) -> list[F64]:
     sway = rng.uniform(0, 2 * np.pi, 2)
     path = np.array(xy, dtype=np.float64).reshape(-1, 2)
     step = np.diff(path, axis=0, prepend=path[:1])
-    phase = 2 * np.pi * np.cumsum(np.linalg.norm(step, axis=1)) / STRIDE_M
+    walked = np.linalg.norm(step, axis=1)
+    phase = 2 * np.pi * np.cumsum(walked) / STRIDE_M
     bodies = []
     heading = np.zeros(2)
     pace = 0.0
     for k, p in enumerate(xy):
         s = 0.01 * np.sin(2 * np.pi * np.array([0.23, 0.31]) * k / RATE_HZ + sway)
         body = pose(shape, p, FACING_ROBOT, 0.05, sway=np.array([s[0], s[1], 0.0]))
-        speed = float(np.linalg.norm(step[k])) * RATE_HZ
+        speed = float(walked[k]) * RATE_HZ
         if speed > 1e-6:
-            heading = step[k] / np.linalg.norm(step[k])
-        pace += 0.1 * (min(speed / 1.2, 1.0) - pace)  # the stride grows and fades with pace
+            heading = step[k] / walked[k]
+        pace += 0.1 * (min(speed / FULL_PACE_M_S, 1.0) - pace)  # grows and fades with pace
         swing = FOOT_SWING_M * pace * np.sin(phase[k])
-        for side, (knee, ankle) in enumerate(
-            ((Extra.LEFT_KNEE, Extra.LEFT_ANKLE), (Extra.RIGHT_KNEE, Extra.RIGHT_ANKLE))
+        for ahead, knee, ankle in (
+            (swing, Extra.LEFT_KNEE, Extra.LEFT_ANKLE),
+            (-swing, Extra.RIGHT_KNEE, Extra.RIGHT_ANKLE),
         ):
-            ahead = swing if side == 0 else -swing
             body[ankle, :2] += ahead * heading
             body[knee, :2] += 0.5 * ahead * heading
         bodies.append(body)
