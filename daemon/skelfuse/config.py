@@ -378,6 +378,16 @@ def _fusion(raw: Any, problems: _Problems) -> FusionParams:
         if name in overrides and overrides[name] <= 0:
             problems.add(f"fusion.{name}", "a positive number", overrides[name])
             del overrides[name]
+    for low, high in (
+        ("radius_scale_slow", "radius_scale"),
+        ("radius_slow_m_s", "radius_full_m_s"),
+    ):
+        lo_v = overrides.get(low, getattr(base, low))
+        hi_v = overrides.get(high, getattr(base, high))
+        if lo_v > hi_v:  # a still body's radii never wider than a moving one's
+            problems.add(f"fusion.{low}", f"at most fusion.{high} ({hi_v:g})", lo_v)
+            overrides.pop(low, None)
+            overrides.pop(high, None)
     for name, top in (("max_people", MAX_PEOPLE_IN_LINE), ("confirm_frames", 100)):
         v = raw.get(name)
         if name in overrides and not (isinstance(v, int) and 1 <= v <= top):

@@ -81,6 +81,9 @@ class FusedFrame:
     joint_t: F64 | None = None
     """``(J,)`` capture time of the oldest data behind each joint (its root's and links'
     last measurements, s)."""
+    speed_m_s: float = math.inf
+    """The fastest fused joint's mean speed over the last 0.2 s at the newest tick (m/s;
+    inf: not known, :class:`~skelfuse.fusion.pace.PaceMeter`)."""
 
     def radius(self, now: float | None = None, speed_m_s: float = JOINT_SPEED_M_S) -> F64:
         """``(J,)`` how far each joint may be from its place at ``now`` (default: the

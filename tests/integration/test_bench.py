@@ -204,9 +204,20 @@ def test_radii_quick_calibrates_a_scale_and_reports_coverage_per_speed_band(
     bands = [k for k in cal if k != "all"]
     assert "0-0.5 m/s" in bands
     assert sum(cal[b]["frames"] for b in bands) <= data["frames"]
-    # the configured scale's coverage is what the scale gives, not the calibrated one's
+    # the configured scales' coverage is what they give, not the calibrated ones'
     conf = data["coverage_configured"]["all"]
-    assert (conf >= cal["all"]) == (data["configured_scale"] >= data["calibrated_scale"])
+    if (
+        data["configured_scale"] >= data["calibrated_scale"]
+        and data["configured_slow_scale"] >= data["calibrated_slow_scale"]
+    ):
+        assert conf >= cal["all"]
+    # per pace: every frame at the scale the fuser used, slow ones covered to the last
+    pace = data["coverage_per_pace"]
+    assert set(pace) == {"slow", "between", "full"}
+    assert sum(v["frames"] for v in pace.values()) == data["frames"]
+    assert pace["slow"]["frames"] > 0
+    assert pace["full"]["frames"] > 0
+    assert data["calibrated_slow_scale"] <= data["configured_slow_scale"]
     assert all(0.0 < v < 2.0 for v in data["median_radius_m"].values())
     assert (out / "radii.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

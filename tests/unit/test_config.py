@@ -149,3 +149,27 @@ def test_a_hand_shorter_than_its_own_radius_is_refused():
         parse_config({"cameras": cams, "safety": bad}, "c.toml")
     assert "safety.body.hand_length_m: expected at least hand_radius_m (0.06)" in str(e.value)
     assert "got 0.04" in str(e.value)
+
+
+def test_a_still_bodys_radius_scale_or_speed_above_a_moving_ones_is_refused():
+    """``radius_scale_slow`` applies to a still skeleton, ``radius_scale`` to a moving one:
+    a still one's wider than a moving one's, or the slow speed above the full one, is a
+    mistake named with both keys; below them they set the fuser's scales."""
+    cams = [{"name": "a", "to_world": EYE}]
+    fusion = {"radius_scale": 3.0, "radius_scale_slow": 1.5, "radius_full_m_s": 1.2}
+    ok = parse_config({"cameras": cams, "fusion": fusion}, "mem")
+    assert (ok.fusion.radius_scale, ok.fusion.radius_scale_slow) == (3.0, 1.5)
+    assert ok.fusion.radius_full_m_s == 1.2
+    for bad, says in (
+        (
+            {"radius_scale_slow": 3.5},
+            "fusion.radius_scale_slow: expected at most fusion.radius_scale (2.8), got 3.5",
+        ),
+        (
+            {"radius_slow_m_s": 2.0},
+            "fusion.radius_slow_m_s: expected at most fusion.radius_full_m_s (1), got 2",
+        ),
+    ):
+        with pytest.raises(ConfigError) as e:
+            parse_config({"cameras": cams, "fusion": bad}, "c.toml")
+        assert says in str(e.value)

@@ -1,3 +1,4 @@
+import itertools
 from dataclasses import replace
 
 import numpy as np
@@ -9,6 +10,7 @@ from skelfuse.fusion.lengths import PRIOR_LENGTHS_M
 from skelfuse.fusion.params import IMPROVED, PAPER
 from skelfuse.geometry import quaternion, transforms
 from skelfuse.observation import Observation, fused_to_dict
+from skelfuse.safety.chain import measured_speed
 from skelfuse.sim.body import PersonShape, pose
 from skelfuse.skeleton import TRACKED_JOINTS, Joint, Link, derive_joints
 
@@ -31,15 +33,16 @@ def truth_at(t):
     return pose(SHAPE, np.array([0.0, 1.1]), -np.pi / 2, right_target=target)[: len(Joint)]
 
 
-def recording(cams, seconds=12.0, seed=0, occlude=True, noise=0.01, rate=30.0):
-    """Per camera frame: the tracked joints + noise; each camera in turn has its right arm
-    replaced by the occluder's surface 0.35 m nearer the camera for one second in two."""
+def recording(cams, seconds=12.0, seed=0, occlude=True, noise=0.01, rate=30.0, truth=truth_at):
+    """Per camera frame: the tracked joints of ``truth`` + noise; each camera in turn has
+    its right arm replaced by the occluder's surface 0.35 m nearer the camera for one
+    second in two."""
     rng = np.random.default_rng(seed)
     obs, truths = [], []
     for k in range(int(seconds * rate)):
         for ci, cam in enumerate(cams):
             t = k / rate + 0.005 * ci
-            w = truth_at(t)
+            w = truth(t)
             T = transforms.invert(cam.to_world)
             c = transforms.apply(T, w)
             j = np.full_like(c, np.nan)
@@ -603,7 +606,7 @@ def test_a_torso_radius_reaches_a_camera_that_sees_the_pelvis_elsewhere():
     for hip in (Joint.LEFT_HIP, Joint.RIGHT_HIP):
         j[hip] = j[hip] + shift
     out = f.push(Observation(o.t + 1 / 30, o.camera, j))
-    _, _, view = f.error_parts()
+    _, _, view, _ = f.error_parts()
     assert view[Joint.PELVIS] >= 0.14  # reaches that camera's pelvis and its own error
     assert out.joint_err is not None
     assert out.joint_err[Joint.PELVIS] >= view[Joint.PELVIS]
@@ -639,3 +642,70 @@ def test_one_bad_frame_fails_the_rate_gates_alone():
     after = _measured_share_with_an_elbow_on_the_wall_every_other_frame(IMPROVED)
     assert before < 0.1
     assert after > 0.4
+
+
+def walking_at(speed_m_s):
+    """A person walking sideways across the cameras' views at ``speed_m_s``."""
+
+    def truth(t):
+        at = np.array([-1.0 + speed_m_s * t, 1.1])
+        return pose(SHAPE, at, -np.pi / 2)[: len(Joint)]
+
+    return truth
+
+
+def _scales(cams, obs):
+    """Per valid fused frame: its time, the radius scale used and the frame."""
+    f = Fuser(cams, IMPROVED)
+    out = []
+    for o in obs:
+        frame = f.push(o)
+        if frame.valid:
+            out.append((o.t, f.error_parts()[3], frame))
+    return out
+
+
+def test_the_radius_scale_follows_the_skeletons_pace():
+    """Waving slowly: the full scale until the pace is known (a baseline of 0.2 s), then
+    the slow one, every true joint still within its radius; walking at 1.3 m/s: the full
+    scale throughout; at 0.7 m/s: between the two."""
+    cams = cameras(2)
+    obs, truths = recording(cams, seconds=3.0, occlude=False)
+    slow = _scales(cams, obs)
+    assert slow[0][1] == IMPROVED.radius_scale  # not known yet
+    late = [s for t, s, _ in slow if t > 1.5]
+    assert late
+    assert all(s == IMPROVED.radius_scale_slow for s in late)
+    assert IMPROVED.radius_scale_slow < IMPROVED.radius_scale
+    at = {o.t: w for o, w in zip(obs, truths, strict=True)}
+    for t, _, frame in slow:
+        err = np.linalg.norm(frame.joints - at[t], axis=1)
+        assert (err[frame.vouched()] <= frame.radius()[frame.vouched()]).all()
+    for speed, lo, hi in ((1.3, IMPROVED.radius_scale, IMPROVED.radius_scale), (0.7, 1.1, 2.7)):
+        obs, _ = recording(cams, seconds=1.5, occlude=False, truth=walking_at(speed))
+        walk = [s for t, s, _ in _scales(cams, obs) if t > 1.0]
+        assert walk
+        assert all(lo <= s <= hi for s in walk), (speed, walk)
+
+
+def test_a_still_persons_measured_speed_is_not_its_jitter():
+    """S_p uses a person's measured speed where it exceeds ISO 13855's: measured over 0.2 s,
+    a still person's jitter (2 cm per camera) stays far below it, while frame to frame
+    the same fused joints read as fast as a walk; a person walking at 2.5 m/s measures
+    about that."""
+    cams = cameras(2)
+    still_truth = lambda t: truth_at(0.0)  # noqa: E731
+    obs, _ = recording(cams, seconds=3.0, occlude=False, noise=0.02, truth=still_truth)
+    still = [(t, frame) for t, _, frame in _scales(cams, obs) if t > 1.0]
+    measured = [measured_speed(frame) for _, frame in still]
+    jitter = [
+        np.nanmax(np.linalg.norm(b.joints - a.joints, axis=1)) / (tb - ta)
+        for (ta, a), (tb, b) in itertools.pairwise(still)
+        if b.joints is not a.joints
+    ]
+    assert max(measured) < 0.5
+    assert max(jitter) > 1.2
+    obs, _ = recording(cams, seconds=1.5, occlude=False, truth=walking_at(2.5))
+    running = [measured_speed(frame) for t, _, frame in _scales(cams, obs) if t > 1.0]
+    assert running
+    assert all(2.0 < v < 3.0 for v in running), running

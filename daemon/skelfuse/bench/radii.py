@@ -9,12 +9,15 @@ the safety benchmark does not use (its own seeds: the static and dynamic tasks, 
 through the cell, the CMU clips of ``shared/data/mocap``), with ``radius_scale`` 1, and
 compares every valid frame's vouched joints with the truth at the frame's time:
 
-- per frame the scale it would need for every true joint to lie within its radius;
+- per frame the scale it would need for every true joint to lie within its radius, and
+  the scale the fuser used at the skeleton's pace (:mod:`skelfuse.fusion.pace`);
 - ``radius_scale`` calibrated as that need's 99.9th percentile, rounded up to a tenth (the
-  goal is 99.9 % of whole-body frames);
-- **coverage** at the configured and the calibrated scale: the share of whole-body frames
-  in which every vouched true joint lies within its radius, per speed band of the
-  frame's fastest true joint;
+  goal is 99.9 % of whole-body frames); ``radius_scale_slow`` as the largest need of the
+  frames the fuser judged slow (every one of them covered), rounded up to a tenth;
+- **coverage** at the configured scales (each frame at the scale the fuser used) and at
+  the calibrated ones: the share of whole-body frames in which every vouched true joint
+  lies within its radius, per speed band of the frame's fastest true joint and per pace
+  (slow, between, full scale);
 - the radii's size (median per joint), the price of the coverage.
 
 Writes ``radii.json`` and ``radii.png`` (coverage per band, the need's distribution).
@@ -23,7 +26,6 @@ Writes ``radii.json`` and ``radii.png`` (coverage per band, the need's distribut
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -76,22 +78,26 @@ def _need(frame_err: F64, chain: F64, prior: F64, view: F64, age_term: F64) -> f
     return float(max(need.max(initial=0.0), 0.0))
 
 
-def score(
-    motion: tasks.Motion, params: FusionParams, seed: int
-) -> tuple[list[float], list[float], dict[str, list[tuple[float, float, float, float]]]]:
-    """Per valid frame of one motion: the scale needed and the fastest true joint speed;
-    per joint its (chain error, prior bound, views' reach, age term) in metres."""
+Scored = tuple[
+    list[float], list[float], list[float], dict[str, list[tuple[float, float, float, float, float]]]
+]
+
+
+def score(motion: tasks.Motion, params: FusionParams, seed: int) -> Scored:
+    """Per valid frame of one motion: the scale needed, the fastest true joint speed and
+    the scale the fuser used at its pace; per joint its (chain error, prior bound, views'
+    reach, age term) in metres."""
     cell = SimCell(cameras=tuple(default_cameras(2)))
     run = simulate(motion, cell, ["mediapipe_2d"], ["improved"], seed=seed)[
         ("mediapipe_2d", "improved")
     ]
     cams = [CameraModel(c.name, c.to_world) for c in cell.cameras]
-    fuser = Fuser(cams, replace(params, radius_scale=1.0))
+    fuser = Fuser(cams, params)
     truth = np.array(run.truth)
     times = np.array([o.t for o in run.observations])
     speed = speed_bands.true_speed(times, [o.camera for o in run.observations], truth)
-    needs, speeds = [], []
-    radii: dict[str, list[tuple[float, float, float, float]]] = {j.key: [] for j in Joint}
+    needs, speeds, used = [], [], []
+    radii: dict[str, list[tuple[float, float, float, float, float]]] = {j.key: [] for j in Joint}
     for i, obs in enumerate(run.observations):
         frame = fuser.push(obs)
         if not frame.valid or frame.joint_err is None or frame.joint_t is None:
@@ -101,7 +107,8 @@ def score(
             continue
         err = np.linalg.norm(frame.joints - truth[i], axis=1)
         age = JOINT_SPEED_M_S * np.maximum(frame.t - frame.joint_t, 0.0)
-        chain, prior, view = fuser.error_parts()
+        chain, prior, view, scale = fuser.error_parts()
+        used.append(scale)
         needs.append(
             _need(err[vouched], chain[vouched], prior[vouched], view[vouched], age[vouched])
         )
@@ -110,22 +117,43 @@ def score(
         speeds.append(float(s.max()) if s.size else math.nan)
         for j in np.flatnonzero(vouched):
             radii[Joint(int(j)).key].append(
-                (float(chain[j]), float(prior[j]), float(view[j]), float(age[j]))
+                (float(chain[j]), float(prior[j]), float(view[j]), float(age[j]), scale)
             )
-    return needs, speeds, radii
+    return needs, speeds, used, radii
 
 
-def _coverage(needs: F64, speeds: F64, scale: float) -> dict[str, Any]:
-    """Whole-body coverage at ``scale``, overall and per speed band."""
+def _share(covered: NDArray[np.bool_], sel: NDArray[np.bool_]) -> dict[str, Any]:
+    return {
+        "frames": int(sel.sum()),
+        "coverage": float(covered[sel].mean()) if sel.any() else math.nan,
+    }
+
+
+def _coverage(needs: F64, speeds: F64, scale: F64 | float) -> dict[str, Any]:
+    """Whole-body coverage at ``scale`` (one, or per frame), overall and per speed band."""
     covered = needs <= scale
     out: dict[str, Any] = {"all": float(covered.mean()) if covered.size else math.nan}
     for band in speed_bands.BANDS:
-        sel = (speeds >= band[0]) & (speeds < band[1])
-        out[speed_bands.band_label(band)] = {
-            "frames": int(sel.sum()),
-            "coverage": float(covered[sel].mean()) if sel.any() else math.nan,
-        }
+        out[speed_bands.band_label(band)] = _share(
+            covered, (speeds >= band[0]) & (speeds < band[1])
+        )
     return out
+
+
+def _paces(used: F64, params: FusionParams) -> dict[str, NDArray[np.bool_]]:
+    """The frames by the scale the fuser used: the slow one, between, the full one."""
+    slow = used <= params.radius_scale_slow
+    full = used >= params.radius_scale
+    return {"slow": slow & ~full, "between": ~slow & ~full, "full": full}
+
+
+def _scales(used: F64, params: FusionParams, slow_scale: float, full_scale: float) -> F64:
+    """The scale each frame gets with other slow and full scales at the same pace (the
+    fuser's scale is linear in the pace between the two)."""
+    lo, hi = params.radius_scale_slow, params.radius_scale
+    share = np.clip((used - lo) / (hi - lo), 0.0, 1.0) if hi > lo else np.ones_like(used)
+    out: F64 = slow_scale + share * (full_scale - slow_scale)
+    return np.minimum(out, full_scale)
 
 
 def run(
@@ -141,7 +169,8 @@ def run(
     progress = Progress("radii", len(ms))
     needs: list[float] = []
     speeds: list[float] = []
-    radii: dict[str, list[tuple[float, float, float, float]]] = {j.key: [] for j in Joint}
+    scales: list[float] = []
+    radii: dict[str, list[tuple[float, float, float, float, float]]] = {j.key: [] for j in Joint}
     per_motion = {}
     scored = in_processes(
         score,
@@ -151,53 +180,74 @@ def run(
         [seed + 10 + k for k in range(len(ms))],
         done=lambda k, nsr: progress.step(f"{ms[k].name}: {len(nsr[0])} frames"),
     )
-    for m, (n, s, r) in zip(ms, scored, strict=True):
+    for m, (n, s, u, r) in zip(ms, scored, strict=True):
         needs += n
         speeds += s
+        scales += u
         for key, v in r.items():
             radii[key] += v
         per_motion[m.name] = {
             "frames": len(n),
-            "coverage": float(np.mean(np.array(n) <= params.radius_scale)) if n else math.nan,
+            "coverage": float(np.mean(np.array(n) <= np.array(u))) if n else math.nan,
         }
     need = np.array(needs)
     speed = np.array(speeds)
-    calibrated = (
-        math.ceil(float(np.quantile(need, COVERAGE_GOAL, method="higher")) * 10.0) / 10.0
-        if need.size
-        else math.nan
-    )
+    used = np.array(scales)
+    paces = _paces(used, params)
+    slow_cal, full_cal = calibrate(need, used, paces["slow"], params)
+    at_calibrated = _scales(used, params, slow_cal, full_cal)
     data: dict[str, Any] = {
         "frames": int(need.size),
         "configured_scale": params.radius_scale,
-        "calibrated_scale": calibrated,
+        "configured_slow_scale": params.radius_scale_slow,
+        "calibrated_scale": full_cal,
+        "calibrated_slow_scale": slow_cal,
         "coverage_goal": COVERAGE_GOAL,
-        "coverage_configured": _coverage(need, speed, params.radius_scale),
-        "coverage_calibrated": _coverage(need, speed, calibrated),
+        "coverage_configured": _coverage(need, speed, used),
+        "coverage_calibrated": _coverage(need, speed, at_calibrated),
+        "coverage_per_pace": {k: _share(need <= used, sel) for k, sel in paces.items()},
         "need_quantiles": {
             q: float(np.quantile(need, float(q))) if need.size else math.nan
             for q in ("0.5", "0.9", "0.99", "0.999")
         },
         "median_radius_m": {
-            key: float(np.median([max(params.radius_scale * c + p, w) + a for c, p, w, a in v]))
-            if v
-            else math.nan
+            key: float(np.median([max(u * c + p, w) + a for c, p, w, a, u in v])) if v else math.nan
             for key, v in radii.items()
         },
         "motions": per_motion,
     }
     cov: dict[str, Any] = data["coverage_configured"]
     rows = [[b, cov[b]["frames"], f"{100 * cov[b]['coverage']:.2f} %"] for b in cov if b != "all"]
-    print(table(["fastest joint", "frames", "coverage"], rows))
+    pace = data["coverage_per_pace"]
+    rows += [
+        [f"pace: {k} scale", v["frames"], f"{100 * v['coverage']:.2f} %"] for k, v in pace.items()
+    ]
+    print(table(["fastest joint / pace", "frames", "coverage"], rows))
     print(
-        f"\n{need.size} frames; coverage at radius_scale {params.radius_scale}: "
-        f"{100 * cov['all']:.3f} % (goal {100 * COVERAGE_GOAL:.1f} %); "
-        f"calibrated radius_scale: {calibrated}"
+        f"\n{need.size} frames; coverage at radius_scale {params.radius_scale} "
+        f"(slow {params.radius_scale_slow}): {100 * cov['all']:.3f} % "
+        f"(goal {100 * COVERAGE_GOAL:.1f} %); calibrated radius_scale: {full_cal}, "
+        f"radius_scale_slow: {slow_cal}"
     )
     write_json(out_dir / "radii.json", data)
     _plot(out_dir / "radii.png", need, cov, params.radius_scale)
     print(f"wrote {out_dir / 'radii.json'} and {out_dir / 'radii.png'}")
     return data
+
+
+def calibrate(
+    need: F64, used: F64, slow: NDArray[np.bool_], params: FusionParams
+) -> tuple[float, float]:
+    """``(slow scale, full scale)``: the slow one the largest need of the slow frames
+    (each of them covered), the full one the least that then covers
+    :data:`COVERAGE_GOAL` of all frames; both rounded up to a tenth (NaN: no frames)."""
+    if not need.size:
+        return math.nan, math.nan
+    slow_scale = math.ceil(float(need[slow].max(initial=0.0)) * 10.0 - 1e-9) / 10.0
+    full = max(slow_scale, math.ceil(float(np.quantile(need, COVERAGE_GOAL)) * 10.0) / 10.0)
+    while np.mean(need <= _scales(used, params, slow_scale, full)) < COVERAGE_GOAL:
+        full = round(full + 0.1, 1)
+    return slow_scale, full
 
 
 def _plot(path: Path, need: F64, coverage: dict[str, Any], scale: float) -> None:

@@ -28,6 +28,7 @@ from skelfuse.fusion.lengths import (
     LengthCapture,
     pooled_nominal,
 )
+from skelfuse.fusion.pace import PaceMeter, scale_at
 from skelfuse.fusion.params import FusionParams
 from skelfuse.geometry import quaternion
 from skelfuse.observation import FusedFrame, Observation
@@ -156,6 +157,8 @@ class Fuser:
         self._cam_sure = np.ones((n, N_JOINTS), dtype=bool)
         """``(C, J)`` the joints each camera's newest frame is sure of (:func:`sure_joints`)."""
         self._next_tick: float | None = None
+        self._pace = PaceMeter(params.radius_pace_hold_s)
+        """The fused skeleton's pace, for the radius scale (:func:`scale_at`)."""
         self.reset()
 
     def reset(self) -> None:
@@ -185,6 +188,7 @@ class Fuser:
             p.root_decay_rate_per_s,
         )
         self._q: F64 | None = None
+        self._pace.reset()
         self._root: F64 | None = None
         self._root_measured_t = -math.inf
         self._root_measured: F64 = np.zeros(3)
@@ -214,13 +218,15 @@ class Fuser:
         self._chain_err: F64 = _NO_ERR
         self._prior_err: F64 = _NO_ERR
         self._view_err: F64 = _NO_ERR
+        self._scale = self.params.radius_scale
 
-    def error_parts(self) -> tuple[F64, F64, F64]:
+    def error_parts(self) -> tuple[F64, F64, F64, float]:
         """The last valid tick's ``(J,)`` parts of the joints' error bounds (m): the chain's
-        errors before ``radius_scale``, the prior's length bounds (0 once captured), and
-        the cameras' views' reach (0: none); the bound is the larger of ``radius_scale`` x
-        the first plus the second, and the third (``bench radii`` calibrates the scale)."""
-        return self._chain_err, self._prior_err, self._view_err
+        errors before the scale, the prior's length bounds (0 once captured), and the
+        cameras' views' reach (0: none); and the scale it used at the skeleton's pace. The
+        bound is the larger of the scale x the first plus the second, and the third
+        (``bench radii`` calibrates the scales)."""
+        return self._chain_err, self._prior_err, self._view_err, self._scale
 
     def _lengths_now(self) -> F64 | None:
         """The fused lengths, or the prior's until they are captured (None: neither)."""
@@ -301,6 +307,7 @@ class Fuser:
             stale_links=self._stale_links,
             joint_err=self._joint_err,
             joint_t=self._joint_t,
+            speed_m_s=self._pace.speed_m_s,
         )
 
     def _rates_ok(self, q: F64, theta: F64, q0: F64, theta0: F64, dt: F64 | float) -> BOOL:
@@ -481,21 +488,26 @@ class Fuser:
             joints[_HIPS] = root + cam[_HIPS] - cam[Joint.PELVIS]
         self._joints = joints
         self._valid = True
-        self._joint_errors(fresh, joint_ok, joints)
+        self._joint_errors(t, fresh, joint_ok, joints)
 
-    def _joint_errors(self, fresh: I64, joint_ok: BOOL, joints: F64) -> None:
+    def _joint_errors(self, t: float, fresh: I64, joint_ok: BOOL, joints: F64) -> None:
         """Each joint's error bound: its root's and its chain's links' errors combined as
         independent (root of the sum of squares), scaled as calibrated, plus the fixed
         bounds (:attr:`_fixed_err`, or :attr:`_fixed_err_prior` while the prior stands in);
         a torso joint's at least as far as a fresh camera that sees it
         surely puts it (plus a view's own error: a camera may be the one that is right);
-        its data as old as the oldest behind it."""
+        its data as old as the oldest behind it. The scale follows the skeleton's pace
+        (:func:`~skelfuse.fusion.pace.scale_at`)."""
         p = self.params
+        pace = self._pace.update(t, joints)
+        self._scale = scale_at(
+            pace, p.radius_scale_slow, p.radius_scale, p.radius_slow_m_s, p.radius_full_m_s
+        )
         var = self._root_err**2 + kinematics.PATH_SUM @ (self._link_err**2)
         self._chain_err = np.sqrt(var)
         # bounds, not spreads: added, not scaled
         self._prior_err = self._fixed_err_prior if self.lengths is None else self._fixed_err
-        err = p.radius_scale * self._chain_err + self._prior_err
+        err = self._scale * self._chain_err + self._prior_err
         views = self._cam_joints[fresh]
         seen = joint_ok & _VIEW_BOUNDED
         if p.use_confidence:

@@ -197,7 +197,21 @@ class FusionParams:
     """Each joint's radius (the bound on its error that the fuser reports) is this times the
     root of the summed squares of its root's and its links' errors: calibrated by
     ``skelfuse bench radii`` for the improved mode so that every true joint lies within
-    its radius in 99.9 % of whole-body frames (``docs/results.md``)."""
+    its radius in 99.9 % of whole-body frames (``docs/results.md``); the scale of a
+    skeleton that moves at ``radius_full_m_s`` or faster, or whose pace is not known."""
+    radius_scale_slow: float = 2.8
+    """The scale while the fused skeleton's fastest joint has moved no faster than
+    ``radius_slow_m_s`` for ``radius_pace_hold_s`` (the error's tail lies in motion;
+    ``skelfuse bench radii`` calibrates it on the slow frames); linear in the pace
+    between the two speeds."""
+    radius_slow_m_s: float = 0.75
+    """Up to this pace (m/s, the fused skeleton's fastest joint) ``radius_scale_slow``
+    holds."""
+    radius_full_m_s: float = 1.0
+    """From this pace (m/s) on ``radius_scale`` holds."""
+    radius_pace_hold_s: float = 0.5
+    """The pace is the peak of the fastest joint's speed over this long (s): a body that
+    stops keeps the full scale this long, and one that starts moving gets it at once."""
     radius_single_rad: float = 0.05
     """The least angle (rad) a link measured by one camera may be off by."""
     radius_agreed_rad: float = 0.03
@@ -233,6 +247,7 @@ IMPROVED = replace(
     lone_torso_rate_rad_s=6.0,
     mirror_gate=True,
     max_extrapolation_s=0.2,
+    radius_scale_slow=1.0,
     rates_from_accepted=True,
     root_sure_joints_only=True,
     max_hip_width_m=0.4,

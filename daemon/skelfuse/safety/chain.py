@@ -38,7 +38,7 @@ from skelfuse.monitoring import CameraMonitor, CameraState
 from skelfuse.observation import FusedFrame, Observation
 from skelfuse.safety.assessment import Assessment
 from skelfuse.safety.commands import CommandVerifier
-from skelfuse.safety.judge import SafetyJudge, SafetyReport, fastest_joint_speed, gather_facts
+from skelfuse.safety.judge import SafetyJudge, SafetyReport, gather_facts
 from skelfuse.safety.robot import RobotState, parse_robot_state, static_robot
 from skelfuse.skeleton import N_JOINTS, Joint
 
@@ -149,11 +149,9 @@ class SafetyChain:
         """Exceptions per handler."""
         self._error: tuple[str, float] | None = None
         """(handler, monotonic time) of the last internal error."""
-        self._prev: tuple[float, Any] | None = None
         self._human_speed = 0.0
         self._single: FusedFrame | None = None
         """The single form's newest fused frame (None: no single-form line yet)."""
-        self._prev_people: dict[int, tuple[float, Any]] = {}
         self._speeds: dict[int, float] = {}
         """Measured speed (fastest joint, m/s) of each person of the people form, by id."""
         self._derive(cfg)
@@ -271,8 +269,7 @@ class SafetyChain:
         if obs.people is None:
             frame = self._single = self._checked(self.fuser.push(obs))
             if frame.valid:
-                self._human_speed = fastest_joint_speed(self._prev, frame.t, frame.joints)
-                self._prev = (frame.t, frame.joints)
+                self._human_speed = measured_speed(frame)
         else:
             frame = self._people(obs)
         self.frame = frame
@@ -303,20 +300,16 @@ class SafetyChain:
         their speeds measured; returns the confirmed valid person with the lowest id."""
         primary: FusedFrame | None = None
         speeds: dict[int, float] = {}
-        prev: dict[int, tuple[float, Any]] = {}
         for person in self.crowd.push(obs):
             frame = self._checked(person.frame, f" of person {person.id}")
             if frame is not person.frame:
                 self.crowd.invalidate(person.id)
             if not frame.valid:
                 continue
-            speeds[person.id] = fastest_joint_speed(
-                self._prev_people.get(person.id), frame.t, frame.joints
-            )
-            prev[person.id] = (frame.t, frame.joints)
+            speeds[person.id] = measured_speed(frame)
             if primary is None and person.state == "confirmed":
                 primary = frame
-        self._speeds, self._prev_people = speeds, prev
+        self._speeds = speeds
         return primary if primary is not None else no_frame(obs.t)
 
     def persons(self, now: float) -> tuple[FusedPerson, ...]:
@@ -425,8 +418,8 @@ class SafetyChain:
             self.fuser = Fuser(new.camera_models(), new.fusion)
             self.crowd = CrowdFuser(new.camera_models(), new.fusion, self.crowd.tracker.next_id)
             self.monitor = self._monitor(new)
-            self.frame, self._prev, self._human_speed = None, None, 0.0
-            self._single, self._prev_people, self._speeds = None, {}, {}
+            self.frame, self._human_speed = None, 0.0
+            self._single, self._speeds = None, {}
         if not new.safety.robot.enabled:
             self.robot = None
         self._derive(new)
@@ -480,6 +473,14 @@ class SafetyChain:
         """Too many people, or two tracks that may be one person seen twice for a second."""
         crowd = self.crowd
         return crowd.crowded(now, self.cfg.fusion.max_people) or crowd.doubled(now, DOUBLE_VIEW_S)
+
+
+def measured_speed(frame: FusedFrame) -> float:
+    """A person's measured speed for S_p (m/s): their fused skeleton's fastest joint over
+    the last 0.2 s (:class:`~skelfuse.fusion.pace.PaceMeter`; frame to frame, 7-33 ms
+    apart, the fused joints' jitter read as up to 2 m/s while standing still); 0 where not
+    known, so that the ISO 13855 speeds apply."""
+    return frame.speed_m_s if math.isfinite(frame.speed_m_s) else 0.0
 
 
 def calibration_problem(cfg: CellConfig) -> str | None:

@@ -811,12 +811,3 @@ def _torso_apart(view: F64, joints: F64) -> float:
 def _disagreement(views: dict[str, F64], limit_m: float) -> tuple[str, str, float] | None:
     """The first two cameras whose views of the pelvis lie more than ``limit_m`` apart."""
     return next((gap for gap in _pelvis_gaps(views) if gap[2] > limit_m), None)
-
-
-def fastest_joint_speed(prev: tuple[float, F64] | None, t: float, joints: F64) -> float:
-    """The fastest joint's speed between two fused frames (m/s); 0 without a previous one."""
-    if prev is None or t - prev[0] <= 1e-6:
-        return 0.0
-    d = np.linalg.norm(joints - prev[1], axis=1)
-    d = d[np.isfinite(d)]
-    return float(d.max() / (t - prev[0])) if d.size else 0.0

@@ -1,0 +1,83 @@
+"""How fast the fused skeleton moves, for radii that know a still body from a moving one.
+
+The fuser's error bounds carry a long tail, and the tail lies in motion: on the radii
+calibration motions (``skelfuse bench radii``) every whole-body frame whose fastest fused
+joint stayed under 0.75 m/s for the last half second needed a scale of at most 0.93 on one
+draw and 0 on another, while fast frames needed up to 8 (``docs/results.md``). So the
+radius scale follows the skeleton's pace (:func:`scale_at`), measured here from the fused
+joints alone: each joint's displacement over a baseline of at least
+:data:`BASELINE_S`, the fastest joint, held at its peak for ``hold_s``. Where the pace is
+not known (no baseline yet, no joint placed at both ends, a gap in the data, time run
+backwards) it is infinite: the full scale.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+from numpy.typing import NDArray
+
+F64 = NDArray[np.float64]
+
+BASELINE_S = 0.2
+"""The shortest time over which a joint's displacement gives its speed (shorter, and the
+fused joints' jitter reads as speed)."""
+MAX_BASELINE_S = 0.4
+"""A baseline longer than this (a gap in the data) says nothing of the motion within it."""
+
+
+class PaceMeter:
+    """The fused skeleton's fastest joint speed (m/s): the newest (:attr:`speed_m_s`) and
+    its peak over the last ``hold_s`` (what :meth:`update` returns)."""
+
+    def __init__(self, hold_s: float) -> None:
+        self.hold_s = hold_s
+        self.speed_m_s = math.inf
+        """The fastest joint's mean speed over the newest baseline (inf: not known)."""
+        self._joints: deque[tuple[float, F64]] = deque()
+        self._speeds: deque[tuple[float, float]] = deque()
+
+    def reset(self) -> None:
+        """Forget the motion (a new person, or no skeleton): the pace is unknown again."""
+        self._joints.clear()
+        self._speeds.clear()
+        self.speed_m_s = math.inf
+
+    def update(self, t: float, joints: F64) -> float:
+        """Take the fused joints ``(J, 3)`` at tick time ``t``; returns the peak of the
+        fastest joint's speed over the last ``hold_s`` (inf: not known)."""
+        if self._joints and t < self._joints[-1][0]:
+            self.reset()  # time ran backwards: nothing measured before it holds
+        base = None
+        while self._joints and t - self._joints[0][0] >= BASELINE_S:
+            base = self._joints.popleft()  # the newest entry at least a baseline old
+        if base is not None:
+            self._joints.appendleft(base)  # it may serve the next tick too
+        self._joints.append((t, joints.copy()))
+        speed = math.inf
+        if base is not None and t - base[0] <= MAX_BASELINE_S:
+            moved = np.linalg.norm(joints - base[1], axis=1)
+            placed = np.isfinite(moved)  # a joint not placed at either end: the others
+            if placed.any():
+                speed = float(moved[placed].max()) / (t - base[0])
+        self.speed_m_s = speed
+        self._speeds.append((t, speed))
+        while t - self._speeds[0][0] > self.hold_s:
+            self._speeds.popleft()
+        return max(s for _, s in self._speeds)
+
+
+def scale_at(
+    pace_m_s: float, slow_scale: float, full_scale: float, slow_m_s: float, full_m_s: float
+) -> float:
+    """The radius scale at a pace: ``slow_scale`` up to ``slow_m_s``, ``full_scale`` from
+    ``full_m_s`` (and where the pace is not known), linear between; never above
+    ``full_scale`` nor below the smaller of the two."""
+    if not math.isfinite(pace_m_s) or pace_m_s >= full_m_s:
+        return full_scale
+    if pace_m_s <= slow_m_s:
+        return min(slow_scale, full_scale)
+    share = (pace_m_s - slow_m_s) / (full_m_s - slow_m_s)
+    return min(slow_scale + share * (full_scale - slow_scale), full_scale)
