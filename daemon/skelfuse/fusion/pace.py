@@ -37,11 +37,15 @@ class PaceMeter:
         self.speed_m_s = math.inf
         """The fastest joint's mean speed over the newest baseline (inf: not known)."""
         self._joints: deque[tuple[float, F64]] = deque()
-        self._speeds: deque[tuple[float, float]] = deque()
+        self._times: deque[float] = deque()
+        self._speeds: deque[float] = deque()
+        """The speeds of the last ``hold_s`` and their tick times (two queues: the peak
+        is then one ``max`` in C, a fifth of a tick's cost here)."""
 
     def reset(self) -> None:
         """Forget the motion (a new person, or no skeleton): the pace is unknown again."""
         self._joints.clear()
+        self._times.clear()
         self._speeds.clear()
         self.speed_m_s = math.inf
 
@@ -58,15 +62,20 @@ class PaceMeter:
         self._joints.append((t, joints.copy()))
         speed = math.inf
         if base is not None and t - base[0] <= MAX_BASELINE_S:
-            moved = np.linalg.norm(joints - base[1], axis=1)
-            placed = np.isfinite(moved)  # a joint not placed at either end: the others
-            if placed.any():
-                speed = float(moved[placed].max()) / (t - base[0])
+            step = joints - base[1]
+            moved = np.einsum("jd,jd->j", step, step)  # squared: one root for the fastest
+            fastest = float(moved.max())
+            if not math.isfinite(fastest):  # a joint not placed at either end: the others
+                placed = np.isfinite(moved)
+                fastest = float(moved[placed].max()) if placed.any() else math.inf
+            speed = math.sqrt(fastest) / (t - base[0])
         self.speed_m_s = speed
-        self._speeds.append((t, speed))
-        while t - self._speeds[0][0] > self.hold_s:
+        self._times.append(t)
+        self._speeds.append(speed)
+        while t - self._times[0] > self.hold_s:
+            self._times.popleft()
             self._speeds.popleft()
-        return max(s for _, s in self._speeds)
+        return max(self._speeds)
 
 
 def scale_at(
