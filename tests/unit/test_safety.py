@@ -265,6 +265,12 @@ def test_protective_separation_distance_follows_iso_13855_speeds():
     s, v = protective_distance(slow, v_robot=1.0, z_d=0.05, v_human_measured=2.5)
     assert v == 2.5
     assert s == pytest.approx(2.5 * 0.7 + rest)  # measured faster: used
+    # T_r runs from the verdict: the arm's motion since its state was taken comes on top
+    s, _ = protective_distance(slow, v_robot=1.0, z_d=0.05, robot_age_s=0.08)
+    assert s == pytest.approx(1.6 * 0.7 + rest + 1.0 * 0.08)
+    assert protective_distance(slow, 1.0, 0.05, robot_age_s=-1.0)[0] == pytest.approx(
+        1.6 * 0.7 + rest
+    )  # a state stamped after the verdict moves nothing back
 
 
 def test_segment_distances_match_brute_force():
@@ -397,6 +403,8 @@ def test_robot_state_loss_is_unknown_with_separation_monitoring():
     assert r.required_m is not None
     assert r.separation_m < r.required_m
     assert r.state is S.STOP  # 0.6 m - radii, well inside S_p
+    later = judge.judge(FrameFacts(1.09, _ok(), j, views={"a": j}, robot=arm))
+    assert later.required_m == pytest.approx(r.required_m + 0.5 * 0.04)  # the arm moved on
     r = judge.judge(FrameFacts(1.2, _ok(), j, views={"a": j}, robot=arm))
     assert r.state is S.UNKNOWN
     assert r.reason == "robot state stale"

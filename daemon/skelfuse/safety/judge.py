@@ -667,6 +667,7 @@ class SafetyJudge:
             if robot.enabled and f.robot is not None:
                 evidence[SEPARATION] = Evidence(SafetyState.CLEAR)
                 v_r = f.robot.speed_m_s if f.robot.speed_m_s is not None else robot.speed_m_s
+                robot_age = f.now - f.robot.t  # the arm's motion since its state was taken
                 pts = f.robot.points
                 worst = None
                 for person, cap in zip(placed, caps, strict=True):
@@ -675,7 +676,7 @@ class SafetyJudge:
                     a0, b0, bare = person_capsules(person.joints, self.cfg.body, 0.0, person.reach)
                     gaps = capsule_gaps(a0, b0, bare, pts[:-1], pts[1:], f.robot.radii)
                     for gap, z_d in zip(gaps.tolist(), (cap[2] - bare).tolist(), strict=True):
-                        need, _ = protective_distance(robot, v_r, z_d, person.speed_m_s)
+                        need, _ = protective_distance(robot, v_r, z_d, person.speed_m_s, robot_age)
                         if worst is None or gap - need < worst[0] - worst[1]:
                             worst = (gap, need)
                 if worst is None:  # nobody placed: S_p of the bare margin, no separation
@@ -688,7 +689,7 @@ class SafetyJudge:
                             a.cameras_ok < a.cameras_configured,
                         )
                     )
-                    required, _ = protective_distance(robot, v_r, margin, 0.0)
+                    required, _ = protective_distance(robot, v_r, margin, 0.0, robot_age)
                 else:
                     separation, required = worst
                     evidence[SEPARATION] = Evidence(

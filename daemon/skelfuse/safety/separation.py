@@ -18,16 +18,23 @@ ISO13855_SWITCH_M = 0.5
 
 
 def protective_distance(
-    robot: RobotConfig, v_robot: float, z_d: float, v_human_measured: float = 0.0
+    robot: RobotConfig,
+    v_robot: float,
+    z_d: float,
+    v_human_measured: float = 0.0,
+    robot_age_s: float = 0.0,
 ) -> tuple[float, float]:
-    """S_p = v_h (T_r + T_s) + v_r T_r + S_s + C + Z_d + Z_r, and the v_h used.
+    """S_p = v_h (T_r + T_s) + v_r (T_r + robot age) + S_s + C + Z_d + Z_r, and the v_h used.
 
-    v_h is 2.0 m/s, or 1.6 m/s (with S_p at least 0.5 m) where 2.0 m/s gives more than
-    0.5 m, unless the measured human speed is higher, which is then used.
+    T_r runs from the verdict on; what happened before it is in the data's age: the
+    person's motion since their data was captured is in Z_d (each capsule's margin), the
+    robot's since its state was taken is ``v_r`` x ``robot_age_s``. v_h is 2.0 m/s, or
+    1.6 m/s (with S_p at least 0.5 m) where 2.0 m/s gives more than 0.5 m, unless the
+    measured human speed is higher, which is then used.
     """
     T_r, T_s = robot.reaction_time_s, robot.stopping_time_s
     rest = (
-        v_robot * T_r
+        v_robot * (T_r + max(robot_age_s, 0.0))
         + robot.stopping_distance_m
         + robot.intrusion_m
         + z_d
