@@ -230,7 +230,7 @@ def run(
         f"radius_scale_slow: {slow_cal}"
     )
     write_json(out_dir / "radii.json", data)
-    _plot(out_dir / "radii.png", need, cov, params.radius_scale)
+    _plot(out_dir / "radii.png", need, cov, pace, params)
     print(f"wrote {out_dir / 'radii.json'} and {out_dir / 'radii.png'}")
     return data
 
@@ -250,29 +250,45 @@ def calibrate(
     return slow_scale, full
 
 
-def _plot(path: Path, need: F64, coverage: dict[str, Any], scale: float) -> None:
+def _plot(
+    path: Path,
+    need: F64,
+    coverage: dict[str, Any],
+    pace: dict[str, Any],
+    params: FusionParams,
+) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
+    fig, (a, b, c) = plt.subplots(1, 3, figsize=(15, 4))
     if need.size:
         a.hist(np.minimum(need, 5.0), bins=100, color="tab:blue")
-    a.axvline(scale, color="k", lw=1, label=f"radius_scale {scale:g}")
+    a.axvline(params.radius_scale, color="k", lw=1, label=f"radius_scale {params.radius_scale:g}")
+    a.axvline(
+        params.radius_scale_slow,
+        color="tab:orange",
+        lw=1,
+        label=f"radius_scale_slow {params.radius_scale_slow:g}",
+    )
     a.set_xlabel("scale a frame needs (every joint within its radius; 5: 5 or more)")
     a.set_ylabel("frames")
     a.set_yscale("log")
     a.legend(fontsize=8)
-    bands = [(k, v) for k, v in coverage.items() if k != "all" and v["frames"]]
-    labels = [k for k, _ in bands]
-    values = [100.0 * v["coverage"] for _, v in bands]
-    b.bar(labels, values, color="tab:green")
-    b.axhline(100 * COVERAGE_GOAL, color="k", lw=1, ls="--", label="goal 99.9 %")
-    b.set_ylim(min([99.0, *values]) - 0.5, 100.05)
-    b.set_ylabel("whole-body frames covered (%)")
-    b.set_xlabel("fastest true joint")
-    b.legend(fontsize=8)
+    for ax, shares, xlabel in (
+        (b, coverage, "fastest true joint"),
+        (c, pace, "the fuser's pace (the scale it used)"),
+    ):
+        bars = [(k, v) for k, v in shares.items() if k != "all" and v["frames"]]
+        values = [100.0 * v["coverage"] for _, v in bars]
+        ax.bar([f"{k}\n{v['frames']} frames" for k, v in bars], values, color="tab:green")
+        ax.axhline(100 * COVERAGE_GOAL, color="k", lw=1, ls="--", label="goal 99.9 %")
+        ax.set_ylim(min([99.0, *values]) - 0.5, 100.05)
+        ax.set_ylabel("whole-body frames covered (%)")
+        ax.set_xlabel(xlabel)
+        ax.tick_params(axis="x", labelsize=7)
+        ax.legend(fontsize=8, loc="lower right")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
