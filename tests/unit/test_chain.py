@@ -19,6 +19,7 @@ from skelfuse.observation import Observation
 from skelfuse.outputs.serial_link import SerialLink
 from skelfuse.outputs.telegram import Telegram, TelegramChecker
 from skelfuse.safety.chain import SafetyChain
+from skelfuse.safety.separation import protective_distance
 from skelfuse.safety.states import SafetyState, StatusBit
 from skelfuse.safety.zones import Box, capsules_to_zone
 from skelfuse.service import SteadyWall
@@ -382,3 +383,38 @@ def test_a_single_form_person_not_fused_is_judged_by_the_joints_the_views_are_su
     _, r = feed(3.0, 2.5, 0.1, Joint.RIGHT_SHOULDER)
     assert r.state is S.UNKNOWN
     assert "cannot place" in r.reason
+
+
+def test_s_p_takes_a_runners_measured_speed_and_not_a_still_persons_jitter():
+    """Through the whole chain: a person standing still 3 m from a static arm is judged
+    with ISO 13855's 1.6 m/s in S_p (their fused joints' jitter is no speed), one running
+    past at 2.5 m/s with about that speed (S_p wider by about 0.9 m/s x (T_r + T_s))."""
+    robot = {
+        "source": "static",
+        "points": [[0.0, 3.0, 0.8], [0.0, 3.0, 1.4]],
+        "radii": [0.1],
+        "reaction_time_s": 0.2,
+        "stopping_time_s": 0.3,
+    }
+    required = {}
+    for name, speed in (("still", 0.0), ("running", 2.5)):
+        chain = SafetyChain(_cfg([_zone("far", "run", 8.0)], robot=robot))
+        person = Person()
+        person.rng = np.random.default_rng(2)
+        person.base = person.base + person.rng.normal(0.0, 0.01, person.base.shape)
+        out = []
+        for t in np.arange(0.0, 3.0, 1 / 30):
+            for cam in ("a", "b"):
+                joints = person.at(-2.0 + speed * t)
+                joints += person.rng.normal(0.0, 0.01, joints.shape)  # 1 cm per camera
+                chain.observe(Observation(float(t), cam, joints), float(t))
+            r = chain.verdict(float(t), float(t)).report
+            if t > 2.0 and r.required_m is not None:
+                out.append(r.required_m)
+        assert out
+        required[name] = float(np.median(out))
+    cfg = _cfg([_zone("far", "run", 8.0)], robot=robot).safety.robot
+    still_s_p, _ = protective_distance(cfg, cfg.speed_m_s, 0.0)
+    assert 0.05 < required["still"] - still_s_p < 0.6  # ISO's 1.6 m/s; Z_d its margins
+    # 0.9 m/s more for T_r + T_s = 0.5 s, and the wider radii of a body in motion
+    assert 0.45 < required["running"] - required["still"] < 0.45 + 0.4
