@@ -6,8 +6,9 @@ chain's links' errors plus fixed bounds, and the cameras' views' reach (torso jo
 plus the approach speed x the age of the joint's oldest data. This benchmark runs
 the fuser (the improved mode, two simulated cameras, MediaPipe-2D tracking) over motions
 the safety benchmark does not use (its own seeds: the static and dynamic tasks, walking
-through the cell, the CMU clips of ``shared/data/mocap``), with ``radius_scale`` 1, and
-compares every valid frame's vouched joints with the truth at the frame's time:
+through the cell, the CMU clips of ``shared/data/mocap``), with the given parameters (the
+need below does not depend on their scales), and compares every valid frame's vouched
+joints with the truth at the frame's time:
 
 - per frame the scale it would need for every true joint to lie within its radius, and
   the scale the fuser used at the skeleton's pace (:mod:`skelfuse.fusion.pace`);
@@ -20,7 +21,8 @@ compares every valid frame's vouched joints with the truth at the frame's time:
   (slow, between, full scale);
 - the radii's size (median per joint), the price of the coverage.
 
-Writes ``radii.json`` and ``radii.png`` (coverage per band, the need's distribution).
+Writes ``radii.json`` and ``radii.png`` (the need's distribution against both scales, the
+coverage per speed band and per pace).
 """
 
 from __future__ import annotations

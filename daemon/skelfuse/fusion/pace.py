@@ -1,9 +1,10 @@
 """How fast the fused skeleton moves, for radii that know a still body from a moving one.
 
 The fuser's error bounds carry a long tail, and the tail lies in motion: on the radii
-calibration motions (``skelfuse bench radii``) every whole-body frame whose fastest fused
-joint stayed under 0.75 m/s for the last half second needed a scale of at most 0.93 on one
-draw and 0 on another, while fast frames needed up to 8 (``docs/results.md``). So the
+calibration motions (``skelfuse bench radii``) every whole-body frame this meter judged
+slow (its fastest fused joint under 0.75 m/s for the last half second) needed a scale of
+at most 0.2 on one draw and 0.5 on another, while frames in motion needed up to 3.3 and 8
+(``docs/results.md``). So the
 radius scale follows the skeleton's pace (:func:`scale_at`), measured here from the fused
 joints alone: each joint's displacement over a baseline of at least
 :data:`BASELINE_S`, the fastest joint, held at its peak for ``hold_s``. Where the pace is
