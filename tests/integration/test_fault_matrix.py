@@ -330,6 +330,11 @@ def test_a_frame_from_the_future_over_zenoh_costs_one_frame_not_the_camera(tmp_p
         assert d.pump_until(sent_future.is_set, 20.0)
         mark = len(d.telegrams)
         d.pump(4.0)
+
+        def both_cameras_clear() -> bool:  # the walk past may be near a zone just now
+            return any(t.state is S.CLEAR and t.cameras_ok == 2 for t in d.telegrams[mark:])
+
+        back = d.pump_until(both_cameras_clear, 10.0)
         status = _status(node)
     finally:
         stop.set()
@@ -337,8 +342,7 @@ def test_a_frame_from_the_future_over_zenoh_costs_one_frame_not_the_camera(tmp_p
         code, _ = d.stop()
         node.close()
     assert code == 0
-    after = d.telegrams[mark:]
-    assert any(t.state is S.CLEAR and t.cameras_ok == 2 for t in after[-40:])
+    assert back  # both cameras ok and the cell CLEAR again after the frame from the future
     assert status["cameras"]["left"]["state"] == "streaming"
     assert status["source"]["zenoh"]["rejected"]["left"] >= 1
     assert "ahead of this box's clock" in d.stderr
