@@ -105,9 +105,13 @@ class CrowdFuser:
         to_world = self.cameras[i].to_world
         R, p = to_world[:3, :3], to_world[:3, 3]
         world = [derive_joints(person.joints @ R.T + p, copy=False) for person in people]
+        conf = [
+            None if person.confidence is None else derive_confidence(person.confidence)
+            for person in people
+        ]
         seen = [
-            SeenPerson(self._sure(w.copy(), person), person.track)
-            for w, person in zip(world, people, strict=True)
+            SeenPerson(self._sure(w.copy(), c), person.track)
+            for w, c, person in zip(world, conf, people, strict=True)
         ]
         up = self.tracker.update(obs.t, {obs.camera: seen}, {obs.camera: p})
         self._counts[obs.camera] = (obs.t, len(people))
@@ -155,20 +159,23 @@ class CrowdFuser:
                     obs.depth_valid,
                 )
             before = self._frames.get(k)
-            frame = self._frames[k] = fuser.push(view, None if r is None else world[r])
+            frame = self._frames[k] = (
+                fuser.push(view) if r is None else fuser.push(view, world[r], conf[r])
+            )
             ticked = before is None or frame.joints is not before.joints
             if ticked and frame.valid and frame.t - frame.root_t <= self.params.staleness_s:
                 self.tracker.follow(k, frame.t, frame.joints)
         return self.persons()
 
-    def _sure(self, world: F64, person: PersonView) -> F64:
-        """The joints association may go by: with ``use_confidence``, those the camera is
-        sure of (a joint hidden behind someone else is read at the occluder's depth, so
-        it would place its person on the occluder's track)."""
+    def _sure(self, world: F64, confidence: F64 | None) -> F64:
+        """The joints association may go by (``confidence``: the person's derived
+        confidences): with ``use_confidence``, those the camera is sure of (a joint hidden
+        behind someone else is read at the occluder's depth, so it would place its person
+        on the occluder's track)."""
         p = self.params
-        if person.confidence is None or not p.use_confidence or p.min_confidence <= 0.0:
+        if confidence is None or not p.use_confidence or p.min_confidence <= 0.0:
             return world
-        world[~sure_joints(derive_confidence(person.confidence), p)] = np.nan
+        world[~sure_joints(confidence, p)] = np.nan
         return world
 
     def invalidate(self, k: int) -> None:

@@ -279,10 +279,13 @@ class Fuser:
         return out
 
     # --- input -------------------------------------------------------------------------
-    def push(self, obs: Observation, world: F64 | None = None) -> FusedFrame:
+    def push(
+        self, obs: Observation, world: F64 | None = None, confidence: F64 | None = None
+    ) -> FusedFrame:
         """Consume one observation; returns the fused skeleton as of its time. ``world``:
-        its joints already carried into the world frame, derived joints filled (the
-        people form has them from the association; None: computed here)."""
+        its joints already carried into the world frame, derived joints filled, and
+        ``confidence`` its derived confidences (the people form has both from the
+        association; None: computed here)."""
         i = self._index.get(obs.camera)
         if i is None:
             raise ValueError(f"unknown camera {obs.camera!r}; known: {', '.join(self.names)}")
@@ -292,7 +295,7 @@ class Fuser:
             )
         if self._started() and obs.t - self._last_seen > self.params.lost_timeout_s:
             self.reset()  # the person was gone too long: whoever comes next is measured anew
-        self._update_camera(i, obs, world)
+        self._update_camera(i, obs, world, confidence)
         self._advance(obs.t)
         lengths = self._lengths_now()
         return FusedFrame(
@@ -327,7 +330,9 @@ class Fuser:
         """Someone is being fused (lengths captured, or a skeleton on the prior's)."""
         return self.lengths is not None or self._q is not None
 
-    def _update_camera(self, i: int, obs: Observation, world: F64 | None = None) -> None:
+    def _update_camera(
+        self, i: int, obs: Observation, world: F64 | None = None, conf: F64 | None = None
+    ) -> None:
         p = self.params
         if np.isfinite(obs.joints).any():
             if world is None:
@@ -364,13 +369,15 @@ class Fuser:
         self._cam_lengths[i], self._cam_theta[i] = lengths, theta
         self._cam_step[i] = math.inf if obs.depth_step is None else obs.depth_step
         if obs.confidence is not None and p.use_confidence:
-            conf = derive_confidence(obs.confidence)
+            if conf is None:
+                conf = derive_confidence(obs.confidence)
             self._cam_conf[i] = np.where(np.isfinite(conf), conf, 1.0)
             self._cam_sure[i] = sure_joints(conf, p)
         else:
             self._cam_sure[i] = True
-        if finite.any():
-            self._last_seen = max(self._last_seen, obs.t)
+        if not finite.any():
+            return  # nothing measured: every capture window is as it was, and so its checks
+        self._last_seen = max(self._last_seen, obs.t)
         capture = self._captures[i]
         if capture.nominal is not None:
             return

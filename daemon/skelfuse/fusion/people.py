@@ -35,6 +35,7 @@ Each track's own fuser is :class:`skelfuse.fusion.crowd.CrowdFuser`'s.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -118,14 +119,14 @@ def predicted_torsos(
 ) -> F64:
     """``(T, K, 3)``: each track's torso carried to ``t`` at its velocity, capped at
     ``max_speed_m_s``, for at most ``horizon_s`` (a person unseen for longer may have
-    stopped or turned: their gate grows instead); one array step for all the tracks of
-    an update."""
-    v = np.stack([k.velocity for k in tracks])  # (T, 3)
-    speed = np.sqrt(np.einsum("td,td->t", v, v))
-    with np.errstate(divide="ignore", invalid="ignore"):  # a track at rest: 0 / 0, unused
-        v = np.where((speed <= max_speed_m_s)[:, None], v, v * (max_speed_m_s / speed)[:, None])
-    dt = np.clip(t - np.array([k.torso_t for k in tracks]), 0.0, horizon_s)
-    out: F64 = np.stack([k.torso for k in tracks]) + v[:, None, :] * dt[:, None, None]
+    stopped or turned: their gate grows instead); all the tracks of an update at once."""
+    out: F64 = np.empty((len(tracks), *tracks[0].torso.shape))
+    for i, k in enumerate(tracks):  # a few tracks: a loop beats the array steps' overhead
+        v = k.velocity
+        speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+        if speed > max_speed_m_s:
+            v = v * (max_speed_m_s / speed)
+        out[i] = k.torso + v * min(max(t - k.torso_t, 0.0), horizon_s)
     return out
 
 
@@ -213,15 +214,14 @@ def torso_costs(
     along it: a joint read at an occluder's or the background's depth moves along the ray
     only)."""
     diff = predicted[None] - people[:, None]  # (P, T, K, 3)
+    square = (diff * diff).sum(axis=-1)  # (P, T, K)
     if origin is None:
-        d = np.sqrt(np.einsum("ptkd,ptkd->ptk", diff, diff))
-    else:
-        ray = people - origin
-        ray = ray / np.sqrt(np.einsum("pkd,pkd->pk", ray, ray))[..., None]  # (P, K, 3)
-        along = np.einsum("ptkd,pkd->ptk", diff, ray)
-        d = np.sqrt(np.maximum(np.einsum("ptkd,ptkd->ptk", diff, diff) - along**2, 0.0))
-        d = np.sqrt(d**2 + (along_weight * along) ** 2)
-    return _finite_median(d)
+        return _finite_median(np.sqrt(square))
+    ray = people - origin
+    ray = ray / np.sqrt((ray * ray).sum(axis=-1, keepdims=True))  # (P, K, 3)
+    along = (diff * ray[:, None]).sum(axis=-1)
+    across = np.maximum(square - along * along, 0.0)  # squared, across the ray
+    return _finite_median(np.sqrt(across + (along_weight * along) ** 2))
 
 
 def _finite_median(d: F64) -> F64:
@@ -236,13 +236,23 @@ def _finite_median(d: F64) -> F64:
             else 0.5 * (ordered[..., k // 2 - 1] + ordered[..., k // 2])
         )
         return mid
-    ordered = ordered.reshape(-1, k)
-    n = finite.reshape(-1, k).sum(axis=-1)
-    rows = np.arange(n.size)
-    lo = ordered[rows, np.maximum((n - 1) // 2, 0)]
-    hi = ordered[rows, np.maximum(n // 2 - (n == 0), 0)]
-    out: F64 = np.where(n > 0, 0.5 * (lo + hi), np.inf).reshape(d.shape[:-1])
+    n = finite.sum(axis=-1)
+    # the median of the first n sorted values as weights on them (exact: 1 on the middle
+    # one, or 0.5 on the middle two)
+    picked = (np.where(finite, ordered, 0.0) * _median_weights(k)[n]).sum(axis=-1)
+    out: F64 = np.where(n > 0, picked, np.inf)
     return out
+
+
+@functools.cache
+def _median_weights(k: int) -> F64:
+    """``(k + 1, k)``: row n weighs the first n of k sorted values to their median."""
+    w = np.zeros((k + 1, k))
+    for n in range(1, k + 1):
+        w[n, (n - 1) // 2] += 0.5
+        w[n, n // 2] += 0.5
+    w.setflags(write=False)
+    return w
 
 
 def _apart_at_depth(seen: F64, other: F64, origin: F64) -> float:
@@ -385,10 +395,9 @@ class PeopleTracker:
         inside = cost < _UNMATCHABLE
         if not inside.any():
             return set()
-        gated = np.where(inside, cost, np.inf)
-        with np.errstate(invalid="ignore"):  # inf - inf where a row or column has none
-            near_row = inside & (gated - gated.min(axis=1, keepdims=True) < margin)
-            near_col = inside & (gated - gated.min(axis=0, keepdims=True) < margin)
+        # outside the gate a cost is _UNMATCHABLE: finite, and far above any in it
+        near_row = inside & (cost - cost.min(axis=1, keepdims=True) < margin)
+        near_col = inside & (cost - cost.min(axis=0, keepdims=True) < margin)
         two_tracks = near_row[near_row.sum(axis=1) > 1].any(axis=0)  # one person, two tracks
         two_people = near_col.sum(axis=0) > 1  # one track, two people
         return {tracks[c].id for c in np.flatnonzero(two_tracks | two_people).tolist()}
