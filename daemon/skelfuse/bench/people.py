@@ -21,7 +21,11 @@ a few joints seen, is not counted as in view) by assignment on the pelvis (gated
   view unmatched, then matched again), **duplicates** (a confirmed fused person with nobody
   within 0.5 m for more than 0.2 s), **missed** (share of in-view time unmatched),
   **coverage** (share of in-view time after a person's first 2 s matched with both wrists
-  vouched);
+  vouched); what of it the cameras allowed: **wrists observable** (share of that time in
+  which every link of each wrist's chain from the pelvis had been seen by some camera
+  sure of both its joints within ``[fusion] max_extrapolation_s``: a link unmeasured
+  longer bounds the joints beyond it, and no fusion may vouch for them) and **coverage
+  while observable** (the coverage of that part of the time only);
 - the **cost** of one observation (association and every person's fuser) against
   people x cameras: the median of :data:`COST_REPEATS` timings of the scene's fusion,
   each beside one of the worker alone through the single-person fuser.
@@ -44,11 +48,19 @@ from scipy.optimize import linear_sum_assignment
 
 from skelfuse.bench._report import Progress, in_processes, table, write_json
 from skelfuse.fusion.crowd import CrowdFuser, FusedPerson
-from skelfuse.fusion.fuser import CameraModel, Fuser
+from skelfuse.fusion.fuser import CameraModel, Fuser, sure_joints
+from skelfuse.fusion.kinematics import ON_PATH
 from skelfuse.fusion.params import IMPROVED
 from skelfuse.sim.cell import SimCell, SimRun, default_cameras, simulate
 from skelfuse.sim.tasks import RATE_HZ, dynamic_task, passer_by
-from skelfuse.skeleton import Joint
+from skelfuse.skeleton import (
+    LINK_DISTAL,
+    LINK_PROXIMAL,
+    N_LINKS,
+    Joint,
+    derive_confidence,
+    derive_joints,
+)
 
 F64 = NDArray[np.float64]
 WRISTS = [Joint.LEFT_WRIST, Joint.RIGHT_WRIST]
@@ -60,6 +72,8 @@ SETTLE_S = 2.0
 IN_VIEW_S = 0.1
 IN_VIEW_JOINTS = 8
 """A camera's view of a person counts as seeing them with at least this many joints."""
+_WRIST_PATHS = ON_PATH[WRISTS]
+"""``(2, L)``: the links on each wrist's chain from the pelvis."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -92,17 +106,27 @@ def _models(scene: Scene) -> list[CameraModel]:
 
 
 def _alone(scene: Scene, run: SimRun) -> dict[str, Any]:
-    """The worker alone through the single-person fuser: wrist error and cost."""
+    """The worker alone through the single-person fuser: wrist error, cost and coverage
+    (share of the frames after the first 2 s with both wrists vouched for)."""
     fuser = Fuser(_models(scene), IMPROVED)
     errors: list[float] = []
+    settled = covered = 0
     start = time.perf_counter()
+    t0 = run.observations[0].t if run.observations else 0.0
     for obs, truth in zip(run.observations, run.truth, strict=True):
         frame = fuser.push(obs)
+        ok = frame.vouched()[WRISTS]
         if frame.valid:
-            ok = frame.vouched()[WRISTS]
             errors += np.linalg.norm(frame.joints[WRISTS] - truth[WRISTS], axis=1)[ok].tolist()
+        late = obs.t - t0 >= SETTLE_S
+        settled += late
+        covered += bool(late and ok.all())
     cost = (time.perf_counter() - start) / max(len(run.observations), 1)
-    return {"wrist_error_cm": _cm(errors), "cost_ms": cost * 1e3}
+    return {
+        "wrist_error_cm": _cm(errors),
+        "cost_ms": cost * 1e3,
+        "coverage": _share(covered, settled),
+    }
 
 
 COST_REPEATS = 5
@@ -150,7 +174,11 @@ def _score(scene: Scene, run: SimRun) -> tuple[dict[str, Any], dict[str, Any]]:
     switches = fragments = renewed = 0
     owner: dict[int, int] = {}
     """Fused id -> the true person it was first matched to."""
-    in_view = matched = covered = settled = 0
+    in_view = matched = 0
+    # per person: settled in-view samples, those covered, observable, covered while so
+    settled, covered, observable, covered_observable = (np.zeros(n, dtype=int) for _ in range(4))
+    link_seen_at = np.full((n, N_LINKS), -math.inf)
+    horizon = IMPROVED.max_extrapolation_s
     lonely: dict[int, float] = {}
     duplicates: set[int] = set()
     trace: dict[int, list[tuple[float, float]]] = {}
@@ -167,6 +195,10 @@ def _score(scene: Scene, run: SimRun) -> tuple[dict[str, Any], dict[str, Any]]:
             if math.isnan(first_seen[k]):
                 first_seen[k] = t
             camera_wrists[k] = view.joints[WRISTS] @ R.T + p
+            sure = np.all(np.isfinite(derive_joints(view.joints)), axis=1)
+            if view.confidence is not None:  # a hidden joint is listed, its depth a guess
+                sure &= sure_joints(derive_confidence(view.confidence), IMPROVED)
+            link_seen_at[k, sure[LINK_PROXIMAL] & sure[LINK_DISTAL]] = t
         visible = [k for k in range(n) if t - seen_at[k] <= IN_VIEW_S]
         fused = [q for q in persons if q.state == "confirmed" and q.frame.valid]
         cost = np.full((len(visible), len(fused)), 1e6)
@@ -185,7 +217,10 @@ def _score(scene: Scene, run: SimRun) -> tuple[dict[str, Any], dict[str, Any]]:
             in_view += 1
             match = pairs.get(k)
             late = t - first_seen[k] >= SETTLE_S
-            settled += late
+            settled[k] += late
+            measurable = t - link_seen_at[k] <= horizon
+            seen = late and bool((measurable | ~_WRIST_PATHS).all())
+            observable[k] += seen
             if match is None:
                 gap[k] = last_id[k] is not None
                 continue
@@ -208,7 +243,8 @@ def _score(scene: Scene, run: SimRun) -> tuple[dict[str, Any], dict[str, Any]]:
             ok = match.frame.vouched()[WRISTS]
             err = np.linalg.norm(match.frame.joints[WRISTS] - truths[k][WRISTS], axis=1)
             fused_err[k] += err[ok].tolist()
-            covered += bool(late and ok.all())
+            covered[k] += bool(late and ok.all())
+            covered_observable[k] += bool(seen and ok.all())
         near_truth = {q.id for q in pairs.values()}
         for q in fused:
             pelvis = q.frame.joints[Joint.PELVIS]
@@ -230,6 +266,9 @@ def _score(scene: Scene, run: SimRun) -> tuple[dict[str, Any], dict[str, Any]]:
                 "wrist_error_cm": mine,
                 "better_single_camera_cm": best,
                 "below_better_camera": None if best is None or mine is None else mine < best,
+                "coverage": _share(covered[k], settled[k]),
+                "wrists_observable": _share(observable[k], settled[k]),
+                "coverage_while_observable": _share(covered_observable[k], observable[k]),
             }
         )
     figures = {
@@ -240,10 +279,16 @@ def _score(scene: Scene, run: SimRun) -> tuple[dict[str, Any], dict[str, Any]]:
         "fragmentations": fragments,
         "duplicates": len(duplicates),
         "missed_share": round(1.0 - matched / in_view, 4) if in_view else None,
-        "coverage": round(covered / settled, 4) if settled else None,
+        "coverage": _share(covered.sum(), settled.sum()),
+        "wrists_observable": _share(observable.sum(), settled.sum()),
+        "coverage_while_observable": _share(covered_observable.sum(), observable.sum()),
         "per_person": per_person,
     }
     return figures, {"fused": trace, "truth": truth_trace}
+
+
+def _share(part: int | np.integer[Any], whole: int | np.integer[Any]) -> float | None:
+    return round(int(part) / int(whole), 4) if whole else None
 
 
 def run(out: Path, quick: bool = False, seed: int = 0, jobs: int = 1) -> dict[str, Any]:
@@ -306,6 +351,8 @@ def run(out: Path, quick: bool = False, seed: int = 0, jobs: int = 1) -> dict[st
             r["duplicates"],
             r["missed_share"],
             r["coverage"],
+            r["wrists_observable"],
+            r["coverage_while_observable"],
             " / ".join(str(p["wrist_error_cm"]) for p in r["per_person"]),
             r["worker_vs_alone"],
             r["cost_vs_alone"],
@@ -322,6 +369,8 @@ def run(out: Path, quick: bool = False, seed: int = 0, jobs: int = 1) -> dict[st
                 "duplicates",
                 "missed",
                 "coverage",
+                "observable",
+                "cov. observable",
                 "wrist err cm (per person)",
                 "worker/alone",
                 "cost/alone",
