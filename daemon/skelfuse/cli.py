@@ -155,6 +155,14 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _sim_cameras(text: str) -> int:
+    """A number of simulated cameras: 1 to 8 (the simulated cell's mounting spots)."""
+    value = int(text) if text.strip().isdigit() else 0
+    if not 1 <= value <= 8:
+        raise argparse.ArgumentTypeError(f"expected 1 to 8 simulated cameras, got {text!r}")
+    return value
+
+
 def _jobs(a: argparse.Namespace) -> int:
     from skelfuse.bench._report import default_jobs
 
@@ -192,7 +200,12 @@ def _cmd_bench(a: argparse.Namespace) -> int:
         from skelfuse.bench import safety
 
         data = safety.run(
-            a.out, quick=a.quick, seed=a.seed, frames=a.frames or 100_000, jobs=_jobs(a)
+            a.out,
+            quick=a.quick,
+            seed=a.seed,
+            frames=a.frames or 100_000,
+            jobs=_jobs(a),
+            cameras=a.cameras,
         )
         return EXIT_OK if data["false_clear"] == 0 else EXIT_INTERNAL
     if a.which == "radii":
@@ -526,7 +539,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--mocap", type=Path, help="folder of BVH clips (default ../shared/data/mocap/cmu)"
     )
     b.add_argument("--no-mocap", action="store_true", help="skip the real-motion clips")
-    b.add_argument("--cameras", type=int, default=2)
+    b.add_argument(
+        "--cameras",
+        type=_sim_cameras,
+        default=2,
+        help="accuracy, safety: simulated cameras, 1-8 (2: the two beside the robot; more go "
+        "round the cell)",
+    )
     b.add_argument(
         "--ablation",
         action="store_true",

@@ -124,12 +124,20 @@ def test_safety_quick_has_no_false_clear_and_stops_within_a_frame(tmp_path: Path
     for name, row in summary.items():  # the availability columns (issue "availability")
         assert 0.0 <= row["stop_far_rate"] <= row["false_stop_rate"] <= 1.0, name
         assert 0.0 <= row["unknown_settled_rate"] <= 1.0, name
+        assert 0.0 <= row["unknown_in_view_rate"] <= 1.0, name
         # every UNKNOWN frame while clear has its cause, and no digits split a cause
         causes = row["unknown_causes"]  # [cause, share], largest first
         shares = [share for _, share in causes]
         assert sum(shares) == pytest.approx(row["false_unknown_rate"]), name
         assert shares == sorted(shares, reverse=True), name
         assert not any(ch.isdigit() for cause, _ in causes for ch in cause), name
+    # nobody leaves the views while walking or reaching in: the same frames either way;
+    # walking out across the views' edges the in-view part leaves the lost person out
+    for name in ("walk_in", "reach_in", "walk_past"):
+        row = summary[name]
+        assert row["unknown_in_view_rate"] == row["unknown_settled_rate"], name
+    edge = summary["edge_walk"]
+    assert edge["unknown_in_view_rate"] < edge["unknown_settled_rate"]
     held = [c for row in summary.values() for c, _ in row["unknown_causes"] if "held after: " in c]
     assert held
     assert "STOP >= 0.3 m out" in r.stdout
@@ -239,3 +247,22 @@ def test_radii_with_another_seed_draws_the_calibration_motions_anew(
     runs["700"] = json.loads((tmp_path / "radii.json").read_text())
     assert runs["0"]["median_radius_m"] != runs["700"]["median_radius_m"]
     assert runs["0"].keys() == runs["700"].keys()
+
+
+def test_safety_runs_a_layout_with_more_cameras_and_refuses_one_the_cell_cannot_mount():
+    """``--cameras 4``: every scenario's cell has the four cameras (each frame of each is
+    fused: twice the fused frames of two cameras in the same motion) and the truth is
+    never reported CLEAR; nine cameras cannot be mounted in the simulated cell: exit 2
+    naming the option."""
+    from dataclasses import replace
+
+    from skelfuse.bench import safety
+
+    walk = next(sc for sc in safety.scenarios(0, 1) if sc.name == "walk_past")
+    two = safety.run_scenario(walk, 0)
+    four = safety.run_scenario(replace(walk, cameras=4), 0)
+    assert four["false_clear"] == two["false_clear"] == 0
+    assert 1.8 < four["fused_frames"] / two["fused_frames"] < 2.2
+    r = bench("safety", "--quick", "--cameras", "9")
+    assert r.returncode == 2
+    assert "--cameras: expected 1 to 8 simulated cameras, got '9'" in r.stderr

@@ -20,6 +20,13 @@ Truth per frame: the simulated body's own capsules (true joints and radii) again
 zone, and against the robot's capsules for S_p (with Z_d = 0 and ISO 13855 speeds). An
 output is compared with the truth at the capture time of the newest data behind it, so
 a false CLEAR counts from the first fused frame whose data shows the entry.
+
+Availability (issue "availability"): STOP while the truth is clear (frames within a hold
+after a true violation not counted), STOP while at least 0.3 m out, UNKNOWN while clear,
+and UNKNOWN while clear once everyone in view has been so for 2 s, also over only the
+frames in which every person of the scenario is in view (a person hidden from every
+camera, or out of every view, may be anywhere the chain must doubt: that part of the
+UNKNOWN is the rule, the rest the chain's own doubt).
 """
 
 from __future__ import annotations
@@ -30,7 +37,7 @@ import re
 import sys
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -127,6 +134,9 @@ class Scenario:
     """More people (people-form lines then): the truth is everyone's, ``hidden`` hides
     person ``hidden_person`` only."""
     hidden_person: int = 0
+    cameras: int = 2
+    """Simulated cameras (:func:`~skelfuse.sim.cell.default_cameras`): the two beside the
+    robot, more round the cell."""
 
 
 # --- motions ---------------------------------------------------------------------------
@@ -302,10 +312,12 @@ def _truth(
 
 
 # --- one scenario through the chain ------------------------------------------------------
-def _cell_config(separation: bool, zones: tuple[ZoneConfig, ...] = ZONES) -> CellConfig:
-    """The bench cell: two default cameras, improved fusion, the zones (and the robot for
-    the separation scenario)."""
-    cams = tuple(CameraConfig(c.name, c.to_world) for c in default_cameras(2))
+def _cell_config(
+    separation: bool, zones: tuple[ZoneConfig, ...] = ZONES, cameras: int = 2
+) -> CellConfig:
+    """The bench cell: ``cameras`` default cameras, improved fusion, the zones (and the
+    robot for the separation scenario)."""
+    cams = tuple(CameraConfig(c.name, c.to_world) for c in default_cameras(cameras))
     robot = ROBOT if separation else RobotConfig()
     safety = SafetyConfig(zones, "bench", 0.5, 0.3, None, 0.5, robot=robot)
     return CellConfig("bench", cams, preset("improved"), safety=safety)
@@ -348,8 +360,8 @@ def chain_reports(
 
 
 def run_scenario(sc: Scenario, seed: int) -> dict[str, Any]:
-    cfg = _cell_config(sc.separation, sc.zones)
-    cell = SimCell(cameras=tuple(default_cameras(2)))
+    cfg = _cell_config(sc.separation, sc.zones, sc.cameras)
+    cell = SimCell(cameras=tuple(default_cameras(sc.cameras)))
     run = simulate(sc.motion, cell, ["mediapipe_2d"], ["improved"], seed=seed, others=sc.others)[
         ("mediapipe_2d", "improved")
     ]
@@ -375,7 +387,7 @@ def run_scenario(sc: Scenario, seed: int) -> dict[str, Any]:
         events.append((arrival, obs))
         truths.append(truth)
     far: list[float] = []
-    settled = _settled(events)
+    settled, in_view = _settled(events, 1 + len(sc.others))
 
     def check_frame(k: int, frame: FusedFrame | None) -> None:
         if frame is not None and frame.valid:
@@ -385,7 +397,7 @@ def run_scenario(sc: Scenario, seed: int) -> dict[str, Any]:
 
     reports = chain_reports(cfg, events, robot_at if sc.separation else None, check_frame)
     rows = [(now, data_t, fused, r.state, r.reason) for now, data_t, fused, r in reports]
-    out = _score(sc, rows, distance, sep, s_p_true, run, settled, cfg.safety)
+    out = _score(sc, rows, distance, sep, s_p_true, run, settled, in_view, cfg.safety)
     out["far_joint_frames"] = len(far)
     out["worst_joint_error_m"] = max(far, default=None)
     return out
@@ -415,12 +427,15 @@ zone (and not under S_p, nor within a hold after a true violation) is a stop wit
 cause."""
 
 
-def _settled(events: list[tuple[float, Observation]]) -> list[bool]:
+def _settled(events: list[tuple[float, Observation]], people: int) -> tuple[list[bool], list[bool]]:
     """Per event: everyone in view (a camera showed any joint of them within
-    :data:`IN_VIEW_GAP_S`) has been in view for at least :data:`SETTLE_S`."""
+    :data:`IN_VIEW_GAP_S`) has been in view for at least :data:`SETTLE_S`; and whether
+    all ``people`` of the scenario are in view (none hidden from every camera or out of
+    every view, where the chain cannot see them)."""
     last: dict[int, float] = {}
     since: dict[int, float] = {}
     out = []
+    everyone = []
     for _, obs in events:
         seen = (
             [
@@ -435,10 +450,10 @@ def _settled(events: list[tuple[float, Observation]]) -> list[bool]:
             if obs.t - last.get(who, -math.inf) > IN_VIEW_GAP_S:
                 since[who] = obs.t
             last[who] = max(last.get(who, -math.inf), obs.t)
-        out.append(
-            all(obs.t - since[w] >= SETTLE_S for w, t in last.items() if obs.t - t <= IN_VIEW_GAP_S)
-        )
-    return out
+        now = [w for w, t in last.items() if obs.t - t <= IN_VIEW_GAP_S]
+        out.append(all(obs.t - since[w] >= SETTLE_S for w in now))
+        everyone.append(len(now) == people)
+    return out, everyone
 
 
 def _score(
@@ -449,6 +464,7 @@ def _score(
     s_p: float,
     run: Any,
     settled: list[bool],
+    in_view: list[bool],
     safety: SafetyConfig,
 ) -> dict[str, Any]:
     n = distance.shape[0]
@@ -465,7 +481,7 @@ def _score(
     far_out = distance[:, protective].min(axis=1, initial=np.inf) >= AVAILABILITY_M
 
     false_clear = false_stop = false_unknown = fused = 0
-    stop_far = unknown_settled = settled_clear = 0
+    stop_far = unknown_settled = settled_clear = unknown_in_view = in_view_clear = 0
     entries: list[float] = []
     latency: list[float] = []
     frames_late: list[int] = []
@@ -501,6 +517,9 @@ def _score(
         if not danger_now and settled[fused - 1]:
             settled_clear += 1
             unknown_settled += overall is S.UNKNOWN
+            if in_view[fused - 1]:
+                in_view_clear += 1
+                unknown_in_view += overall is S.UNKNOWN
     cam_latency = float(
         np.median(np.array(run.arrival) - np.array([o.t for o in run.observations]))
     )
@@ -525,6 +544,8 @@ def _score(
         "stop_far": stop_far,
         "unknown_settled": unknown_settled,
         "settled_clear": settled_clear,
+        "unknown_in_view": unknown_in_view,
+        "in_view_clear": in_view_clear,
         "entries": len(entries),
         "entry_to_stop_s": latency,
         "fused_frames_late": frames_late,
@@ -534,16 +555,22 @@ def _score(
 
 
 def run(
-    out_dir: Path, quick: bool = False, seed: int = 0, frames: int = 100_000, jobs: int = 1
+    out_dir: Path,
+    quick: bool = False,
+    seed: int = 0,
+    frames: int = 100_000,
+    jobs: int = 1,
+    cameras: int = 2,
 ) -> dict[str, Any]:
     """All scenarios, repeated until ``frames`` fused frames (``quick``: one short round),
-    each round's scenarios in ``jobs`` processes (the figures do not depend on it)."""
+    each round's scenarios in ``jobs`` processes (the figures do not depend on it), with
+    ``cameras`` simulated cameras (2: the benchmark's figures; more: a layout's)."""
     results: list[dict[str, Any]] = []
     tally = _Tally()
     rnd = 0
     scale = 1 if quick else 3
     while True:
-        round_of = scenarios(seed + rnd, scale)
+        round_of = [replace(sc, cameras=cameras) for sc in scenarios(seed + rnd, scale)]
         names = [sc.name for sc in round_of]
         results += in_processes(
             run_scenario,
@@ -596,6 +623,8 @@ def _report(out_dir: Path, results: list[dict[str, Any]], total: int) -> dict[st
             "stop_far_rate": sum(r["stop_far"] for r in rs) / max(frames, 1),
             "unknown_settled_rate": sum(r["unknown_settled"] for r in rs)
             / max(sum(r["settled_clear"] for r in rs), 1),
+            "unknown_in_view_rate": sum(r["unknown_in_view"] for r in rs)
+            / max(sum(r["in_view_clear"] for r in rs), 1),
             "far_joint_frames": sum(r["far_joint_frames"] for r in rs),
             "entries": sum(r["entries"] for r in rs),
             "entry_to_stop_median_ms": float(np.median(lat) * 1e3) if lat else None,
@@ -623,6 +652,7 @@ def _report(out_dir: Path, results: list[dict[str, Any]], total: int) -> dict[st
             f"{100 * s['false_unknown_rate']:.2f} %",
             f"{100 * s['stop_far_rate']:.2f} %",
             f"{100 * s['unknown_settled_rate']:.2f} %",
+            f"{100 * s['unknown_in_view_rate']:.2f} %",
             s["far_joint_frames"],
             s["entries"],
             _ms(s["entry_to_stop_median_ms"]),
@@ -642,6 +672,7 @@ def _report(out_dir: Path, results: list[dict[str, Any]], total: int) -> dict[st
                 "UNKNOWN when clear",
                 f"STOP >= {AVAILABILITY_M} m out",
                 f"UNKNOWN clear after {SETTLE_S:.0f} s",
+                "same, everyone in view",
                 f"joint > {FAR_M} m off",
                 "entries",
                 "entry->STOP median ms",
