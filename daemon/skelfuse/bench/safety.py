@@ -46,7 +46,8 @@ from numpy.typing import NDArray
 
 from skelfuse.bench._report import in_processes, table, write_json
 from skelfuse.config import CameraConfig, CellConfig
-from skelfuse.fusion.params import preset
+from skelfuse.fusion.fuser import sure_joints
+from skelfuse.fusion.params import FusionParams, preset
 from skelfuse.geometry import quaternion
 from skelfuse.observation import FusedFrame, Observation, people_observation
 from skelfuse.safety.chain import SafetyChain
@@ -68,7 +69,7 @@ from skelfuse.sim.tasks import (
     passer_by,
     walk_motion,
 )
-from skelfuse.skeleton import Joint
+from skelfuse.skeleton import Joint, derive_confidence
 
 F64 = NDArray[np.float64]
 S = SafetyState
@@ -387,7 +388,7 @@ def run_scenario(sc: Scenario, seed: int) -> dict[str, Any]:
         events.append((arrival, obs))
         truths.append(truth)
     far: list[float] = []
-    settled, in_view = _settled(events, 1 + len(sc.others))
+    settled, in_view = _settled(events, 1 + len(sc.others), cfg.fusion)
 
     def check_frame(k: int, frame: FusedFrame | None) -> None:
         if frame is not None and frame.valid:
@@ -427,32 +428,42 @@ zone (and not under S_p, nor within a hold after a true violation) is a stop wit
 cause."""
 
 
-def _settled(events: list[tuple[float, Observation]], people: int) -> tuple[list[bool], list[bool]]:
+def _settled(
+    events: list[tuple[float, Observation]], people: int, fusion: FusionParams
+) -> tuple[list[bool], list[bool]]:
     """Per event: everyone in view (a camera showed any joint of them within
     :data:`IN_VIEW_GAP_S`) has been in view for at least :data:`SETTLE_S`; and whether
-    all ``people`` of the scenario are in view (none hidden from every camera or out of
-    every view, where the chain cannot see them)."""
+    all ``people`` of the scenario are seen (a camera sure of at least one of their joints
+    within :data:`IN_VIEW_GAP_S`, as the chain counts a joint seen: one hidden behind
+    somebody is listed at the occluder's depth, unsure), none hidden from every camera or
+    out of every view."""
     last: dict[int, float] = {}
     since: dict[int, float] = {}
+    sure_at: dict[int, float] = {}
     out = []
     everyone = []
     for _, obs in events:
-        seen = (
-            [
-                p.track if p.track is not None else 0
-                for p in obs.people
-                if np.isfinite(p.joints).any()
-            ]
+        views = (
+            [(p.track if p.track is not None else 0, p.joints, p.confidence) for p in obs.people]
             if obs.people is not None
-            else ([0] if np.isfinite(obs.joints).any() else [])
+            else [(0, obs.joints, obs.confidence)]
         )
-        for who in seen:
+        for who, joints, confidence in views:
+            listed = np.isfinite(joints).all(axis=1)
+            if not listed.any():
+                continue
             if obs.t - last.get(who, -math.inf) > IN_VIEW_GAP_S:
                 since[who] = obs.t
             last[who] = max(last.get(who, -math.inf), obs.t)
+            sure = listed
+            if confidence is not None:
+                sure = listed & sure_joints(derive_confidence(confidence), fusion)
+            if sure.any():
+                sure_at[who] = max(sure_at.get(who, -math.inf), obs.t)
         now = [w for w, t in last.items() if obs.t - t <= IN_VIEW_GAP_S]
         out.append(all(obs.t - since[w] >= SETTLE_S for w in now))
-        everyone.append(len(now) == people)
+        seen = [w for w, t in sure_at.items() if obs.t - t <= IN_VIEW_GAP_S]
+        everyone.append(len(seen) == people)
     return out, everyone
 
 
