@@ -10,6 +10,7 @@ import warnings
 import numpy as np
 
 from skelfuse.fusion.people import (
+    TORSO,
     PeopleParams,
     PeopleTracker,
     SeenPerson,
@@ -235,3 +236,34 @@ def test_a_person_read_off_the_one_in_front_starts_no_track():
     beside = _person(0.6, 1.0)
     up = tracker.update(6 / 30.0, {"left": [SeenPerson(front), SeenPerson(beside)]})
     assert len(up.started) == 1
+
+
+def _only(joints: np.ndarray, keep: list[Joint]) -> np.ndarray:
+    out = np.full_like(joints, np.nan)
+    out[keep] = joints[keep]
+    return out
+
+
+def test_two_views_of_one_torso_that_share_no_joint_are_one_person_unsure_who():
+    """A passer-by whom one camera has seen by the shoulders only (the hips behind the
+    table) and another camera sees by the hips only: no torso joint in common, so no
+    distance along the body; standing over each other they are the one track (today's
+    second track on them counted a person more, and its loss left the zones waiting for
+    somebody who never was), the match flagged ambiguous (who is who is less sure).
+    The hips a metre away on the floor are somebody else: a track of their own."""
+    shoulders = [Joint.SHOULDER_MID, Joint.LEFT_SHOULDER, Joint.RIGHT_SHOULDER]
+    hips = [Joint.PELVIS, Joint.LEFT_HIP, Joint.RIGHT_HIP]
+    for x, same in ((0.0, True), (1.0, False)):
+        tracker = PeopleTracker()
+        for k in range(3):
+            tracker.update(k / 30.0, {"a": [SeenPerson(_only(_person(0.0, 1.9), shoulders))]})
+        (track,) = tracker.active()
+        assert not np.isfinite(track.torso[np.isin(TORSO, hips)]).any()
+        up = tracker.update(0.1, {"b": [SeenPerson(_only(_person(x, 1.9), hips))]})
+        if same:
+            assert up.matches[("b", 0)] == track.id
+            assert up.started == ()
+            assert up.ambiguous == (track.id,)
+        else:
+            assert up.matches[("b", 0)] != track.id
+            assert len(up.started) == 1

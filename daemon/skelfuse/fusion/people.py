@@ -190,6 +190,11 @@ class PeopleParams:
     """With camera origins: how much a distance along the camera's ray counts."""
     first_id: int = 0
     """The first track's id (the daemon gives 0 to the person of single-form lines)."""
+    lean_m: float = 0.2
+    """How far an upright torso's joints may lie from above one another (a lean, a twist):
+    a person and a track that share no torso joint (one camera sure of the hips, the
+    track known by the shoulders) cost their torsos' distance across the floor plus this,
+    and a match so made is ambiguous."""
 
 
 def _nanmean(a: F64) -> F64:
@@ -255,6 +260,17 @@ def _median_weights(k: int) -> F64:
     return w
 
 
+def floor_distances(people: F64, predicted: F64) -> F64:
+    """``(P, T)``: how far apart each person's torso ``(P, K, 3)`` and each track's
+    ``(T, K, 3)`` stand, across the floor (x, y): between the means of the joints each has
+    (inf where either has none). An upright body's torso joints lie about above one
+    another, so two views of one person that share no joint still stand together."""
+    a = _nanmean(np.moveaxis(people[..., :2], 1, 0))  # (P, 2), NaN: no joint
+    b = _nanmean(np.moveaxis(predicted[..., :2], 1, 0))  # (T, 2)
+    out: F64 = np.linalg.norm(a[:, None] - b[None], axis=-1)
+    return np.where(np.isfinite(out), out, np.inf)
+
+
 def _apart_at_depth(seen: F64, other: F64, origin: F64) -> float:
     """How far apart the camera's rays through ``seen`` and ``other`` (``(K, 3)`` torso
     joints, world) lie at the farther of their depths: the median over the joints given
@@ -278,6 +294,8 @@ class PeopleTracker:
         self.suspects: dict[tuple[int, int], float] = {}
         """(id, id) of two tracks that may be one person seen twice -> since when."""
         self._next_id = self.params.first_id
+        self._upright: NDArray[np.bool_] = np.zeros((0, 0), dtype=bool)
+        """The last costs' pairs that share no torso joint (costed by the floor plan)."""
 
     @property
     def ids_used(self) -> int:
@@ -324,6 +342,9 @@ class PeopleTracker:
                     k = tracks[c].id
                     matches[(camera, r)] = k
                     taken.add(r)
+                    if self._upright[r, c]:  # no torso joint in common: who is who, unsure
+                        self.tracks[k].ambiguous_t = t
+                        ambiguous.add(k)
                     seen_now.setdefault(k, []).append((camera, people[r].joints, origin))
                     if people[r].hint is not None:
                         tracks[c].hints[camera] = people[r].hint
@@ -375,6 +396,9 @@ class PeopleTracker:
         predicted = predicted_torsos(tracks, t, p.max_speed_m_s, p.predict_horizon_s)
         seen = np.stack([person.joints[TORSO] for person in people])
         d = torso_costs(seen, predicted, origin, p.along_ray_weight)
+        self._upright = np.isinf(d)  # no torso joint in both: by their places on the floor
+        if self._upright.any():
+            d = np.where(self._upright, floor_distances(seen, predicted) + p.lean_m, d)
         unseen = np.maximum(t - np.array([k.last_t for k in tracks]), 0.0)
         gate = np.minimum(p.gate_m + p.max_speed_m_s * unseen, p.max_gate_m)
         inside = d <= gate[None]
