@@ -25,6 +25,10 @@ people form) only breaks near-ties; it never overrides geometry.
   that camera has seen is placed anew at the newer view (its old place was that
   camera's word too); a confirmed one keeps its place (the view is theirs, to judge,
   and fed to nothing).
+- A person and a track that share no torso joint (one camera sure of the hips only, the
+  track known by its shoulders) cost their torsos' distance on the floor plan plus
+  ``lean_m`` (an upright torso's joints lie about above one another; otherwise each such
+  view starts a second track on one person), and a match so made is ambiguous.
 - Two fresh tracks that no camera sees together, closer than ``duplicate_m``, may be one
   person seen twice (a camera that moved places its people beside everybody else's):
   listed in ``suspects`` with the time they were first so; the safety chain treats them as
@@ -389,7 +393,8 @@ class PeopleTracker:
         tracks: list[Track],
         origin: F64 | None = None,
     ) -> F64:
-        """``(P, T)``: gated torso costs, a matching tracker id slightly cheaper."""
+        """``(P, T)``: gated torso costs (on the floor plan where a person and a track
+        share no torso joint: :attr:`_upright`), a matching tracker id slightly cheaper."""
         p = self.params
         if not tracks:
             return np.full((len(people), 0), _UNMATCHABLE)
