@@ -48,19 +48,12 @@ from scipy.optimize import linear_sum_assignment
 
 from skelfuse.bench._report import Progress, in_processes, table, write_json
 from skelfuse.fusion.crowd import CrowdFuser, FusedPerson
-from skelfuse.fusion.fuser import CameraModel, Fuser, sure_joints
+from skelfuse.fusion.fuser import CameraModel, Fuser, view_sure
 from skelfuse.fusion.kinematics import ON_PATH
 from skelfuse.fusion.params import IMPROVED
 from skelfuse.sim.cell import SimCell, SimRun, default_cameras, simulate
 from skelfuse.sim.tasks import RATE_HZ, dynamic_task, passer_by
-from skelfuse.skeleton import (
-    LINK_DISTAL,
-    LINK_PROXIMAL,
-    N_LINKS,
-    Joint,
-    derive_confidence,
-    derive_joints,
-)
+from skelfuse.skeleton import LINK_DISTAL, LINK_PROXIMAL, N_LINKS, Joint
 
 F64 = NDArray[np.float64]
 WRISTS = [Joint.LEFT_WRIST, Joint.RIGHT_WRIST]
@@ -109,19 +102,19 @@ def _alone(scene: Scene, run: SimRun) -> dict[str, Any]:
     """The worker alone through the single-person fuser: wrist error, cost and coverage
     (share of the frames after the first 2 s with both wrists vouched for)."""
     fuser = Fuser(_models(scene), IMPROVED)
+    start = time.perf_counter()
+    frames = [fuser.push(obs) for obs in run.observations]
+    cost = (time.perf_counter() - start) / max(len(run.observations), 1)
     errors: list[float] = []
     settled = covered = 0
-    start = time.perf_counter()
     t0 = run.observations[0].t if run.observations else 0.0
-    for obs, truth in zip(run.observations, run.truth, strict=True):
-        frame = fuser.push(obs)
+    for obs, frame, truth in zip(run.observations, frames, run.truth, strict=True):
         ok = frame.vouched()[WRISTS]
         if frame.valid:
             errors += np.linalg.norm(frame.joints[WRISTS] - truth[WRISTS], axis=1)[ok].tolist()
         late = obs.t - t0 >= SETTLE_S
         settled += late
         covered += bool(late and ok.all())
-    cost = (time.perf_counter() - start) / max(len(run.observations), 1)
     return {
         "wrist_error_cm": _cm(errors),
         "cost_ms": cost * 1e3,
@@ -195,9 +188,7 @@ def _score(scene: Scene, run: SimRun) -> tuple[dict[str, Any], dict[str, Any]]:
             if math.isnan(first_seen[k]):
                 first_seen[k] = t
             camera_wrists[k] = view.joints[WRISTS] @ R.T + p
-            sure = np.all(np.isfinite(derive_joints(view.joints)), axis=1)
-            if view.confidence is not None:  # a hidden joint is listed, its depth a guess
-                sure &= sure_joints(derive_confidence(view.confidence), IMPROVED)
+            sure = view_sure(view.joints, view.confidence, IMPROVED)  # hidden: listed, unsure
             link_seen_at[k, sure[LINK_PROXIMAL] & sure[LINK_DISTAL]] = t
         visible = [k for k in range(n) if t - seen_at[k] <= IN_VIEW_S]
         fused = [q for q in persons if q.state == "confirmed" and q.frame.valid]

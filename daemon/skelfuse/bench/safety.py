@@ -46,7 +46,7 @@ from numpy.typing import NDArray
 
 from skelfuse.bench._report import in_processes, table, write_json
 from skelfuse.config import CameraConfig, CellConfig
-from skelfuse.fusion.fuser import sure_joints
+from skelfuse.fusion.fuser import view_sure
 from skelfuse.fusion.params import FusionParams, preset
 from skelfuse.geometry import quaternion
 from skelfuse.observation import FusedFrame, Observation, people_observation
@@ -69,7 +69,7 @@ from skelfuse.sim.tasks import (
     passer_by,
     walk_motion,
 )
-from skelfuse.skeleton import Joint, derive_confidence
+from skelfuse.skeleton import Joint
 
 F64 = NDArray[np.float64]
 S = SafetyState
@@ -455,10 +455,7 @@ def _settled(
             if obs.t - last.get(who, -math.inf) > IN_VIEW_GAP_S:
                 since[who] = obs.t
             last[who] = max(last.get(who, -math.inf), obs.t)
-            sure = listed
-            if confidence is not None:
-                sure = listed & sure_joints(derive_confidence(confidence), fusion)
-            if sure.any():
+            if view_sure(joints, confidence, fusion).any():
                 sure_at[who] = max(sure_at.get(who, -math.inf), obs.t)
         now = [w for w, t in last.items() if obs.t - t <= IN_VIEW_GAP_S]
         out.append(all(obs.t - since[w] >= SETTLE_S for w in now))

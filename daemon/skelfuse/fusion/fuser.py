@@ -762,6 +762,16 @@ def sure_joints(confidence: F64, params: FusionParams) -> BOOL:
     return out
 
 
+def view_sure(joints: F64, confidence: F64 | None, params: FusionParams) -> BOOL:
+    """``(J,)`` the joints one camera's view of a person (``(J, 3)``, NaN = not given, and
+    its raw confidences or None) is sure of: given (derived ones included) and, with
+    confidences, :func:`sure_joints` of the derived ones."""
+    out: BOOL = np.all(np.isfinite(derive_joints(joints)), axis=1)
+    if confidence is not None:
+        out &= sure_joints(derive_confidence(confidence), params)
+    return out
+
+
 def _agreeing(q: F64, angle_rad: float) -> BOOL:
     """``(C, L)``: camera c's link l lies within ``angle_rad`` of another camera's newest
     (q ~ -q). The frames compared are up to a frame interval apart; carrying the other

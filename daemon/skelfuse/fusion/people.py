@@ -298,8 +298,6 @@ class PeopleTracker:
         self.suspects: dict[tuple[int, int], float] = {}
         """(id, id) of two tracks that may be one person seen twice -> since when."""
         self._next_id = self.params.first_id
-        self._upright: NDArray[np.bool_] = np.zeros((0, 0), dtype=bool)
-        """The last costs' pairs that share no torso joint (costed by the floor plan)."""
 
     @property
     def ids_used(self) -> int:
@@ -336,7 +334,7 @@ class PeopleTracker:
                 continue
             tracks = self.active()
             origin = None if origins is None else origins.get(camera)
-            cost = self._costs(t, camera, people, tracks, origin)
+            cost, upright = self._costs(t, camera, people, tracks, origin)
             taken: set[int] = set()
             if tracks:
                 rows, cols = linear_sum_assignment(cost)
@@ -346,7 +344,7 @@ class PeopleTracker:
                     k = tracks[c].id
                     matches[(camera, r)] = k
                     taken.add(r)
-                    if self._upright[r, c]:  # no torso joint in common: who is who, unsure
+                    if upright[r, c]:  # no torso joint in common: who is who, unsure
                         self.tracks[k].ambiguous_t = t
                         ambiguous.add(k)
                     seen_now.setdefault(k, []).append((camera, people[r].joints, origin))
@@ -392,18 +390,18 @@ class PeopleTracker:
         people: list[SeenPerson],
         tracks: list[Track],
         origin: F64 | None = None,
-    ) -> F64:
-        """``(P, T)``: gated torso costs (on the floor plan where a person and a track
-        share no torso joint: :attr:`_upright`), a matching tracker id slightly cheaper."""
+    ) -> tuple[F64, NDArray[np.bool_]]:
+        """``(P, T)``: gated torso costs, a matching tracker id slightly cheaper; and
+        ``(P, T)`` the pairs that share no torso joint, costed on the floor plan."""
         p = self.params
         if not tracks:
-            return np.full((len(people), 0), _UNMATCHABLE)
+            return np.full((len(people), 0), _UNMATCHABLE), np.zeros((len(people), 0), bool)
         predicted = predicted_torsos(tracks, t, p.max_speed_m_s, p.predict_horizon_s)
         seen = np.stack([person.joints[TORSO] for person in people])
         d = torso_costs(seen, predicted, origin, p.along_ray_weight)
-        self._upright = np.isinf(d)  # no torso joint in both: by their places on the floor
-        if self._upright.any():
-            d = np.where(self._upright, floor_distances(seen, predicted) + p.lean_m, d)
+        upright = np.isinf(d)  # no torso joint in both: by their places on the floor
+        if upright.any():
+            d = np.where(upright, floor_distances(seen, predicted) + p.lean_m, d)
         unseen = np.maximum(t - np.array([k.last_t for k in tracks]), 0.0)
         gate = np.minimum(p.gate_m + p.max_speed_m_s * unseen, p.max_gate_m)
         inside = d <= gate[None]
@@ -415,7 +413,7 @@ class PeopleTracker:
                 if track.hints.get(camera) == person.hint:
                     d[r, c] = max(d[r, c] - p.hint_bonus_m, 0.0)
         cost: F64 = np.where(inside, d, _UNMATCHABLE)
-        return cost
+        return cost, upright
 
     def _ambiguous(self, cost: F64, tracks: list[Track]) -> set[int]:
         """Tracks that one person fits about as well as another track, or that two people
