@@ -434,3 +434,60 @@ def test_a_walking_persons_track_keeps_their_speed_when_cameras_outnumber_the_ti
         if t >= 2.0:
             speeds.append(float(np.linalg.norm(track.velocity)))
     assert abs(float(np.median(speeds)) - 1.0) < 0.1, np.median(speeds)
+
+
+def test_views_split_into_hips_and_shoulders_never_clear_a_zone_with_someone_inside():
+    """The torso fallback as a hostile peer may use it: person 1 stands in the zone, then
+    camera a lists only their shoulders and camera b only their hips (no torso joint in
+    common: matched on the floor plan, ambiguous), a hips-only "person" 0.15 m off on the
+    floor (that could merge with them), the same frames repeated, lines an hour ahead
+    placing everybody far away (refused), a reload that restarts fusion and a switch to
+    the other zone set mid-intrusion (the switched-in set starts held). No verdict is
+    CLEAR while they are inside, and every verdict comes. When they walk out, seen whole,
+    the zone still waits for the second "person" the peer placed in it (lost inside: never
+    CLEAR on a count the data cannot make), until an operator's reset."""
+    zones = [_zone("z", "run", 3.0, latch=False), _zone("w", "idle", 3.0, latch=False)]
+    cfg = _cfg(zones)
+    chain = SafetyChain(cfg)
+    person = Person()
+    runs = _run(chain, lambda t: _both(person.at(3.0)), 0.0, 3.0)
+    assert runs[-1][1].report.state is S.STOP
+    shoulders = [Joint.SHOULDER_MID, Joint.LEFT_SHOULDER, Joint.RIGHT_SHOULDER]
+    hips = [Joint.PELVIS, Joint.LEFT_HIP, Joint.RIGHT_HIP]
+
+    def only(joints: np.ndarray, keep: list[Joint]) -> np.ndarray:
+        out = np.full_like(joints, np.nan)
+        out[keep] = joints[keep]
+        return out
+
+    far = person.at(-8.0)
+    states, ambiguous = [], set()
+    for k in range(60):
+        now = 3.0 + k / 30
+        beside = person.at(3.15)
+        lines = [
+            _line(now, "a", [only(person.at(3.0), shoulders), only(beside, hips)]),
+            _line(now, "b", [only(person.at(3.0), hips)]),
+        ]
+        for line in lines + lines:  # each frame twice
+            chain.observe(line, now)
+        assert chain.observe(_line(now + 3600.0, "a", [far]), now) is None  # future
+        if k == 20:
+            assert chain.reconfigure(cfg, restart_fusion=True) is None
+        if k == 40:
+            out = chain.zone_set_message("idle")
+            assert out.accepted, out.reason
+        verdict = chain.verdict(now, now)
+        states.append(verdict.report.state)
+        ambiguous |= {p.id for p in chain.persons(now) if p.ambiguous}
+    assert len(states) == 60
+    assert S.CLEAR not in states
+    assert S.WARN not in states
+    assert ambiguous  # the split views were matched and flagged
+    assert chain.refused[("camera a", "future")] == 60
+    runs = _run(chain, lambda t: _both(person.at(0.0)), 5.0, 8.0)
+    assert S.CLEAR not in {v.report.state for _, v in runs}
+    assert "lost from view in or near w" in runs[-1][1].report.reason
+    assert chain.judge.reset("w") is None  # what a verified reset does
+    runs = _run(chain, lambda t: _both(person.at(0.0)), 8.0, 9.0)
+    assert runs[-1][1].report.state is S.CLEAR
