@@ -124,13 +124,15 @@ def predicted_torsos(
     """``(T, K, 3)``: each track's torso carried to ``t`` at its velocity, capped at
     ``max_speed_m_s``, for at most ``horizon_s`` (a person unseen for longer may have
     stopped or turned: their gate grows instead); all the tracks of an update at once."""
-    out: F64 = np.empty((len(tracks), *tracks[0].torso.shape))
-    for i, k in enumerate(tracks):  # a few tracks: a loop beats the array steps' overhead
+    rows = []
+    for k in tracks:  # a few tracks: a loop beats the array steps' overhead
         v = k.velocity
-        speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+        x, y, z = v.tolist()
+        speed = math.sqrt(x * x + y * y + z * z)
         if speed > max_speed_m_s:
             v = v * (max_speed_m_s / speed)
-        out[i] = k.torso + v * min(max(t - k.torso_t, 0.0), horizon_s)
+        rows.append(k.torso + v * min(max(t - k.torso_t, 0.0), horizon_s))
+    out: F64 = np.array(rows)
     return out
 
 
@@ -269,10 +271,21 @@ def floor_distances(people: F64, predicted: F64) -> F64:
     ``(T, K, 3)`` stand, across the floor (x, y): between the means of the joints each has
     (inf where either has none). An upright body's torso joints lie about above one
     another, so two views of one person that share no joint still stand together."""
-    a = _nanmean(np.moveaxis(people[..., :2], 1, 0))  # (P, 2), NaN: no joint
-    b = _nanmean(np.moveaxis(predicted[..., :2], 1, 0))  # (T, 2)
-    out: F64 = np.linalg.norm(a[:, None] - b[None], axis=-1)
+    a, b = _floor_places(people), _floor_places(predicted)  # (P, 2), (T, 2); NaN: no joint
+    diff = a[:, None] - b[None]
+    out: F64 = np.sqrt((diff * diff).sum(axis=-1))
     return np.where(np.isfinite(out), out, np.inf)
+
+
+def _floor_places(torsos: F64) -> F64:
+    """``(N, 2)``: the mean (x, y) of each torso's ``(N, K, 3)`` joints that are given
+    (NaN where none is)."""
+    xy = torsos[..., :2]
+    given = np.isfinite(xy[..., 0])
+    n = given.sum(axis=1)[:, None]
+    total = np.where(given[..., None], xy, 0.0).sum(axis=1)
+    out: F64 = np.where(n > 0, total / np.maximum(n, 1), np.nan)
+    return out
 
 
 def _apart_at_depth(seen: F64, other: F64, origin: F64) -> float:
@@ -402,15 +415,21 @@ class PeopleTracker:
         upright = np.isinf(d)  # no torso joint in both: by their places on the floor
         if upright.any():
             d = np.where(upright, floor_distances(seen, predicted) + p.lean_m, d)
-        unseen = np.maximum(t - np.array([k.last_t for k in tracks]), 0.0)
-        gate = np.minimum(p.gate_m + p.max_speed_m_s * unseen, p.max_gate_m)
-        inside = d <= gate[None]
-        d = d + p.unseen_cost_m_s * unseen[None]  # a track seen now beats one unseen a while
+        unseen = [max(t - k.last_t, 0.0) for k in tracks]
+        gate, late = np.array(
+            [
+                [min(p.gate_m + p.max_speed_m_s * u, p.max_gate_m) for u in unseen],
+                [p.unseen_cost_m_s * u for u in unseen],
+            ]
+        )
+        inside = d <= gate
+        d = d + late  # a track seen now beats one unseen a while
+        hints = [k.hints.get(camera) for k in tracks]
         for r, person in enumerate(people):
             if person.hint is None:
                 continue
-            for c, track in enumerate(tracks):
-                if track.hints.get(camera) == person.hint:
+            for c, hint in enumerate(hints):
+                if hint == person.hint:
                     d[r, c] = max(d[r, c] - p.hint_bonus_m, 0.0)
         cost: F64 = np.where(inside, d, _UNMATCHABLE)
         return cost, upright
@@ -419,15 +438,24 @@ class PeopleTracker:
         """Tracks that one person fits about as well as another track, or that two people
         of the camera fit about as well as each other."""
         margin = self.params.ambiguity_m
-        inside = cost < _UNMATCHABLE
-        if not inside.any():
+        # a few people and tracks: plain floats beat the array steps' overhead; outside
+        # the gate a cost is _UNMATCHABLE, finite and far above any in it
+        rows = cost.tolist()
+        if not rows or not rows[0]:
             return set()
-        # outside the gate a cost is _UNMATCHABLE: finite, and far above any in it
-        near_row = inside & (cost - cost.min(axis=1, keepdims=True) < margin)
-        near_col = inside & (cost - cost.min(axis=0, keepdims=True) < margin)
-        two_tracks = near_row[near_row.sum(axis=1) > 1].any(axis=0)  # one person, two tracks
-        two_people = near_col.sum(axis=0) > 1  # one track, two people
-        return {tracks[c].id for c in np.flatnonzero(two_tracks | two_people).tolist()}
+        col_min = [min(col) for col in zip(*rows, strict=True)]
+        found: set[int] = set()
+        near_col = [0] * len(col_min)
+        for row in rows:
+            row_min = min(row)
+            near = [c for c, x in enumerate(row) if x < _UNMATCHABLE and x - row_min < margin]
+            if len(near) > 1:  # one person, two tracks
+                found.update(tracks[c].id for c in near)
+            for c, x in enumerate(row):
+                if x < _UNMATCHABLE and x - col_min[c] < margin:
+                    near_col[c] += 1
+        found.update(tracks[c].id for c, n in enumerate(near_col) if n > 1)  # one track, two people
+        return found
 
     def _same_camera_id(
         self,
