@@ -183,19 +183,37 @@ def derive_joints(joints: NDArray[np.float64], copy: bool = True) -> NDArray[np.
     return out
 
 
+DERIVED_FROM = (
+    (Joint.PELVIS, (Joint.LEFT_HIP, Joint.RIGHT_HIP)),
+    (Joint.SHOULDER_MID, (Joint.LEFT_SHOULDER, Joint.RIGHT_SHOULDER)),
+    (Joint.SPINE, (Joint.PELVIS, Joint.SHOULDER_MID)),
+)
+"""The joints trackers do not give and the two each is derived from, in the order
+derived (the spine from the other two)."""
+
+
 def derive_confidence(confidence: NDArray[np.float64]) -> NDArray[np.float64]:
     """``(J,)`` confidences with pelvis, shoulder midpoint and spine filled where NaN: the
     mean of their two sources' (the spine's: of the pelvis and the shoulder midpoint), so a
-    derived joint is no surer than what it is made of (unset, it counted as sure)."""
+    derived joint is no surer than what it is made of on average (unset, it counted as
+    sure)."""
     out = confidence.copy()
-    sources = (
-        (Joint.PELVIS, (Joint.LEFT_HIP, Joint.RIGHT_HIP)),
-        (Joint.SHOULDER_MID, (Joint.LEFT_SHOULDER, Joint.RIGHT_SHOULDER)),
-        (Joint.SPINE, (Joint.PELVIS, Joint.SHOULDER_MID)),
-    )
-    for joint, (a, b) in sources:
+    for joint, (a, b) in DERIVED_FROM:
         if np.isnan(out[joint]):
             out[joint] = 0.5 * (out[a] + out[b])  # NaN when either is NaN
+    return out
+
+
+def sure_as_sources(sure: NDArray[np.bool_], given: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """``(J,)`` joints one is sure of when a derived joint that was not ``given`` counts
+    only where both its sources do: one hip read at the background's depth puts the
+    pelvis derived from it half as far off, however sure the other hip is (the fusion's
+    averaged confidence keeps such a pelvis, for its gates to weigh; who is who and where
+    a view places someone must not)."""
+    out = sure.copy()
+    for joint, (a, b) in DERIVED_FROM:
+        if not given[joint]:
+            out[joint] &= out[a] & out[b]
     return out
 
 

@@ -491,3 +491,55 @@ def test_views_split_into_hips_and_shoulders_never_clear_a_zone_with_someone_ins
     assert chain.judge.reset("w") is None  # what a verified reset does
     runs = _run(chain, lambda t: _both(person.at(0.0)), 8.0, 9.0)
     assert runs[-1][1].report.state is S.CLEAR
+
+
+def _line_with_confidence(t: float, camera: str, people: list[tuple[np.ndarray, np.ndarray]]):
+    """A people-form line whose people carry a confidence per joint."""
+    body = {
+        "t": t,
+        "camera": camera,
+        "people": [
+            {
+                "joints": {j.key: p[j].tolist() for j in Joint if not np.isnan(p[j]).any()},
+                "confidence": {j.key: float(c[j]) for j in Joint if not np.isnan(p[j]).any()},
+            }
+            for p, c in people
+        ],
+    }
+    return parse_observation(json.dumps(body), "test", 1)
+
+
+def test_a_hip_read_far_off_places_no_pelvis_for_who_is_who():
+    """Camera b alone sees the person, sure of their left hip and arms, its right hip read
+    3 m off at the background's depth (doubtful): the pelvis derived from the two hips is
+    1.5 m off, and its averaged confidence (0.6) would count it sure. Association and the
+    views the judge places a person by (when not fused) go by what the camera is sure of,
+    so they must not take that pelvis: the person stays one track, and camera b's view of
+    them has no pelvis (with the pelvis taken, a view no longer fitting its track starts
+    a second one, a person who never was, whom the zones then wait for when it goes: found
+    with four cameras)."""
+    chain = SafetyChain(_cfg([_zone("z", "run", 3.0, latch=False)]))
+    person = Person()
+    sure = np.full(len(Joint), 0.9)
+
+    def misread(t: float) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
+        joints, conf = person.at(0.0), sure.copy()
+        for j in (Joint.PELVIS, Joint.SPINE, Joint.SHOULDER_MID):
+            joints[j] = np.nan  # derived, as trackers give no such keypoints
+        joints[Joint.RIGHT_HIP, 0] += 3.0
+        conf[[Joint.RIGHT_HIP, Joint.LEFT_SHOULDER, Joint.RIGHT_SHOULDER]] = 0.3
+        return {"a": [], "b": [(joints, conf)]}
+
+    for scene, t0, t1 in (
+        (lambda t: {c: [(person.at(0.0), sure)] for c in ("a", "b")}, 0.0, 2.0),
+        (misread, 2.0, 3.0),
+    ):
+        for t in np.arange(t0, t1, 1 / 30):
+            for camera, people in scene(float(t)).items():
+                chain.observe(_line_with_confidence(float(t), camera, people), float(t))
+                chain.verdict(float(t), float(t))
+            assert [p.id for p in chain.persons(float(t))] == [1]
+    (only,) = chain.persons(3.0)
+    assert only.state == "confirmed"
+    assert "b" in only.views
+    assert np.isnan(only.views["b"][Joint.PELVIS]).all()

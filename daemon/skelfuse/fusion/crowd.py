@@ -24,7 +24,13 @@ from skelfuse.fusion.fuser import CameraModel, Fuser, sure_joints
 from skelfuse.fusion.params import FusionParams
 from skelfuse.fusion.people import PeopleParams, PeopleTracker, SeenPerson, State
 from skelfuse.observation import FusedFrame, Observation, PersonView, fused_to_dict
-from skelfuse.skeleton import N_JOINTS, N_LINKS, derive_confidence, derive_joints
+from skelfuse.skeleton import (
+    N_JOINTS,
+    N_LINKS,
+    derive_confidence,
+    derive_joints,
+    sure_as_sources,
+)
 
 F64 = NDArray[np.float64]
 
@@ -110,7 +116,7 @@ class CrowdFuser:
             for person in people
         ]
         seen = [
-            SeenPerson(self._sure(w.copy(), c), person.track)
+            SeenPerson(self._sure(w.copy(), c, person.joints), person.track)
             for w, c, person in zip(world, conf, people, strict=True)
         ]
         up = self.tracker.update(obs.t, {obs.camera: seen}, {obs.camera: p})
@@ -167,15 +173,18 @@ class CrowdFuser:
                 self.tracker.follow(k, frame.t, frame.joints)
         return self.persons()
 
-    def _sure(self, world: F64, confidence: F64 | None) -> F64:
+    def _sure(self, world: F64, confidence: F64 | None, given: F64) -> F64:
         """The joints association may go by (``confidence``: the person's derived
-        confidences): with ``use_confidence``, those the camera is sure of (a joint hidden
-        behind someone else is read at the occluder's depth, so it would place its person
-        on the occluder's track)."""
+        confidences; ``given``: the joints as the camera gave them, NaN where derived):
+        with ``use_confidence``, those the camera is sure of, a derived one only where it
+        is sure of both its sources (a joint hidden behind someone else is read at the
+        occluder's depth, so it would place its person on the occluder's track)."""
         p = self.params
         if confidence is None or not p.use_confidence or p.min_confidence <= 0.0:
             return world
-        world[~sure_joints(confidence, p)] = np.nan
+        given_rows: NDArray[np.bool_] = np.all(np.isfinite(given), axis=1)
+        sure = sure_as_sources(sure_joints(confidence, p), given_rows)
+        world[~sure] = np.nan
         return world
 
     def invalidate(self, k: int) -> None:
