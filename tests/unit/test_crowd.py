@@ -118,6 +118,24 @@ def test_a_person_hidden_inside_a_zone_holds_it_though_somebody_else_is_seen():
     assert back[-1][1].report.state is S.CLEAR
 
 
+def test_a_newcomer_far_away_does_not_stand_in_for_a_person_hidden_inside():
+    """Person A is hidden inside the zone while B stays in view; C walks into view 6 m
+    from the zone 1 s later: as many people are placed as before, but C cannot have
+    walked out of the zone in that time, so the zone waits on for A (before, it read CLEAR
+    within a third of a second while A was inside). A seen again, walking out of the
+    zone, releases it."""
+    chain = SafetyChain(_cfg([_zone("z", "run", 3.0, latch=False)]))
+    person = Person()
+    _run(chain, lambda t: _both(person.at(3.0), person.at(0.0)), 0.0, 3.0)
+    _run(chain, lambda t: _both(person.at(0.0)), 3.0, 4.0)  # A hidden inside
+    newcomer = _run(chain, lambda t: _both(person.at(0.0), person.at(-3.0)), 4.0, 6.0)
+    assert {v.report.state for _, v in newcomer} == {S.UNKNOWN}
+    assert "lost from view in or near z" in newcomer[-1][1].report.reason
+    assert newcomer[-1][1].report.persons == 2
+    back = _run(chain, lambda t: _both(person.at(0.0), person.at(-3.0), person.at(1.8)), 6.0, 8.0)
+    assert back[-1][1].report.state is S.CLEAR
+
+
 def test_more_people_than_max_people_make_every_zone_unknown():
     cfg = _cfg([_zone("z", "run", 5.0, latch=False)], fusion={"max_people": 2})
     chain = SafetyChain(cfg)

@@ -15,7 +15,12 @@ person is seen inside or near it. Then:
   and then not placed at all leaves that zone UNKNOWN until as many people as were placed
   when they went are placed again (the evidence then says where: a person hidden in a zone
   may come back under another id, and a track dropped or a fuser restarted leaves the
-  memory as it is), or an operator resets it;
+  memory as it is), or an operator resets it. Who is placed again counts only if they
+  could be the person lost: those placed when they went, or one placed since who stands
+  no farther from the zone than the warning margin plus the approach speed times the
+  time since (somebody first placed farther off cannot have walked out of it: they are
+  somebody else, and without them the zone would release while the lost person may
+  still be inside);
 - **start held**: a zone with no history (at start, a zone set switched in, a zone a
   reload adds) starts UNKNOWN and is released like any other: not CLEAR until its own
   evidence has been clear for ``hold_s``;
@@ -77,7 +82,42 @@ class _Zone:
     """The people placed inside or near this zone in the last frame."""
     expected: int = 0
     """While lost inside: people that must be placed again to release it."""
+    lost_t: float = math.inf
+    """While lost inside: when the first of the people it waits for was lost (monotonic s)."""
+    present: frozenset[int] = frozenset()
+    """While lost inside: the people placed when it was first lost (not the lost one)."""
+    maybe: set[int] = field(default_factory=set)
+    """While lost inside: people placed since whom the lost person could be."""
+    others: set[int] = field(default_factory=set)
+    """While lost inside: people first placed since too far off to be the lost person."""
     evidence: SafetyState = SafetyState.UNKNOWN
+
+    def lose(self, now: float, expected: int, present: frozenset[int], anywhere: bool) -> None:
+        """A person placed in or near it is no longer placed at all (``anywhere``: one who
+        was in view but never placed, near it only because they could be anywhere)."""
+        if not self.lost_inside:
+            self.lost_t, self.present = now, present
+            self.maybe, self.others = set(), set()
+        if anywhere:  # whoever is placed next could be them, wherever
+            self.lost_t = -math.inf
+        self.lost_inside = True
+        self.expected = max(self.expected, expected, 1)
+
+    def found(self, ids: frozenset[int], distances: dict[int, float], reach_m: float) -> bool:
+        """While lost inside: are as many people placed as it waits for, each of whom the
+        lost person could be? ``distances``: how near each placed person comes to the zone
+        (m, margins in), ``reach_m``: how far from it the lost person may be by now."""
+        for k in ids - self.present - self.maybe - self.others - {SOMEONE}:
+            d = distances.get(k)
+            (self.maybe if d is None or d <= reach_m else self.others).add(k)
+        could = ids & (self.present | self.maybe | {SOMEONE})
+        if len(could) < self.expected:
+            return False
+        self.lost_inside = False  # as many placed again: the evidence says where
+        self.expected = 0
+        self.lost_t, self.present = math.inf, frozenset()
+        self.maybe, self.others = set(), set()
+        return True
 
     def advance(self, now: float, state: SafetyState, hold_s: float) -> None:
         """Assert at once; release to the best level the evidence has kept for ``hold_s``."""
@@ -107,6 +147,11 @@ class ZoneFlags:
     latching: frozenset[str] = frozenset()
     holds: dict[str, float] = field(default_factory=dict)
     """Per zone its own hold (s), where it differs from ``hold_s``."""
+    near_m: float = 0.3
+    """``[safety] warning_margin_m``: within this of a zone a person counts as near it."""
+    approach_m_s: float = 2.0
+    """How fast a lost person may walk from where they were (the body model's approach
+    speed, ISO 13855's 2 m/s)."""
     _zones: dict[str, _Zone] = field(default_factory=dict)
     lost_unplaced: int = 0
     """A person was lost from view near a zone that a reload removed: every zone stays
@@ -124,11 +169,20 @@ class ZoneFlags:
         latching: frozenset[str],
         keep: set[str],
         holds: dict[str, float] | None = None,
+        near_m: float | None = None,
+        approach_m_s: float | None = None,
     ) -> ZoneFlags:
         """New flags for ``names`` where the zones named in ``keep`` keep their memory
         (held state, hold, latch, lost-inside); the others start held. A person lost near a
         zone that is not kept leaves every zone UNKNOWN until seen again."""
-        out = ZoneFlags(names, hold_s, latching, dict(holds or {}))
+        out = ZoneFlags(
+            names,
+            hold_s,
+            latching,
+            dict(holds or {}),
+            self.near_m if near_m is None else near_m,
+            self.approach_m_s if approach_m_s is None else approach_m_s,
+        )
         out.lost_unplaced = self.lost_unplaced
         out._placed = self._placed
         for name, z in self._zones.items():
@@ -139,11 +193,17 @@ class ZoneFlags:
         return out
 
     def update(
-        self, now: float, evidence: dict[str, Evidence], placed: People
+        self,
+        now: float,
+        evidence: dict[str, Evidence],
+        placed: People,
+        distances: dict[str, dict[int, float]] | None = None,
     ) -> dict[str, SafetyState]:
         """Advance every zone to ``now`` (seconds, monotonic); returns each zone's state.
         ``placed``: the people placed in this frame (:data:`SOMEONE` for one in view but
-        not placed, who could be any of them)."""
+        not placed, who could be any of them); ``distances``: per zone, how near each
+        placed person's capsules (margins in) come to it (m, 0 inside; a person without
+        one could be anywhere)."""
         ids = _ids(placed)
         anyone = SOMEONE in ids  # an unplaced person in view may be whoever was near
         before = len(self._placed)
@@ -156,11 +216,10 @@ class ZoneFlags:
             left = z.near - ids  # placed near it last frame, not placed now
             gone = not anyone and bool(left) and (left != {SOMEONE} or not ids)
             if gone:  # last placed in or near it, now not placed at all
-                z.lost_inside = True
-                z.expected = max(z.expected, before, 1)
-            elif z.lost_inside and len(ids) >= z.expected:
-                z.lost_inside = False  # as many placed again: the evidence says where
-                z.expected = 0
+                z.lose(now, before, ids, SOMEONE in left)
+            elif z.lost_inside:
+                reach = self.near_m + self.approach_m_s * max(now - z.lost_t, 0.0)  # inf: anywhere
+                z.found(ids, (distances or {}).get(name, {}), reach)
             z.near = _ids(ev.near) if ids else frozenset()
             z.evidence = ev.state  # what the data says now (a reset needs it CLEAR)
             doubt = z.lost_inside or self.lost_unplaced
@@ -192,6 +251,8 @@ class ZoneFlags:
         z.latched = z.lost_inside = False
         z.near = frozenset()
         z.expected = 0
+        z.lost_t, z.present = math.inf, frozenset()
+        z.maybe, z.others = set(), set()
         z.held = SafetyState.CLEAR
         z.ok_since = dict.fromkeys(_LEVELS, -math.inf)  # clear now, by the operator's word
         return None

@@ -31,6 +31,7 @@ The overall state is the worst of the zones and the separation.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -452,9 +453,10 @@ class SafetyJudge:
             names.append(SEPARATION)
         latching = frozenset(z.name for z in zones if z.restart_interlock)
         holds = {z.name: z.hold_s for z in zones if z.hold_s is not None}
+        near, speed = self.cfg.warning_margin_m, self.cfg.body.approach_speed_m_s
         if old is None:
-            return ZoneFlags(names, self.cfg.hold_s, latching, holds)
-        return old.carried(names, self.cfg.hold_s, latching, keep or set(), holds)
+            return ZoneFlags(names, self.cfg.hold_s, latching, holds, near, speed)
+        return old.carried(names, self.cfg.hold_s, latching, keep or set(), holds, near, speed)
 
     def zones(self) -> list[ZoneConfig]:
         return self.cfg.zones_of(self.zone_set)
@@ -622,6 +624,9 @@ class SafetyJudge:
         doubt = self._doubt(f, self._moved_camera(f))
         evidence: dict[str, Evidence] = {}
         distances: dict[str, float | None] = {z.name: None for z in zones}
+        nearest_of: dict[str, dict[int, float]] = {z.name: {} for z in zones}
+        """Per zone, how near each placed person comes to it (the lost-inside memory asks
+        whether they could be a person lost near it)."""
         near_ids: dict[str, tuple[int, ...]] = {z.name: () for z in zones}
         separation = required = None
         placed: list[_Placed] = []
@@ -652,6 +657,8 @@ class SafetyJudge:
                 for person, cap in zip(placed, caps, strict=True):
                     d = capsules_to_zone(*cap, z.shape)
                     nearest = d if nearest is None else min(nearest, d)
+                    mine = nearest_of[z.name]
+                    mine[person.id] = min(mine.get(person.id, math.inf), max(d, 0.0))
                     if d <= 0.0:
                         state = max(state, entered)
                     if d <= warn:
@@ -699,7 +706,9 @@ class SafetyJudge:
                         if separation < required + robot.warning_margin_m
                         else SafetyState.CLEAR
                     )
-        states = self.flags.update(f.now if f.mono is None else f.mono, evidence, placed_ids)
+        states = self.flags.update(
+            f.now if f.mono is None else f.mono, evidence, placed_ids, nearest_of
+        )
         zone_rows = tuple((z.name, states[z.name], distances[z.name]) for z in zones)
         overall = max(states.values(), default=SafetyState.CLEAR)
         if doubt is not None:
