@@ -267,3 +267,45 @@ def test_two_views_of_one_torso_that_share_no_joint_are_one_person_unsure_who():
         else:
             assert up.matches[("b", 0)] != track.id
             assert len(up.started) == 1
+
+
+def _walk(tracker: PeopleTracker, t0: float, t1: float, x0: float, v: float, **kw) -> dict:
+    """One camera sees one person walking along x at ``v`` from ``x0`` at ``t0``, 30 Hz;
+    returns the last update's matches. ``kw``: SeenPerson's (``hint``), and ``hide`` a
+    list of joints the camera is not sure of (NaN)."""
+    hide = kw.pop("hide", [])
+    up = None
+    for k in range(round((t1 - t0) * 30)):
+        t = t0 + k / 30.0
+        joints = _person(x0 + v * (t - t0), 1.0)
+        joints[hide] = np.nan
+        up = tracker.update(t, {"cam": [SeenPerson(joints, **kw)]})
+    assert up is not None
+    return up.matches
+
+
+def test_a_person_who_turned_back_while_hidden_keeps_their_track_by_the_cameras_id():
+    """Seen walking +x at 1 m/s for 1 s, hidden 1.6 s, seen again 1.3 m short of where
+    the track was carried (they turned back): beyond the geometric gate (1 m), within
+    what a person walks in the time; the camera's tracker id saying it is them keeps the
+    id. Without that id, or with another, a new track; and never beyond 2 m."""
+    for hint, x, same in ((5, 0.3, True), (None, 0.3, False), (6, 0.3, False), (5, -1.0, False)):
+        tracker = PeopleTracker()
+        (first,) = _walk(tracker, 0.0, 1.0, 0.0, 1.0, hint=5).values()
+        # carried at most 0.5 s past the last view (predict_horizon_s): x = 1.5
+        (again,) = _walk(tracker, 2.6, 2.7, x, 0.0, hint=hint).values()
+        assert (again == first) is same, (hint, x)
+
+
+def test_a_tracks_torso_joints_no_camera_sees_walk_with_the_ones_it_sees():
+    """Seen whole, then for 2 s by the shoulders only (the hips behind a table) while
+    walking at 1 m/s: the hips the track keeps move with the shoulders (left where they
+    were last seen, they lay 2 m behind the walker and the torso no longer fitted them)."""
+    tracker = PeopleTracker()
+    _walk(tracker, 0.0, 0.5, 0.0, 1.0)
+    hips = [Joint.LEFT_HIP, Joint.RIGHT_HIP, Joint.PELVIS]
+    _walk(tracker, 0.5, 2.5, 0.5, 1.0, hide=hips)
+    (track,) = tracker.active()
+    truth = _person(0.5 + 1.0 * (2.5 - 1 / 30 - 0.5), 1.0)[TORSO]
+    off = np.linalg.norm(track.torso - truth, axis=1)
+    assert off.max() < 0.15

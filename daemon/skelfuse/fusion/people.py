@@ -180,6 +180,10 @@ class PeopleParams:
     max_gate_m: float = 1.0
     """The gate grows with the time a track goes unseen up to this (a track hidden for
     long does not take whoever walks past where it was)."""
+    hint_gate_m: float = 2.0
+    """Up to this for a person whom the camera's tracker id says is the track's (a
+    passer-by who turned back while hidden for 1.6 s came back 1.3 m from where the track
+    was carried: a new id without it)."""
     unseen_cost_m_s: float = 0.5
     """Added to a cost per second the track went unseen: a person goes to the track seen
     lately rather than to one hidden near them."""
@@ -285,6 +289,21 @@ def _floor_places(torsos: F64) -> F64:
     n = given.sum(axis=1)[:, None]
     total = np.where(given[..., None], xy, 0.0).sum(axis=1)
     out: F64 = np.where(n > 0, total / np.maximum(n, 1), np.nan)
+    return out
+
+
+def _carried(torso: F64, predicted: F64, known: F64) -> F64:
+    """``(K, 3)``: a track's new torso where views gave ``torso`` (NaN where they saw no
+    joint): a joint no view saw goes with the body, at its ``predicted`` place moved as the
+    seen joints were moved from theirs (left where it was, a walker's unseen hip stayed
+    behind, a metre off after a few seconds, and the torso no longer fitted the person);
+    where no joint was seen, or the joint was never known, as it was (``known``)."""
+    seen = np.isfinite(torso).all(axis=1) & np.isfinite(predicted).all(axis=1)
+    if not seen.any():
+        return np.where(np.isfinite(torso), torso, known)
+    shift = (torso[seen] - predicted[seen]).mean(axis=0)
+    carried = np.where(np.isfinite(predicted), predicted + shift, known)
+    out: F64 = np.where(np.isfinite(torso), torso, carried)
     return out
 
 
@@ -431,6 +450,9 @@ class PeopleTracker:
             for c, hint in enumerate(hints):
                 if hint == person.hint:
                     d[r, c] = max(d[r, c] - p.hint_bonus_m, 0.0)
+                    # the camera says it is them: as far as they may have walked since
+                    reach = min(p.gate_m + p.max_speed_m_s * unseen[c], p.hint_gate_m)
+                    inside[r, c] |= d[r, c] <= reach
         cost: F64 = np.where(inside, d, _UNMATCHABLE)
         return cost, upright
 
@@ -532,9 +554,10 @@ class PeopleTracker:
         velocity, state."""
         p = self.params
         if t - track.followed_t > p.fresh_s and not new:  # not followed by its fused skeleton
-            moved = [self._toward(track, t, j[TORSO], origin) for _, j, origin in views]
+            at = track.predicted(t, p.max_speed_m_s, p.predict_horizon_s)
+            moved = [self._toward(track, t, at, j[TORSO], origin) for _, j, origin in views]
             torso = _nanmean(np.stack(moved))
-            self._move(track, t, np.where(np.isfinite(torso), torso, track.torso))
+            self._move(track, t, _carried(torso, at, track.torso))
         track.last_t = t
         track.hits += 1
         for camera, _, _ in views:
@@ -545,14 +568,14 @@ class PeopleTracker:
         ):
             track.state = "confirmed"
 
-    def _toward(self, track: Track, t: float, seen: F64, origin: F64 | None) -> F64:
-        """``(K, 3)``: where one camera's view ``seen`` puts the track's torso. Across the
-        camera's ray all the way; along it (depth, which an occluder or the background can
-        be read for) by ``along_ray_weight`` of the way and at most as far as a person
-        walks in the time; NaN where the view has no joint."""
+    def _toward(self, track: Track, t: float, predicted: F64, seen: F64, origin: F64 | None) -> F64:
+        """``(K, 3)``: where one camera's view ``seen`` puts the track's torso, from its
+        ``predicted`` place at ``t``. Across the camera's ray all the way; along it (depth,
+        which an occluder or the background can be read for) by ``along_ray_weight`` of the
+        way and at most as far as a person walks in the time; NaN where the view has no
+        joint."""
         p = self.params
-        at = track.predicted(t, p.max_speed_m_s, p.predict_horizon_s)
-        at = np.where(np.isfinite(at), at, seen)
+        at = np.where(np.isfinite(predicted), predicted, seen)
         diff = seen - at
         if origin is None:
             out: F64 = at + diff
