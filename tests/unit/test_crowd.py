@@ -367,6 +367,23 @@ def test_a_person_seen_without_any_torso_joint_is_never_dropped():
     assert {v.report.state for v in _run_tracked(chain, hidden, 3.0, 3.5)} == {S.CLEAR}
 
 
+def test_a_person_hidden_inside_during_a_doubt_is_missed_after_it():
+    """Person A stands inside the zone, B outside; a third view that the cameras are sure
+    of nothing of (every zone UNKNOWN: someone in view whom nobody can place) comes for
+    0.3 s, and A is hidden from its middle on; when it goes, only B is placed: the zone
+    waits for A (before, it read CLEAR once held, with A inside)."""
+    chain = SafetyChain(_cfg([_zone("z", "run", 3.0, latch=False)]))
+    person = Person()
+    a, b = (lambda: (person.at(3.0), 0.9, 1)), (lambda: (person.at(0.0), 0.9, 2))
+    doubt = lambda: (person.at(-2.0), 0.1, 9)  # noqa: E731
+    _run_tracked(chain, lambda t: {c: [a(), b()] for c in ("a", "b")}, 0.0, 3.0)
+    _run_tracked(chain, lambda t: {c: [a(), b(), doubt()] for c in ("a", "b")}, 3.0, 3.3)
+    _run_tracked(chain, lambda t: {c: [b(), doubt()] for c in ("a", "b")}, 3.3, 3.6)
+    after = _run_tracked(chain, lambda t: {c: [b()] for c in ("a", "b")}, 3.6, 6.0)
+    assert {v.report.state for v in after} == {S.UNKNOWN}
+    assert "lost from view in or near z" in after[-1].report.reason
+
+
 def test_a_strays_arm_hangs_from_the_person_its_tracker_id_names():
     """Camera a follows the person (tracker id 7); then it sees only their arm, reaching
     2.5 m out towards the zone (the body hidden), under the same id: judged as that

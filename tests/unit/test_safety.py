@@ -21,7 +21,7 @@ from skelfuse.observation import FusedFrame
 from skelfuse.safety.assessment import Assessment
 from skelfuse.safety.body import BodyModel, person_capsules, uncertainty_margin
 from skelfuse.safety.commands import NAME_FIELD, CommandVerifier, command_mac
-from skelfuse.safety.flags import STRAY, Evidence, ZoneFlags
+from skelfuse.safety.flags import SOMEONE, STRAY, Evidence, ZoneFlags
 from skelfuse.safety.judge import FrameFacts, SafetyJudge, gather_facts, view_placement
 from skelfuse.safety.robot import RobotState, parse_robot_state
 from skelfuse.safety.separation import protective_distance, segment_distances
@@ -251,6 +251,31 @@ def test_a_newcomer_too_far_to_be_the_lost_person_does_not_release_the_zone():
     f.update(5.0, {"z": Evidence(S.CLEAR)}, {2, 3, 4}, {"z": {2: 3.0, 3: 0.5, 4: 6.0}})
     assert f.lost_inside() == []
     assert f.update(5.6, {"z": Evidence(S.CLEAR)}, {2, 3, 4})["z"] is S.CLEAR
+
+
+def test_a_person_hidden_while_nobody_could_be_placed_is_missed_once_people_are():
+    """While someone in view cannot be placed (:data:`SOMEONE`: every zone UNKNOWN),
+    person 1, who was inside the zone, is hidden; once people are placed again and 1 is
+    not among them, the zone waits for them (before, the doubt's SOMEONE stood in for
+    everyone who had been near, and the zone was CLEAR after its hold with person 1
+    inside). Nor does an unplaced person count as one placed again: a zone waiting for
+    its lost person stays waiting through a doubt."""
+    f = _flags()
+    f.update(1.0, {"z": Evidence(S.STOP, near={1})}, {1, 2})
+    for t in (1.1, 1.4):
+        assert f.update(t, {"z": Evidence(S.UNKNOWN, near={SOMEONE})}, {SOMEONE})["z"] is (
+            S.UNKNOWN
+        )
+    for t in (1.5, 2.5):
+        assert f.update(t, {"z": Evidence(S.CLEAR)}, {2}, {"z": {2: 3.0}})["z"] is S.UNKNOWN
+    assert f.lost_inside() == ["z"]
+    g = _flags()
+    g.update(1.0, {"z": Evidence(S.STOP, near={1})}, {1})
+    g.update(1.1, {"z": Evidence(S.CLEAR)}, set())  # lost inside
+    g.update(1.2, {"z": Evidence(S.UNKNOWN, near={SOMEONE})}, {SOMEONE})
+    assert g.lost_inside() == ["z"]
+    for t in (1.3, 2.5):  # the unplaced one placed 3 m off: somebody else
+        assert g.update(t, {"z": Evidence(S.CLEAR)}, {2}, {"z": {2: 3.0}})["z"] is S.UNKNOWN
 
 
 def test_a_person_who_leaves_from_far_away_leaves_nothing_behind():

@@ -20,7 +20,9 @@ person is seen inside or near it. Then:
   no farther from the zone than the warning margin plus the approach speed times the
   time since (somebody first placed farther off cannot have walked out of it: they are
   somebody else, and without them the zone would release while the lost person may
-  still be inside);
+  still be inside). While someone in view cannot be placed (:data:`SOMEONE`), who was
+  placed and near is kept, to be missed once people are placed again, and the doubt never
+  counts as a person placed again;
 - **start held**: a zone with no history (at start, a zone set switched in, a zone a
   reload adds) starts UNKNOWN and is released like any other: not CLEAR until its own
   evidence has been clear for ``hold_s``;
@@ -48,6 +50,13 @@ else: nobody can say), so neither lost from view nor standing in for who was."""
 
 People = bool | Collection[int]
 """Who: ids of people, or a bool for the one person of single-form lines (True: id 0)."""
+
+
+def _count(placed: frozenset[int]) -> int:
+    """People placed: the known ones, or one where only an unplaced one (:data:`SOMEONE`,
+    who may be any of them) is."""
+    known = len(placed - {SOMEONE})
+    return max(known, int(SOMEONE in placed))
 
 
 def _ids(who: People) -> frozenset[int]:
@@ -205,10 +214,14 @@ class ZoneFlags:
         placed person's capsules (margins in) come to it (m, 0 inside; a person without
         one could be anywhere)."""
         ids = _ids(placed)
-        anyone = SOMEONE in ids  # an unplaced person in view may be whoever was near
-        before = len(self._placed)
-        self._placed = ids
-        if self.lost_unplaced and len(ids) >= self.lost_unplaced:
+        # An unplaced person in view may be whoever was near, and while one is, nobody
+        # is placed: who was placed and near each zone before is kept (with SOMEONE) until
+        # people are placed again, so that a person hidden meanwhile is missed then;
+        # nor does SOMEONE count as a person placed again.
+        anyone = SOMEONE in ids
+        before = _count(self._placed)
+        self._placed = self._placed | ids if anyone else ids
+        if self.lost_unplaced and not anyone and len(ids) >= self.lost_unplaced:
             self.lost_unplaced = 0
         out = {}
         for name, z in self._zones.items():
@@ -217,10 +230,13 @@ class ZoneFlags:
             gone = not anyone and bool(left) and (left != {SOMEONE} or not ids)
             if gone:  # last placed in or near it, now not placed at all
                 z.lose(now, before, ids, SOMEONE in left)
-            elif z.lost_inside:
+            elif z.lost_inside and not anyone:
                 reach = self.near_m + self.approach_m_s * max(now - z.lost_t, 0.0)  # inf: anywhere
                 z.found(ids, (distances or {}).get(name, {}), reach)
-            z.near = _ids(ev.near) if ids else frozenset()
+            if anyone:
+                z.near = z.near | _ids(ev.near)
+            else:
+                z.near = _ids(ev.near) if ids else frozenset()
             z.evidence = ev.state  # what the data says now (a reset needs it CLEAR)
             doubt = z.lost_inside or self.lost_unplaced
             state = max(ev.state, SafetyState.UNKNOWN) if doubt else ev.state
