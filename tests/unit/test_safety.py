@@ -233,24 +233,28 @@ def test_a_stray_neither_stands_in_for_a_lost_person_nor_is_lost_itself():
 
 def test_a_newcomer_too_far_to_be_the_lost_person_does_not_release_the_zone():
     """Person 1 is lost inside the zone while person 2 stays placed elsewhere; person 3,
-    first placed 4 m from the zone 0.4 s later, cannot have walked out of it (0.3 m
-    plus 2 m/s x 0.4 s): they are somebody else, and counting them would release the zone
-    while person 1 may still be inside. Walking up to the zone later does not make them
-    person 1 either. Person 4, first placed 6 m off 4 s after the loss, could be them
-    (8.3 m by then): the count is complete and the zone is released."""
+    placed 0.4 s later where the judge finds the lost person cannot have walked (no lost
+    person in their ``could_be``), is somebody else: counting them would release the
+    zone while person 1 may still be inside, and walking up to the zone later does not
+    make them person 1. Person 4, placed where person 1 could be by then, completes the
+    count and the zone is released; one placed with nothing known of them could be
+    anyone."""
     f = _flags()
     f.update(1.0, {"z": Evidence(S.STOP, near={1})}, {1, 2})
-    assert f.update(1.1, {"z": Evidence(S.CLEAR)}, {2}, {"z": {2: 3.0}})["z"] is S.UNKNOWN
-    assert f.update(1.5, {"z": Evidence(S.CLEAR)}, {2, 3}, {"z": {2: 3.0, 3: 4.0}})["z"] is (
-        S.UNKNOWN
-    )
-    assert f.update(4.0, {"z": Evidence(S.CLEAR)}, {2, 3}, {"z": {2: 3.0, 3: 0.5}})["z"] is (
-        S.UNKNOWN
-    )
+    assert f.update(1.1, {"z": Evidence(S.CLEAR)}, {2})["z"] is S.UNKNOWN
+    nobody: frozenset[int] = frozenset()
+    assert f.update(1.5, {"z": Evidence(S.CLEAR)}, {2, 3}, {3: nobody})["z"] is S.UNKNOWN
+    assert f.update(4.0, {"z": Evidence(S.CLEAR, near={3})}, {2, 3})["z"] is S.UNKNOWN
     assert f.lost_inside() == ["z"]
-    f.update(5.0, {"z": Evidence(S.CLEAR)}, {2, 3, 4}, {"z": {2: 3.0, 3: 0.5, 4: 6.0}})
+    assert f.lost_people() == {1}
+    f.update(5.0, {"z": Evidence(S.CLEAR)}, {2, 3, 4}, {4: frozenset({1})})
     assert f.lost_inside() == []
     assert f.update(5.6, {"z": Evidence(S.CLEAR)}, {2, 3, 4})["z"] is S.CLEAR
+    g = _flags()
+    g.update(1.0, {"z": Evidence(S.STOP, near={1})}, {1})
+    g.update(1.1, {"z": Evidence(S.CLEAR)}, set())
+    g.update(1.2, {"z": Evidence(S.CLEAR)}, {5})  # nothing known of them: could be 1
+    assert g.lost_inside() == []
 
 
 def test_a_person_hidden_while_nobody_could_be_placed_is_missed_once_people_are():
@@ -267,15 +271,15 @@ def test_a_person_hidden_while_nobody_could_be_placed_is_missed_once_people_are(
             S.UNKNOWN
         )
     for t in (1.5, 2.5):
-        assert f.update(t, {"z": Evidence(S.CLEAR)}, {2}, {"z": {2: 3.0}})["z"] is S.UNKNOWN
+        assert f.update(t, {"z": Evidence(S.CLEAR)}, {2})["z"] is S.UNKNOWN
     assert f.lost_inside() == ["z"]
     g = _flags()
     g.update(1.0, {"z": Evidence(S.STOP, near={1})}, {1})
     g.update(1.1, {"z": Evidence(S.CLEAR)}, set())  # lost inside
     g.update(1.2, {"z": Evidence(S.UNKNOWN, near={SOMEONE})}, {SOMEONE})
     assert g.lost_inside() == ["z"]
-    for t in (1.3, 2.5):  # the unplaced one placed 3 m off: somebody else
-        assert g.update(t, {"z": Evidence(S.CLEAR)}, {2}, {"z": {2: 3.0}})["z"] is S.UNKNOWN
+    for t in (1.3, 2.5):  # the unplaced one placed where person 1 cannot be: somebody else
+        assert g.update(t, {"z": Evidence(S.CLEAR)}, {2}, {2: frozenset()})["z"] is S.UNKNOWN
 
 
 def test_a_person_who_leaves_from_far_away_leaves_nothing_behind():

@@ -16,13 +16,12 @@ person is seen inside or near it. Then:
   when they went are placed again (the evidence then says where: a person hidden in a zone
   may come back under another id, and a track dropped or a fuser restarted leaves the
   memory as it is), or an operator resets it. Who is placed again counts only if they
-  could be the person lost: those placed when they went, or one placed since who stands
-  no farther from the zone than the warning margin plus the approach speed times the
-  time since (somebody first placed farther off cannot have walked out of it: they are
-  somebody else, and without them the zone would release while the lost person may
-  still be inside). While someone in view cannot be placed (:data:`SOMEONE`), who was
-  placed and near is kept, to be missed once people are placed again, and the doubt never
-  counts as a person placed again;
+  could be the person lost: those placed before and when they went, or one placed since
+  whom the judge finds within walking reach of the lost person's last placement
+  (somebody first placed farther off is somebody else, and without this the zone would
+  release while the lost person may still be inside). While someone in view cannot be
+  placed (:data:`SOMEONE`), who was placed and near is kept, to be missed once people
+  are placed again, and the doubt never counts as a person placed again;
 - **start held**: a zone with no history (at start, a zone set switched in, a zone a
   reload adds) starts UNKNOWN and is released like any other: not CLEAR until its own
   evidence has been clear for ``hold_s``;
@@ -91,42 +90,48 @@ class _Zone:
     """The people placed inside or near this zone in the last frame."""
     expected: int = 0
     """While lost inside: people that must be placed again to release it."""
-    lost_t: float = math.inf
-    """While lost inside: when the first of the people it waits for was lost (monotonic s)."""
+    lost: frozenset[int] = frozenset()
+    """While lost inside: the people it waits for (:data:`SOMEONE`: one who could be
+    anywhere)."""
     present: frozenset[int] = frozenset()
-    """While lost inside: the people placed when it was first lost (not the lost one)."""
+    """While lost inside: the people placed before and when it was first lost."""
     maybe: set[int] = field(default_factory=set)
-    """While lost inside: people placed since whom the lost person could be."""
+    """While lost inside: people placed since whom a lost person could be."""
     others: set[int] = field(default_factory=set)
-    """While lost inside: people first placed since too far off to be the lost person."""
+    """While lost inside: people placed since whom no lost person can be."""
     evidence: SafetyState = SafetyState.UNKNOWN
 
-    def lose(self, now: float, expected: int, present: frozenset[int], anywhere: bool) -> None:
-        """A person placed in or near it is no longer placed at all (``anywhere``: one who
-        was in view but never placed, near it only because they could be anywhere)."""
+    def lose(self, expected: int, present: frozenset[int], left: frozenset[int]) -> None:
+        """People placed in or near it (``left``) are no longer placed at all."""
         if not self.lost_inside:
-            self.lost_t, self.present = now, present
+            self.present = present
             self.maybe, self.others = set(), set()
-        if anywhere:  # whoever is placed next could be them, wherever
-            self.lost_t = -math.inf
+        self.lost = self.lost | left
         self.lost_inside = True
         self.expected = max(self.expected, expected, 1)
 
-    def found(self, ids: frozenset[int], distances: dict[int, float], reach_m: float) -> bool:
-        """While lost inside: are as many people placed as it waits for, each of whom the
-        lost person could be? ``distances``: how near each placed person comes to the zone
-        (m, margins in), ``reach_m``: how far from it the lost person may be by now."""
+    def found(self, ids: frozenset[int], could_be: dict[int, frozenset[int]]) -> bool:
+        """While lost inside: are as many people placed as it waits for, each of whom a
+        lost person could be? ``could_be``: for people newly placed, which of the lost
+        people they could be (one not in it: anyone)."""
         for k in ids - self.present - self.maybe - self.others - {SOMEONE}:
-            d = distances.get(k)
-            (self.maybe if d is None or d <= reach_m else self.others).add(k)
+            whom = could_be.get(k)
+            if whom is None or SOMEONE in self.lost or whom & self.lost:
+                self.maybe.add(k)
+            else:
+                self.others.add(k)
         could = ids & (self.present | self.maybe | {SOMEONE})
         if len(could) < self.expected:
             return False
-        self.lost_inside = False  # as many placed again: the evidence says where
-        self.expected = 0
-        self.lost_t, self.present = math.inf, frozenset()
-        self.maybe, self.others = set(), set()
+        self.forget()  # as many placed again: the evidence says where
         return True
+
+    def forget(self) -> None:
+        """Nobody is waited for any more."""
+        self.lost_inside = False
+        self.expected = 0
+        self.lost, self.present = frozenset(), frozenset()
+        self.maybe, self.others = set(), set()
 
     def advance(self, now: float, state: SafetyState, hold_s: float) -> None:
         """Assert at once; release to the best level the evidence has kept for ``hold_s``."""
@@ -156,11 +161,6 @@ class ZoneFlags:
     latching: frozenset[str] = frozenset()
     holds: dict[str, float] = field(default_factory=dict)
     """Per zone its own hold (s), where it differs from ``hold_s``."""
-    near_m: float = 0.3
-    """``[safety] warning_margin_m``: within this of a zone a person counts as near it."""
-    approach_m_s: float = 2.0
-    """How fast a lost person may walk from where they were (the body model's approach
-    speed, ISO 13855's 2 m/s)."""
     _zones: dict[str, _Zone] = field(default_factory=dict)
     lost_unplaced: int = 0
     """A person was lost from view near a zone that a reload removed: every zone stays
@@ -178,20 +178,11 @@ class ZoneFlags:
         latching: frozenset[str],
         keep: set[str],
         holds: dict[str, float] | None = None,
-        near_m: float | None = None,
-        approach_m_s: float | None = None,
     ) -> ZoneFlags:
         """New flags for ``names`` where the zones named in ``keep`` keep their memory
         (held state, hold, latch, lost-inside); the others start held. A person lost near a
         zone that is not kept leaves every zone UNKNOWN until seen again."""
-        out = ZoneFlags(
-            names,
-            hold_s,
-            latching,
-            dict(holds or {}),
-            self.near_m if near_m is None else near_m,
-            self.approach_m_s if approach_m_s is None else approach_m_s,
-        )
+        out = ZoneFlags(names, hold_s, latching, dict(holds or {}))
         out.lost_unplaced = self.lost_unplaced
         out._placed = self._placed
         for name, z in self._zones.items():
@@ -206,13 +197,13 @@ class ZoneFlags:
         now: float,
         evidence: dict[str, Evidence],
         placed: People,
-        distances: dict[str, dict[int, float]] | None = None,
+        could_be: dict[int, frozenset[int]] | None = None,
     ) -> dict[str, SafetyState]:
         """Advance every zone to ``now`` (seconds, monotonic); returns each zone's state.
         ``placed``: the people placed in this frame (:data:`SOMEONE` for one in view but
-        not placed, who could be any of them); ``distances``: per zone, how near each
-        placed person's capsules (margins in) come to it (m, 0 inside; a person without
-        one could be anywhere)."""
+        not placed, who could be any of them); ``could_be``: for people newly placed,
+        which of the people lost (:meth:`lost_people`, and those placed last frame and
+        not now) they could be, by where they stand (one not in it could be anyone)."""
         ids = _ids(placed)
         # An unplaced person in view may be whoever was near, and while one is, nobody
         # is placed: who was placed and near each zone before is kept (with SOMEONE) until
@@ -220,6 +211,7 @@ class ZoneFlags:
         # nor does SOMEONE count as a person placed again.
         anyone = SOMEONE in ids
         before = _count(self._placed)
+        stayed = ids & self._placed  # placed before and now
         self._placed = self._placed | ids if anyone else ids
         if self.lost_unplaced and not anyone and len(ids) >= self.lost_unplaced:
             self.lost_unplaced = 0
@@ -229,10 +221,10 @@ class ZoneFlags:
             left = z.near - ids  # placed near it last frame, not placed now
             gone = not anyone and bool(left) and (left != {SOMEONE} or not ids)
             if gone:  # last placed in or near it, now not placed at all
-                z.lose(now, before, ids, SOMEONE in left)
+                z.lose(before, stayed, left)
+                z.found(ids, could_be or {})  # one placed anew: who they could be
             elif z.lost_inside and not anyone:
-                reach = self.near_m + self.approach_m_s * max(now - z.lost_t, 0.0)  # inf: anywhere
-                z.found(ids, (distances or {}).get(name, {}), reach)
+                z.found(ids, could_be or {})
             if anyone:
                 z.near = z.near | _ids(ev.near)
             else:
@@ -252,6 +244,18 @@ class ZoneFlags:
     def lost_inside(self) -> list[str]:
         return [n for n, z in self._zones.items() if z.lost_inside]
 
+    def lost_people(self) -> frozenset[int]:
+        """Everybody some zone waits for."""
+        out: frozenset[int] = frozenset()
+        for z in self._zones.values():
+            out |= z.lost
+        return out
+
+    @property
+    def placed(self) -> frozenset[int]:
+        """The people placed in the last frame (during a doubt: before it, and SOMEONE)."""
+        return self._placed
+
     def reset(self, name: str) -> str | None:
         """An operator's reset of ``name``: None when accepted, else why it was refused."""
         z = self._zones.get(name)
@@ -264,11 +268,9 @@ class ZoneFlags:
                 f"zone {name!r} is not clear now ({z.evidence.name}): a reset only "
                 "clears a zone that is clear"
             )
-        z.latched = z.lost_inside = False
+        z.latched = False
+        z.forget()
         z.near = frozenset()
-        z.expected = 0
-        z.lost_t, z.present = math.inf, frozenset()
-        z.maybe, z.others = set(), set()
         z.held = SafetyState.CLEAR
         z.ok_since = dict.fromkeys(_LEVELS, -math.inf)  # clear now, by the operator's word
         return None

@@ -31,7 +31,6 @@ The overall state is the worst of the zones and the separation.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -55,13 +54,15 @@ from skelfuse.safety.body import (
 )
 from skelfuse.safety.flags import SINGLE_FORM_ID, SOMEONE, STRAY, Evidence, ZoneFlags
 from skelfuse.safety.robot import RobotState
-from skelfuse.safety.separation import capsule_gaps, protective_distance
+from skelfuse.safety.separation import capsule_gaps, capsule_separation, protective_distance
 from skelfuse.safety.settings import SafetyConfig, ZoneConfig
 from skelfuse.safety.states import SafetyState
 from skelfuse.safety.zones import capsules_to_zone
 from skelfuse.skeleton import CHAIN_ORDER, LINK_DISTAL, LINK_PROXIMAL, N_JOINTS, Joint
 
 F64 = NDArray[np.float64]
+Capsules = tuple[F64, F64, F64]
+"""Capsules of a person: ends ``(C, 3)`` and ``(C, 3)``, radii ``(C,)``."""
 I64 = NDArray[np.intp]
 
 SEPARATION = "separation"
@@ -443,6 +444,9 @@ class SafetyJudge:
         self._disagree_since: dict[tuple[str, str], float] = {}
         """People form: camera pairs disagreeing about every person both see, since when
         (the judge's clock)."""
+        self._last_placed: dict[int, tuple[float, Capsules]] = {}
+        """Per person placed lately or waited for by a zone: when they were last placed
+        and their capsules then (margins in)."""
 
     def _flags_for(
         self, zone_set: str, old: ZoneFlags | None, keep: set[str] | None = None
@@ -453,10 +457,65 @@ class SafetyJudge:
             names.append(SEPARATION)
         latching = frozenset(z.name for z in zones if z.restart_interlock)
         holds = {z.name: z.hold_s for z in zones if z.hold_s is not None}
-        near, speed = self.cfg.warning_margin_m, self.cfg.body.approach_speed_m_s
         if old is None:
-            return ZoneFlags(names, self.cfg.hold_s, latching, holds, near, speed)
-        return old.carried(names, self.cfg.hold_s, latching, keep or set(), holds, near, speed)
+            return ZoneFlags(names, self.cfg.hold_s, latching, holds)
+        return old.carried(names, self.cfg.hold_s, latching, keep or set(), holds)
+
+    def _capsules_by_person(
+        self, placed: Sequence[_Placed], caps: Sequence[Capsules]
+    ) -> dict[int, Capsules]:
+        """Each counted person's capsules this frame (all their placements together)."""
+        out: dict[int, list[Capsules]] = {}
+        for person, cap in zip(placed, caps, strict=True):
+            if person.id not in (STRAY, SOMEONE):
+                out.setdefault(person.id, []).append(cap)
+        return {
+            k: (
+                np.concatenate([c[0] for c in v]),
+                np.concatenate([c[1] for c in v]),
+                np.concatenate([c[2] for c in v]),
+            )
+            for k, v in out.items()
+        }
+
+    def _could_be(
+        self, now: float, placed: Sequence[_Placed], caps: Sequence[Capsules]
+    ) -> dict[int, frozenset[int]] | None:
+        """For each person placed now and not in the last frame: which of the people lost
+        (waited for by a zone, or placed last frame and not now) they could be, by where
+        they stand: within the approach speed times the time since of the lost person's
+        last placement (capsules to capsules, margins in). None without capsules."""
+        if not caps:
+            return None
+        by_person = self._capsules_by_person(placed, caps)
+        before = self.flags.placed
+        lost = self.flags.lost_people() | (before - by_person.keys() - {SOMEONE})
+        speed = self.cfg.body.approach_speed_m_s
+        out: dict[int, frozenset[int]] = {}
+        for k, cap in by_person.items():
+            if k in before:
+                continue
+            whom = set()
+            for other in lost:
+                last = self._last_placed.get(other)
+                if other == SOMEONE or last is None:
+                    whom.add(other)  # could be anywhere
+                    continue
+                t, was = last
+                if capsule_separation(*cap, *was) <= speed * max(now - t, 0.0):
+                    whom.add(other)
+            out[k] = frozenset(whom)
+        return out
+
+    def _remember(self, now: float, placed: Sequence[_Placed], caps: Sequence[Capsules]) -> None:
+        """Keep where each person was last placed, while placed or waited for."""
+        if not caps:
+            return
+        for k, cap in self._capsules_by_person(placed, caps).items():
+            self._last_placed[k] = (now, cap)
+        keep = self.flags.placed | self.flags.lost_people()
+        for k in [k for k in self._last_placed if k not in keep]:
+            del self._last_placed[k]
 
     def zones(self) -> list[ZoneConfig]:
         return self.cfg.zones_of(self.zone_set)
@@ -624,12 +683,10 @@ class SafetyJudge:
         doubt = self._doubt(f, self._moved_camera(f))
         evidence: dict[str, Evidence] = {}
         distances: dict[str, float | None] = {z.name: None for z in zones}
-        nearest_of: dict[str, dict[int, float]] = {z.name: {} for z in zones}
-        """Per zone, how near each placed person comes to it (the lost-inside memory asks
-        whether they could be a person lost near it)."""
         near_ids: dict[str, tuple[int, ...]] = {z.name: () for z in zones}
         separation = required = None
         placed: list[_Placed] = []
+        caps: list[Capsules] = []
         in_view = any(np.isfinite(v).any() for v in f.views.values()) or any(
             p.in_view for p in f.people
         )
@@ -657,8 +714,6 @@ class SafetyJudge:
                 for person, cap in zip(placed, caps, strict=True):
                     d = capsules_to_zone(*cap, z.shape)
                     nearest = d if nearest is None else min(nearest, d)
-                    mine = nearest_of[z.name]
-                    mine[person.id] = min(mine.get(person.id, math.inf), max(d, 0.0))
                     if d <= 0.0:
                         state = max(state, entered)
                     if d <= warn:
@@ -706,9 +761,11 @@ class SafetyJudge:
                         if separation < required + robot.warning_margin_m
                         else SafetyState.CLEAR
                     )
-        states = self.flags.update(
-            f.now if f.mono is None else f.mono, evidence, placed_ids, nearest_of
-        )
+        clock = f.now if f.mono is None else f.mono
+        could_be = self._could_be(clock, placed, caps) if doubt is None else None
+        states = self.flags.update(clock, evidence, placed_ids, could_be)
+        if doubt is None:
+            self._remember(clock, placed, caps)
         zone_rows = tuple((z.name, states[z.name], distances[z.name]) for z in zones)
         overall = max(states.values(), default=SafetyState.CLEAR)
         if doubt is not None:
