@@ -444,7 +444,7 @@ class SafetyJudge:
         self._disagree_since: dict[tuple[str, str], float] = {}
         """People form: camera pairs disagreeing about every person both see, since when
         (the judge's clock)."""
-        self._last_placed: dict[int, tuple[float, Capsules]] = {}
+        self._last_placed: dict[int, tuple[float, list[Capsules]]] = {}
         """Per person placed lately or waited for by a zone: when they were last placed
         and their capsules then (margins in)."""
 
@@ -461,40 +461,32 @@ class SafetyJudge:
             return ZoneFlags(names, self.cfg.hold_s, latching, holds)
         return old.carried(names, self.cfg.hold_s, latching, keep or set(), holds)
 
+    @staticmethod
     def _capsules_by_person(
-        self, placed: Sequence[_Placed], caps: Sequence[Capsules]
-    ) -> dict[int, Capsules]:
-        """Each counted person's capsules this frame (all their placements together)."""
+        placed: Sequence[_Placed], caps: Sequence[Capsules]
+    ) -> dict[int, list[Capsules]]:
+        """Each counted person's capsules this frame (one set per placement of them)."""
         out: dict[int, list[Capsules]] = {}
         for person, cap in zip(placed, caps, strict=True):
             if person.id not in (STRAY, SOMEONE):
                 out.setdefault(person.id, []).append(cap)
-        return {
-            k: (
-                np.concatenate([c[0] for c in v]),
-                np.concatenate([c[1] for c in v]),
-                np.concatenate([c[2] for c in v]),
-            )
-            for k, v in out.items()
-        }
+        return out
 
     def _could_be(
-        self, now: float, placed: Sequence[_Placed], caps: Sequence[Capsules]
-    ) -> dict[int, frozenset[int]] | None:
+        self, now: float, by_person: dict[int, list[Capsules]]
+    ) -> dict[int, frozenset[int]]:
         """For each person placed now and not in the last frame: which of the people lost
         (waited for by a zone, or placed last frame and not now) they could be, by where
         they stand: within the approach speed times the time since of the lost person's
-        last placement (capsules to capsules, margins in). None without capsules."""
-        if not caps:
-            return None
-        by_person = self._capsules_by_person(placed, caps)
+        last placement (capsules to capsules, margins in)."""
         before = self.flags.placed
+        new = [k for k in by_person if k not in before]
+        if not new:
+            return {}
         lost = self.flags.lost_people() | (before - by_person.keys() - {SOMEONE})
         speed = self.cfg.body.approach_speed_m_s
         out: dict[int, frozenset[int]] = {}
-        for k, cap in by_person.items():
-            if k in before:
-                continue
+        for k in new:
             whom = set()
             for other in lost:
                 last = self._last_placed.get(other)
@@ -502,17 +494,16 @@ class SafetyJudge:
                     whom.add(other)  # could be anywhere
                     continue
                 t, was = last
-                if capsule_separation(*cap, *was) <= speed * max(now - t, 0.0):
+                reach = speed * max(now - t, 0.0)
+                if any(capsule_separation(*a, *b) <= reach for a in by_person[k] for b in was):
                     whom.add(other)
             out[k] = frozenset(whom)
         return out
 
-    def _remember(self, now: float, placed: Sequence[_Placed], caps: Sequence[Capsules]) -> None:
+    def _remember(self, now: float, by_person: dict[int, list[Capsules]]) -> None:
         """Keep where each person was last placed, while placed or waited for."""
-        if not caps:
-            return
-        for k, cap in self._capsules_by_person(placed, caps).items():
-            self._last_placed[k] = (now, cap)
+        for k, caps in by_person.items():
+            self._last_placed[k] = (now, caps)
         keep = self.flags.placed | self.flags.lost_people()
         for k in [k for k in self._last_placed if k not in keep]:
             del self._last_placed[k]
@@ -762,10 +753,11 @@ class SafetyJudge:
                         else SafetyState.CLEAR
                     )
         clock = f.now if f.mono is None else f.mono
-        could_be = self._could_be(clock, placed, caps) if doubt is None else None
+        by_person = self._capsules_by_person(placed, caps) if caps else None
+        could_be = self._could_be(clock, by_person) if by_person is not None else None
         states = self.flags.update(clock, evidence, placed_ids, could_be)
-        if doubt is None:
-            self._remember(clock, placed, caps)
+        if by_person is not None:
+            self._remember(clock, by_person)
         zone_rows = tuple((z.name, states[z.name], distances[z.name]) for z in zones)
         overall = max(states.values(), default=SafetyState.CLEAR)
         if doubt is not None:
