@@ -477,8 +477,10 @@ class SafetyJudge:
     ) -> dict[int, frozenset[int]]:
         """For each person placed now and not in the last frame: which of the people lost
         (waited for by a zone, or placed last frame and not now) they could be, by where
-        they stand: within the approach speed times the time since of the lost person's
-        last placement (capsules to capsules, margins in)."""
+        they stand: within the warning margin plus the approach speed times the time
+        since of the lost person's last placement (capsules to capsules, margins in; two
+        placements of one person 38 ms apart, a fused skeleton and then a view at a view's
+        edge, lay 0.2-0.35 m apart)."""
         before = self.flags.placed
         new = [k for k in by_person if k not in before]
         if not new:
@@ -494,7 +496,7 @@ class SafetyJudge:
                     whom.add(other)  # could be anywhere
                     continue
                 t, was = last
-                reach = speed * max(now - t, 0.0)
+                reach = self.cfg.warning_margin_m + speed * max(now - t, 0.0)
                 if any(capsule_separation(*a, *b) <= reach for a in by_person[k] for b in was):
                     whom.add(other)
             out[k] = frozenset(whom)
