@@ -265,6 +265,25 @@ def test_a_reload_that_restarts_fusion_keeps_the_lost_person_and_never_reuses_an
     assert not after & before
 
 
+def test_after_a_reload_that_restarts_fusion_a_newcomer_far_away_stands_in_for_nobody():
+    """Person A hidden inside the zone when a reload restarts the fusion: B, seen all
+    along, comes back under a new id (where B was: B again) and C walks into view 6 m from
+    the zone (where A cannot be): the zone waits for A; A seen walking out releases it.
+    Where each person was last placed survives the reload (without it, anybody placed
+    anew could have been anybody)."""
+    cfg = _cfg([_zone("z", "run", 3.0, latch=False)])
+    chain = SafetyChain(cfg)
+    person = Person()
+    _run(chain, lambda t: _both(person.at(3.0), person.at(0.0)), 0.0, 3.0)
+    _run(chain, lambda t: _both(person.at(0.0)), 3.0, 3.5)  # A hidden
+    assert chain.reconfigure(cfg, restart_fusion=True) is None
+    runs = _run(chain, lambda t: _both(person.at(0.0), person.at(-3.0)), 3.5, 5.5)
+    assert {v.report.state for _, v in runs} == {S.UNKNOWN}
+    assert "lost from view in or near z" in runs[-1][1].report.reason
+    back = _run(chain, lambda t: _both(person.at(0.0), person.at(-3.0), person.at(1.8)), 5.5, 7.5)
+    assert back[-1][1].report.state is S.CLEAR
+
+
 def test_hostile_people_form_lines_never_clear_a_zone_with_someone_inside():
     """Person 1 stands in the zone (STOP). Then, from camera a: lines stamped an hour
     ahead that place everybody far away (refused, counted); a line listing 17 people and

@@ -94,7 +94,7 @@ class _Zone:
     """While lost inside: the people it waits for (:data:`SOMEONE`: one who could be
     anywhere)."""
     present: frozenset[int] = frozenset()
-    """While lost inside: the people placed before and when it was first lost."""
+    """While lost inside: the other people placed just before it was first lost."""
     maybe: set[int] = field(default_factory=set)
     """While lost inside: people placed since whom a lost person could be."""
     others: set[int] = field(default_factory=set)
@@ -112,11 +112,13 @@ class _Zone:
 
     def found(self, ids: frozenset[int], could_be: dict[int, frozenset[int]]) -> bool:
         """While lost inside: are as many people placed as it waits for, each of whom a
-        lost person could be? ``could_be``: for people newly placed, which of the lost
-        people they could be (one not in it: anyone)."""
+        person lost, or one placed when it was lost and not now (placed anew under another
+        id: a fusion restarted), could be? ``could_be``: for people newly placed, whom of
+        those they could be (one not in it: anyone)."""
+        missing = self.lost | (self.present - ids)  # a person placed before may be anew
         for k in ids - self.present - self.maybe - self.others - {SOMEONE}:
             whom = could_be.get(k)
-            if whom is None or SOMEONE in self.lost or whom & self.lost:
+            if whom is None or SOMEONE in self.lost or whom & missing:
                 self.maybe.add(k)
             else:
                 self.others.add(k)
@@ -211,7 +213,7 @@ class ZoneFlags:
         # nor does SOMEONE count as a person placed again.
         anyone = SOMEONE in ids
         before = _count(self._placed)
-        stayed = ids & self._placed  # placed before and now
+        previous = self._placed - {SOMEONE}
         self._placed = self._placed | ids if anyone else ids
         if self.lost_unplaced and not anyone and len(ids) >= self.lost_unplaced:
             self.lost_unplaced = 0
@@ -221,7 +223,7 @@ class ZoneFlags:
             left = z.near - ids  # placed near it last frame, not placed now
             gone = not anyone and bool(left) and (left != {SOMEONE} or not ids)
             if gone:  # last placed in or near it, now not placed at all
-                z.lose(before, stayed, left)
+                z.lose(before, previous - left, left)
                 z.found(ids, could_be or {})  # one placed anew: who they could be
             elif z.lost_inside and not anyone:
                 z.found(ids, could_be or {})

@@ -61,6 +61,9 @@ from skelfuse.safety.zones import capsules_to_zone
 from skelfuse.skeleton import CHAIN_ORDER, LINK_DISTAL, LINK_PROXIMAL, N_JOINTS, Joint
 
 F64 = NDArray[np.float64]
+REMEMBER_S = 10.0
+"""How long the judge remembers where a person was last placed, to tell whether one
+placed anew could be them (after 10 s at 2 m/s anyone in a cell could be)."""
 Capsules = tuple[F64, F64, F64]
 """Capsules of a person: ends ``(C, 3)`` and ``(C, 3)``, radii ``(C,)``."""
 I64 = NDArray[np.intp]
@@ -476,7 +479,7 @@ class SafetyJudge:
         self, now: float, by_person: dict[int, list[Capsules]]
     ) -> dict[int, frozenset[int]]:
         """For each person placed now and not in the last frame: which of the people lost
-        (waited for by a zone, or placed last frame and not now) they could be, by where
+        (waited for by a zone, or placed lately and not now) they could be, by where
         they stand: within the warning margin plus the approach speed times the time
         since of the lost person's last placement (capsules to capsules, margins in; two
         placements of one person 38 ms apart, a fused skeleton and then a view at a view's
@@ -485,7 +488,8 @@ class SafetyJudge:
         new = [k for k in by_person if k not in before]
         if not new:
             return {}
-        lost = self.flags.lost_people() | (before - by_person.keys() - {SOMEONE})
+        # whom they could be: anyone placed lately and not now, or waited for by a zone
+        lost = self.flags.lost_people() | (self._last_placed.keys() - by_person.keys())
         speed = self.cfg.body.approach_speed_m_s
         out: dict[int, frozenset[int]] = {}
         for k in new:
@@ -503,11 +507,11 @@ class SafetyJudge:
         return out
 
     def _remember(self, now: float, by_person: dict[int, list[Capsules]]) -> None:
-        """Keep where each person was last placed, while placed or waited for."""
+        """Keep where each person was last placed, for :data:`REMEMBER_S` after (a person
+        no longer remembered could be anyone)."""
         for k, caps in by_person.items():
             self._last_placed[k] = (now, caps)
-        keep = self.flags.placed | self.flags.lost_people()
-        for k in [k for k in self._last_placed if k not in keep]:
+        for k in [k for k, (t, _) in self._last_placed.items() if now - t > REMEMBER_S]:
             del self._last_placed[k]
 
     def zones(self) -> list[ZoneConfig]:
@@ -560,6 +564,7 @@ class SafetyJudge:
             )
         judge = SafetyJudge(safety, zone_set, self.flags)
         judge._disagree_since = dict(self._disagree_since)
+        judge._last_placed = dict(self._last_placed)  # who a person seen anew could be
         keep = new_names | {SEPARATION} if zone_set == self.zone_set else {SEPARATION}
         judge.flags = judge._flags_for(zone_set, self.flags, keep=keep)
         return judge
