@@ -597,3 +597,25 @@ def test_a_hip_read_far_off_places_no_pelvis_for_who_is_who():
     assert only.state == "confirmed"
     assert "b" in only.views
     assert np.isnan(only.views["b"][Joint.PELVIS]).all()
+
+
+def test_a_single_form_view_places_nobody_by_a_pelvis_from_a_misread_hip():
+    """The single form's views, what the judge places a person not fused yet by, follow
+    the same rule as the people form's: camera b sure of the left hip, its right hip read
+    3 m off (doubtful), gives no pelvis; sure of both hips, it gives the one between them."""
+    from skelfuse.fusion.fuser import CameraModel, Fuser
+    from skelfuse.fusion.params import IMPROVED
+    from skelfuse.observation import Observation
+
+    fuser = Fuser([CameraModel("b", np.eye(4))], IMPROVED)
+    person = Person()
+    for t, doubtful in ((0.0, 0.3), (0.1, 0.9)):
+        joints = person.at(0.0)
+        joints[[Joint.PELVIS, Joint.SPINE, Joint.SHOULDER_MID]] = np.nan  # derived
+        joints[Joint.RIGHT_HIP, 0] += 3.0
+        conf = np.full(len(Joint), 0.9)
+        conf[[Joint.PELVIS, Joint.SPINE, Joint.SHOULDER_MID]] = np.nan
+        conf[Joint.RIGHT_HIP] = doubtful
+        fuser.push(Observation(t, "b", joints, confidence=conf))
+        pelvis = fuser.camera_views(t, sure=True)["b"][Joint.PELVIS]
+        assert np.isnan(pelvis).all() == (doubtful < IMPROVED.min_confidence)

@@ -41,6 +41,7 @@ from skelfuse.skeleton import (
     Link,
     derive_confidence,
     derive_joints,
+    sure_as_sources,
 )
 
 F64 = NDArray[np.float64]
@@ -269,8 +270,8 @@ class Fuser:
     def camera_views(self, since: float, sure: bool = False) -> dict[str, F64]:
         """Each camera's newest world-frame joints ``(J, 3)``, for cameras with a frame
         captured at or after ``since`` (the safety checks compare the views); ``sure``: only
-        the joints the camera is sure of (:func:`sure_joints`; NaN elsewhere), what a view
-        may place a person by."""
+        the joints the camera is sure of (:func:`sure_joints`, a derived one only where it
+        is sure of both its sources; NaN elsewhere), what a view may place a person by."""
         out = {}
         for i, n in enumerate(self.names):
             if self._cam_t[i] >= since:
@@ -372,7 +373,8 @@ class Fuser:
             if conf is None:
                 conf = derive_confidence(obs.confidence)
             self._cam_conf[i] = np.where(np.isfinite(conf), conf, 1.0)
-            self._cam_sure[i] = sure_joints(conf, p)
+            given: BOOL = np.all(np.isfinite(obs.joints), axis=1)
+            self._cam_sure[i] = sure_as_sources(sure_joints(conf, p), given)
         else:
             self._cam_sure[i] = True
         if not finite.any():
