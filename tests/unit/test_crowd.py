@@ -284,6 +284,23 @@ def test_after_a_reload_that_restarts_fusion_a_newcomer_far_away_stands_in_for_n
     assert back[-1][1].report.state is S.CLEAR
 
 
+def test_a_reload_that_drops_the_zone_a_person_hides_in_lets_no_stranger_stand_in():
+    """Person A hidden inside zone z when a reload removes z: every zone waits for A (a
+    reload never forgets a lost person); C walking into view 6 m away cannot be A, and
+    releases nothing; A seen again releases every zone."""
+    zones = [_zone("z", "run", 3.0, latch=False), _zone("w", "run", -6.0, latch=False)]
+    chain = SafetyChain(_cfg(zones))
+    person = Person()
+    _run(chain, lambda t: _both(person.at(3.0), person.at(0.0)), 0.0, 3.0)
+    _run(chain, lambda t: _both(person.at(0.0)), 3.0, 3.5)  # A hidden inside z
+    assert chain.reconfigure(_cfg(zones[1:]), restart_fusion=False) is None
+    runs = _run(chain, lambda t: _both(person.at(0.0), person.at(-3.0)), 3.5, 5.5)
+    assert {v.report.state for _, v in runs} == {S.UNKNOWN}
+    assert "reload removed" in runs[-1][1].report.reason
+    back = _run(chain, lambda t: _both(person.at(0.0), person.at(-3.0), person.at(1.8)), 5.5, 7.5)
+    assert back[-1][1].report.state is S.CLEAR
+
+
 def test_hostile_people_form_lines_never_clear_a_zone_with_someone_inside():
     """Person 1 stands in the zone (STOP). Then, from camera a: lines stamped an hour
     ahead that place everybody far away (refused, counted); a line listing 17 people and

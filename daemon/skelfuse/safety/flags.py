@@ -164,9 +164,9 @@ class ZoneFlags:
     holds: dict[str, float] = field(default_factory=dict)
     """Per zone its own hold (s), where it differs from ``hold_s``."""
     _zones: dict[str, _Zone] = field(default_factory=dict)
-    lost_unplaced: int = 0
-    """A person was lost from view near a zone that a reload removed: every zone stays
-    UNKNOWN until this many people are placed again (0: none lost so)."""
+    _orphans: list[_Zone] = field(default_factory=list)
+    """The memory of zones a reload removed while they waited for a person lost near
+    them: every zone stays UNKNOWN until each is released as a zone would be."""
     _placed: frozenset[int] = frozenset()
     """The people placed in the last frame."""
 
@@ -183,16 +183,23 @@ class ZoneFlags:
     ) -> ZoneFlags:
         """New flags for ``names`` where the zones named in ``keep`` keep their memory
         (held state, hold, latch, lost-inside); the others start held. A person lost near a
-        zone that is not kept leaves every zone UNKNOWN until seen again."""
+        zone that is not kept leaves every zone UNKNOWN until that zone's memory would have
+        been released."""
         out = ZoneFlags(names, hold_s, latching, dict(holds or {}))
-        out.lost_unplaced = self.lost_unplaced
+        out._orphans = list(self._orphans)
         out._placed = self._placed
         for name, z in self._zones.items():
             if name in keep and name in out._zones:
                 out._zones[name] = z
             elif z.lost_inside:
-                out.lost_unplaced = max(out.lost_unplaced, z.expected)
+                out._orphans.append(z)
         return out
+
+    @property
+    def lost_unplaced(self) -> int:
+        """People lost from view near zones a reload removed, that every zone waits for
+        (0: none)."""
+        return max((z.expected for z in self._orphans), default=0)
 
     def update(
         self,
@@ -215,8 +222,8 @@ class ZoneFlags:
         before = _count(self._placed)
         previous = self._placed - {SOMEONE}
         self._placed = self._placed | ids if anyone else ids
-        if self.lost_unplaced and not anyone and len(ids) >= self.lost_unplaced:
-            self.lost_unplaced = 0
+        if not anyone:  # a removed zone's memory is released as the zone's would be
+            self._orphans = [z for z in self._orphans if not z.found(ids, could_be or {})]
         out = {}
         for name, z in self._zones.items():
             ev = evidence.get(name, Evidence(SafetyState.UNKNOWN))
@@ -232,7 +239,7 @@ class ZoneFlags:
             else:
                 z.near = _ids(ev.near) if ids else frozenset()
             z.evidence = ev.state  # what the data says now (a reset needs it CLEAR)
-            doubt = z.lost_inside or self.lost_unplaced
+            doubt = z.lost_inside or bool(self._orphans)
             state = max(ev.state, SafetyState.UNKNOWN) if doubt else ev.state
             z.advance(now, state, self.holds.get(name, self.hold_s))
             if z.held is SafetyState.STOP and name in self.latching:
@@ -249,7 +256,7 @@ class ZoneFlags:
     def lost_people(self) -> frozenset[int]:
         """Everybody some zone waits for."""
         out: frozenset[int] = frozenset()
-        for z in self._zones.values():
+        for z in [*self._zones.values(), *self._orphans]:
             out |= z.lost
         return out
 
