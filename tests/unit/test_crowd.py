@@ -118,6 +118,31 @@ def test_a_person_hidden_inside_a_zone_holds_it_though_somebody_else_is_seen():
     assert back[-1][1].report.state is S.CLEAR
 
 
+def _stranger_while_hidden(
+    chain: SafetyChain,
+    reason: str,
+    hidden_s: float,
+    meanwhile: Callable[[], None] = lambda: None,
+) -> list[tuple[float, Verdict]]:
+    """Person A inside zone z (x = 3) and B (x = 0) in view for 3 s; A hidden for
+    ``hidden_s`` (``meanwhile`` done at its end: a reload); then C walks into view at
+    x = -3, 6 m from A's place, for 2 s: every verdict UNKNOWN, naming ``reason``; then A
+    seen walking out (x = 1.8): CLEAR. Returns the verdicts while C is in view."""
+    person = Person()
+    _run(chain, lambda t: _both(person.at(3.0), person.at(0.0)), 0.0, 3.0)
+    t = 3.0 + hidden_s
+    _run(chain, lambda t: _both(person.at(0.0)), 3.0, t)  # A hidden inside
+    meanwhile()
+    stranger = _run(chain, lambda t: _both(person.at(0.0), person.at(-3.0)), t, t + 2.0)
+    assert {v.report.state for _, v in stranger} == {S.UNKNOWN}
+    assert reason in stranger[-1][1].report.reason
+    back = _run(
+        chain, lambda t: _both(person.at(0.0), person.at(-3.0), person.at(1.8)), t + 2.0, t + 4.0
+    )
+    assert back[-1][1].report.state is S.CLEAR
+    return stranger
+
+
 def test_a_newcomer_far_away_does_not_stand_in_for_a_person_hidden_inside():
     """Person A is hidden inside the zone while B stays in view; C walks into view 6 m
     from the zone 1 s later: as many people are placed as before, but C cannot have
@@ -125,15 +150,8 @@ def test_a_newcomer_far_away_does_not_stand_in_for_a_person_hidden_inside():
     within a third of a second while A was inside). A seen again, walking out of the
     zone, releases it."""
     chain = SafetyChain(_cfg([_zone("z", "run", 3.0, latch=False)]))
-    person = Person()
-    _run(chain, lambda t: _both(person.at(3.0), person.at(0.0)), 0.0, 3.0)
-    _run(chain, lambda t: _both(person.at(0.0)), 3.0, 4.0)  # A hidden inside
-    newcomer = _run(chain, lambda t: _both(person.at(0.0), person.at(-3.0)), 4.0, 6.0)
-    assert {v.report.state for _, v in newcomer} == {S.UNKNOWN}
-    assert "lost from view in or near z" in newcomer[-1][1].report.reason
-    assert newcomer[-1][1].report.persons == 2
-    back = _run(chain, lambda t: _both(person.at(0.0), person.at(-3.0), person.at(1.8)), 6.0, 8.0)
-    assert back[-1][1].report.state is S.CLEAR
+    stranger = _stranger_while_hidden(chain, "lost from view in or near z", 1.0)
+    assert stranger[-1][1].report.persons == 2
 
 
 def test_more_people_than_max_people_make_every_zone_unknown():
@@ -273,15 +291,11 @@ def test_after_a_reload_that_restarts_fusion_a_newcomer_far_away_stands_in_for_n
     anew could have been anybody)."""
     cfg = _cfg([_zone("z", "run", 3.0, latch=False)])
     chain = SafetyChain(cfg)
-    person = Person()
-    _run(chain, lambda t: _both(person.at(3.0), person.at(0.0)), 0.0, 3.0)
-    _run(chain, lambda t: _both(person.at(0.0)), 3.0, 3.5)  # A hidden
-    assert chain.reconfigure(cfg, restart_fusion=True) is None
-    runs = _run(chain, lambda t: _both(person.at(0.0), person.at(-3.0)), 3.5, 5.5)
-    assert {v.report.state for _, v in runs} == {S.UNKNOWN}
-    assert "lost from view in or near z" in runs[-1][1].report.reason
-    back = _run(chain, lambda t: _both(person.at(0.0), person.at(-3.0), person.at(1.8)), 5.5, 7.5)
-    assert back[-1][1].report.state is S.CLEAR
+
+    def reload() -> None:
+        assert chain.reconfigure(cfg, restart_fusion=True) is None
+
+    _stranger_while_hidden(chain, "lost from view in or near z", 0.5, reload)
 
 
 def test_a_reload_that_drops_the_zone_a_person_hides_in_lets_no_stranger_stand_in():
@@ -290,15 +304,11 @@ def test_a_reload_that_drops_the_zone_a_person_hides_in_lets_no_stranger_stand_i
     releases nothing; A seen again releases every zone."""
     zones = [_zone("z", "run", 3.0, latch=False), _zone("w", "run", -6.0, latch=False)]
     chain = SafetyChain(_cfg(zones))
-    person = Person()
-    _run(chain, lambda t: _both(person.at(3.0), person.at(0.0)), 0.0, 3.0)
-    _run(chain, lambda t: _both(person.at(0.0)), 3.0, 3.5)  # A hidden inside z
-    assert chain.reconfigure(_cfg(zones[1:]), restart_fusion=False) is None
-    runs = _run(chain, lambda t: _both(person.at(0.0), person.at(-3.0)), 3.5, 5.5)
-    assert {v.report.state for _, v in runs} == {S.UNKNOWN}
-    assert "reload removed" in runs[-1][1].report.reason
-    back = _run(chain, lambda t: _both(person.at(0.0), person.at(-3.0), person.at(1.8)), 5.5, 7.5)
-    assert back[-1][1].report.state is S.CLEAR
+
+    def reload() -> None:
+        assert chain.reconfigure(_cfg(zones[1:]), restart_fusion=False) is None
+
+    _stranger_while_hidden(chain, "reload removed", 0.5, reload)
 
 
 def test_hostile_people_form_lines_never_clear_a_zone_with_someone_inside():

@@ -20,17 +20,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from skelfuse.fusion.fuser import CameraModel, Fuser, sure_joints
+from skelfuse.fusion.fuser import CameraModel, Fuser, given_joints, sure_joints
 from skelfuse.fusion.params import FusionParams
 from skelfuse.fusion.people import PeopleParams, PeopleTracker, SeenPerson, State
 from skelfuse.observation import FusedFrame, Observation, PersonView, fused_to_dict
-from skelfuse.skeleton import (
-    N_JOINTS,
-    N_LINKS,
-    derive_confidence,
-    derive_joints,
-    sure_as_sources,
-)
+from skelfuse.skeleton import N_JOINTS, N_LINKS, derive_confidence, derive_joints
 
 F64 = NDArray[np.float64]
 
@@ -115,9 +109,13 @@ class CrowdFuser:
             None if person.confidence is None else derive_confidence(person.confidence)
             for person in people
         ]
+        sure = [  # what association and the judge go by (a hidden joint: an occluder's depth)
+            None if c is None else sure_joints(c, self.params, given_joints(person.joints))
+            for c, person in zip(conf, people, strict=True)
+        ]
         seen = [
-            SeenPerson(self._sure(w.copy(), c, person.joints), person.track)
-            for w, c, person in zip(world, conf, people, strict=True)
+            SeenPerson(w.copy() if s is None else np.where(s[:, None], w, np.nan), person.track)
+            for w, s, person in zip(world, sure, people, strict=True)
         ]
         up = self.tracker.update(obs.t, {obs.camera: seen}, {obs.camera: p})
         self._counts[obs.camera] = (obs.t, len(people))
@@ -166,26 +164,12 @@ class CrowdFuser:
                 )
             before = self._frames.get(k)
             frame = self._frames[k] = (
-                fuser.push(view) if r is None else fuser.push(view, world[r], conf[r])
+                fuser.push(view) if r is None else fuser.push(view, world[r], conf[r], sure[r])
             )
             ticked = before is None or frame.joints is not before.joints
             if ticked and frame.valid and frame.t - frame.root_t <= self.params.staleness_s:
                 self.tracker.follow(k, frame.t, frame.joints)
         return self.persons()
-
-    def _sure(self, world: F64, confidence: F64 | None, given: F64) -> F64:
-        """The joints association may go by (``confidence``: the person's derived
-        confidences; ``given``: the joints as the camera gave them, NaN where derived):
-        with ``use_confidence``, those the camera is sure of, a derived one only where it
-        is sure of both its sources (a joint hidden behind someone else is read at the
-        occluder's depth, so it would place its person on the occluder's track)."""
-        p = self.params
-        if confidence is None or not p.use_confidence or p.min_confidence <= 0.0:
-            return world
-        given_rows: NDArray[np.bool_] = np.all(np.isfinite(given), axis=1)
-        sure = sure_as_sources(sure_joints(confidence, p), given_rows)
-        world[~sure] = np.nan
-        return world
 
     def invalidate(self, k: int) -> None:
         """Mark person ``k``'s newest frame invalid (the safety chain refused it, or the

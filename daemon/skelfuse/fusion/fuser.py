@@ -281,11 +281,16 @@ class Fuser:
 
     # --- input -------------------------------------------------------------------------
     def push(
-        self, obs: Observation, world: F64 | None = None, confidence: F64 | None = None
+        self,
+        obs: Observation,
+        world: F64 | None = None,
+        confidence: F64 | None = None,
+        sure: BOOL | None = None,
     ) -> FusedFrame:
         """Consume one observation; returns the fused skeleton as of its time. ``world``:
-        its joints already carried into the world frame, derived joints filled, and
-        ``confidence`` its derived confidences (the people form has both from the
+        its joints already carried into the world frame, derived joints filled,
+        ``confidence`` its derived confidences and ``sure`` the joints it is sure of
+        (:func:`sure_joints` with ``given``; the people form has all three from the
         association; None: computed here)."""
         i = self._index.get(obs.camera)
         if i is None:
@@ -296,7 +301,7 @@ class Fuser:
             )
         if self._started() and obs.t - self._last_seen > self.params.lost_timeout_s:
             self.reset()  # the person was gone too long: whoever comes next is measured anew
-        self._update_camera(i, obs, world, confidence)
+        self._update_camera(i, obs, world, confidence, sure)
         self._advance(obs.t)
         lengths = self._lengths_now()
         return FusedFrame(
@@ -332,7 +337,12 @@ class Fuser:
         return self.lengths is not None or self._q is not None
 
     def _update_camera(
-        self, i: int, obs: Observation, world: F64 | None = None, conf: F64 | None = None
+        self,
+        i: int,
+        obs: Observation,
+        world: F64 | None = None,
+        conf: F64 | None = None,
+        sure: BOOL | None = None,
     ) -> None:
         p = self.params
         if np.isfinite(obs.joints).any():
@@ -373,8 +383,9 @@ class Fuser:
             if conf is None:
                 conf = derive_confidence(obs.confidence)
             self._cam_conf[i] = np.where(np.isfinite(conf), conf, 1.0)
-            given: BOOL = np.all(np.isfinite(obs.joints), axis=1)
-            self._cam_sure[i] = sure_as_sources(sure_joints(conf, p), given)
+            if sure is None:
+                sure = sure_joints(conf, p, given_joints(obs.joints))
+            self._cam_sure[i] = sure
         else:
             self._cam_sure[i] = True
         if not finite.any():
@@ -752,15 +763,25 @@ class Fuser:
         return keep
 
 
-def sure_joints(confidence: F64, params: FusionParams) -> BOOL:
+def sure_joints(confidence: F64, params: FusionParams, given: BOOL | None = None) -> BOOL:
     """``(J,)`` the joints a camera is sure of, from its derived confidences
     (:func:`~skelfuse.skeleton.derive_confidence`): at least ``min_confidence`` (an unknown
     one, NaN, is not); every joint without ``use_confidence`` or a minimum. A joint hidden
     behind someone or something is read at the occluder's depth: placing a person by it
-    could put them where they are not."""
+    could put them where they are not. ``given``: ``(J,)`` the joints the camera gave (the
+    others derived): a derived one then only where it is sure of both its sources
+    (:func:`~skelfuse.skeleton.sure_as_sources`), what who is who and where a view places
+    someone go by."""
     if not params.use_confidence or params.min_confidence <= 0.0:
         return np.ones(confidence.shape, dtype=bool)
     out: BOOL = confidence >= params.min_confidence
+    return out if given is None else sure_as_sources(out, given)
+
+
+def given_joints(joints: F64) -> BOOL:
+    """``(J,)`` the joints of a camera frame's ``(J, 3)`` joints that it gave (NaN: not
+    given, to be derived or unseen)."""
+    out: BOOL = np.all(np.isfinite(joints), axis=1)
     return out
 
 

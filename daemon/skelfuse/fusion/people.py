@@ -181,9 +181,10 @@ class PeopleParams:
     """The gate grows with the time a track goes unseen up to this (a track hidden for
     long does not take whoever walks past where it was)."""
     hint_gate_m: float = 2.0
-    """Up to this for a person whom the camera's tracker id says is the track's (a
-    passer-by who turned back while hidden for 1.6 s came back 1.3 m from where the track
-    was carried: a new id without it)."""
+    """For a person whom the camera's tracker id says is the track's, the gate grows up to
+    this instead of ``max_gate_m``, and is held against the cost (the unseen penalty in:
+    a passer-by who turned back while hidden for 1.6 s came back 1.2 m from where the
+    track was carried, cost 2.0, and got a new id without it)."""
     unseen_cost_m_s: float = 0.5
     """Added to a cost per second the track went unseen: a person goes to the track seen
     lately rather than to one hidden near them."""
@@ -451,6 +452,7 @@ class PeopleTracker:
                 if hint == person.hint:
                     d[r, c] = max(d[r, c] - p.hint_bonus_m, 0.0)
                     # the camera says it is them: as far as they may have walked since
+                    # (held against the cost, which the unseen penalty has made larger)
                     reach = min(p.gate_m + p.max_speed_m_s * unseen[c], p.hint_gate_m)
                     inside[r, c] |= d[r, c] <= reach
         cost: F64 = np.where(inside, d, _UNMATCHABLE)

@@ -448,8 +448,8 @@ class SafetyJudge:
         """People form: camera pairs disagreeing about every person both see, since when
         (the judge's clock)."""
         self._last_placed: dict[int, tuple[float, list[Capsules]]] = {}
-        """Per person placed lately or waited for by a zone: when they were last placed
-        and their capsules then (margins in)."""
+        """Per person placed within :data:`REMEMBER_S`: when they were last placed and
+        their capsules then (margins in, one set per placement)."""
 
     def _flags_for(
         self, zone_set: str, old: ZoneFlags | None, keep: set[str] | None = None
