@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -61,6 +61,14 @@ class FusedPerson:
         return tuple(sorted(self.views))
 
 
+class TrackFrame(NamedTuple):
+    """One track's newest fused frame, as an observation leaves it."""
+
+    id: int
+    state: State
+    frame: FusedFrame
+
+
 class CrowdFuser:
     """The people-form fusion of one cell; one :meth:`push` per observation."""
 
@@ -93,8 +101,10 @@ class CrowdFuser:
         self.t = -math.inf
         """Time of the newest observation pushed."""
 
-    def push(self, obs: Observation) -> tuple[FusedPerson, ...]:
-        """Consume one people-form observation (a single-form one counts as one person)."""
+    def push(self, obs: Observation) -> list[TrackFrame]:
+        """Consume one people-form observation (a single-form one counts as one person);
+        returns every track's newest frame, by id (what the judge needs of them besides:
+        :meth:`persons`, built once per verdict, not per observation)."""
         i = self._index.get(obs.camera)
         if i is None:
             names = ", ".join(c.name for c in self.cameras)
@@ -169,7 +179,12 @@ class CrowdFuser:
             ticked = before is None or frame.joints is not before.joints
             if ticked and frame.valid and frame.t - frame.root_t <= self.params.staleness_s:
                 self.tracker.follow(k, frame.t, frame.joints)
-        return self.persons()
+        frames = self._frames
+        return [
+            TrackFrame(k, track.state, frames[k])
+            for k, track in sorted(self.tracker.tracks.items())
+            if k in frames
+        ]
 
     def invalidate(self, k: int) -> None:
         """Mark person ``k``'s newest frame invalid (the safety chain refused it, or the
