@@ -15,6 +15,7 @@ from skelfuse.fusion.people import (
     PeopleTracker,
     SeenPerson,
     Track,
+    _median_apart,
     predicted_torsos,
     torso_costs,
 )
@@ -199,6 +200,11 @@ def test_torso_distances_take_the_median_of_the_joints_seen_in_both():
         expected = np.nanmedian(distances, axis=-1)
     assert np.allclose(d[:3], expected[:3], rtol=0, atol=1e-12)
     assert np.isinf(d[3]).all()
+    # one pair at a time in plain floats (the duplicate check): the same distances
+    for r in range(4):
+        for c in range(3):
+            one = _median_apart(people[r].tolist(), tracks[c].tolist())
+            assert one == d[r, c] or abs(one - d[r, c]) < 1e-12, (r, c)
     resting = Track(0, "confirmed", tracks[0], 1.0, np.zeros(3), 1.0)
     fast = Track(1, "confirmed", tracks[0], 1.0, np.array([4.0, 0.0, 0.0]), 1.0)
     ahead = predicted_torsos([resting, fast], 1.5, 2.0)

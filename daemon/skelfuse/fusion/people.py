@@ -260,6 +260,16 @@ def _finite_median(d: F64) -> F64:
     return out
 
 
+def _median_apart(a: list[list[float]], b: list[list[float]]) -> float:
+    """The median distance between two torsos' joints (lists of ``[x, y, z]``) over the
+    joints given in both (inf where none is): :func:`torso_costs` for one pair."""
+    d = sorted(math.dist(p, q) for p, q in zip(a, b, strict=True) if math.isfinite(sum(p + q)))
+    n = len(d)
+    if not n:
+        return math.inf
+    return d[n // 2] if n % 2 else 0.5 * (d[n // 2 - 1] + d[n // 2])
+
+
 @functools.cache
 def _median_weights(k: int) -> F64:
     """``(k + 1, k)``: row n weighs the first n of k sorted values to their median."""
@@ -641,10 +651,7 @@ class PeopleTracker:
             for b in fresh[i + 1 :]
             if not set(a.seen_by) & set(b.seen_by)
         ]
-        if apart:
-            diff = np.stack([a.torso for a, _ in apart]) - np.stack([b.torso for _, b in apart])
-            d = _finite_median(np.sqrt(np.einsum("nkd,nkd->nk", diff, diff)))
-            for (a, b), close in zip(apart, d < p.duplicate_m, strict=True):
-                if close:
-                    now.add((a.id, b.id))
+        for a, b in apart:  # a pair or two: plain floats beat the array steps' overhead
+            if _median_apart(a.torso.tolist(), b.torso.tolist()) < p.duplicate_m:
+                now.add((a.id, b.id))
         self.suspects = {pair: self.suspects.get(pair, t) for pair in sorted(now)}
