@@ -182,6 +182,49 @@ def test_a_followed_persons_view_at_an_occluders_depth_is_theirs_and_moves_nothi
     np.testing.assert_allclose(tracker.tracks[0].torso, before)
 
 
+def test_a_hip_read_on_the_robot_arm_by_a_camera_new_to_the_person_is_theirs():
+    """A passer-by followed by camera "side" (known there by a shoulder) is seen for the
+    first time by camera "right" with one hip only, read on the robot arm between them:
+    on the rays through where the person is, it is that person at another depth (no third
+    person, whom the zones would wait for when the reading goes), whichever tracker id
+    the new camera gives, since it never named the track. A camera that named the track
+    otherwise, a track seen by nobody lately, two tracks on those rays, or a hip off the
+    rays, is somebody else."""
+    right, side = np.array([0.55, -0.25, 1.55]), np.array([1.6, 1.0, 2.0])
+    j = _person(-1.9, 1.87)
+    shoulder_only = np.where(
+        np.isin(np.arange(len(Joint)), [Joint.RIGHT_SHOULDER])[:, None], j, np.nan
+    )
+    on_arm = np.full_like(j, np.nan)
+    on_arm[Joint.LEFT_HIP] = right + 0.45 * (j[Joint.LEFT_HIP] - right)  # the arm in front
+    off_rays = np.full_like(j, np.nan)
+    off_rays[Joint.LEFT_HIP] = [0.6, 0.9, 1.0]
+
+    def first_view_by_right(
+        hip_view: np.ndarray, told: int | None, late: float, twin: bool
+    ) -> bool:
+        tracker = PeopleTracker()
+        tracker.update(0.0, {"side": [SeenPerson(shoulder_only, hint=0)]}, {"side": side})
+        if twin:  # a second track on the same rays, farther along them
+            far = _person(-3.3, 3.1)
+            tracker.update(
+                0.01,
+                {"side": [SeenPerson(shoulder_only, hint=0), SeenPerson(far, hint=1)]},
+                {"side": side},
+            )
+        if told is not None:
+            tracker.tracks[0].hints["right"] = told
+        t = 0.02 + late
+        up = tracker.update(t, {"right": [SeenPerson(hip_view, hint=5)]}, {"right": right})
+        return up.started == () and up.matches == {("right", 0): 0}
+
+    assert first_view_by_right(on_arm, None, 0.0, False)
+    assert not first_view_by_right(on_arm, 7, 0.0, False)  # the camera named them otherwise
+    assert not first_view_by_right(on_arm, None, 0.5, False)  # nobody saw the track lately
+    assert not first_view_by_right(off_rays, None, 0.0, False)
+    assert first_view_by_right(on_arm, None, 0.0, True) is False  # whose: unknown
+
+
 def test_torso_distances_take_the_median_of_the_joints_seen_in_both():
     """The association's distance is the median over the torso joints that both the person
     and the track have, whatever their number (odd, even, none): as numpy's nanmedian,

@@ -332,6 +332,18 @@ def _apart_at_depth(seen: F64, other: F64, origin: F64) -> float:
     return float(np.median(d)) if d.size else math.inf
 
 
+def _apart_on_floor(seen: F64, other: F64, origin: F64) -> float:
+    """How far apart the camera's vertical planes through two torsos (``(K, 3)``, world)
+    lie across the floor at the farther one's range: through the mean (x, y) of the joints
+    each has (inf where either has none). An upright torso's joints lie about above one
+    another, so two views of one person that share no joint stand in one plane."""
+    a, b = _floor_places(np.stack([seen, other])) - origin[:2]
+    ra, rb = math.hypot(*a.tolist()), math.hypot(*b.tolist())
+    if not (math.isfinite(ra) and math.isfinite(rb)) or min(ra, rb) <= 0.0:
+        return math.inf
+    return max(ra, rb) * math.hypot(*(a / ra - b / rb).tolist())
+
+
 class PeopleTracker:
     """Person tracks over time; one :meth:`update` per fusion tick."""
 
@@ -401,7 +413,7 @@ class PeopleTracker:
             for r, person in enumerate(people):
                 if r in taken or not np.isfinite(person.joints[TORSO]).any():
                     continue  # no torso: nothing to follow (the judge counts it unplaced)
-                k = self._same_camera_id(t, camera, person, origin, matched)
+                k = self._at_other_depth(t, camera, person, origin, matched)
                 if k is None and self._on_someone(person, [people[q] for q in taken]):
                     continue  # read off the person in front: a stray, judged by its view
                 if k is None:
@@ -491,7 +503,7 @@ class PeopleTracker:
         found.update(tracks[c].id for c, n in enumerate(near_col) if n > 1)  # one track, two people
         return found
 
-    def _same_camera_id(
+    def _at_other_depth(
         self,
         t: float,
         camera: str,
@@ -499,22 +511,40 @@ class PeopleTracker:
         origin: F64 | None,
         matched: set[int],
     ) -> int | None:
-        """The track that ``camera`` saw within ``fresh_s`` under the person's tracker id,
-        not matched in this update, whose torso lies within the gate across the camera's
-        rays through the person's (None: none)."""
+        """The track whose person this camera's unmatched ``person`` is, read at another
+        depth along the camera's rays (an occluder's, the background's), its torso within
+        the gate across the camera's rays through the person's: the track the camera saw
+        within ``fresh_s`` under the person's tracker id; else the one track that some
+        camera saw within ``fresh_s`` and that this camera's tracker does not tell apart
+        from the person (it never named the track, or names nobody), compared across the
+        floor where the two share no torso joint (the camera's vertical planes through
+        them, ``lean_m`` added). None: none, or two such tracks (whose, unknown)."""
         p = self.params
-        if person.hint is None or origin is None:
+        if origin is None:
             return None
+        torso = person.joints[TORSO]
+        on_rays = []
         for track in self.active():
-            if (
-                track.id in matched
-                or track.hints.get(camera) != person.hint
-                or t - track.camera_t.get(camera, -math.inf) > p.fresh_s
-            ):
+            if track.id in matched:
                 continue
-            if _apart_at_depth(person.joints[TORSO], track.torso, origin) <= p.gate_m:
-                return track.id
-        return None
+            hinted = (
+                person.hint is not None
+                and track.hints.get(camera) == person.hint
+                and t - track.camera_t.get(camera, -math.inf) <= p.fresh_s
+            )
+            told = track.hints.get(camera)  # who the camera's tracker last said they are
+            if not hinted and (t - track.last_t > p.fresh_s or None not in (told, person.hint)):
+                continue  # not seen now, or the camera's tracker tells them apart
+            apart = _apart_at_depth(torso, track.torso, origin)
+            if hinted:
+                if apart <= p.gate_m:
+                    return track.id
+                continue
+            if math.isinf(apart):  # no torso joint in both: upright, by the floor plan
+                apart = _apart_on_floor(torso, track.torso, origin) + p.lean_m
+            if apart <= p.gate_m:
+                on_rays.append(track.id)
+        return on_rays[0] if len(on_rays) == 1 else None
 
     def _on_someone(self, person: SeenPerson, followed: list[SeenPerson]) -> bool:
         """The camera's person lies on another of its people that a track follows (torsos
