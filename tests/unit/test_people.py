@@ -187,9 +187,9 @@ def test_a_hip_read_on_the_robot_arm_by_a_camera_new_to_the_person_is_theirs():
     first time by camera "right" with one hip only, read on the robot arm between them:
     on the rays through where the person is, it is that person at another depth (no third
     person, whom the zones would wait for when the reading goes), whichever tracker id
-    the new camera gives, since it never named the track. A camera that named the track
-    otherwise, a track seen by nobody lately, two tracks on those rays, or a hip off the
-    rays, is somebody else."""
+    the new camera gives, since it never named the track (or named it so, not lately). A
+    camera that named the track otherwise, a track seen by nobody lately, two tracks on
+    those rays, or a hip off the rays, is somebody else."""
     right, side = np.array([0.55, -0.25, 1.55]), np.array([1.6, 1.0, 2.0])
     j = _person(-1.9, 1.87)
     shoulder_only = np.where(
@@ -220,6 +220,7 @@ def test_a_hip_read_on_the_robot_arm_by_a_camera_new_to_the_person_is_theirs():
 
     assert first_view_by_right(on_arm, None, 0.0, False)
     assert not first_view_by_right(on_arm, 7, 0.0, False)  # the camera named them otherwise
+    assert first_view_by_right(on_arm, 5, 0.0, False)  # so, though not lately
     assert not first_view_by_right(on_arm, None, 0.5, False)  # nobody saw the track lately
     assert not first_view_by_right(off_rays, None, 0.0, False)
     assert first_view_by_right(on_arm, None, 0.0, True) is False  # whose: unknown

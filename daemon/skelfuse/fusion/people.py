@@ -516,7 +516,8 @@ class PeopleTracker:
         the gate across the camera's rays through the person's: the track the camera saw
         within ``fresh_s`` under the person's tracker id; else the one track that some
         camera saw within ``fresh_s`` and that this camera's tracker does not tell apart
-        from the person (it never named the track, or names nobody), compared across the
+        from the person (it gave the track this id, though not lately, or none, or
+        gives the person none), compared across the
         floor where the two share no torso joint (the camera's vertical planes through
         them, ``lean_m`` added). None: none, or two such tracks (whose, unknown)."""
         p = self.params
@@ -532,8 +533,9 @@ class PeopleTracker:
                 and track.hints.get(camera) == person.hint
                 and t - track.camera_t.get(camera, -math.inf) <= p.fresh_s
             )
-            told = track.hints.get(camera)  # who the camera's tracker last said they are
-            if not hinted and (t - track.last_t > p.fresh_s or None not in (told, person.hint)):
+            told = track.hints.get(camera)  # the id the camera's tracker last gave them
+            other = None not in (told, person.hint) and told != person.hint
+            if not hinted and (t - track.last_t > p.fresh_s or other):
                 continue  # not seen now, or the camera's tracker tells them apart
             apart = _apart_at_depth(torso, track.torso, origin)
             if hinted:
