@@ -646,3 +646,49 @@ def test_a_single_form_view_places_nobody_by_a_pelvis_from_a_misread_hip():
         fuser.push(Observation(t, "b", joints, confidence=conf))
         pelvis = fuser.camera_views(t, sure=True)["b"][Joint.PELVIS]
         assert np.isnan(pelvis).all() == (doubtful < IMPROVED.min_confidence)
+
+
+def test_a_hip_read_on_an_occluder_by_a_third_camera_leaves_no_zone_waiting():
+    """A person outside the zone, followed by cameras a and b; camera c, which never gave
+    them a tracker id, lists for 0.3 s one hip of them read on something in front of it,
+    a point inside the zone on c's ray through their hip: STOP while it lasts (judged
+    where it puts them), and once it goes the zone is CLEAR after its hold (before, the
+    reading started a third person, and its loss left the zone waiting for good)."""
+    from skelfuse.config import parse_config
+
+    c_at = np.array([1.0, 0.0, 1.0])
+    to_c = np.eye(4)
+    to_c[:3, 3] = c_at
+    eye = np.eye(4).tolist()
+    cfg = parse_config(
+        {
+            "cameras": [
+                {"name": "a", "to_world": eye},
+                {"name": "b", "to_world": eye},
+                {"name": "c", "to_world": to_c.tolist()},
+            ],
+            "zones": [_zone("z", "run", 3.0, latch=False)],
+            "safety": {"hold_ms": 300, "zone_set_switch": "unsigned"},
+        },
+        "test",
+    )
+    chain = SafetyChain(cfg)
+    person = Person()
+    hip = person.at(5.0)[Joint.LEFT_HIP]
+    on_occluder = np.full((len(Joint), 3), np.nan)
+    on_occluder[Joint.LEFT_HIP] = c_at + 0.5 * (hip - c_at) - c_at  # c's frame: the ray's middle
+    assert 2.5 < (on_occluder[Joint.LEFT_HIP] + c_at)[0] < 3.5  # inside the zone
+
+    def scene(reading: bool):
+        return lambda t: {
+            "a": [(person.at(5.0), 0.9, 7)],
+            "b": [(person.at(5.0), 0.9, 7)],
+            "c": [(on_occluder, 0.9, 9)] if reading else [],
+        }
+
+    assert _run_tracked(chain, scene(False), 0.0, 3.0)[-1].report.state is S.CLEAR
+    during = _run_tracked(chain, scene(True), 3.0, 3.3)
+    assert during[-1].report.state is S.STOP
+    after = _run_tracked(chain, scene(False), 3.3, 5.0)
+    assert after[-1].report.state is S.CLEAR, after[-1].report.reason
+    assert [p.id for p in chain.persons(5.0)] == [1]  # one person, never a second track
