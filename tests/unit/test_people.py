@@ -102,6 +102,21 @@ def test_two_people_too_close_to_tell_apart_are_ambiguous():
     assert len(set(up.matches.values())) == 2  # both still followed, neither dropped
 
 
+def test_a_person_who_fits_two_tracks_is_ambiguous_unless_one_is_clearly_another_persons():
+    """One camera's person fitting two tracks within 15 cm is doubt, unless another person
+    of the same frame fits one of them better by more than that (the track is theirs, so
+    the first can only be the other: a passer-by 0.27 / 0.36 m from two tracks while the
+    worker fits the first within 5 mm, four cameras, made the zones near both UNKNOWN).
+    Either closer than that, or no other person: doubt, as before."""
+    tracker = PeopleTracker()
+    torso = _person(0.0, 1.0)[TORSO]
+    tracks = [Track(k, "confirmed", torso, 0.0, np.zeros(3), 0.0) for k in (3, 4)]
+    never = 1e6  # outside the gate
+    assert tracker._ambiguous(np.array([[0.273, 0.355], [0.005, never]]), tracks) == set()
+    assert tracker._ambiguous(np.array([[0.273, 0.355]]), tracks) == {3, 4}
+    assert tracker._ambiguous(np.array([[0.10, 0.20], [0.05, never]]), tracks) == {3, 4}
+
+
 def test_a_cameras_tracker_id_breaks_a_tie_and_never_overrides_geometry():
     tracker = PeopleTracker()
     left, right = _person(-0.3, 1.0), _person(0.3, 1.0)

@@ -481,8 +481,9 @@ class PeopleTracker:
         return cost, upright
 
     def _ambiguous(self, cost: F64, tracks: list[Track]) -> set[int]:
-        """Tracks that one person fits about as well as another track, or that two people
-        of the camera fit about as well as each other."""
+        """Tracks that one person fits about as well as another track (one that another
+        person of the camera fits better by more than the margin is theirs, not in
+        doubt), or that two people of the camera fit about as well as each other."""
         margin = self.params.ambiguity_m
         # a few people and tracks: plain floats beat the array steps' overhead; outside
         # the gate a cost is _UNMATCHABLE, finite and far above any in it
@@ -494,7 +495,11 @@ class PeopleTracker:
         near_col = [0] * len(col_min)
         for row in rows:
             row_min = min(row)
-            near = [c for c, x in enumerate(row) if x < _UNMATCHABLE and x - row_min < margin]
+            near = [
+                c
+                for c, x in enumerate(row)
+                if x < _UNMATCHABLE and x - row_min < margin and not col_min[c] < x - margin
+            ]
             if len(near) > 1:  # one person, two tracks
                 found.update(tracks[c].id for c in near)
             for c, x in enumerate(row):
