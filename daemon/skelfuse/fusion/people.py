@@ -12,7 +12,8 @@ people form) only breaks near-ties; it never overrides geometry.
   ``fresh_s`` of each other.
 - A track unseen for ``lost_timeout_s`` is *lost* (not matched again: whoever comes back
   gets a new id), and dropped ``lost_timeout_s`` later. Ids are never reused.
-- A camera's person that fits two tracks within ``ambiguity_m`` of each other, or two of
+- A camera's person that fits two tracks within ``ambiguity_m`` of each other (but for
+  one that another person of the frame fits better by more than that: theirs), or two of
   one camera's people that fit one track so, is ambiguous: the tracks involved are listed
   in the update's ``ambiguous`` (the safety chain treats the zones within reach of them as
   UNKNOWN); their matches stand, so nobody is dropped.
