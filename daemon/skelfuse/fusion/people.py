@@ -334,15 +334,13 @@ def _apart_at_depth(seen: F64, other: F64, origin: F64) -> float:
 
 
 def _apart_on_floor(seen: F64, other: F64, origin: F64) -> float:
-    """How far apart the camera's vertical planes through two torsos (``(K, 3)``, world)
-    lie across the floor at the farther one's range: through the mean (x, y) of the joints
-    each has (inf where either has none). An upright torso's joints lie about above one
-    another, so two views of one person that share no joint stand in one plane."""
-    a, b = _floor_places(np.stack([seen, other])) - origin[:2]
-    ra, rb = math.hypot(*a.tolist()), math.hypot(*b.tolist())
-    if not (math.isfinite(ra) and math.isfinite(rb)) or min(ra, rb) <= 0.0:
-        return math.inf
-    return max(ra, rb) * math.hypot(*(a / ra - b / rb).tolist())
+    """:func:`_apart_at_depth` across the floor: between the camera's vertical planes
+    through two torsos (``(K, 3)``, world), each at the mean (x, y) of the joints it has
+    (inf where either has none). An upright torso's joints lie about above one another, so
+    two views of one person that share no joint stand in one plane."""
+    places = np.full((2, 1, 3), origin[2])  # at the camera's height: horizontal rays
+    places[:, 0, :2] = _floor_places(np.stack([seen, other]))
+    return _apart_at_depth(places[0], places[1], origin)
 
 
 class PeopleTracker:
@@ -522,10 +520,10 @@ class PeopleTracker:
         the gate across the camera's rays through the person's: the track the camera saw
         within ``fresh_s`` under the person's tracker id; else the one track that some
         camera saw within ``fresh_s`` and that this camera's tracker does not tell apart
-        from the person (it gave the track this id, though not lately, or none, or
-        gives the person none), compared across the
-        floor where the two share no torso joint (the camera's vertical planes through
-        them, ``lean_m`` added). None: none, or two such tracks (whose, unknown)."""
+        from the person (it gave the track this id, though not lately, or none, or gives
+        the person none), compared across the floor where the two share no torso joint
+        (:func:`_apart_on_floor`, ``lean_m`` added). None: none, or two such tracks
+        (whose, unknown)."""
         p = self.params
         if origin is None:
             return None
@@ -534,13 +532,10 @@ class PeopleTracker:
         for track in self.active():
             if track.id in matched:
                 continue
-            hinted = (
-                person.hint is not None
-                and track.hints.get(camera) == person.hint
-                and t - track.camera_t.get(camera, -math.inf) <= p.fresh_s
-            )
             told = track.hints.get(camera)  # the id the camera's tracker last gave them
-            other = None not in (told, person.hint) and told != person.hint
+            same = person.hint is not None and told == person.hint
+            hinted = same and t - track.camera_t.get(camera, -math.inf) <= p.fresh_s
+            other = None not in (told, person.hint) and not same
             if not hinted and (t - track.last_t > p.fresh_s or other):
                 continue  # not seen now, or the camera's tracker tells them apart
             apart = _apart_at_depth(torso, track.torso, origin)
