@@ -22,7 +22,13 @@ from skelfuse.safety.assessment import Assessment
 from skelfuse.safety.body import BodyModel, person_capsules, uncertainty_margin
 from skelfuse.safety.commands import NAME_FIELD, CommandVerifier, command_mac
 from skelfuse.safety.flags import SOMEONE, STRAY, Evidence, ZoneFlags
-from skelfuse.safety.judge import FrameFacts, SafetyJudge, gather_facts, view_placement
+from skelfuse.safety.judge import (
+    FrameFacts,
+    PersonFacts,
+    SafetyJudge,
+    gather_facts,
+    view_placement,
+)
 from skelfuse.safety.robot import RobotState, parse_robot_state
 from skelfuse.safety.separation import protective_distance, segment_distances
 from skelfuse.safety.settings import RobotConfig
@@ -151,6 +157,81 @@ def test_the_judge_stops_for_an_arm_that_may_reach_into_a_zone():
     stale[Link.RIGHT_UPPER_ARM] = True
     r = judge.judge(FrameFacts(0.1, _ok(), j, kinematics.reach_bounds(stale, lengths)))
     assert r.zones[0][1] is S.STOP
+
+
+def _clavicle_stale():
+    """A person 0.55 m from the protective box's face (x = 1.0), the right arm hanging at
+    x = 0.45; the right clavicle unmeasured too long, so the fused skeleton only bounds
+    the arm (a ball round the shoulder midpoint, 0.75 m of arm), and its extrapolation put
+    the arm inside the box."""
+    j = _joints(at=(0.25, -0.5))
+    j[Joint.RIGHT_ELBOW] = (0.45, -0.5, 1.2)
+    j[Joint.RIGHT_WRIST] = (0.45, -0.5, 0.95)
+    stale = np.zeros(8, dtype=bool)
+    stale[Link.RIGHT_CLAVICLE] = True
+    reach = kinematics.reach_bounds(stale, np.array([0.4, 0.1, 0.2, 0.2, 0.3, 0.25, 0.3, 0.25]))
+    fused = j.copy()
+    fused[[Joint.RIGHT_SHOULDER, Joint.RIGHT_ELBOW, Joint.RIGHT_WRIST]] = (1.5, -0.5, 1.5)
+    return j, fused, reach
+
+
+def _box_state(fused, reach, sure_views, people=False):
+    judge = SafetyJudge(_cfg())
+    clear = _joints(at=(-3.0, -0.5))
+    judge.judge(FrameFacts(-1.0, _ok(), clear, views={"a": clear}))
+    if people:
+        person = PersonFacts(1, fused, reach, views=sure_views, confirmed=True)
+        facts = FrameFacts(0.0, _ok(), None, people=[person])
+    else:
+        facts = FrameFacts(0.0, _ok(), fused, reach, sure_views=sure_views)
+    return dict((n, st) for n, st, _ in judge.judge(facts).zones)["cell"]
+
+
+def test_an_arm_beyond_a_stale_link_is_judged_where_a_camera_sees_it():
+    """The arm's ball reaches into the box (STOP); a fresh camera sure of the hanging arm,
+    and of the torso where the person is placed, places it where it hangs (CLEAR), and one
+    that sees the wrist inside the box, STOP. A view whose torso lies 1 m off (an
+    occluder's depth) or whose wrist lies outside the ball (nothing the arm could reach)
+    leaves the ball as it was. Both forms, the single one and a confirmed person."""
+    j, fused, reach = _clavicle_stale()
+    hanging = np.full((N_JOINTS, 3), np.nan)
+    for k in (Joint.PELVIS, Joint.LEFT_HIP, Joint.RIGHT_HIP, Joint.RIGHT_ELBOW, Joint.RIGHT_WRIST):
+        hanging[k] = j[k]
+    reaching = hanging.copy()
+    reaching[Joint.RIGHT_WRIST] = (1.1, -0.5, 1.2)  # 0.66 m from the elbow: inside the ball
+    elsewhere = hanging + np.array([0.0, 1.0, 0.0])
+    wild = hanging.copy()
+    wild[Joint.RIGHT_ELBOW] = np.nan
+    wild[Joint.RIGHT_WRIST] = (0.45, 1.5, 0.95)  # 2 m from the shoulders
+    for people in (False, True):
+        assert _box_state(fused, reach, {}, people) is S.STOP
+        assert _box_state(fused, reach, {"a": hanging}, people) is S.CLEAR
+        assert _box_state(fused, reach, {"a": reaching}, people) is S.STOP
+        assert _box_state(fused, reach, {"a": elsewhere}, people) is S.STOP
+        assert _box_state(fused, reach, {"a": wild}, people) is S.STOP
+
+
+def test_a_capsule_between_two_balls_holds_every_segment_from_one_to_the_other():
+    """The right shoulder bounded by a ball round the seen elbow (the upper arm's length),
+    the shoulder midpoint placed: the clavicle's capsule runs between the two, as thick as
+    the larger bound, so wherever the shoulder lies in its ball the clavicle is inside
+    (a thin trunk and head, so that no other capsule holds it)."""
+    body = BodyModel(stride_margin_m=0.0, torso_radius_m=0.01, head_radius_m=0.01)
+    j = _joints()
+    j[Joint.RIGHT_ELBOW], j[Joint.RIGHT_WRIST] = (0.6, 0.0, 1.5), (0.6, 0.0, 1.25)
+    anchor, radius = np.arange(N_JOINTS), np.zeros(N_JOINTS)
+    anchor[Joint.RIGHT_SHOULDER], radius[Joint.RIGHT_SHOULDER] = int(Joint.RIGHT_ELBOW), 0.3
+    j[Joint.RIGHT_SHOULDER] = np.nan
+    margins = np.full(N_JOINTS, 0.05)
+    a, b, r = person_capsules(j, body, margins, (anchor, radius))
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        u = rng.normal(size=3)
+        shoulder = j[Joint.RIGHT_ELBOW] + u / np.linalg.norm(u) * 0.3 * rng.uniform() ** (1 / 3)
+        for t in np.linspace(0.0, 1.0, 11):  # along the clavicle
+            x = (1 - t) * j[Joint.SHOULDER_MID] + t * shoulder
+            seg = segment_distances(x[None], x[None], a, b)[0] - r
+            assert seg.min() <= 1e-9
 
 
 # --- the flag state machine ------------------------------------------------------------

@@ -171,22 +171,24 @@ def person_capsules(
     if reach is not None:
         anchor, radius = reach
         bounded = anchor[distal] != distal
-        if per_joint:  # a ball round an anchor: the anchor's margin (its radius holds it)
-            margin[bounded] = m[anchor[distal[bounded]]]
+        prox = np.array(proximal)
         if bounded.any():
-            # The ball round the anchor holds the whole capsule: both its ends lie within
-            # the chain's length of the same anchor, and a ball is convex.
-            centre = j[anchor[distal[bounded]]]
-            a[bounded] = centre
-            b[bounded] = centre
+            # Each end lies in a ball round its anchor (the anchor's margin, as far as the
+            # links between reach); the capsule between the two balls' centres, as thick
+            # as the larger, holds every segment from one ball to the other. Where both
+            # ends share an anchor (the chain beyond a stale link) it is one ball.
+            d, pr = distal[bounded], prox[bounded]
+            beyond = np.array([s[4] for s in segs])[bounded]
+            a[bounded] = j[anchor[pr]]
+            centre = j[anchor[d]]
             legs = _LEG_SEGMENTS[bounded]
             b[bounded] = np.where(legs[:, None], centre * [1.0, 1.0, 0.0], centre)
-            beyond = np.array([s[4] for s in segs])[bounded]
-            margin[bounded] += radius[distal[bounded]] + beyond
+            margin[bounded] = np.maximum(
+                m[anchor[pr]] + radius[pr], m[anchor[d]] + radius[d] + beyond
+            )
         # A capsule from a bounded joint to one vouched for (a seen wrist beyond a hidden
         # elbow): from the bound's centre, as thick as the bound (its convex hull with
         # the vouched end lies in it).
-        prox = np.array(proximal)
         half = (anchor[prox] != prox) & ~bounded
         if half.any():
             a[half] = j[anchor[prox[half]]]

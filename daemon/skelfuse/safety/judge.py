@@ -156,6 +156,9 @@ class FrameFacts:
     """Why the people form cannot be vouched for (too many people, a person seen twice)."""
     radius: F64 | None = None
     """``(J,)`` the single form's fused joints' radii as of ``now`` (None: not known)."""
+    sure_views: dict[str, F64] = field(default_factory=dict)
+    """The single form: fresh cameras' world joints they are sure of (NaN elsewhere), where
+    a joint the fused skeleton only bounds is judged where seen."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -396,17 +399,20 @@ def gather_facts(
         cannot_vouch=cannot_vouch,
     )
     views = {n: v for n, v in fuser.camera_views(now - staleness_s).items() if n in usable}
-    if frame is not None and not valid:
-        # The single form's person in view but not fused (lengths not captured yet, or
-        # nothing fresh to extrapolate from): placed by the views, as the people form
-        # places a person not fused (UNKNOWN only where no view is sure of a joint).
-        sure = {
+    sure = (
+        {
             n: v
             for n, v in fuser.camera_views(now - staleness_s, sure=True).items()
             if n in usable and np.isfinite(v).any()
         }
-        if sure:
-            crowd.append(placed_by_views(SINGLE_FORM_ID, sure))
+        if frame is not None
+        else {}
+    )
+    if frame is not None and not valid and sure:
+        # The single form's person in view but not fused (lengths not captured yet, or
+        # nothing fresh to extrapolate from): placed by the views, as the people form
+        # places a person not fused (UNKNOWN only where no view is sure of a joint).
+        crowd.append(placed_by_views(SINGLE_FORM_ID, sure))
     joints = frame.joints if frame is not None and valid else None
     reach = frame.reach() if frame is not None and valid else None
     extrapolated: int | F64 = _extrapolated(frame) if frame is not None and valid else 0
@@ -427,6 +433,7 @@ def gather_facts(
         crowd,
         crowd_doubt,
         radius,
+        sure if valid else {},
     )
 
 
@@ -626,7 +633,9 @@ class SafetyJudge:
         out = []
         if f.joints is not None:
             m = margins(f.radius, f.placed_age_s, f.extrapolated_links, degraded)
-            out.append(_Placed(0, f.joints, f.reach, m, True, False, f.human_speed_m_s))
+            placed = _Placed(0, f.joints, f.reach, m, True, False, f.human_speed_m_s)
+            view_m = margins(None, f.placed_age_s, 0, True)
+            out.append(_seen_beyond_stale(placed, f.sure_views, view_m, self.cfg.disagreement_m))
             if _disagreement(f.views, self.cfg.disagreement_m) is not None:
                 # single form: cameras that disagree about the person (two people, an
                 # occluder's depth, a camera that moved): judged at every camera's place
@@ -642,9 +651,14 @@ class SafetyJudge:
                 out.append(_on_host(host, next(iter(p.views.values())), m))
                 continue
             placed = _Placed(p.id, p.joints, p.reach, m, p.confirmed, p.ambiguous, p.speed_m_s)
+            limit = self.cfg.disagreement_m
+            if p.confirmed and not p.from_view and not p.ambiguous:
+                # joints beyond a stale link that a fresh camera sees: where it sees them
+                placed = _seen_beyond_stale(
+                    placed, p.views, margins(None, p.placed_age_s, 0, True), limit
+                )
             hosts.setdefault(p.id, placed)
             out.append(placed)
-            limit = self.cfg.disagreement_m
             if _disagreement(p.views, limit) is None:
                 views = [v for v in p.views.values() if _torso_apart(v, p.joints) > limit]
             else:
@@ -832,6 +846,58 @@ def _at_views(
         if at is not None:
             out.append(_Placed(pid, *at, margin, False, ambiguous, speed_m_s))
     return out
+
+
+def _seen_beyond_stale(
+    placed: _Placed, views: dict[str, F64], view_margin: F64, limit_m: float
+) -> _Placed:
+    """A fused person whose skeleton only bounds some joints (beyond a link unmeasured for
+    too long: balls round an anchor, :meth:`FusedFrame.reach`) with those joints placed
+    where a fresh camera sees them, sure, inside their ball: the camera that sees the
+    person's torso where they are placed (within ``limit_m``; an arm alone could be at an
+    occluder's depth). Walking each chain out from the pelvis, a joint seen inside its
+    ball (round the last joint placed, as far as the links between reach, the anchor's
+    margin added) stays where seen, with the view's margin (``view_margin``, never under
+    the least of the person's fused margins: one camera knows a joint no better than the
+    fusion its root); one unseen stays a ball, round the nearer of the joint placed before
+    it and, where seen, the one after it. A ball holds the joint wherever the camera puts
+    it, so no place is ever reported further away than the bound said."""
+    if placed.reach is None:
+        return placed
+    anchor0, radius0 = placed.reach
+    bounded = anchor0 != np.arange(N_JOINTS)
+    if not bounded.any():
+        return placed
+    usable = [
+        v
+        for v in views.values()
+        if np.isfinite(v[TORSO]).all(axis=1).any() and _torso_apart(v, placed.joints) <= limit_m
+    ]
+    if not usable:
+        return placed
+    joints, margin = placed.joints.copy(), placed.margin.copy()
+    anchor, radius = anchor0.copy(), radius0.copy()
+    least = float(np.min(margin[~bounded])) if (~bounded).any() else 0.0
+    seen_m = np.maximum(view_margin, least)
+    step = np.zeros(N_JOINTS)  # the length of each bounded joint's link to its proximal
+    for link in CHAIN_ORDER:
+        p, d = LINK_PROXIMAL[link], LINK_DISTAL[link]
+        if not bounded[d]:
+            continue
+        step[d] = radius0[d] - radius0[p] if anchor0[p] == anchor0[d] else radius0[d]
+        anchor[d], radius[d] = anchor[p], radius[p] + step[d]
+        centre, bound = joints[anchor[d]], margin[anchor[d]] + radius[d]
+        for v in usable:
+            if np.isfinite(v[d]).all() and np.linalg.norm(v[d] - centre) <= bound:
+                joints[d], anchor[d], radius[d], margin[d] = v[d], d, 0.0, seen_m[d]
+                break
+    for link in reversed(CHAIN_ORDER):  # a ball round the seen joint after it, if nearer
+        p, d = LINK_PROXIMAL[link], LINK_DISTAL[link]
+        seen_after = bounded[d] and anchor[d] == d
+        if seen_after and anchor[p] != p and margin[d] + step[d] < margin[anchor[p]] + radius[p]:
+            anchor[p], radius[p] = d, step[d]
+    joints[anchor != np.arange(N_JOINTS)] = np.nan  # only bounded: no direction from them
+    return replace(placed, joints=joints, reach=(anchor, radius), margin=margin)
 
 
 def _on_host(host: _Placed, view: F64, margin: F64) -> _Placed:
