@@ -399,13 +399,17 @@ def gather_facts(
         cannot_vouch=cannot_vouch,
     )
     views = {n: v for n, v in fuser.camera_views(now - staleness_s).items() if n in usable}
+    # what the cameras are sure of: to place a person not fused, or joints beyond a stale link
+    bounding = (
+        frame is not None and frame.stale_links is not None and bool(np.any(frame.stale_links))
+    )
     sure = (
         {
             n: v
             for n, v in fuser.camera_views(now - staleness_s, sure=True).items()
             if n in usable and np.isfinite(v).any()
         }
-        if frame is not None
+        if frame is not None and (not valid or bounding)
         else {}
     )
     if frame is not None and not valid and sure:
