@@ -175,40 +175,53 @@ def _clavicle_stale():
     return j, fused, reach
 
 
-def _box_state(fused, reach, sure_views, people=False):
+def _box_state(fused, reach, sure_views, people=False, sources=None):
     judge = SafetyJudge(_cfg())
     clear = _joints(at=(-3.0, -0.5))
     judge.judge(FrameFacts(-1.0, _ok(), clear, views={"a": clear}))
+    if sources is None:  # the fusion took camera a's arm links, the clavicle from nobody
+        sources = tuple(EXTRAPOLATED if k == Link.RIGHT_CLAVICLE else "a" for k in Link)
     if people:
-        person = PersonFacts(1, fused, reach, views=sure_views, confirmed=True)
+        person = PersonFacts(
+            1, fused, reach, views=sure_views, confirmed=True, link_sources=sources
+        )
         facts = FrameFacts(0.0, _ok(), None, people=[person])
     else:
-        facts = FrameFacts(0.0, _ok(), fused, reach, sure_views=sure_views)
+        facts = FrameFacts(0.0, _ok(), fused, reach, sure_views=sure_views, link_sources=sources)
     return dict((n, st) for n, st, _ in judge.judge(facts).zones)["cell"]
 
 
 def test_an_arm_beyond_a_stale_link_is_judged_where_a_camera_sees_it():
-    """The arm's ball reaches into the box (STOP); a fresh camera sure of the hanging arm,
-    and of the torso where the person is placed, places it where it hangs (CLEAR), and one
-    that sees the wrist inside the box, STOP. A view whose torso lies 1 m off (an
-    occluder's depth) or whose wrist lies outside the ball (nothing the arm could reach)
-    leaves the ball as it was. Both forms, the single one and a confirmed person."""
+    """The arm's ball reaches into the box (STOP); the camera whose forearm the fusion
+    took, sure of the hanging arm and of the torso where the person is placed, places it
+    where it hangs (CLEAR), and its forearm pointing into the box, STOP. A view whose
+    torso lies 1 m off (an occluder's depth), whose wrist lies outside the ball, whose
+    forearm is not the fused length, or whose forearm the fusion did not take (another
+    camera's, or none) leaves the ball as it was. Both forms, the single one and a confirmed person."""
     j, fused, reach = _clavicle_stale()
     hanging = np.full((N_JOINTS, 3), np.nan)
     for k in (Joint.PELVIS, Joint.LEFT_HIP, Joint.RIGHT_HIP, Joint.RIGHT_ELBOW, Joint.RIGHT_WRIST):
         hanging[k] = j[k]
     reaching = hanging.copy()
-    reaching[Joint.RIGHT_WRIST] = (1.1, -0.5, 1.2)  # 0.66 m from the elbow: inside the ball
+    reaching[Joint.RIGHT_WRIST] = (0.7, -0.5, 1.2)  # the forearm level, into the box
     elsewhere = hanging + np.array([0.0, 1.0, 0.0])
     wild = hanging.copy()
-    wild[Joint.RIGHT_ELBOW] = np.nan
-    wild[Joint.RIGHT_WRIST] = (0.45, 1.5, 0.95)  # 2 m from the shoulders
+    wild[Joint.RIGHT_WRIST] = (0.45, 1.5, 0.95)  # 2 m from the elbow
+    stretched = hanging.copy()
+    stretched[Joint.RIGHT_WRIST] = (0.45, -0.5, 0.75)  # a 0.45 m forearm: another depth
+    not_taken = tuple(
+        EXTRAPOLATED if k in (Link.RIGHT_CLAVICLE, Link.RIGHT_FOREARM) else "a" for k in Link
+    )
+    other = tuple("b" if k == Link.RIGHT_FOREARM else s for k, s in enumerate(not_taken))
     for people in (False, True):
         assert _box_state(fused, reach, {}, people) is S.STOP
         assert _box_state(fused, reach, {"a": hanging}, people) is S.CLEAR
         assert _box_state(fused, reach, {"a": reaching}, people) is S.STOP
         assert _box_state(fused, reach, {"a": elsewhere}, people) is S.STOP
         assert _box_state(fused, reach, {"a": wild}, people) is S.STOP
+        assert _box_state(fused, reach, {"a": stretched}, people) is S.STOP
+        assert _box_state(fused, reach, {"a": hanging}, people, not_taken) is S.STOP
+        assert _box_state(fused, reach, {"a": hanging}, people, other) is S.STOP
 
 
 def test_a_capsule_between_two_balls_holds_every_segment_from_one_to_the_other():

@@ -73,6 +73,11 @@ SEPARATION = "separation"
 AMBIGUITY_REACH_M = 0.5
 """How far a skeleton fused from two people mixed up may lie from either (the tracker's
 gate): the zones this close to an ambiguous person are UNKNOWN."""
+SEEN_LINK_GATE = 0.3
+"""A camera's link places a joint the fused skeleton only bounds only if its length, in
+the camera's newest frame, lies within this fraction of the fused length: the fusion's
+gates passed an earlier frame of it, and the newest may be read at another depth (the
+improved preset's length gate, 0.2, and room for a short link's depth noise)."""
 MOVED_CAMERA_S = 0.5
 """People form: two cameras whose views of the pelvis disagree by more than ``[safety]
 disagreement_m`` about every person both see, in every frame for this long, say that one
@@ -159,6 +164,9 @@ class FrameFacts:
     sure_views: dict[str, F64] = field(default_factory=dict)
     """The single form: fresh cameras' world joints they are sure of (NaN elsewhere), where
     a joint the fused skeleton only bounds is judged where seen."""
+    link_sources: tuple[str, ...] = ()
+    """The single form: per link, the camera whose candidate the fusion took at its last
+    tick (:data:`~skelfuse.fusion.fuser.EXTRAPOLATED` where none)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -185,6 +193,8 @@ class PersonFacts:
     """A stray (:data:`~skelfuse.safety.flags.STRAY`): the person its camera's tracker id
     says it is; judged as that person's placement with the stray's joints where the
     camera sees them (None: judged alone, by its view)."""
+    link_sources: tuple[str, ...] = ()
+    """Fused: per link, the camera whose candidate the fusion took at its last tick."""
 
     @property
     def in_view(self) -> bool:
@@ -233,6 +243,7 @@ def person_facts(
             confirmed=True,
             ambiguous=person.ambiguous,
             speed_m_s=speed_m_s,
+            link_sources=frame.sources,
         )
     if not person.views or person.state == "lost":
         return PersonFacts(person.id, None, ambiguous=person.ambiguous)
@@ -438,6 +449,7 @@ def gather_facts(
         crowd_doubt,
         radius,
         sure if valid else {},
+        frame.sources if frame is not None and valid else (),
     )
 
 
@@ -639,7 +651,11 @@ class SafetyJudge:
             m = margins(f.radius, f.placed_age_s, f.extrapolated_links, degraded)
             placed = _Placed(0, f.joints, f.reach, m, True, False, f.human_speed_m_s)
             view_m = margins(None, f.placed_age_s, 0, True)
-            out.append(_seen_beyond_stale(placed, f.sure_views, view_m, self.cfg.disagreement_m))
+            out.append(
+                _seen_beyond_stale(
+                    placed, f.sure_views, f.link_sources, view_m, self.cfg.disagreement_m
+                )
+            )
             if _disagreement(f.views, self.cfg.disagreement_m) is not None:
                 # single form: cameras that disagree about the person (two people, an
                 # occluder's depth, a camera that moved): judged at every camera's place
@@ -658,9 +674,8 @@ class SafetyJudge:
             limit = self.cfg.disagreement_m
             if p.confirmed and not p.from_view and not p.ambiguous:
                 # joints beyond a stale link that a fresh camera sees: where it sees them
-                placed = _seen_beyond_stale(
-                    placed, p.views, margins(None, p.placed_age_s, 0, True), limit
-                )
+                view_m = margins(None, p.placed_age_s, 0, True)
+                placed = _seen_beyond_stale(placed, p.views, p.link_sources, view_m, limit)
             hosts.setdefault(p.id, placed)
             out.append(placed)
             if _disagreement(p.views, limit) is None:
@@ -853,30 +868,37 @@ def _at_views(
 
 
 def _seen_beyond_stale(
-    placed: _Placed, views: dict[str, F64], view_margin: F64, limit_m: float
+    placed: _Placed,
+    views: dict[str, F64],
+    link_sources: Sequence[str],
+    view_margin: F64,
+    limit_m: float,
 ) -> _Placed:
     """A fused person whose skeleton only bounds some joints (beyond a link unmeasured for
     too long: balls round an anchor, :meth:`FusedFrame.reach`) with those joints placed
-    where a fresh camera sees them, sure, inside their ball: the camera that sees the
-    person's torso where they are placed (within ``limit_m``; an arm alone could be at an
-    occluder's depth). Walking each chain out from the pelvis, a joint seen inside its
-    ball (round the last joint placed, as far as the links between reach, the anchor's
-    margin added) stays where seen, with the view's margin (``view_margin``, never under
-    the least of the person's fused margins: one camera knows a joint no better than the
-    fusion its root); one unseen stays a ball, round the nearer of the joint placed before
-    it and, where seen, the one after it. A ball holds the joint wherever the camera puts
-    it, so no place is ever reported further away than the bound said."""
-    if placed.reach is None:
+    where a fresh camera sees them: the ends of a link whose candidate the fusion took from
+    that camera at its last tick (so its length and rate passed the gates: a joint read at
+    the background's depth fails them), the camera sure of both, the link in its newest
+    frame within :data:`SEEN_LINK_GATE` of the fused length, and the camera sure of the
+    person's torso where they are placed (within ``limit_m``). Walking each chain out from
+    the pelvis, such a joint inside its ball (round the last joint placed, as far as the
+    links between reach, the anchor's margin added) stays where seen, with the view's margin
+    (``view_margin``, never under the least of the person's fused margins: one camera knows
+    a joint no better than the fusion its root); one unseen stays a ball, round the nearer
+    of the joint placed before it and, where seen, the one after it. A ball holds the joint
+    wherever the camera puts it, so no place is ever reported further away than the bound
+    said."""
+    if placed.reach is None or not link_sources:
         return placed
     anchor0, radius0 = placed.reach
     bounded = anchor0 != np.arange(N_JOINTS)
     if not bounded.any():
         return placed
-    usable = [
-        v
-        for v in views.values()
+    usable = {
+        n: v
+        for n, v in views.items()
         if np.isfinite(v[TORSO]).all(axis=1).any() and _torso_apart(v, placed.joints) <= limit_m
-    ]
+    }
     if not usable:
         return placed
     joints, margin = placed.joints.copy(), placed.margin.copy()
@@ -890,11 +912,20 @@ def _seen_beyond_stale(
             continue
         step[d] = radius0[d] - radius0[p] if anchor0[p] == anchor0[d] else radius0[d]
         anchor[d], radius[d] = anchor[p], radius[p] + step[d]
-        centre, bound = joints[anchor[d]], margin[anchor[d]] + radius[d]
-        for v in usable:
-            if np.isfinite(v[d]).all() and np.linalg.norm(v[d] - centre) <= bound:
-                joints[d], anchor[d], radius[d], margin[d] = v[d], d, 0.0, seen_m[d]
-                break
+        v = usable.get(link_sources[link])
+        if v is None or not np.isfinite(v[[p, d]]).all():
+            continue  # the fusion took no candidate of this camera's that it is sure of
+        if abs(float(np.linalg.norm(v[d] - v[p])) - step[d]) > SEEN_LINK_GATE * step[d]:
+            continue  # its newest frame's link is not the length the fusion took
+        for end in (p, d):
+            if anchor[end] == end:
+                continue  # placed already
+            centre, bound = joints[anchor[end]], margin[anchor[end]] + radius[end]
+            if np.linalg.norm(v[end] - centre) > bound:
+                break  # outside what the bound allows: the camera's link is not theirs
+            joints[end], anchor[end], radius[end], margin[end] = v[end], end, 0.0, seen_m[end]
+            if end == p:  # the distal joint now hangs from the seen proximal one
+                anchor[d], radius[d] = p, step[d]
     for link in reversed(CHAIN_ORDER):  # a ball round the seen joint after it, if nearer
         p, d = LINK_PROXIMAL[link], LINK_DISTAL[link]
         seen_after = bounded[d] and anchor[d] == d
