@@ -197,7 +197,8 @@ def test_an_arm_beyond_a_stale_link_is_judged_where_a_camera_sees_it():
     where it hangs (CLEAR), and its forearm pointing into the box, STOP. A view whose
     torso lies 1 m off (an occluder's depth), whose wrist lies outside the ball, whose
     forearm is not the fused length, or whose forearm the fusion did not take (another
-    camera's, or none) leaves the ball as it was. Both forms, the single one and a confirmed person."""
+    camera's, or none) leaves the ball as it was. Both forms, the single one and a
+    confirmed person."""
     j, fused, reach = _clavicle_stale()
     hanging = np.full((N_JOINTS, 3), np.nan)
     for k in (Joint.PELVIS, Joint.LEFT_HIP, Joint.RIGHT_HIP, Joint.RIGHT_ELBOW, Joint.RIGHT_WRIST):
