@@ -910,7 +910,7 @@ def _seen_beyond_stale(
         p, d = LINK_PROXIMAL[link], LINK_DISTAL[link]
         if not bounded[d]:
             continue
-        step[d] = radius0[d] - radius0[p] if anchor0[p] == anchor0[d] else radius0[d]
+        step[d] = radius0[d] - radius0[p]  # a bounded joint shares its proximal's anchor
         anchor[d], radius[d] = anchor[p], radius[p] + step[d]
         v = usable.get(link_sources[link])
         if v is None or not np.isfinite(v[[p, d]]).all():
