@@ -16,6 +16,7 @@ from skelfuse.fusion.people import (
     SeenPerson,
     Track,
     _median_apart,
+    assignment_doubt,
     predicted_torsos,
     torso_costs,
 )
@@ -115,6 +116,33 @@ def test_a_person_who_fits_two_tracks_is_ambiguous_unless_one_is_clearly_another
     assert tracker._ambiguous(np.array([[0.273, 0.355], [0.005, never]]), tracks) == set()
     assert tracker._ambiguous(np.array([[0.273, 0.355]]), tracks) == {3, 4}
     assert tracker._ambiguous(np.array([[0.10, 0.20], [0.05, never]]), tracks) == {3, 4}
+
+
+def test_a_second_best_assignment_within_the_margin_is_doubt():
+    """The issue's rule, whole: another assignment within ``ambiguity_m`` of the best puts
+    every track whose person differs in doubt. Person A fits track 4 best (0.23) but person
+    B fits it better (0.13), so A goes to track 5 (0.42), while track 3 fits A within 6 cm
+    of that (0.48): A is 3 or 5, nobody can say. Comparing each person's costs with their
+    own best fit (a track taken by somebody else) missed it and named only track 4."""
+    tracker = PeopleTracker()
+    torso = _person(0.0, 1.0)[TORSO]
+    tracks = [Track(k, "confirmed", torso, 0.0, np.zeros(3), 0.0) for k in (3, 4, 5)]
+    never = 1e6
+    cost = np.array([[0.48, 0.23, 0.42], [never, 0.13, never]])
+    assert assignment_doubt(cost, 0.15) == {0, 2}
+    assert {3, 5} <= tracker._ambiguous(cost, tracks)
+    # 15 cm or more between the two: the best stands alone
+    assert assignment_doubt(np.array([[0.58, 0.23, 0.42], [never, 0.13, never]]), 0.15) == set()
+    # two people who swap at a cost within the margin; three who shift round
+    swap = np.array([[0.10, 0.20], [0.18, 0.15]])
+    assert assignment_doubt(swap, 0.15) == {0, 1}
+    shift = np.array([[0.0, 0.04, never], [never, 0.0, 0.04], [0.04, never, 0.0]])
+    assert assignment_doubt(shift, 0.15) == {0, 1, 2}
+    assert assignment_doubt(shift, 0.1) == set()
+    # a new person is dear: "A is new and B takes A's track" is no rival of A's match
+    assert assignment_doubt(np.array([[0.10], [0.40]]), 0.15) == set()
+    assert assignment_doubt(np.array([[0.10], [0.20]]), 0.15) == {0}
+    assert assignment_doubt(np.zeros((2, 0)), 0.15) == set()
 
 
 def test_a_cameras_tracker_id_breaks_a_tie_and_never_overrides_geometry():

@@ -14,9 +14,10 @@ people form) only breaks near-ties; it never overrides geometry.
   gets a new id), and dropped ``lost_timeout_s`` later. Ids are never reused.
 - A camera's person that fits two tracks within ``ambiguity_m`` of each other (but for
   one that another person of the frame fits better by more than that: theirs), or two of
-  one camera's people that fit one track so, is ambiguous: the tracks involved are listed
-  in the update's ``ambiguous`` (the safety chain treats the zones within reach of them as
-  UNKNOWN); their matches stand, so nobody is dropped.
+  one camera's people that fit one track so, or another assignment of the camera's people
+  within ``ambiguity_m`` of the best (:func:`assignment_doubt`), is ambiguous: the tracks
+  involved are listed in the update's ``ambiguous`` (the safety chain treats the zones
+  within reach of them as UNKNOWN); their matches stand, so nobody is dropped.
 - A track that a camera saw a moment ago under its tracker id is that camera's person
   with the same id in this frame wherever along the camera's rays they lie (within the
   gate across them), when geometry gave the person to no track: one frame's torso read
@@ -241,6 +242,59 @@ def torso_costs(
     return _finite_median(np.sqrt(across + (along_weight * along) ** 2))
 
 
+def assignment_doubt(cost: F64, margin: float, best: Mapping[int, int] | None = None) -> set[int]:
+    """Columns (tracks) whose person differs between the best assignment of ``cost``
+    (``(P, T)``, :data:`_UNMATCHABLE` outside the gate) and any other within ``margin`` of
+    it: the issue's "second-best assignment within a margin of the best", every such
+    assignment, not only the second. ``best``: the best as column -> row, where the caller
+    has it (``linear_sum_assignment`` of ``cost``, the pairs inside the gate).
+
+    A person left to no track costs as much as a pair outside the gate (a new person is
+    dear, so "somebody new and another track" is doubt only where it is about as cheap).
+    The assignments within the margin are enumerated depth first, a branch cut once its
+    cost and each remaining person's cheapest option pass the bound: a few people, so
+    plain floats (each branch a few list steps; the array steps cost more)."""
+    rows = cost.tolist()
+    options = [[(c, x) for c, x in enumerate(row) if x < _UNMATCHABLE] for row in rows]
+    takers = [0] * (len(rows[0]) if rows else 0)
+    for row in options:
+        for c, _ in row:
+            takers[c] += 1
+    if all(len(row) < 2 for row in options) and all(n < 2 for n in takers):
+        return set()  # no pair has a rival inside the gate: the assignment is the only one
+    if best is None:
+        r, c = linear_sum_assignment(cost)
+        best = {
+            j: i for i, j in zip(r.tolist(), c.tolist(), strict=True) if rows[i][j] < _UNMATCHABLE
+        }
+    chosen = dict(best)
+    matched = set(chosen.values())
+    bound = sum(rows[i][j] for j, i in chosen.items())
+    bound += _UNMATCHABLE * sum(i not in matched for i in range(len(rows))) + margin
+    # the least the people from row i on can add (each their cheapest option, alone)
+    least = [0.0] * (len(rows) + 1)
+    for i in range(len(rows) - 1, -1, -1):
+        least[i] = least[i + 1] + min([x for _, x in options[i]] + [_UNMATCHABLE])
+    found: set[int] = set()
+    taken: dict[int, int] = {}
+
+    def walk(i: int, spent: float) -> None:
+        if spent + least[i] >= bound:
+            return
+        if i == len(rows):
+            found.update(k for k in chosen.keys() | taken.keys() if chosen.get(k) != taken.get(k))
+            return
+        for c, x in options[i]:
+            if c not in taken:
+                taken[c] = i
+                walk(i + 1, spent + x)
+                del taken[c]
+        walk(i + 1, spent + _UNMATCHABLE)  # a new person
+
+    walk(0, 0.0)
+    return found
+
+
 def _finite_median(d: F64) -> F64:
     """Median over the last axis of the finite values (inf where there are none)."""
     ordered = np.sort(d, axis=-1)  # NaN sorts last
@@ -392,9 +446,11 @@ class PeopleTracker:
             taken: set[int] = set()
             if tracks:
                 rows, cols = linear_sum_assignment(cost)
+                best: dict[int, int] = {}
                 for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
                     if cost[r, c] >= _UNMATCHABLE:
                         continue
+                    best[c] = r
                     k = tracks[c].id
                     matches[(camera, r)] = k
                     taken.add(r)
@@ -404,7 +460,7 @@ class PeopleTracker:
                     seen_now.setdefault(k, []).append((camera, people[r].joints, origin))
                     if people[r].hint is not None:
                         tracks[c].hints[camera] = people[r].hint
-                found = self._ambiguous(cost, tracks)
+                found = self._ambiguous(cost, tracks, best)
                 for k in found:
                     self.tracks[k].ambiguous_t = t
                 ambiguous |= found
@@ -479,10 +535,13 @@ class PeopleTracker:
         cost: F64 = np.where(inside, d, _UNMATCHABLE)
         return cost, upright
 
-    def _ambiguous(self, cost: F64, tracks: list[Track]) -> set[int]:
+    def _ambiguous(
+        self, cost: F64, tracks: list[Track], best: Mapping[int, int] | None = None
+    ) -> set[int]:
         """Tracks that one person fits about as well as another track (one that another
         person of the camera fits better by more than the margin is theirs, not in
-        doubt), or that two people of the camera fit about as well as each other."""
+        doubt), or that two people of the camera fit about as well as each other, or
+        whose person differs in another assignment within the margin of ``best``."""
         margin = self.params.ambiguity_m
         # a few people and tracks: plain floats beat the array steps' overhead; outside
         # the gate a cost is _UNMATCHABLE, finite and far above any in it
@@ -505,6 +564,9 @@ class PeopleTracker:
                 if x < _UNMATCHABLE and x - col_min[c] < margin:
                     near_col[c] += 1
         found.update(tracks[c].id for c, n in enumerate(near_col) if n > 1)  # one track, two people
+        # the whole assignment: another within the margin of the best (a person the rows
+        # above leave out, whose best fit is a track taken by someone else)
+        found.update(tracks[c].id for c in assignment_doubt(cost, margin, best))
         return found
 
     def _at_other_depth(
