@@ -147,9 +147,9 @@ def test_safety_quick_has_no_false_clear_and_stops_within_a_frame(tmp_path: Path
 
 def test_people_quick_keeps_every_id_and_writes_json_and_plot(tmp_path: Path):
     """``bench people --quick``: people crossing behind the worker, 2 and 4 cameras: no id
-    switch, no duplicate, every person fused near their truth, the worker as well as when
-    alone, both wrists vouched for while the cameras see them; the figures in JSON, the
-    tracks in a PNG."""
+    switch, no duplicate, every person fused near their truth and within 1.2 x their own
+    wrist error alone in the cell (the issue's goal), both wrists vouched for while the
+    cameras see them; the figures in JSON, the tracks in a PNG."""
     r = bench("people", "--quick", "--out", str(tmp_path))
     assert r.returncode == 0, r.stdout + r.stderr
     assert "[people] 1/" in r.stderr  # progress
@@ -167,12 +167,26 @@ def test_people_quick_keeps_every_id_and_writes_json_and_plot(tmp_path: Path):
             assert person["wrist_error_cm"] is not None, (name, person)
             assert person["wrist_error_cm"] < 10.0, (name, person)
         assert scene["worker_vs_alone"] <= 1.2, name
+        # each person against themselves alone in the cell (the single-person fuser on
+        # their own task): the worker's figure, and each passer-by's own walk
+        for k, person in enumerate(scene["per_person"]):
+            cameras = name.split(" x ")[1].split()[0]
+            who = "1 person" if k == 0 else f"passer-by {k}"
+            alone = data["alone"] if k == 0 else data["passers_alone"]
+            own = alone[f"{who} x {cameras} cameras"]["wrist_error_cm"]
+            assert person["alone_wrist_error_cm"] == own, (name, k)
+            ratio = person["wrist_error_cm"] / person["alone_wrist_error_cm"]
+            assert person["vs_alone"] == pytest.approx(ratio, abs=1e-3), (name, k)
+            assert person["vs_alone"] <= 1.2, (name, k)
         # people hide each other's arms; while some camera sees each wrist's chain, the
         # fusion vouches for both wrists (the coverage goal's 90 %, what it can do)
         assert 0.0 < scene["wrists_observable"] < 1.0, name
         assert scene["coverage"] < scene["coverage_while_observable"] <= 1.0, name
         assert scene["coverage_while_observable"] >= 0.9, name
     assert set(data["alone"]) == {"1 person x 2 cameras", "1 person x 4 cameras"}
+    assert set(data["passers_alone"]) == {
+        f"passer-by {k} x {c} cameras" for k, c in ((1, 2), (2, 2), (1, 4), (2, 4), (3, 4))
+    }
     png = (tmp_path / "people.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
 

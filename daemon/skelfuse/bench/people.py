@@ -13,8 +13,9 @@ a few joints seen, is not counted as in view) by assignment on the pelvis (gated
 - **wrist error** per person (vouched wrists of the matched fused person), against the
   better single camera's own view of that person at the same times (the camera's people
   matched to the truth by hindsight: the simulator's tracker id; every wrist it reports)
-  and against the single-person figure of the same task (the worker alone, the single
-  form, the single-person fuser);
+  and against the single-person figure of the same task: that person alone in the cell
+  (the worker at the table, or the passer-by on their walk with the robot moving as in
+  the scenes), single-form lines through the single-person fuser;
 - **id switches** (a person's matched id changes to one another person had, or while
   their old track is still followed), **new ids** (a person matched again under a new id
   after their old track was lost: no re-identification), **fragmentations** (a person in
@@ -38,7 +39,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -52,7 +53,7 @@ from skelfuse.fusion.fuser import CameraModel, Fuser, view_sure
 from skelfuse.fusion.kinematics import ON_PATH
 from skelfuse.fusion.params import IMPROVED
 from skelfuse.sim.cell import SimCell, SimRun, default_cameras, simulate
-from skelfuse.sim.tasks import RATE_HZ, dynamic_task, passer_by
+from skelfuse.sim.tasks import RATE_HZ, Motion, dynamic_task, passer_by
 from skelfuse.skeleton import LINK_DISTAL, LINK_PROXIMAL, N_LINKS, Joint
 
 F64 = NDArray[np.float64]
@@ -79,27 +80,50 @@ class Scene:
         return f"{self.people} people x {self.cameras} cameras"
 
 
+@dataclass(frozen=True, slots=True)
+class Solo:
+    """Passer-by ``person`` of the scenes alone in the cell: the single-person figure of
+    their task (the walk, the robot moving as in the scenes, so it hides them alike)."""
+
+    person: int
+    cameras: int
+
+    @property
+    def name(self) -> str:
+        return f"passer-by {self.person} x {self.cameras} cameras"
+
+
 SCENES = (Scene(2, 2), Scene(3, 2), Scene(4, 2), Scene(2, 4), Scene(4, 4))
 ALONE = (Scene(1, 2), Scene(1, 4))
 """The worker alone: the single-person figure and the cost baseline."""
 
 
-def _run(scene: Scene, seconds: float, seed: int) -> SimRun:
-    motion = dynamic_task(1, 1, seed=seed)
-    n = min(motion.times.size, int(seconds * RATE_HZ))
-    motion = motion.window(0, n)
-    others = [passer_by(k, n, seed) for k in range(1, scene.people)]
+def _solos(scenes: tuple[Scene, ...]) -> list[Solo]:
+    """Every passer-by of ``scenes`` alone, once per camera layout."""
+    pairs = {(k, s.cameras) for s in scenes for k in range(1, s.people)}
+    return [Solo(k, c) for c, k in sorted((c, k) for k, c in pairs)]
+
+
+def _run(scene: Scene | Solo, seconds: float, seed: int) -> SimRun:
+    worker: Motion = dynamic_task(1, 1, seed=seed)
+    n = min(worker.times.size, int(seconds * RATE_HZ))
+    worker = worker.window(0, n)
+    if isinstance(scene, Solo):
+        main = replace(passer_by(scene.person, n, seed), robot_joints=worker.robot_joints)
+        others: list[Motion] = []
+    else:
+        main, others = worker, [passer_by(k, n, seed) for k in range(1, scene.people)]
     cell = SimCell(cameras=tuple(default_cameras(scene.cameras)))
-    runs = simulate(motion, cell, ["mediapipe_2d"], ["improved"], seed=seed, others=others)
+    runs = simulate(main, cell, ["mediapipe_2d"], ["improved"], seed=seed, others=others)
     return runs[("mediapipe_2d", "improved")]
 
 
-def _models(scene: Scene) -> list[CameraModel]:
+def _models(scene: Scene | Solo) -> list[CameraModel]:
     return [CameraModel(c.name, c.to_world) for c in default_cameras(scene.cameras)]
 
 
-def _alone(scene: Scene, run: SimRun) -> dict[str, Any]:
-    """The worker alone through the single-person fuser: wrist error, cost and coverage
+def _alone(scene: Scene | Solo, run: SimRun) -> dict[str, Any]:
+    """One person alone through the single-person fuser: wrist error, cost and coverage
     (share of the frames after the first 2 s with both wrists vouched for)."""
     fuser = Fuser(_models(scene), IMPROVED)
     start = time.perf_counter()
@@ -288,7 +312,8 @@ def run(out: Path, quick: bool = False, seed: int = 0, jobs: int = 1) -> dict[st
     fusion and its cost are then measured here, one scene at a time, nothing beside."""
     seconds = 8.0 if quick else 30.0
     scenes = SCENES[:2] + SCENES[-1:] if quick else SCENES
-    every = [*ALONE, *scenes]
+    solos = _solos(scenes)
+    every: list[Scene | Solo] = [*ALONE, *solos, *scenes]
     progress = Progress("people", 2 * len(every))
     sims = in_processes(
         _run,
@@ -304,9 +329,13 @@ def run(out: Path, quick: bool = False, seed: int = 0, jobs: int = 1) -> dict[st
         alone_runs[scene.cameras] = sim
         alone[scene.cameras] = _alone(scene, sim)
         progress.step(f"{scene.name} (the worker alone)")
+    passers: dict[tuple[int, int], dict[str, Any]] = {}
+    for solo, sim in zip(solos, sims[len(ALONE) : len(ALONE) + len(solos)], strict=True):
+        passers[(solo.person, solo.cameras)] = _alone(solo, sim)
+        progress.step(f"{solo.name} (alone)")
     results: dict[str, Any] = {}
     traces: dict[str, Any] = {}
-    for scene, sim in zip(scenes, sims[len(ALONE) :], strict=True):
+    for scene, sim in zip(scenes, sims[len(ALONE) + len(solos) :], strict=True):
         figures, traces[scene.name] = _score(scene, sim)
         cost_ms, ratio = _cost(scene, sim, alone_runs[scene.cameras], 1 if quick else COST_REPEATS)
         figures["cost_ms"] = round(cost_ms, 4)
@@ -318,6 +347,11 @@ def run(out: Path, quick: bool = False, seed: int = 0, jobs: int = 1) -> dict[st
             else None
         )
         figures["cost_vs_alone"] = round(ratio, 2)
+        for k, person in enumerate(figures["per_person"]):
+            own = single if k == 0 else passers[(k, scene.cameras)]
+            mine, theirs = person["wrist_error_cm"], own["wrist_error_cm"]
+            person["alone_wrist_error_cm"] = theirs
+            person["vs_alone"] = round(mine / theirs, 3) if mine is not None and theirs else None
         results[scene.name] = figures
         progress.step(
             f"{scene.name}: switches {figures['id_switches']}, duplicates "
@@ -328,6 +362,7 @@ def run(out: Path, quick: bool = False, seed: int = 0, jobs: int = 1) -> dict[st
         "seconds": seconds,
         "quick": quick,
         "alone": {f"1 person x {c} cameras": v for c, v in alone.items()},
+        "passers_alone": {Solo(k, c).name: v for (k, c), v in passers.items()},
         "scenes": results,
     }
     out.mkdir(parents=True, exist_ok=True)
@@ -345,7 +380,7 @@ def run(out: Path, quick: bool = False, seed: int = 0, jobs: int = 1) -> dict[st
             r["wrists_observable"],
             r["coverage_while_observable"],
             " / ".join(str(p["wrist_error_cm"]) for p in r["per_person"]),
-            r["worker_vs_alone"],
+            " / ".join(str(p["vs_alone"]) for p in r["per_person"]),
             r["cost_vs_alone"],
         ]
         for name, r in results.items()
@@ -363,7 +398,7 @@ def run(out: Path, quick: bool = False, seed: int = 0, jobs: int = 1) -> dict[st
                 "observable",
                 "cov. observable",
                 "wrist err cm (per person)",
-                "worker/alone",
+                "vs alone (per person)",
                 "cost/alone",
             ],
             rows,
