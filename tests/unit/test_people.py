@@ -145,6 +145,18 @@ def test_a_second_best_assignment_within_the_margin_is_doubt():
     assert assignment_doubt(np.zeros((2, 0)), 0.15) == set()
 
 
+def test_people_who_all_fit_all_tracks_alike_are_all_doubt_without_walking_every_permutation():
+    """A camera listing 16 people at one spot (broken or hostile) against 16 tracks there:
+    16! assignments tie. The walk stops at its budget and names every track with a rival
+    (the daemon's loop goes on; the zones near them UNKNOWN), as it does within it."""
+    assert assignment_doubt(np.zeros((16, 16)), 0.15) == set(range(16))
+    never = 1e6
+    # a budget too small for the walk: every contested track, and none uncontested
+    cost = np.array([[0.0, 0.3, never], [0.3, 0.0, never], [never, never, 0.0]])
+    assert assignment_doubt(cost, 0.15, budget=1) == {0, 1}
+    assert assignment_doubt(cost, 0.15) == set()  # the walk itself: 0.6 m apart, no doubt
+
+
 def test_a_cameras_tracker_id_breaks_a_tie_and_never_overrides_geometry():
     tracker = PeopleTracker()
     left, right = _person(-0.3, 1.0), _person(0.3, 1.0)

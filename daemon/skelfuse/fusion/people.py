@@ -242,7 +242,22 @@ def torso_costs(
     return _finite_median(np.sqrt(across + (along_weight * along) ** 2))
 
 
-def assignment_doubt(cost: F64, margin: float, best: Mapping[int, int] | None = None) -> set[int]:
+ASSIGNMENT_BRANCHES = 2000
+"""The most branches :func:`assignment_doubt` walks (a few milliseconds): people who all
+fit all tracks alike (a camera listing 16 people at one spot, broken or hostile) would
+otherwise make it walk every permutation; past it, every track with a rival is doubt."""
+
+
+class _BudgetSpentError(Exception):
+    """The walk passed :data:`ASSIGNMENT_BRANCHES`."""
+
+
+def assignment_doubt(
+    cost: F64,
+    margin: float,
+    best: Mapping[int, int] | None = None,
+    budget: int = ASSIGNMENT_BRANCHES,
+) -> set[int]:
     """Columns (tracks) whose person differs between the best assignment of ``cost``
     (``(P, T)``, :data:`_UNMATCHABLE` outside the gate) and any other within ``margin`` of
     it: the issue's "second-best assignment within a margin of the best", every such
@@ -253,7 +268,9 @@ def assignment_doubt(cost: F64, margin: float, best: Mapping[int, int] | None = 
     dear, so "somebody new and another track" is doubt only where it is about as cheap).
     The assignments within the margin are enumerated depth first, a branch cut once its
     cost and each remaining person's cheapest option pass the bound: a few people, so
-    plain floats (each branch a few list steps; the array steps cost more)."""
+    plain floats (each branch a few list steps; the array steps cost more). Past
+    ``budget`` branches every track that a person fits beside another person or track
+    inside the gate is doubt (more doubt than the walk would find, never less)."""
     rows = cost.tolist()
     options = [[(c, x) for c, x in enumerate(row) if x < _UNMATCHABLE] for row in rows]
     takers = [0] * (len(rows[0]) if rows else 0)
@@ -277,10 +294,14 @@ def assignment_doubt(cost: F64, margin: float, best: Mapping[int, int] | None = 
         least[i] = least[i + 1] + min([x for _, x in options[i]] + [_UNMATCHABLE])
     found: set[int] = set()
     taken: dict[int, int] = {}
+    branches = [budget]
 
     def walk(i: int, spent: float) -> None:
         if spent + least[i] >= bound:
             return
+        branches[0] -= 1
+        if branches[0] < 0:
+            raise _BudgetSpentError
         if i == len(rows):
             found.update(k for k in chosen.keys() | taken.keys() if chosen.get(k) != taken.get(k))
             return
@@ -291,7 +312,11 @@ def assignment_doubt(cost: F64, margin: float, best: Mapping[int, int] | None = 
                 del taken[c]
         walk(i + 1, spent + _UNMATCHABLE)  # a new person
 
-    walk(0, 0.0)
+    try:
+        walk(0, 0.0)
+    except _BudgetSpentError:
+        rivals = {c for c, n in enumerate(takers) if n > 1}
+        return rivals | {c for row in options if len(row) > 1 for c, _ in row}
     return found
 
 
