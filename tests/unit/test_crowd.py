@@ -167,10 +167,11 @@ def test_more_people_than_max_people_make_every_zone_unknown():
 
 def test_sixteen_people_at_one_spot_make_every_zone_unknown_and_the_loop_goes_on():
     """Both cameras list 16 people at one spot (the most a line may hold): tracks start on
-    them and every later frame's assignment ties 16! ways. Every verdict is UNKNOWN (too
-    many people), the chain answers every frame in well under a frame's time, and once
-    the cameras show the one person again the flood's tracks age out: no verdict CLEAR
-    while the person stands in the zone."""
+    at most max_people + 1 of them (each active track's fuser steps on every frame), and
+    every later frame's assignment ties many ways. Every verdict is UNKNOWN (too many
+    people), the chain answers every frame in well under a frame's time, and once the
+    cameras show the one person again the flood's tracks age out: no verdict CLEAR while
+    the person stands in the zone."""
     import time
 
     cfg = _cfg([_zone("z", "run", 0.0, latch=False)])
@@ -181,6 +182,7 @@ def test_sixteen_people_at_one_spot_make_every_zone_unknown_and_the_loop_goes_on
     per_verdict = (time.perf_counter() - start) / len(runs)
     assert {v.report.state for _, v in runs} == {S.UNKNOWN}
     assert all("max_people = 4" in v.report.reason for _, v in runs)
+    assert len(chain.crowd.tracker.active()) == 5  # max_people + 1: still "more followed"
     assert per_verdict < 0.1  # a hang would never end; 16! ties walked in full would
     after = _run(chain, lambda t: _both(person.at(0.0)), 1.0, 4.0)
     assert S.CLEAR not in {v.report.state for _, v in after}

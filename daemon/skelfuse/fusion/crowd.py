@@ -85,6 +85,7 @@ class CrowdFuser:
                 lost_timeout_s=params.lost_timeout_s,
                 fresh_s=params.staleness_s,
                 first_id=first_id,
+                max_tracks=params.max_people + 1,
             )
         )
         self._index = {c.name: i for i, c in enumerate(cameras)}

@@ -203,6 +203,11 @@ class PeopleParams:
     """With camera origins: how much a distance along the camera's ray counts."""
     first_id: int = 0
     """The first track's id (the daemon gives 0 to the person of single-form lines)."""
+    max_tracks: int | None = None
+    """At most this many tracks active at once (the crowd fusion: ``[fusion] max_people``
+    + 1): a person beyond it starts none and stays a stray, while the crowd reports more
+    people followed than ``max_people`` (every zone UNKNOWN). Bounds the work a camera
+    listing 16 people a frame makes: each active track's fuser steps on every frame."""
     lean_m: float = 0.2
     """How far an upright torso's joints may lie from above one another (a lean, a twist):
     a person and a track that share no torso joint (one camera sure of the hips, the
@@ -242,10 +247,11 @@ def torso_costs(
     return _finite_median(np.sqrt(across + (along_weight * along) ** 2))
 
 
-ASSIGNMENT_BRANCHES = 2000
-"""The most branches :func:`assignment_doubt` walks (a few milliseconds): people who all
-fit all tracks alike (a camera listing 16 people at one spot, broken or hostile) would
-otherwise make it walk every permutation; past it, every track with a rival is doubt."""
+ASSIGNMENT_BRANCHES = 500
+"""The most branches :func:`assignment_doubt` walks (about 1.5 ms; five people who all fit
+five tracks alike take 326): people who all fit all tracks alike (a camera listing 16
+people at one spot, broken or hostile) would otherwise make it walk every permutation;
+past it, every track with a rival is doubt."""
 
 
 class _BudgetSpentError(Exception):
@@ -497,6 +503,9 @@ class PeopleTracker:
                 if k is None and self._on_someone(person, [people[q] for q in taken]):
                     continue  # read off the person in front: a stray, judged by its view
                 if k is None:
+                    cap = self.params.max_tracks
+                    if cap is not None and len(self.active()) >= cap:
+                        continue  # more than the fusion follows: a stray, the cell UNKNOWN
                     k = self._start(t, camera, person)
                     started.append(k)
                 elif self._one_camera_tentative(self.tracks[k], camera):
