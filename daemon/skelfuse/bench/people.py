@@ -339,19 +339,13 @@ def run(out: Path, quick: bool = False, seed: int = 0, jobs: int = 1) -> dict[st
         figures, traces[scene.name] = _score(scene, sim)
         cost_ms, ratio = _cost(scene, sim, alone_runs[scene.cameras], 1 if quick else COST_REPEATS)
         figures["cost_ms"] = round(cost_ms, 4)
-        single = alone[scene.cameras]
-        worker = figures["per_person"][0]["wrist_error_cm"]
-        figures["worker_vs_alone"] = (
-            round(worker / single["wrist_error_cm"], 3)
-            if worker is not None and single["wrist_error_cm"]
-            else None
-        )
         figures["cost_vs_alone"] = round(ratio, 2)
         for k, person in enumerate(figures["per_person"]):
-            own = single if k == 0 else passers[(k, scene.cameras)]
+            own = alone[scene.cameras] if k == 0 else passers[(k, scene.cameras)]
             mine, theirs = person["wrist_error_cm"], own["wrist_error_cm"]
             person["alone_wrist_error_cm"] = theirs
             person["vs_alone"] = round(mine / theirs, 3) if mine is not None and theirs else None
+        figures["worker_vs_alone"] = figures["per_person"][0]["vs_alone"]  # the figure of old
         results[scene.name] = figures
         progress.step(
             f"{scene.name}: switches {figures['id_switches']}, duplicates "
