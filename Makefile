@@ -4,29 +4,27 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-# Debian packages the project needs; installed by `make setup` when run as root.
-# libsystemd-dev and pkg-config: systemd-python (sd_notify, journald) builds from source.
-APT_PACKAGES := libsystemd-dev pkg-config
+LOCK := deploy/lock/dev-linux-$(shell uname -m).txt
 
 export DEPTHAI_TELEMETRY := 0
 export ORT_DISABLE_TELEMETRY := 1
 export MPLBACKEND := Agg
 
-.PHONY: setup run run-view run-video test check bench clean install uninstall models
+.PHONY: setup lock run run-view run-video test check bench clean install uninstall models
 
 MODELS_BUILT := models/build/check.json
 
 setup: $(STAMP) $(MODELS_BUILT)
 
-$(STAMP): pyproject.toml
-	@if [ -n "$(APT_PACKAGES)" ] && [ "$$(id -u)" = 0 ]; then \
-	  missing=$$(for p in $(APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
-	  if [ -n "$$missing" ]; then apt-get update -q && apt-get install -y -q $$missing; fi; \
-	fi
-	$(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[dev,models]'
+# The venv from the lock (deploy/venv.sh checks the machine first and names any missing
+# system package); made anew whenever the lock or the script changes.
+$(STAMP): deploy/venv.sh deploy/lock/build.txt $(wildcard $(LOCK)) pyproject.toml
+	PYTHON=$(PYTHON) bash deploy/venv.sh $(VENV) dev
 	touch $(STAMP)
+
+# Re-resolve deploy/lock/ from pyproject.toml with uv (UPGRADE=1: newest allowed versions).
+lock:
+	PYTHON=$(PYTHON) UPGRADE=$(UPGRADE) bash tools/lock.sh
 
 # The BlazePose ONNX files (models/manifest.toml): built when missing, then cached.
 $(MODELS_BUILT): $(STAMP) models/manifest.toml daemon/skelfuse/pose/convert.py

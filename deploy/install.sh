@@ -8,10 +8,8 @@ set -euo pipefail
 here="$(cd "$(dirname "$0")/.." && pwd)"
 dest="${DESTDIR:-}"
 prefix="$dest/opt/skelfuse"
-echo "[install] 1/5 venv in $prefix"
-python3 -m venv "$prefix"
-"$prefix/bin/pip" install -q --upgrade pip
-"$prefix/bin/pip" install -q "$here"
+echo "[install] 1/5 venv in $prefix, from the lock (deploy/lock/run-linux-$(uname -m).txt)"
+bash "$here/deploy/venv.sh" "$prefix" run
 echo "[install] 2/5 config in $dest/etc/skelfuse"
 install -d "$dest/etc/skelfuse"
 if [ -e "$dest/etc/skelfuse/skelfuse.toml" ] && ! cmp -s "$here/config/skelfuse.toml" "$dest/etc/skelfuse/skelfuse.toml"; then

@@ -727,8 +727,8 @@ class PeopleTracker:
         step = p.along_ray_weight * along
         limit = 0.05 + p.max_speed_m_s * max(t - track.torso_t, 0.0)
         step = np.clip(step, -limit, limit)
-        out = at + (diff - along[:, None] * ray) + step[:, None] * ray
-        return out
+        moved: F64 = at + (diff - along[:, None] * ray) + step[:, None] * ray
+        return moved
 
     def _move(self, track: Track, t: float, torso: F64) -> None:
         """Put the track's torso at ``torso`` as of ``t``, its velocity smoothed."""

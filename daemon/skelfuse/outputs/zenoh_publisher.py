@@ -153,7 +153,8 @@ class ZenohPublisher:
 
     def close(self) -> None:
         """Undeclare everything (the session stays open: its owner closes it)."""
-        things = [self._token, self._status, *self._observations.values()]
+        # Any: zenoh's stubs leave undeclare() untyped on every declared entity.
+        things: list[Any] = [self._token, self._status, *self._observations.values()]
         things += [p for p in (self._skeleton, self._zones) if p is not None]
         for thing in things:
             try:

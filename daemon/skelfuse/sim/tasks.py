@@ -117,7 +117,8 @@ class _Builder:
 
     def sway(self) -> F64:
         t = len(self.body) / RATE_HZ
-        return 0.01 * np.sin(2 * np.pi * np.array([0.23, 0.31, 0.0]) * t + self.sway_phase)
+        offset: F64 = 0.01 * np.sin(2 * np.pi * np.array([0.23, 0.31, 0.0]) * t + self.sway_phase)
+        return offset
 
     def add(self, body: F64, rj: F64, target: F64 | None, wrist: int, ev: bool, pos: int) -> None:
         self.body.append(body)

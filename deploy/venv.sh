@@ -1,0 +1,121 @@
+#!/usr/bin/env bash
+# The one way skelfuse gets its Python environment: a venv installed from the lock in
+# deploy/lock/ (exact versions, every file checked against its sha256), never from a
+# resolver. `make setup` and `make install` both call it.
+#
+#   deploy/venv.sh DIR dev         every dependency (dev tools, model builders), skelfuse editable
+#   deploy/venv.sh DIR run         the daemon's dependencies only, skelfuse as a package
+#   deploy/venv.sh --check         check this machine only (exit 0 when it can install)
+#   deploy/venv.sh --missing-debs  print the Debian packages this machine lacks (for .ci/run)
+#
+# Before anything is installed it checks the machine: the platform and Python the lock
+# covers, and the system packages the one source-built dependency (systemd-python) needs.
+# What is missing is named with the command that installs it; exit 2 (no install tried).
+set -euo pipefail
+here="$(cd "$(dirname "$0")/.." && pwd)"
+lock="$here/deploy/lock"
+python="${PYTHON:-python3}"
+
+# The lock's coverage; tools/lock.sh writes the locks for exactly these.
+LOCK_PYTHON="3.11"
+LOCK_MACHINES="x86_64 aarch64"
+
+die() { echo "skelfuse setup: $*" >&2; exit 2; }
+
+# "machine:why" of this box when the lock covers it, or a refusal naming it.
+platform_problem() {
+  local os machine
+  os="$(uname -s)"
+  machine="$(uname -m)"
+  if [ "$os" != "Linux" ]; then
+    echo "the lock covers Linux only ($LOCK_MACHINES); this machine runs $os $machine"
+    return
+  fi
+  case " $LOCK_MACHINES " in
+    *" $machine "*) ;;
+    *) echo "the lock covers linux $LOCK_MACHINES; this machine is linux $machine (no lock, no unpinned install)";;
+  esac
+}
+
+python_problem() {
+  local version
+  if ! command -v "$python" >/dev/null 2>&1; then
+    echo "no $python on PATH (Debian 12: apt-get install -y python3)"
+    return
+  fi
+  version="$("$python" -c 'import sys; print("%d.%d" % sys.version_info[:2])')"
+  if [ "$version" != "$LOCK_PYTHON" ]; then
+    echo "the lock is for CPython $LOCK_PYTHON; $python is $version (Debian 12's python3 is 3.11; elsewhere install 3.11 and pass PYTHON=python3.11)"
+  fi
+}
+
+# One line per missing system package: "DEBIAN-PACKAGE what it is needed for".
+missing_debs() {
+  "$python" -c 'import ensurepip, venv' 2>/dev/null \
+    || echo "python3-venv the venv module with ensurepip, to make the environment"
+  "$python" -c 'import os, sysconfig, sys; sys.exit(not os.path.exists(os.path.join(sysconfig.get_paths()["include"], "Python.h")))' 2>/dev/null \
+    || echo "python3-dev Python.h, to build systemd-python (journald logging)"
+  command -v gcc >/dev/null 2>&1 || echo "gcc the C compiler, to build systemd-python"
+  command -v pkg-config >/dev/null 2>&1 || echo "pkg-config to find libsystemd when building systemd-python"
+  { command -v pkg-config >/dev/null 2>&1 && pkg-config --exists libsystemd; } \
+    || echo "libsystemd-dev libsystemd's headers, to build systemd-python"
+}
+
+check_machine() {
+  local problem missing sudo=""
+  problem="$(platform_problem)"
+  [ -z "$problem" ] || die "$problem"
+  problem="$(python_problem)"
+  [ -z "$problem" ] || die "$problem"
+  missing="$(missing_debs)"
+  if [ -n "$missing" ]; then
+    {
+      echo "skelfuse setup: this machine lacks system packages:"
+      echo "$missing" | sed 's/^\([^ ]*\) /  \1: /'
+      [ "$(id -u)" = 0 ] || sudo="sudo "
+      echo "install them with:"
+      echo "  ${sudo}apt-get update && ${sudo}apt-get install -y $(echo "$missing" | cut -d' ' -f1 | paste -sd' ')"
+    } >&2
+    exit 2
+  fi
+}
+
+case "${1:-}" in
+  --check) check_machine; exit 0 ;;
+  --missing-debs) missing_debs | cut -d' ' -f1; exit 0 ;;
+  ""|-h|--help) sed -n '2,14p' "$0"; exit 2 ;;
+esac
+dir="$1"
+kind="${2:-}"
+case "$kind" in
+  dev|run) ;;
+  *) die "the second argument is dev or run, not '${kind}'" ;;
+esac
+check_machine
+requirements="$lock/$kind-linux-$(uname -m).txt"
+[ -f "$requirements" ] || die "no lock file $requirements (make lock writes it)"
+
+echo "[venv] 1/4 $dir with $("$python" --version)"
+"$python" -m venv --clear "$dir"
+echo "[venv] 2/4 pip, setuptools, wheel from deploy/lock/build.txt"
+"$dir/bin/pip" install -q --disable-pip-version-check --require-hashes --no-deps -r "$lock/build.txt"
+# No build isolation: a source build (systemd-python) uses the pinned setuptools above
+# instead of fetching an unpinned one. Hashes are required, so a dependency the lock
+# lacks fails here by name.
+echo "[venv] 3/4 dependencies from deploy/lock/$(basename "$requirements")"
+"$dir/bin/pip" install -q --disable-pip-version-check --require-hashes --no-build-isolation \
+  -r "$requirements"
+echo "[venv] 4/4 skelfuse"
+if [ "$kind" = dev ]; then
+  "$dir/bin/pip" install -q --disable-pip-version-check --no-deps --no-build-isolation -e "$here"
+else
+  "$dir/bin/pip" install -q --disable-pip-version-check --no-deps --no-build-isolation "$here"
+fi
+# pip check, less its one false alarm: depthai's WHEEL file has a blank line before its
+# tags, so pip reads no tags and calls it "not supported on this platform" (pip install
+# chose that wheel by its file name, which is right).
+broken="$("$dir/bin/pip" check --disable-pip-version-check \
+  | grep -v '^depthai [0-9.]* is not supported on this platform$' \
+  | grep -v '^No broken requirements found.$' || true)"
+[ -z "$broken" ] || die "$dir is not consistent (pyproject.toml changed since the lock? make lock):
+$broken"
