@@ -19,6 +19,7 @@ python="${PYTHON:-python3}"
 # The lock's coverage; tools/lock.sh writes the locks for exactly these.
 LOCK_PYTHON="3.11"
 LOCK_MACHINES="x86_64 aarch64"
+LOCK_GLIBC_MINOR=36
 
 die() { echo "skelfuse setup: $*" >&2; exit 2; }
 
@@ -43,10 +44,25 @@ python_problem() {
     echo "no $python on PATH (Debian 12: apt-get install -y python3)"
     return
   fi
-  version="$("$python" -c 'import sys; print("%d.%d" % sys.version_info[:2])')"
+  if ! version="$("$python" -c 'import sys; print("%d.%d" % sys.version_info[:2])' 2>&1)"; then
+    echo "$python does not run: $version"
+    return
+  fi
   if [ "$version" != "$LOCK_PYTHON" ]; then
     echo "the lock is for CPython $LOCK_PYTHON; $python is $version (Debian 12's python3 is 3.11; elsewhere install 3.11 and pass PYTHON=python3.11)"
+    return
   fi
+  "$python" - "$LOCK_GLIBC_MINOR" <<'PY'
+import platform
+import sys
+
+name, version = platform.libc_ver()
+minor = int(sys.argv[1])
+parts = tuple(int(x) for x in version.split(".") if x.isdigit())
+if name != "glibc" or parts < (2, minor):
+    seen = f"{name} {version}".strip() or "an unknown C library"
+    print(f"the lock's wheels need glibc 2.{minor} or later (Debian 12); {sys.executable} runs on {seen}")
+PY
 }
 
 # One line per missing system package: "DEBIAN-PACKAGE what it is needed for".

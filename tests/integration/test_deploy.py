@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import glob
+import os
 import shutil
 import stat
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -139,3 +142,120 @@ def test_install_and_uninstall_into_a_scratch_root(tmp_path: Path):
     assert not list((root / "etc/udev/rules.d").glob("*skelfuse*"))
     assert (installed / "fusion.key").exists()  # the keys stay, as the config does
     assert cfg.exists()  # the integrator's config stays
+
+
+# The machine check of deploy/venv.sh, which make setup and make install run first.
+
+VENV_SH = ROOT / "deploy" / "venv.sh"
+
+
+def venv_sh(
+    *args: str, path: str, python: str = sys.executable
+) -> subprocess.CompletedProcess[str]:
+    env = {"PATH": path, "PYTHON": python, "HOME": os.environ.get("HOME", "/root")}
+    return subprocess.run(
+        ["/bin/bash", str(VENV_SH), *args], env=env, capture_output=True, text=True, timeout=60
+    )
+
+
+def bin_with(tmp_path: Path, *tools: str) -> Path:
+    """A PATH folder holding only ``tools`` (links to this machine's own)."""
+    folder = tmp_path / "bin"
+    folder.mkdir(exist_ok=True)
+    for tool in tools:
+        found = shutil.which(tool)
+        assert found, tool
+        (folder / tool).symlink_to(found)
+    return folder
+
+
+def fake_machine(tmp_path: Path, machine: str) -> str:
+    """A PATH whose ``uname`` answers ``machine`` (no such board can be had here)."""
+    folder = tmp_path / "arch"
+    folder.mkdir()
+    uname = folder / "uname"
+    uname.write_text(f'#!/bin/sh\n[ "$1" = -m ] && echo {machine} || echo Linux\n')
+    uname.chmod(0o755)
+    return f"{folder}:{os.environ['PATH']}"
+
+
+def test_missing_system_packages_are_named_with_the_command_before_any_install(tmp_path: Path):
+    """Without gcc and pkg-config on PATH (libsystemd cannot then be found either)."""
+    path = bin_with(tmp_path, "dirname", "uname", "sed", "cut", "paste", "id", "grep")
+    target = tmp_path / "venv"
+    r = venv_sh(str(target), "dev", path=str(path))
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert "lacks system packages" in r.stderr
+    assert "gcc: the C compiler" in r.stderr
+    assert "pkg-config: " in r.stderr
+    assert "libsystemd-dev: " in r.stderr
+    assert "apt-get install -y gcc pkg-config libsystemd-dev" in r.stderr
+    assert "python3-dev" not in r.stderr  # this Python has its headers
+    assert not target.exists()  # nothing was tried
+    r = venv_sh("--missing-debs", path=str(path))
+    assert r.returncode == 0
+    assert r.stdout.split() == ["gcc", "pkg-config", "libsystemd-dev"]
+
+
+def test_the_readme_names_every_system_package_the_check_can_ask_for(tmp_path: Path):
+    """With no Python and no tools at all the check asks for all of them."""
+    path = bin_with(tmp_path, "cut")
+    r = venv_sh("--missing-debs", path=str(path), python=str(tmp_path / "no-python"))
+    wanted = r.stdout.split()
+    assert wanted == ["python3-venv", "python3-dev", "gcc", "pkg-config", "libsystemd-dev"]
+    readme = (ROOT / "README.md").read_text()
+    line = next(x for x in readme.splitlines() if "apt-get install -y" in x)
+    assert line.split("apt-get install -y", 1)[1].split() == wanted
+
+
+def test_a_platform_the_lock_does_not_cover_is_refused_by_setup_and_install(tmp_path: Path):
+    path = fake_machine(tmp_path, "armv7l")
+    target = tmp_path / "venv"
+    r = venv_sh(str(target), "run", path=path)
+    assert r.returncode == 2
+    assert "this machine is linux armv7l" in r.stderr
+    assert "no unpinned install" in r.stderr
+    assert not target.exists()
+    # make setup, in a copy of what it reads (so this tree's .venv is left alone)
+    tree = tmp_path / "tree"
+    for part in ("Makefile", "pyproject.toml", "deploy"):
+        src = ROOT / part
+        if src.is_dir():
+            shutil.copytree(src, tree / part)
+        else:
+            tree.mkdir(exist_ok=True)
+            shutil.copy(src, tree / part)
+    env = {**os.environ, "PATH": path}
+    r = subprocess.run(
+        ["make", "-s", "setup"], cwd=tree, env=env, capture_output=True, text=True, timeout=60
+    )
+    assert r.returncode != 0
+    assert "this machine is linux armv7l" in r.stderr
+    assert not (tree / ".venv").exists()
+    root = tmp_path / "root"
+    r = subprocess.run(
+        ["make", "-s", "install", f"DESTDIR={root}"],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode != 0
+    assert "this machine is linux armv7l" in r.stderr
+    assert not (root / "opt/skelfuse").exists()
+
+
+def test_a_python_the_lock_is_not_for_is_refused(tmp_path: Path):
+    others = [
+        p
+        for v in ("3.12", "3.13", "3.10")
+        for p in [*glob.glob(f"/root/.pyenv/versions/{v}*/bin/python{v}"), f"/usr/bin/python{v}"]
+        if os.path.exists(p)
+    ]
+    if not others:
+        pytest.skip("no Python other than 3.11 on this machine")
+    r = venv_sh("--check", path=os.environ["PATH"], python=others[0])
+    assert r.returncode == 2
+    assert "the lock is for CPython 3.11" in r.stderr
+    assert "PYTHON=python3.11" in r.stderr
