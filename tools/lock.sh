@@ -9,6 +9,9 @@
 #   dev-linux-MACHINE.txt   the daemon, the dev tools and the model builders (make setup)
 #   run-linux-MACHINE.txt   the daemon only, at the dev lock's versions (make install)
 #
+# Then it checks that every pin but systemd-python (source only, built on the box) has a
+# CPython 3.11 wheel for each machine at glibc 2.36 or older, by downloading the lock
+# with pip for that platform (about 700 MB, from pip's cache after the first time).
 # Needs the set-up's system packages (systemd-python's metadata is built from source).
 set -euo pipefail
 here="$(cd "$(dirname "$0")/.." && pwd)"
@@ -16,12 +19,10 @@ cd "$here"
 out=deploy/lock
 # uv at the version the lock pins (from .venv, or a venv of its own under build/), so the
 # lock can be remade even when .venv cannot be (pyproject.toml asks for what the lock lacks).
-uv="${UV:-}"
-if [ -z "$uv" ] && [ -x .venv/bin/uv ]; then
-  uv=.venv/bin/uv
-elif [ -z "$uv" ]; then
-  uv=build/lock-venv/bin/uv
-  if [ ! -x "$uv" ]; then
+tools=.venv
+if [ ! -x .venv/bin/uv ]; then
+  tools=build/lock-venv
+  if [ ! -x "$tools/bin/uv" ]; then
     echo "[lock] uv into build/lock-venv, at the version and hashes of $out/dev-linux-$(uname -m).txt"
     "${PYTHON:-python3}" -m venv build/lock-venv
     awk '/^uv==/ {on = 1; print; next} on && /^ +--hash/ {print; next} {on = 0}' \
@@ -29,23 +30,39 @@ elif [ -z "$uv" ]; then
     build/lock-venv/bin/pip install -q --require-hashes --no-deps -r build/lock-venv/uv.txt
   fi
 fi
+uv="${UV:-$tools/bin/uv}"
 upgrade=()
 [ "${UPGRADE:-0}" = 1 ] && upgrade=(--upgrade)
 common=(-c deploy/lock/constraints.txt --python-version 3.11.2 --generate-hashes --no-header --quiet "${upgrade[@]}")
 mkdir -p "$out"
 
 say() { echo "[lock] $*"; }
-say "1/3 build.txt"
+say "1/4 build.txt"
 "$uv" pip compile --group build --python-platform x86_64-manylinux_2_36 "${common[@]}" \
   -o "$out/build.txt"
 for machine in x86_64 aarch64; do
-  say "2/3 dev-linux-$machine.txt"
+  say "2/4 dev-linux-$machine.txt"
   "$uv" pip compile pyproject.toml --extra dev --extra models --group build \
     -c "$out/build.txt" --python-platform "$machine-manylinux_2_36" "${common[@]}" \
     -o "$out/dev-linux-$machine.txt"
-  say "3/3 run-linux-$machine.txt"
+  say "3/4 run-linux-$machine.txt"
   "$uv" pip compile pyproject.toml --group build -c "$out/dev-linux-$machine.txt" \
     --python-platform "$machine-manylinux_2_36" "${common[@]}" \
     -o "$out/run-linux-$machine.txt"
+done
+
+wheels="$(mktemp -d)"
+trap 'rm -rf "$wheels"' EXIT
+for machine in x86_64 aarch64; do
+  say "4/4 a cp311 wheel of every pin for linux $machine (glibc <= 2.36)"
+  platforms=(--platform "linux_$machine" --platform "manylinux2014_$machine")
+  for minor in $(seq 17 36); do platforms+=(--platform "manylinux_2_${minor}_$machine"); done
+  awk '/^systemd-python==/ {skip = 1; next} skip && /^ / {next} {skip = 0; print}' \
+    "$out/dev-linux-$machine.txt" >"$wheels/lock.txt"
+  "$tools/bin/pip" download -q --disable-pip-version-check --no-deps --only-binary=:all: \
+    "${platforms[@]}" --python-version 3.11 --implementation cp \
+    --abi cp311 --abi abi3 --abi none --require-hashes -r "$wheels/lock.txt" \
+    -d "$wheels/$machine" >/dev/null \
+    || { echo "[lock] a pin has no wheel for linux $machine (pip says why above)" >&2; exit 1; }
 done
 say "done: git diff $out shows what moved"
