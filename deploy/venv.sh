@@ -40,10 +40,6 @@ platform_problem() {
 
 python_problem() {
   local version
-  if ! command -v "$python" >/dev/null 2>&1; then
-    echo "no $python on PATH (Debian 12: apt-get install -y python3)"
-    return
-  fi
   if ! version="$("$python" -c 'import sys; print("%d.%d" % sys.version_info[:2])' 2>&1)"; then
     echo "$python does not run: $version"
     return
@@ -67,11 +63,13 @@ PY
 
 # One line per missing system package: "DEBIAN-PACKAGE what it is needed for".
 missing_debs() {
+  command -v "$python" >/dev/null 2>&1 || echo "python3 the interpreter ($python is not on PATH)"
   "$python" -c 'import ensurepip, venv' 2>/dev/null \
     || echo "python3-venv the venv module with ensurepip, to make the environment"
   "$python" -c 'import os, sysconfig, sys; sys.exit(not os.path.exists(os.path.join(sysconfig.get_paths()["include"], "Python.h")))' 2>/dev/null \
     || echo "python3-dev Python.h, to build systemd-python (journald logging)"
   command -v gcc >/dev/null 2>&1 || echo "gcc the C compiler, to build systemd-python"
+  command -v make >/dev/null 2>&1 || echo "make to run make setup, make test and make install"
   command -v pkg-config >/dev/null 2>&1 || echo "pkg-config to find libsystemd when building systemd-python"
   { command -v pkg-config >/dev/null 2>&1 && pkg-config --exists libsystemd; } \
     || echo "libsystemd-dev libsystemd's headers, to build systemd-python"
@@ -80,8 +78,6 @@ missing_debs() {
 check_machine() {
   local problem missing sudo=""
   problem="$(platform_problem)"
-  [ -z "$problem" ] || die "$problem"
-  problem="$(python_problem)"
   [ -z "$problem" ] || die "$problem"
   missing="$(missing_debs)"
   if [ -n "$missing" ]; then
@@ -94,6 +90,8 @@ check_machine() {
     } >&2
     exit 2
   fi
+  problem="$(python_problem)"
+  [ -z "$problem" ] || die "$problem"
 }
 
 case "${1:-}" in

@@ -180,7 +180,7 @@ def fake_machine(tmp_path: Path, machine: str) -> str:
 
 
 def test_missing_system_packages_are_named_with_the_command_before_any_install(tmp_path: Path):
-    """Without gcc and pkg-config on PATH (libsystemd cannot then be found either)."""
+    """Without gcc, make and pkg-config on PATH (libsystemd cannot then be found either)."""
     path = bin_with(tmp_path, "dirname", "uname", "sed", "cut", "paste", "id", "grep")
     target = tmp_path / "venv"
     r = venv_sh(str(target), "dev", path=str(path))
@@ -189,12 +189,13 @@ def test_missing_system_packages_are_named_with_the_command_before_any_install(t
     assert "gcc: the C compiler" in r.stderr
     assert "pkg-config: " in r.stderr
     assert "libsystemd-dev: " in r.stderr
-    assert "apt-get install -y gcc pkg-config libsystemd-dev" in r.stderr
+    assert "make: to run make setup" in r.stderr
+    assert "apt-get install -y gcc make pkg-config libsystemd-dev" in r.stderr
     assert "python3-dev" not in r.stderr  # this Python has its headers
     assert not target.exists()  # nothing was tried
     r = venv_sh("--missing-debs", path=str(path))
     assert r.returncode == 0
-    assert r.stdout.split() == ["gcc", "pkg-config", "libsystemd-dev"]
+    assert r.stdout.split() == ["gcc", "make", "pkg-config", "libsystemd-dev"]
 
 
 def test_the_readme_names_every_system_package_the_check_can_ask_for(tmp_path: Path):
@@ -202,7 +203,15 @@ def test_the_readme_names_every_system_package_the_check_can_ask_for(tmp_path: P
     path = bin_with(tmp_path, "cut")
     r = venv_sh("--missing-debs", path=str(path), python=str(tmp_path / "no-python"))
     wanted = r.stdout.split()
-    assert wanted == ["python3-venv", "python3-dev", "gcc", "pkg-config", "libsystemd-dev"]
+    assert wanted == [
+        "python3",
+        "python3-venv",
+        "python3-dev",
+        "gcc",
+        "make",
+        "pkg-config",
+        "libsystemd-dev",
+    ]
     readme = (ROOT / "README.md").read_text()
     line = next(x for x in readme.splitlines() if "apt-get install -y" in x)
     assert line.split("apt-get install -y", 1)[1].split() == wanted
