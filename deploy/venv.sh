@@ -23,7 +23,7 @@ LOCK_GLIBC_MINOR=36
 
 die() { echo "skelfuse setup: $*" >&2; exit 2; }
 
-# "machine:why" of this box when the lock covers it, or a refusal naming it.
+# Nothing when the lock covers this machine, else a refusal that names it.
 platform_problem() {
   local os machine
   os="$(uname -s)"

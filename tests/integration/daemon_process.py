@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -39,6 +40,22 @@ def validate_all(messages: Iterable[Any], schema: dict[str, Any]) -> None:
     check = validator(schema)
     for m in messages:
         check.validate(m)
+
+
+def processes_matching(pattern: str) -> list[int]:
+    """The pids whose command line matches the regular expression ``pattern`` (``pgrep
+    -f``, read from /proc: procps is not on every Debian)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:  # gone meanwhile, or not ours to read
+            continue
+        if re.search(pattern, cmdline):
+            found.append(int(entry.name))
+    return found
 
 
 def one_person_config() -> str:

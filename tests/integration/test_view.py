@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import websockets
 import zenoh
-from daemon_process import ROOT, Daemon, validate_all, zenoh_peer
+from daemon_process import ROOT, Daemon, processes_matching, validate_all, zenoh_peer
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from mcap.reader import make_reader
@@ -381,8 +381,7 @@ def test_make_run_view_starts_the_simulated_cell_and_its_view(tmp_path: Path):
     assert set(channels) == TOPICS
     assert told(got)
     assert code in (0, 2, 130, -signal.SIGINT)  # make reports the interrupt (or dies of it)
-    left = subprocess.run(["pgrep", "-f", "skelfuse (run|view) --config config/zones-example"])
-    assert left.returncode == 1  # nothing left running
+    assert not processes_matching(r"skelfuse (run|view) --config config/zones-example")
 
 
 def _zone_states_told(u: SceneUpdate) -> bool:
