@@ -109,16 +109,25 @@ check_machine
 requirements="$lock/$kind-linux-$(uname -m).txt"
 [ -f "$requirements" ] || die "no lock file $requirements (make lock writes it)"
 
-echo "[venv] 1/4 $dir with $("$python" --version)"
-"$python" -m venv --clear "$dir"
-echo "[venv] 2/4 pip, setuptools, wheel from deploy/lock/build.txt"
-"$dir/bin/pip" install -q --disable-pip-version-check --require-hashes --no-deps -r "$lock/build.txt"
-# No build isolation: a source build (systemd-python) uses the pinned setuptools above
-# instead of fetching an unpinned one. Hashes are required, so a dependency the lock
-# lacks fails here by name.
-echo "[venv] 3/4 dependencies from deploy/lock/$(basename "$requirements")"
-"$dir/bin/pip" install -q --disable-pip-version-check --require-hashes --no-build-isolation \
-  -r "$requirements"
+# What the venv was made from: this script, the lock files and the interpreter. A venv made from the
+# same is kept (an install over an install only replaces skelfuse); any other is made anew.
+made_from="$(cat "$0" "$lock/build.txt" "$requirements" | sha256sum | cut -d' ' -f1) $("$python" -c 'import sys; print(sys.version)' | head -1)"
+if [ -f "$dir/.skelfuse-lock" ] && [ "$(cat "$dir/.skelfuse-lock")" = "$made_from" ]; then
+  echo "[venv] 1-3/4 $dir is already the lock's ($(basename "$requirements"))"
+else
+  echo "[venv] 1/4 $dir with $("$python" --version)"
+  "$python" -m venv --clear "$dir"
+  echo "[venv] 2/4 pip, setuptools, wheel from deploy/lock/build.txt"
+  "$dir/bin/pip" install -q --disable-pip-version-check --require-hashes --no-deps \
+    -r "$lock/build.txt"
+  # No build isolation: a source build (systemd-python) uses the pinned setuptools above
+  # instead of fetching an unpinned one. Hashes are required, so a dependency the lock
+  # lacks fails here by name.
+  echo "[venv] 3/4 dependencies from deploy/lock/$(basename "$requirements")"
+  "$dir/bin/pip" install -q --disable-pip-version-check --require-hashes --no-build-isolation \
+    -r "$requirements"
+  echo "$made_from" >"$dir/.skelfuse-lock"
+fi
 echo "[venv] 4/4 skelfuse"
 if [ "$kind" = dev ]; then
   "$dir/bin/pip" install -q --disable-pip-version-check --no-deps --no-build-isolation -e "$here"

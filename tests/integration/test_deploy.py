@@ -102,6 +102,9 @@ def test_install_and_uninstall_into_a_scratch_root(tmp_path: Path):
     assert "[install] 5/5" not in r.stdout or "skipped" in r.stdout
     exe = root / "opt/skelfuse/bin/skelfuse"
     assert exe.exists()
+    assert "[venv] 3/4 dependencies from deploy/lock/run-linux-" in r.stdout
+    pytest_there = list((root / "opt/skelfuse/lib").glob("python3*/site-packages/pytest"))
+    assert not pytest_there  # the run lock: no dev tools in the service's venv
     assert (root / "etc/skelfuse/skelfuse.toml").read_text() == (
         ROOT / "config/skelfuse.toml"
     ).read_text()
@@ -132,6 +135,7 @@ def test_install_and_uninstall_into_a_scratch_root(tmp_path: Path):
     cfg.write_text(cfg.read_text() + "\n# changed by the integrator\n")
     r = make("install", root)
     assert r.returncode == 0
+    assert "is already the lock's" in r.stdout  # the same lock: only skelfuse is replaced
     assert "changed by the integrator" in cfg.read_text()
     assert (root / "etc/skelfuse/skelfuse.toml.new").exists()
     r = make("uninstall", root)
