@@ -72,3 +72,26 @@ def test_a_failed_download_names_the_download_step(tmp_path: Path):
     with pytest.raises(BuildError, match=r"step 'download' failed: pip download mediapipe==0\.0"):
         build(out=tmp_path / "out", manifest_path=bad, cache=empty)
     assert not list(empty.glob("*.whl"))
+
+
+def test_the_wheel_is_taken_by_its_hash_only(tmp_path: Path):
+    """A cached file that is not the manifest's wheel is fetched anew; a wheel whose hash
+    is not the manifest's is refused by pip and nothing of it is kept."""
+    text = (MODELS / "manifest.toml").read_text()
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    name = "mediapipe-0.10.21-cp311-cp311-manylinux_2_28_x86_64.whl"
+    assert f'wheel = "{name}"' in text
+    (cache / name).write_bytes(b"not the wheel")
+    build(out=tmp_path / "out", cache=cache)
+    assert (cache / name).stat().st_size > 30_000_000
+    assert (tmp_path / "out" / "pose_detection.onnx").is_file()
+    bad = tmp_path / "manifest.toml"
+    bad.write_text(text.replace("05dc4a9e593655a7", "0000000000000000", 1))
+    (cache / name).unlink()
+    with pytest.raises(
+        BuildError,
+        match=r"step 'download' failed: .*sha256 is not the manifest's wheel_sha256 0000",
+    ):
+        build(out=tmp_path / "out2", manifest_path=bad, cache=cache)
+    assert not list(cache.glob("*.whl"))
