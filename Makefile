@@ -27,7 +27,7 @@ lock:
 	PYTHON=$(PYTHON) UPGRADE=$(UPGRADE) bash tools/lock.sh
 
 # The BlazePose ONNX files (models/manifest.toml): built when missing, then cached.
-$(MODELS_BUILT): $(STAMP) models/manifest.toml daemon/skelfuse/pose/convert.py
+$(MODELS_BUILT): models/manifest.toml daemon/skelfuse/pose/convert.py daemon/skelfuse/pose/build.py | $(STAMP)
 	$(BIN)/skelfuse build-models
 
 models: $(STAMP)

@@ -17,13 +17,13 @@ lock="$here/deploy/lock"
 python="${PYTHON:-python3}"
 
 # The lock's coverage; tools/lock.sh writes the locks for exactly these.
-LOCK_PYTHON="3.11"
+LOCK_PYTHON="3.11.2"
 LOCK_MACHINES="x86_64 aarch64"
-LOCK_GLIBC_MINOR=36
+LOCK_GLIBC="2.36"
 
 die() { echo "skelfuse setup: $*" >&2; exit 2; }
 
-# Nothing when the lock covers this machine, else a refusal that names it.
+# Nothing when the lock covers this machine's kernel, else a refusal that names it.
 platform_problem() {
   local os machine
   os="$(uname -s)"
@@ -38,26 +38,35 @@ platform_problem() {
   esac
 }
 
+# Nothing when the interpreter is one the lock is for (CPython 3.11.2+, 64-bit, on
+# glibc 2.36+, for the kernel's machine), else why not.
 python_problem() {
-  local version
-  if ! version="$("$python" -c 'import sys; print("%d.%d" % sys.version_info[:2])' 2>&1)"; then
-    echo "$python does not run: $version"
-    return
-  fi
-  if [ "$version" != "$LOCK_PYTHON" ]; then
-    echo "the lock is for CPython $LOCK_PYTHON; $python is $version (Debian 12's python3 is 3.11; elsewhere install 3.11 and pass PYTHON=python3.11)"
-    return
-  fi
-  "$python" - "$LOCK_GLIBC_MINOR" <<'PY'
+  "$python" - "$LOCK_PYTHON" "$LOCK_GLIBC" "$(uname -m)" <<'PY' 2>&1 || echo "$python does not run"
 import platform
+import struct
 import sys
 
+want_python, want_glibc, machine = sys.argv[1], sys.argv[2], sys.argv[3]
+have = sys.version_info[:3]
+major, minor, micro = (int(x) for x in want_python.split("."))
 name, version = platform.libc_ver()
-minor = int(sys.argv[1])
-parts = tuple(int(x) for x in version.split(".") if x.isdigit())
-if name != "glibc" or parts < (2, minor):
+libc = tuple(int(x) for x in version.split(".") if x.isdigit())
+if sys.implementation.name != "cpython":
+    print(f"the lock is for CPython; {sys.executable} is {sys.implementation.name}")
+elif have[:2] != (major, minor) or have[2] < micro:
+    seen = ".".join(map(str, have))
+    print(
+        f"the lock is for CPython {major}.{minor} ({want_python} or later); {sys.executable} is"
+        f" {seen} (Debian 12's python3 is 3.11.2; elsewhere install 3.11 and pass PYTHON=python3.11)"
+    )
+elif struct.calcsize("P") != 8:
+    print(
+        f"the lock is for 64-bit Python on linux {machine}; {sys.executable} is 32-bit"
+        " (a 32-bit userland, armv7l or i686, which the lock does not cover)"
+    )
+elif name != "glibc" or libc < tuple(int(x) for x in want_glibc.split(".")):
     seen = f"{name} {version}".strip() or "an unknown C library"
-    print(f"the lock's wheels need glibc 2.{minor} or later (Debian 12); {sys.executable} runs on {seen}")
+    print(f"the lock's wheels need glibc {want_glibc} or later (Debian 12); {sys.executable} runs on {seen}")
 PY
 }
 
@@ -76,22 +85,77 @@ missing_debs() {
 }
 
 check_machine() {
-  local problem missing sudo=""
+  local problem missing how
   problem="$(platform_problem)"
   [ -z "$problem" ] || die "$problem"
+  if ! "$python" -c 'import sys' >/dev/null 2>&1; then
+    if [ "$python" != python3 ] || command -v python3 >/dev/null 2>&1; then
+      die "$python does not run here (PYTHON names the interpreter; the lock is for CPython 3.11, Debian 12's python3)"
+    fi
+  fi
   missing="$(missing_debs)"
   if [ -n "$missing" ]; then
+    how="apt-get update && apt-get install -y $(echo "$missing" | cut -d' ' -f1 | paste -sd' ')"
+    if [ "$(id -u)" != 0 ]; then
+      if command -v sudo >/dev/null 2>&1; then
+        how="${how//apt-get/sudo apt-get}"
+      else
+        how="as root: $how"
+      fi
+    fi
     {
       echo "skelfuse setup: this machine lacks system packages:"
       echo "$missing" | sed 's/^\([^ ]*\) /  \1: /'
-      [ "$(id -u)" = 0 ] || sudo="sudo "
       echo "install them with:"
-      echo "  ${sudo}apt-get update && ${sudo}apt-get install -y $(echo "$missing" | cut -d' ' -f1 | paste -sd' ')"
+      echo "  $how"
     } >&2
     exit 2
   fi
   problem="$(python_problem)"
   [ -z "$problem" ] || die "$problem"
+}
+
+# What in the venv DIR differs from the lock files given (nothing: it is exactly them).
+differs_from_lock() {
+  "$1/bin/python" - "${@:2}" <<'PY'
+import re
+import sys
+from importlib import metadata
+
+
+def norm(name: str) -> str:
+    return re.sub(r"[-_.]+", "-", name).lower()
+
+
+want = {}
+for path in sys.argv[1:]:
+    for line in open(path):
+        m = re.match(r"^([A-Za-z0-9._-]+)==([^ \\;]+)", line)
+        if m:
+            want[norm(m.group(1))] = m.group(2)
+have = {norm(d.metadata["Name"]): d.version for d in metadata.distributions()}
+have.pop("skelfuse", None)
+out = [f"{n} missing" for n in sorted(set(want) - set(have))]
+out += [f"{n} {have[n]} (the lock: {want[n]})" for n in sorted(set(want) & set(have)) if have[n] != want[n]]
+out += [f"{n} {have[n]} not in the lock" for n in sorted(set(have) - set(want))]
+print(", ".join(out))
+PY
+}
+
+# (Each step ends it on failure by hand: errexit does not hold in the `if` that calls it.)
+make_venv() {
+  echo "[venv] 1/4 $dir with $("$python" --version)"
+  "$python" -m venv "$dir" || return 1
+  echo "[venv] 2/4 pip, setuptools, wheel from deploy/lock/build.txt"
+  "$dir/bin/pip" install -q --disable-pip-version-check --require-hashes --no-deps \
+    -r "$lock/build.txt" || return 1
+  # No build isolation: a source build (systemd-python) uses the pinned setuptools above
+  # instead of fetching an unpinned one; nothing else may build from source, so a missing
+  # wheel fails at once by name. Hashes are required, so does a dependency the lock lacks.
+  echo "[venv] 3/4 dependencies from deploy/lock/$(basename "$requirements")"
+  "$dir/bin/pip" install -q --disable-pip-version-check --require-hashes --no-build-isolation \
+    --only-binary=:all: --no-binary=systemd-python -r "$requirements" || return 1
+  echo "$made_from" >"$dir/.skelfuse-lock"
 }
 
 case "${1:-}" in
@@ -109,30 +173,47 @@ check_machine
 requirements="$lock/$kind-linux-$(uname -m).txt"
 [ -f "$requirements" ] || die "no lock file $requirements (make lock writes it)"
 
-# What the venv was made from: this script, the lock files and the interpreter. A venv made from the
-# same is kept (an install over an install only replaces skelfuse); any other is made anew.
+# What the venv was made from: this script, the lock files and the interpreter. A venv
+# made from the same and still exactly the lock is kept (an install over an install only
+# replaces skelfuse); any other is made anew, the old one kept aside until the new one
+# is whole (a failed install leaves the old one in place).
 made_from="$(cat "$0" "$lock/build.txt" "$requirements" | sha256sum | cut -d' ' -f1) $("$python" -c 'import sys; print(sys.version)' | head -1)"
+reuse=no
 if [ -f "$dir/.skelfuse-lock" ] && [ "$(cat "$dir/.skelfuse-lock")" = "$made_from" ]; then
-  echo "[venv] 1-3/4 $dir is already the lock's ($(basename "$requirements"))"
-else
-  echo "[venv] 1/4 $dir with $("$python" --version)"
-  "$python" -m venv --clear "$dir"
-  echo "[venv] 2/4 pip, setuptools, wheel from deploy/lock/build.txt"
-  "$dir/bin/pip" install -q --disable-pip-version-check --require-hashes --no-deps \
-    -r "$lock/build.txt"
-  # No build isolation: a source build (systemd-python) uses the pinned setuptools above
-  # instead of fetching an unpinned one. Hashes are required, so a dependency the lock
-  # lacks fails here by name.
-  echo "[venv] 3/4 dependencies from deploy/lock/$(basename "$requirements")"
-  "$dir/bin/pip" install -q --disable-pip-version-check --require-hashes --no-build-isolation \
-    -r "$requirements"
-  echo "$made_from" >"$dir/.skelfuse-lock"
+  differs="$(differs_from_lock "$dir" "$lock/build.txt" "$requirements")" \
+    || differs="its packages could not be read"
+  if [ -z "$differs" ]; then
+    reuse=yes
+    echo "[venv] 1-3/4 $dir is already the lock's ($(basename "$requirements"))"
+  else
+    echo "[venv] $dir differs from the lock ($differs): made anew"
+  fi
 fi
+if [ "$reuse" = no ]; then
+  aside=""
+  if [ -e "$dir" ]; then
+    aside="$dir.previous"
+    rm -rf "$aside"
+    mv "$dir" "$aside"
+  fi
+  if ! make_venv; then
+    rm -rf "$dir"
+    [ -z "$aside" ] || mv "$aside" "$dir"
+    die "the install into $dir failed (pip says why above)${aside:+; the previous one is back in place}"
+  fi
+  [ -z "$aside" ] || rm -rf "$aside"
+fi
+
 echo "[venv] 4/4 skelfuse"
 if [ "$kind" = dev ]; then
   "$dir/bin/pip" install -q --disable-pip-version-check --no-deps --no-build-isolation -e "$here"
 else
-  "$dir/bin/pip" install -q --disable-pip-version-check --no-deps --no-build-isolation "$here"
+  # From a copy, so that the build leaves nothing (build/, *.egg-info) in the source tree.
+  copy="$(mktemp -d)"
+  trap 'rm -rf "$copy"' EXIT
+  cp -r "$here/pyproject.toml" "$here/README.md" "$here/daemon" "$copy/"
+  rm -rf "$copy"/daemon/*.egg-info
+  "$dir/bin/pip" install -q --disable-pip-version-check --no-deps --no-build-isolation "$copy"
 fi
 # pip check, less its one false alarm: depthai's WHEEL file has a blank line before its
 # tags, so pip reads no tags and calls it "not supported on this platform" (pip install

@@ -36,6 +36,10 @@ upgrade=()
 common=(-c deploy/lock/constraints.txt --python-version 3.11.2 --generate-hashes --no-header --quiet "${upgrade[@]}")
 mkdir -p "$out"
 
+# uv builds systemd-python's sdist to read its metadata: with build.txt's pins and hashes
+# (without them its isolated build would take the newest setuptools, unpinned).
+build_pinned=(--build-constraints "$out/build.txt" --require-build-hashes)
+
 say() { echo "[lock] $*"; }
 say "1/4 build.txt"
 "$uv" pip compile --group build --python-platform x86_64-manylinux_2_36 "${common[@]}" \
@@ -43,11 +47,11 @@ say "1/4 build.txt"
 for machine in x86_64 aarch64; do
   say "2/4 dev-linux-$machine.txt"
   "$uv" pip compile pyproject.toml --extra dev --extra models --group build \
-    -c "$out/build.txt" --python-platform "$machine-manylinux_2_36" "${common[@]}" \
+    -c "$out/build.txt" "${build_pinned[@]}" --python-platform "$machine-manylinux_2_36" "${common[@]}" \
     -o "$out/dev-linux-$machine.txt"
   say "3/4 run-linux-$machine.txt"
   "$uv" pip compile pyproject.toml --group build -c "$out/dev-linux-$machine.txt" \
-    --python-platform "$machine-manylinux_2_36" "${common[@]}" \
+    "${build_pinned[@]}" --python-platform "$machine-manylinux_2_36" "${common[@]}" \
     -o "$out/run-linux-$machine.txt"
 done
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import glob
 import os
+import re
 import shutil
 import stat
 import subprocess
@@ -272,3 +273,33 @@ def test_a_python_the_lock_is_not_for_is_refused(tmp_path: Path):
     assert r.returncode == 2
     assert "the lock is for CPython 3.11" in r.stderr
     assert "PYTHON=python3.11" in r.stderr
+
+
+def test_a_failed_install_puts_the_previous_venv_back(tmp_path: Path):
+    """A lock whose hash does not match (here pip's own in build.txt) stops the install by
+    name, and the venv that was there before is back as it was."""
+    tree = tmp_path / "tree"
+    shutil.copytree(ROOT / "deploy", tree / "deploy")
+    build = tree / "deploy" / "lock" / "build.txt"
+    text = build.read_text()
+    start = text.index("pip==")
+    end = text.index("# via", start)
+    build.write_text(
+        text[:start]
+        + re.sub(r"sha256:[0-9a-f]{8}", "sha256:00000000", text[start:end])
+        + text[end:]
+    )
+    target = tmp_path / "venv"
+    target.mkdir()
+    (target / "the-old-one").write_text("still here")
+    r = subprocess.run(
+        ["/bin/bash", str(tree / "deploy" / "venv.sh"), str(target), "run"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert "DO NOT MATCH THE HASHES" in r.stderr
+    assert "the previous one is back in place" in r.stderr
+    assert (target / "the-old-one").read_text() == "still here"
+    assert not (tmp_path / "venv.previous").exists()
