@@ -77,7 +77,7 @@ def _wheel(manifest: dict[str, Any], cache: Path) -> Path:
     wheel is only a zip of the model files, so the same x86_64 file serves every machine
     (mediapipe 0.10.21 has no aarch64 wheel): pip is asked for that platform's file."""
     source = manifest["source"]
-    path = cache / source["wheel"]
+    path: Path = cache / str(source["wheel"])
     if path.is_file():
         got = _sha256(path)
         if got == source["wheel_sha256"]:
