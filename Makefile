@@ -72,4 +72,4 @@ uninstall:
 	DESTDIR=$(DESTDIR) bash deploy/uninstall.sh
 
 clean:
-	rm -rf $(VENV) bench-results build *.egg-info daemon/*.egg-info models/build
+	rm -rf $(VENV) $(VENV).previous bench-results build *.egg-info daemon/*.egg-info models/build
