@@ -17,7 +17,8 @@ MODELS_BUILT := models/build/check.json
 setup: $(STAMP) $(MODELS_BUILT)
 
 # The venv from the lock (deploy/venv.sh checks the machine first and names any missing
-# system package); made anew whenever the lock or the script changes.
+# system package); run again when the lock, the script or pyproject.toml changes, and it
+# keeps a venv that is still exactly the lock (then only skelfuse is installed again).
 $(STAMP): deploy/venv.sh deploy/lock/build.txt $(wildcard $(LOCK)) pyproject.toml
 	PYTHON=$(PYTHON) bash deploy/venv.sh $(VENV) dev
 	touch $(STAMP)

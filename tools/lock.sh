@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # `make lock`: resolve pyproject.toml's dependencies into deploy/lock/ with uv, at exact
-# versions with sha256 hashes, for CPython 3.11 (3.11.2, Debian 12's, and later) on linux x86_64 and aarch64 (glibc 2.36,
-# Debian 12). Pins already in a lock are kept where pyproject.toml still allows them;
+# versions with sha256 hashes, for CPython 3.11 (3.11.2, Debian 12's, and later) on linux
+# x86_64 and aarch64 (glibc 2.36, Debian 12). Pins already in a lock are kept where
+# pyproject.toml still allows them;
 # UPGRADE=1 takes the newest versions allowed instead.
 #
 #   constraints.txt         bounds the resolver needs beyond pyproject.toml (kept by hand)
