@@ -115,9 +115,10 @@ check_machine() {
   [ -z "$problem" ] || die "$problem"
 }
 
-# What in the venv DIR differs from the lock files given (nothing: it is exactly them).
+# What in the venv DIR differs from the lock files given and from the interpreter
+# ($python); nothing when it is exactly them.
 differs_from_lock() {
-  "$1/bin/python" - "${@:2}" <<'PY'
+  "$1/bin/python" - "$("$python" -c 'import sys; print(sys.base_prefix, sys.version)')" "${@:2}" <<'PY'
 import re
 import sys
 from importlib import metadata
@@ -127,18 +128,22 @@ def norm(name: str) -> str:
     return re.sub(r"[-_.]+", "-", name).lower()
 
 
+out = []
+interpreter = f"{sys.base_prefix} {sys.version}"
+if interpreter != sys.argv[1]:
+    out.append(f"made with {interpreter.splitlines()[0]}, not {sys.argv[1].splitlines()[0]}")
 want = {}
-for path in sys.argv[1:]:
+for path in sys.argv[2:]:
     for line in open(path):
         m = re.match(r"^([A-Za-z0-9._-]+)==([^ \\;]+)", line)
         if m:
             want[norm(m.group(1))] = m.group(2)
 have = {norm(d.metadata["Name"]): d.version for d in metadata.distributions()}
 have.pop("skelfuse", None)
-out = [f"{n} missing" for n in sorted(set(want) - set(have))]
+out += [f"{n} missing" for n in sorted(set(want) - set(have))]
 out += [f"{n} {have[n]} (the lock: {want[n]})" for n in sorted(set(want) & set(have)) if have[n] != want[n]]
 out += [f"{n} {have[n]} not in the lock" for n in sorted(set(have) - set(want))]
-print(", ".join(out))
+print(", ".join(out[:6]) + (f" and {len(out) - 6} more" if len(out) > 6 else ""))
 PY
 }
 
@@ -155,7 +160,6 @@ make_venv() {
   echo "[venv] 3/4 dependencies from deploy/lock/$(basename "$requirements")"
   "$dir/bin/pip" install -q --disable-pip-version-check --require-hashes --no-build-isolation \
     --only-binary=:all: --no-binary=systemd-python -r "$requirements" || return 1
-  echo "$made_from" >"$dir/.skelfuse-lock"
 }
 
 case "${1:-}" in
@@ -173,14 +177,12 @@ check_machine
 requirements="$lock/$kind-linux-$(uname -m).txt"
 [ -f "$requirements" ] || die "no lock file $requirements (make lock writes it)"
 
-# What the venv was made from: this script, the lock files and the interpreter. A venv
-# made from the same and still exactly the lock is kept (an install over an install only
-# replaces skelfuse); any other is made anew, the old one kept aside until the new one
-# is whole (a failed install leaves the old one in place).
-made_from="$(cat "$0" "$lock/build.txt" "$requirements" | sha256sum | cut -d' ' -f1) $("$python" -c 'import sys; print(sys.version)' | head -1)"
+# A venv whose packages and interpreter are exactly the lock's is kept (an install over an
+# install only replaces skelfuse); any other is made anew, the old one kept aside until the
+# new one is whole (a failed install leaves the old one in place).
 reuse=no
-if [ -f "$dir/.skelfuse-lock" ] && [ "$(cat "$dir/.skelfuse-lock")" = "$made_from" ]; then
-  differs="$(differs_from_lock "$dir" "$lock/build.txt" "$requirements")" \
+if [ -e "$dir" ]; then
+  differs="$(differs_from_lock "$dir" "$lock/build.txt" "$requirements" 2>/dev/null)" \
     || differs="its packages could not be read"
   if [ -z "$differs" ]; then
     reuse=yes
